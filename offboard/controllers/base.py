@@ -1,0 +1,86 @@
+"""The interface every controller implements: estimate + reference in, command out.
+
+All arrays are batch-first: a controller serves N vehicles at once (N = 1 for a single flight), so the same
+object runs in-process, behind MAVLink and in Monte Carlo batches. World frame ENU (z up), body frame FLU,
+quaternions (w, x, y, z) rotating body into world (see `sitl_plant.rotations`).
+
+A controller only ever sees the *nominal* vehicle parameters it was built with, never the plant's true ones.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass
+class Estimate:
+    """The vehicle state a controller acts on, batch-first."""
+
+    p_enu: np.ndarray          # (N, 3) position [m]
+    v_enu: np.ndarray          # (N, 3) velocity [m/s]
+    a_enu: np.ndarray          # (N, 3) acceleration [m/s^2]: R f_flu - g e3 from the accelerometer's specific force
+    q_enu_flu: np.ndarray      # (N, 4) attitude (w, x, y, z), body FLU -> world ENU
+    omega_flu: np.ndarray      # (N, 3) body rates [rad/s]
+    omega_dot_flu: np.ndarray  # (N, 3) body angular acceleration [rad/s^2] (filtered gyro derivative, or exact)
+
+    @property
+    def n(self) -> int:
+        return self.p_enu.shape[0]
+
+
+@dataclass
+class Reference:
+    """Flat outputs of the desired trajectory at one time, shared by every vehicle of a batch."""
+
+    p_enu: np.ndarray      # (3,) [m]
+    v_enu: np.ndarray      # (3,) [m/s]
+    a_enu: np.ndarray      # (3,) [m/s^2]
+    jerk_enu: np.ndarray   # (3,) [m/s^3]
+    snap_enu: np.ndarray   # (3,) [m/s^4]
+    yaw: float             # psi_d [rad], ENU (0 = body x along East, positive counter-clockwise seen from above)
+    yaw_rate: float        # [rad/s]
+    yaw_acc: float         # [rad/s^2]
+
+
+@dataclass
+class Command:
+    """What a controller asks of the vehicle, batch-first.
+
+    Actuator path: `thrust_n` and `torque_flu_nm` (mixed by the controller's nominal mixer into
+    `motor_speed_cmd_rad_s`; `saturated` says the mixer had to clip). Rate path (PX4 >= 1.14 offboard):
+    `q_sp_enu_flu`, `rates_sp_flu` and the same `thrust_n`.
+    """
+
+    thrust_n: np.ndarray               # (N,) collective thrust along body +z [N]
+    torque_flu_nm: np.ndarray          # (N, 3) body torque [N m]
+    motor_speed_cmd_rad_s: np.ndarray  # (N, 4) commanded rotor speeds u_ci [rad/s]
+    saturated: np.ndarray              # (N,) bool, the mixer clipped or desaturated this command
+    q_sp_enu_flu: np.ndarray           # (N, 4) desired attitude
+    rates_sp_flu: np.ndarray           # (N, 3) desired body rates [rad/s]
+
+
+class Controller(Protocol):
+    """One class per control law; gains are a frozen dataclass, internal states are attributes."""
+
+    name: str
+
+    def reset(self, n: int, t: float, est: Estimate, ref: Reference) -> None:
+        """Initialise the internal states of n vehicles at time t [s]."""
+
+    def update(self, t: float, est: Estimate, ref: Reference) -> Command:
+        """One control step at time t [s]; the step length is t minus the previous call's t."""
+
+    def signals(self) -> dict[str, np.ndarray]:
+        """Internal signals for logging, name -> batch-first array (e.g. 'xi1', 'eta1', 'F_V', 'lambda_hat_1')."""
+
+
+class Trajectory(Protocol):
+    """A desired trajectory: flat outputs with analytic derivatives up to snap, yaw up to its second derivative."""
+
+    name: str
+    duration_s: float | None   # None: unbounded (periodic)
+
+    def sample(self, t: float) -> Reference:
+        """The reference at time t [s] since the start of the trajectory."""

@@ -1,0 +1,117 @@
+"""Rotation helpers shared by the plant and the controllers (pure, no I/O, numba-compiled).
+
+Conventions, used everywhere in the project:
+- quaternions are (w, x, y, z), Hamilton product, unit norm; `q` rotates body vectors into the world frame
+  (v_world = R(q) v_body). In-process the world is ENU (z up) and the body FLU; MAVLink frames (NED/FRD) are
+  converted only in `mavlink_bridge.frames`.
+- Euler angles are ZYX (yaw psi, pitch theta, roll phi): R = Rz(psi) Ry(theta) Rx(phi), as in the paper's (R1)
+  with its typo fixed (control-law.md section 3, item 1).
+
+Every function takes and returns float64 numpy arrays and works both from Python and inside numba kernels.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
+    """R(q), 3x3, body -> world."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    r = np.empty((3, 3))
+    r[0, 0] = 1.0 - 2.0 * (y * y + z * z)
+    r[0, 1] = 2.0 * (x * y - w * z)
+    r[0, 2] = 2.0 * (x * z + w * y)
+    r[1, 0] = 2.0 * (x * y + w * z)
+    r[1, 1] = 1.0 - 2.0 * (x * x + z * z)
+    r[1, 2] = 2.0 * (y * z - w * x)
+    r[2, 0] = 2.0 * (x * z - w * y)
+    r[2, 1] = 2.0 * (y * z + w * x)
+    r[2, 2] = 1.0 - 2.0 * (x * x + y * y)
+    return r
+
+
+@njit(cache=True)
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a (x) b."""
+    out = np.empty(4)
+    out[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
+    out[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
+    out[2] = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1]
+    out[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]
+    return out
+
+
+@njit(cache=True)
+def quat_conjugate(q: np.ndarray) -> np.ndarray:
+    out = np.empty(4)
+    out[0] = q[0]
+    out[1] = -q[1]
+    out[2] = -q[2]
+    out[3] = -q[3]
+    return out
+
+
+@njit(cache=True)
+def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R(q) v."""
+    return quat_to_rotmat(q) @ v
+
+
+@njit(cache=True)
+def quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Quaternion of R = Rz(yaw) Ry(pitch) Rx(roll) [rad]."""
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    q = np.empty(4)
+    q[0] = cr * cp * cy + sr * sp * sy
+    q[1] = sr * cp * cy - cr * sp * sy
+    q[2] = cr * sp * cy + sr * cp * sy
+    q[3] = cr * cp * sy - sr * sp * cy
+    return q
+
+
+@njit(cache=True)
+def euler_from_quat(q: np.ndarray) -> np.ndarray:
+    """(roll, pitch, yaw) [rad] of the ZYX decomposition; pitch in [-pi/2, pi/2], roll and yaw in (-pi, pi]."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    out = np.empty(3)
+    out[0] = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    s = 2.0 * (w * y - z * x)
+    out[1] = math.asin(min(1.0, max(-1.0, s)))
+    out[2] = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return out
+
+
+@njit(cache=True)
+def euler_rate_matrix(roll: float, pitch: float) -> np.ndarray:
+    """W(phi, theta): Euler-angle rates = W @ body rates (control-law.md section 3, item 3)."""
+    sr, cr = math.sin(roll), math.cos(roll)
+    cp, tp = math.cos(pitch), math.tan(pitch)
+    w = np.empty((3, 3))
+    w[0, 0], w[0, 1], w[0, 2] = 1.0, sr * tp, cr * tp
+    w[1, 0], w[1, 1], w[1, 2] = 0.0, cr, -sr
+    w[2, 0], w[2, 1], w[2, 2] = 0.0, sr / cp, cr / cp
+    return w
+
+
+@njit(cache=True)
+def euler_rate_matrix_inv(roll: float, pitch: float) -> np.ndarray:
+    """W^-1(phi, theta): body rates = W^-1 @ Euler-angle rates."""
+    sr, cr = math.sin(roll), math.cos(roll)
+    sp, cp = math.sin(pitch), math.cos(pitch)
+    m = np.empty((3, 3))
+    m[0, 0], m[0, 1], m[0, 2] = 1.0, 0.0, -sp
+    m[1, 0], m[1, 1], m[1, 2] = 0.0, cr, sr * cp
+    m[2, 0], m[2, 1], m[2, 2] = 0.0, -sr, cr * cp
+    return m
+
+
+@njit(cache=True)
+def wrap_pi(angle: float) -> float:
+    """Angle wrapped into [-pi, pi)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
