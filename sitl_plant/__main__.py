@@ -1,0 +1,6 @@
+"""`python -m sitl_plant` runs the `sitl-plant` command."""
+import sys
+
+from sitl_plant.cli import main
+
+sys.exit(main())
