@@ -2,11 +2,15 @@
 
 Sources (see ../shared/reference/px4-mavlink.md): `src/modules/commander/px4_custom_mode.h` for the mode union
 (custom_mode = main << 16 | sub << 24), `commander_params.c` for COM_OF_LOSS_T and COM_DISARM_PRFLT,
-`mavlink_main.cpp` for the heartbeat rate and the SITL ports, MAVSDK for command timeouts and retries.
+`mavlink_main.cpp` for the heartbeat rate and the SITL ports, MAVSDK for command timeouts and retries,
+`streams/HEARTBEAT.hpp` for the heartbeat helpers at the end.
 """
 from __future__ import annotations
 
 import enum
+from dataclasses import dataclass
+
+from mavlink_bridge.codec import mavlink as M
 
 # --- ids and ports (PX4 SITL instance 0) --------------------------------------------------------------------------
 PX4_SYSID = 1                    # MAV_SYS_ID = px4_instance + 1
@@ -100,3 +104,54 @@ class Px4Mode(enum.Enum):
     @classmethod
     def from_custom_mode(cls, custom_mode: int) -> "Px4Mode":
         return cls.from_main_sub((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
+
+
+# --- HEARTBEAT (src/modules/mavlink/streams/HEARTBEAT.hpp) ---------------------------------------------------------
+_MANUAL = M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+_STABILIZE = M.MAV_MODE_FLAG_STABILIZE_ENABLED
+_AUTO = M.MAV_MODE_FLAG_AUTO_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED
+# base_mode bits PX4 adds from vehicle_control_mode: manual control -> MANUAL_INPUT, attitude control -> STABILIZE,
+# auto -> AUTO|STABILIZE|GUIDED. ACRO controls rates only. OFFBOARD has attitude control for every setpoint type
+# except body rates, where PX4 leaves STABILIZE out; clients read only bits 1, 128 and 32 (MAVSDK system_impl.cpp).
+_MODE_FLAGS = {MainMode.MANUAL: _MANUAL | _STABILIZE, MainMode.ALTCTL: _MANUAL | _STABILIZE,
+               MainMode.POSCTL: _MANUAL | _STABILIZE, MainMode.ACRO: _MANUAL, MainMode.OFFBOARD: _STABILIZE,
+               MainMode.STABILIZED: _MANUAL | _STABILIZE, MainMode.RATTITUDE_LEGACY: _MANUAL | _STABILIZE,
+               MainMode.AUTO: _AUTO}
+
+
+@dataclass(frozen=True, slots=True)
+class Px4Heartbeat:
+    """What a PX4-style HEARTBEAT says. `mode` is None when custom_mode is not a PX4 mode (or not enabled)."""
+
+    mode: Px4Mode | None
+    armed: bool
+    system_status: int          # MAV_STATE
+    custom_mode: int
+    base_mode: int
+    mav_type: int
+    autopilot: int
+
+
+def heartbeat(mode: Px4Mode, armed: bool, system_status: int | None = None, *,
+              mav_type: int = M.MAV_TYPE_QUADROTOR) -> M.MAVLink_heartbeat_message:
+    """PX4's HEARTBEAT for (mode, armed); system_status defaults to ACTIVE when armed, STANDBY when not
+    (CRITICAL, armed in failsafe, is the caller's to pass)."""
+    base_mode = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | _MODE_FLAGS[MainMode(mode.main)]
+    if armed:
+        base_mode |= M.MAV_MODE_FLAG_SAFETY_ARMED
+    if system_status is None:
+        system_status = M.MAV_STATE_ACTIVE if armed else M.MAV_STATE_STANDBY
+    return M.MAVLink_heartbeat_message(mav_type, M.MAV_AUTOPILOT_PX4, base_mode, mode.custom_mode, system_status, 3)
+
+
+def decode_heartbeat(msg: M.MAVLink_heartbeat_message) -> Px4Heartbeat:
+    """(mode, armed, ...) of a HEARTBEAT, read as MAVSDK does: armed from SAFETY_ARMED, the mode from custom_mode."""
+    mode = None
+    if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        try:
+            mode = Px4Mode.from_custom_mode(msg.custom_mode)
+        except ValueError:
+            mode = None
+    return Px4Heartbeat(mode=mode, armed=bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED),
+                        system_status=msg.system_status, custom_mode=msg.custom_mode, base_mode=msg.base_mode,
+                        mav_type=msg.type, autopilot=msg.autopilot)

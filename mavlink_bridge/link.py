@@ -1,0 +1,266 @@
+"""The MAVLink link without I/O, after h11's Connection: datagram bytes in -> messages and link events out;
+messages in -> bytes out. No socket, clock or thread inside.
+
+`Link.receive_datagram(data)` never raises on bad input: garbage is counted in `Link.stats` and dropped, and the
+link stays usable. `Link.encode(msg)` either returns the frame or raises EncodeError before changing any state.
+
+How a datagram is read (one pass over the bytes, no byte-by-byte parser state):
+  - bytes that start no frame (neither 0xFD nor 0xFE) are skipped up to the next magic byte: one `junk` count;
+  - a MAVLink 1 frame (0xFE) is skipped whole: `mavlink1` (PX4 speaks MAVLink 2 unless told otherwise);
+  - a header with an incompat flag other than SIGNED: `bad_headers`, and the scan resumes at the next byte;
+  - a frame longer than what is left of the datagram: `truncated`, and the rest of the datagram is dropped
+    (unlike PX4's stream parser, frames never continue across datagrams);
+  - an unknown message id: `unknown_ids` (its CRC cannot be checked without the dialect's CRC_EXTRA);
+  - a CRC mismatch: `crc_failures`; then the signing checks (see signing.py), then sequence tracking.
+"""
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field, fields
+
+from mavlink_bridge.codec import (CRC, CRC_LEN, HEADER, HEADER_LEN, HEADER_LEN_V1, IFLAG_SIGNED, MAGIC_V1, MAGIC_V2,
+                                  SIGNATURE_LEN, SPECS, SPECS_BY_CLASS, EncodeError, MAVLinkMessage, frame_crc,
+                                  mavlink, trim)
+from mavlink_bridge.signing import Signer, Verdict
+
+# PX4 POSIX reads UDP into `uint8_t buf[1600 * 5]` (mavlink_receiver.cpp Run()), so longer datagrams never
+# reach its parser whole; we count them as `oversized` and drop them.
+MAX_DATAGRAM_LEN = 8000
+_HEADER_V1_PLUS_CRC = HEADER_LEN_V1 + CRC_LEN
+_MAVLinkHeader = mavlink.MAVLink_header
+
+
+@dataclass(frozen=True, slots=True)
+class MessagesLost:
+    """A sequence gap: `count` frames of stream (sysid, compid) never arrived before the current one."""
+
+    sysid: int
+    compid: int
+    count: int
+
+
+@dataclass(frozen=True, slots=True)
+class FrameRejected:
+    """A well-formed frame refused by the signing rules; `reason` is the LinkStats counter it went to."""
+
+    reason: str         # "unsigned_refused" | "bad_signatures" | "replayed" | "stale_streams"
+    msgid: int
+    sysid: int
+    compid: int
+
+
+LinkEvent = MessagesLost | FrameRejected
+
+
+class StreamStats:
+    """Receive statistics of one (sysid, compid) stream."""
+
+    __slots__ = ("received", "lost", "duplicates", "last_seq", "_last_frame")
+
+    def __init__(self, seq: int, frame: bytes):
+        self.received = 1
+        self.lost = 0
+        self.duplicates = 0
+        self.last_seq = seq
+        self._last_frame = frame
+
+    def __repr__(self) -> str:
+        return (f"StreamStats(received={self.received}, lost={self.lost}, duplicates={self.duplicates}, "
+                f"last_seq={self.last_seq})")
+
+
+@dataclass(slots=True)
+class LinkStats:
+    """Counters of one Link. Everything in ERROR_COUNTERS is input that was dropped."""
+
+    datagrams_in: int = 0
+    bytes_in: int = 0
+    messages_received: int = 0      # delivered to the caller
+    messages_sent: int = 0
+    bytes_out: int = 0
+    lost: int = 0                   # sequence gaps, summed over streams
+    duplicates: int = 0             # a frame identical to the previous one of its stream (dropped)
+    junk: int = 0                   # runs of bytes that start no frame
+    truncated: int = 0
+    bad_headers: int = 0            # unknown incompat flags
+    mavlink1: int = 0
+    oversized: int = 0              # datagrams longer than MAX_DATAGRAM_LEN
+    unknown_ids: int = 0
+    crc_failures: int = 0
+    decode_errors: int = 0          # CRC fine but the payload does not unpack (not seen with a sane peer)
+    unsigned_refused: int = 0
+    bad_signatures: int = 0
+    replayed: int = 0
+    stale_streams: int = 0
+    unsigned_accepted: int = 0      # allow-listed unsigned frames on a signed link (not an error)
+    streams: dict[tuple[int, int], StreamStats] = field(default_factory=dict)
+
+    ERROR_COUNTERS = ("duplicates", "junk", "truncated", "bad_headers", "mavlink1", "oversized", "unknown_ids",
+                      "crc_failures", "decode_errors", "unsigned_refused", "bad_signatures", "replayed",
+                      "stale_streams")
+
+    @property
+    def errors(self) -> int:
+        """All dropped input, of every kind."""
+        return sum(getattr(self, name) for name in self.ERROR_COUNTERS)
+
+    def as_dict(self) -> dict[str, int]:
+        """The counters (not the per-stream table), e.g. for logging."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "streams"}
+
+
+class Link:
+    """One MAVLink 2 link: our ids and sequence number, optional signing, receive statistics."""
+
+    def __init__(self, sysid: int, compid: int, *, signer: Signer | None = None,
+                 max_datagram_len: int = MAX_DATAGRAM_LEN):
+        if not (1 <= sysid <= 255 and 0 <= compid <= 255):
+            raise ValueError(f"MAVLink ids must be sysid 1..255 and compid 0..255, got {sysid}/{compid}")
+        self.sysid = sysid
+        self.compid = compid
+        self.signer = signer
+        self.max_datagram_len = max_datagram_len
+        self.stats = LinkStats()
+        self._seq = 0
+
+    # --- sending -----------------------------------------------------------------------------------------------
+    def encode(self, msg: MAVLinkMessage) -> bytes:
+        """The MAVLink 2 frame of `msg` from our ids, signed when the signer says so; advances the sequence."""
+        spec = SPECS_BY_CLASS.get(type(msg))
+        if spec is None:
+            raise EncodeError(f"{type(msg).__name__} is not a message of the MAVLink common dialect")
+        payload = trim(spec.pack(msg))
+        signer = self.signer
+        flags = IFLAG_SIGNED if signer is not None and signer.sign_outgoing else 0
+        msgid = spec.msgid
+        body = HEADER.pack(MAGIC_V2, len(payload), flags, 0, self._seq, self.sysid, self.compid,
+                           msgid & 0xFFFF, msgid >> 16) + payload
+        frame = body + CRC.pack(frame_crc(body[1:], spec.crc_extra))
+        if flags:
+            frame += signer.signature_block(frame)
+        self._seq = (self._seq + 1) & 0xFF
+        stats = self.stats
+        stats.messages_sent += 1
+        stats.bytes_out += len(frame)
+        return frame
+
+    # --- receiving ---------------------------------------------------------------------------------------------
+    def receive_datagram(self, data: bytes | bytearray | memoryview) -> list[MAVLinkMessage | LinkEvent]:
+        """Every message in one datagram, in order, with link events where they happened. Never raises on input."""
+        stats = self.stats
+        n = len(data)
+        stats.datagrams_in += 1
+        stats.bytes_in += n
+        if n > self.max_datagram_len:
+            stats.oversized += 1
+            return []
+        if type(data) is not bytes:
+            data = bytes(data)
+        out: list = []
+        i = 0
+        while i < n:
+            magic = data[i]
+            if magic != MAGIC_V2:
+                i = self._skip(data, i, n, magic)
+                continue
+            if n - i < HEADER_LEN:
+                stats.truncated += 1
+                break
+            flags = data[i + 2]
+            if flags & ~IFLAG_SIGNED:
+                stats.bad_headers += 1
+                i += 1
+                continue
+            crc_at = i + HEADER_LEN + data[i + 1]
+            end = crc_at + CRC_LEN + (SIGNATURE_LEN if flags else 0)
+            if end > n:
+                stats.truncated += 1
+                break
+            self._frame(data, i, crc_at, end, flags, out)
+            i = end
+        return out
+
+    def _skip(self, data: bytes, i: int, n: int, magic: int) -> int:
+        """Skip a MAVLink 1 frame or a run of junk; returns where scanning resumes."""
+        stats = self.stats
+        if magic == MAGIC_V1:
+            if i + 1 < n and i + _HEADER_V1_PLUS_CRC + data[i + 1] <= n:
+                stats.mavlink1 += 1
+                return i + _HEADER_V1_PLUS_CRC + data[i + 1]
+            stats.truncated += 1
+            return n
+        stats.junk += 1
+        starts = [j for j in (data.find(b"\xfd", i), data.find(b"\xfe", i)) if j >= 0]
+        return min(starts) if starts else n
+
+    def _frame(self, data: bytes, i: int, crc_at: int, end: int, flags: int, out: list) -> None:
+        """Check and decode one complete MAVLink 2 frame data[i:end], appending what it yields to `out`."""
+        stats = self.stats
+        msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+        spec = SPECS.get(msgid)
+        if spec is None:
+            stats.unknown_ids += 1
+            return
+        crc = data[crc_at] | data[crc_at + 1] << 8
+        if frame_crc(data[i + 1:crc_at], spec.crc_extra) != crc:
+            stats.crc_failures += 1
+            return
+        seq, sysid, compid = data[i + 4], data[i + 5], data[i + 6]
+        frame = data[i:end]
+        signed = False
+        if self.signer is not None:
+            refusal = self._signing_refusal(frame, flags, msgid, sysid, compid)
+            if refusal is not None:
+                setattr(stats, refusal, getattr(stats, refusal) + 1)
+                out.append(FrameRejected(refusal, msgid, sysid, compid))
+                return
+            signed = bool(flags)
+        key = (sysid, compid)
+        stream = stats.streams.get(key)
+        if stream is not None and seq == stream.last_seq and frame == stream._last_frame:
+            stream.duplicates += 1
+            stats.duplicates += 1
+            return
+        payload = data[i + HEADER_LEN:crc_at]
+        try:
+            msg = spec.unpack(payload)
+        except (struct.error, TypeError, ValueError):
+            stats.decode_errors += 1
+            return
+        msg._header = _MAVLinkHeader(msgid, flags, data[i + 3], data[i + 1], seq, sysid, compid)
+        msg._msgbuf = frame
+        msg._payload = payload
+        msg._crc = crc
+        if signed:
+            msg._signed = True
+            msg._link_id = frame[-SIGNATURE_LEN]
+        if stream is None:
+            stats.streams[key] = StreamStats(seq, frame)
+        else:
+            self._track(stream, key, seq, frame, out)
+        stats.messages_received += 1
+        out.append(msg)
+
+    def _signing_refusal(self, frame: bytes, flags: int, msgid: int, sysid: int, compid: int) -> str | None:
+        """None if the signing rules accept the frame, else the LinkStats counter of the refusal."""
+        signer = self.signer
+        if flags & IFLAG_SIGNED:        # a signed frame must verify, allow-listed or not
+            verdict = signer.verify(frame, sysid, compid)
+            return None if verdict is Verdict.OK else verdict.value
+        if msgid in signer.allow_unsigned:
+            self.stats.unsigned_accepted += 1
+            return None
+        return "unsigned_refused"
+
+    def _track(self, stream: StreamStats, key: tuple[int, int], seq: int, frame: bytes, out: list) -> None:
+        """Sequence bookkeeping: a gap of k frames is k lost, modulo 256 (PX4 update_rx_stats uses +255 on wrap,
+        one short). A repeated seq with different content (a sender that never advances seq) is not loss."""
+        expected = (stream.last_seq + 1) & 0xFF
+        if seq != expected and seq != stream.last_seq:
+            lost = (seq - expected) & 0xFF
+            stream.lost += lost
+            self.stats.lost += lost
+            out.append(MessagesLost(key[0], key[1], lost))
+        stream.received += 1
+        stream.last_seq = seq
+        stream._last_frame = frame

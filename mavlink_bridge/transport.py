@@ -1,0 +1,259 @@
+"""A thin asyncio UDP endpoint with PX4's partner semantics. Bytes only: the MAVLink is in Link.
+
+Endpoint strings (as pymavlink / MAVSDK spell them; loopback unless a host is given):
+  "14540", "udp:14540"           bind 127.0.0.1:14540
+  "udp:HOST:PORT", "udpin:HOST:PORT", "udpin://HOST:PORT"   bind HOST:PORT
+  "udpout:HOST:PORT", "udpout://HOST:PORT"                   client: an ephemeral local port that talks to HOST:PORT
+A bound endpoint may be given a `remote` to send to before anyone has talked to it (PX4 sends from 14580 to
+127.0.0.1:14540 straight away). Once a partner is known, replies go to the address datagrams come from.
+
+Partner policies for bound endpoints (`Partner`):
+  PX4   PX4's rule (mavlink_receiver.cpp Run()): latch the first sender on a loopback address, or the first sender
+        from any host once 3 s (PARTNER_LATCH_ANY_HOST_S) have passed since the endpoint opened; ignore input
+        until then ("only start accepting messages once we're sure who we talk to"). After latching, datagrams
+        from any other address are counted (`foreign_ignored`) and dropped, so a third client cannot take over.
+        (PX4 itself tests the previously stored address, which is its configured remote 127.0.0.1, so in SITL
+        it latches the very first sender; the rule above is the documented intent.)
+  FIRST latch the first sender from any host at once, then ignore everyone else (MAVSDK `udpin` style for the
+        offboard app: reply to whoever talks to me first).
+  LAST  no latch: accept everyone, reply to the latest sender (pymavlink `udpin`).
+A client (`udpout`) endpoint has its partner fixed to the server address and uses a connected socket, so the
+kernel filters other senders and reports ICMP errors (ECONNREFUSED when the server is gone).
+
+Errors from sending are counted in `stats.send_errors`, never raised into the caller's loops. A port already in
+use raises AddressInUseError naming the address.
+"""
+from __future__ import annotations
+
+import asyncio
+import enum
+import errno
+import ipaddress
+import re
+from collections import deque
+from dataclasses import dataclass, fields
+
+from mavlink_bridge.px4 import PARTNER_LATCH_ANY_HOST_S
+
+DEFAULT_HOST = "127.0.0.1"
+RX_QUEUE_LEN = 4096         # datagrams held for a slow reader before the oldest are dropped (`rx_overflow`)
+
+Address = tuple[str, int]
+
+
+class EndpointError(ValueError):
+    """An endpoint string that cannot be parsed; the message quotes it."""
+
+
+class AddressInUseError(OSError):
+    """The local UDP address is taken (another plant or app still running?)."""
+
+
+class EndpointClosed(ConnectionError):
+    """recv() on an endpoint that was closed."""
+
+
+class Partner(enum.Enum):
+    PX4 = "px4"
+    FIRST = "first"
+    LAST = "last"
+
+
+@dataclass(frozen=True, slots=True)
+class EndpointSpec:
+    """A parsed endpoint string: bind HOST:PORT (`udp`, `udpin`) or talk to HOST:PORT (`udpout`)."""
+
+    mode: str       # "bind" | "connect"
+    host: str
+    port: int
+
+    def __str__(self) -> str:
+        return f"{'udpin' if self.mode == 'bind' else 'udpout'}:{self.host}:{self.port}"
+
+
+_URL = re.compile(r"^(?:(udp|udpin|udpout):(?://)?)?(?:(\[[^\]]*\]|[^:]*):)?(\d+)$")
+
+
+def parse_endpoint(text: str) -> EndpointSpec:
+    """'udpin:0.0.0.0:14540' -> EndpointSpec('bind', '0.0.0.0', 14540); a bare port binds on loopback."""
+    m = _URL.match(text.strip())
+    if m is None:
+        raise EndpointError(f"endpoint {text!r}: expected udp:HOST:PORT, udpin:HOST:PORT, udpout:HOST:PORT or PORT")
+    scheme, host, port = m.group(1) or "udp", (m.group(2) or "").strip("[]"), int(m.group(3))
+    if not 0 <= port <= 65535 or (scheme == "udpout" and port == 0):
+        raise EndpointError(f"endpoint {text!r}: port {port} is out of range")
+    if scheme == "udpout" and not host:
+        raise EndpointError(f"endpoint {text!r}: udpout needs a host")
+    return EndpointSpec("connect" if scheme == "udpout" else "bind", host or DEFAULT_HOST, port)
+
+
+@dataclass(slots=True)
+class EndpointStats:
+    datagrams_in: int = 0           # accepted and queued for recv()
+    bytes_in: int = 0
+    datagrams_out: int = 0
+    bytes_out: int = 0
+    foreign_ignored: int = 0        # from an address other than the latched partner
+    unlatched_ignored: int = 0      # before a partner was latched, from an address not yet eligible (PX4 rule)
+    no_destination: int = 0         # send() with neither a partner nor a remote
+    send_errors: int = 0            # OSError from the socket (ECONNREFUSED, ENETUNREACH, ...)
+    rx_overflow: int = 0            # dropped because the reader fell RX_QUEUE_LEN datagrams behind
+
+    def as_dict(self) -> dict[str, int]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def _is_loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class UdpEndpoint(asyncio.DatagramProtocol):
+    """One UDP socket, its partner and a receive queue. Make one with `await UdpEndpoint.open(...)`."""
+
+    def __init__(self, spec: EndpointSpec, remote: Address | None, partner: Partner, queue_len: int,
+                 latch_any_host_after_s: float):
+        self.spec = spec
+        self.remote = remote
+        self.policy = partner
+        self.latch_any_host_after_s = latch_any_host_after_s
+        self.stats = EndpointStats()
+        self.partner: Address | None = remote if spec.mode == "connect" else None
+        self._filter = spec.mode == "bind"          # a connected socket is filtered by the kernel
+        self._transport: asyncio.DatagramTransport | None = None
+        self._queue: deque[bytes] = deque()
+        self._queue_len = queue_len
+        self._waiter: asyncio.Future | None = None
+        self._closed = False
+        self._opened_at = 0.0
+
+    @classmethod
+    async def open(cls, endpoint: str | EndpointSpec, *, remote: Address | str | None = None,
+                   partner: Partner = Partner.PX4, queue_len: int = RX_QUEUE_LEN,
+                   latch_any_host_after_s: float = PARTNER_LATCH_ANY_HOST_S) -> "UdpEndpoint":
+        """Bind or connect as `endpoint` says. `remote` ("HOST:PORT" or a tuple) is where a bound endpoint sends
+        before it has a partner; `latch_any_host_after_s` is PX4's 3 s for non-loopback partners."""
+        spec = parse_endpoint(endpoint) if isinstance(endpoint, str) else endpoint
+        if isinstance(remote, str):
+            r = parse_endpoint(f"udpout:{remote}")
+            remote = (r.host, r.port)
+        if spec.mode == "connect":
+            remote = (spec.host, spec.port)
+        loop = asyncio.get_running_loop()
+        self = cls(spec, remote, partner, queue_len, latch_any_host_after_s)
+        try:
+            if spec.mode == "connect":
+                await loop.create_datagram_endpoint(lambda: self, remote_addr=remote)
+            else:
+                await loop.create_datagram_endpoint(lambda: self, local_addr=(spec.host, spec.port))
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                raise AddressInUseError(errno.EADDRINUSE, f"udp {spec.host}:{spec.port} is already in use "
+                                                          f"(is another plant or offboard app running?)") from None
+            raise OSError(exc.errno, f"udp {spec}: {exc.strerror}") from None
+        self._opened_at = loop.time()
+        return self
+
+    # --- asyncio.DatagramProtocol ------------------------------------------------------------------------------
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self._transport = transport  # type: ignore[assignment]
+
+    def datagram_received(self, data: bytes, addr: tuple) -> None:
+        source = (addr[0], addr[1])
+        if self._filter and source != self.partner and not self._accept_new_partner(source):
+            return
+        stats = self.stats
+        stats.datagrams_in += 1
+        stats.bytes_in += len(data)
+        if len(self._queue) >= self._queue_len:
+            self._queue.popleft()
+            stats.rx_overflow += 1
+        self._queue.append(data)
+        waiter = self._waiter
+        if waiter is not None and not waiter.done():
+            waiter.set_result(None)
+
+    def _accept_new_partner(self, source: Address) -> bool:
+        """Apply the partner policy to a datagram from `source`, which is not the current partner."""
+        if self.policy is Partner.LAST:
+            self.partner = source
+            return True
+        if self.partner is not None:
+            self.stats.foreign_ignored += 1
+            return False
+        if self.policy is Partner.PX4 and not _is_loopback(source[0]):
+            waited = asyncio.get_running_loop().time() - self._opened_at
+            if waited <= self.latch_any_host_after_s:
+                self.stats.unlatched_ignored += 1
+                return False
+        self.partner = source
+        return True
+
+    def error_received(self, exc: Exception) -> None:
+        self.stats.send_errors += 1
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self._closed = True
+        self._wake_reader()
+
+    # --- the API -----------------------------------------------------------------------------------------------
+    @property
+    def local_address(self) -> Address:
+        host, port = self._transport.get_extra_info("sockname")[:2]
+        return host, port
+
+    @property
+    def destination(self) -> Address | None:
+        """Where send() goes now: the partner, else the configured remote, else nowhere."""
+        return self.partner if self.partner is not None else self.remote
+
+    def send(self, data: bytes) -> bool:
+        """Send one datagram; False (and counted) when there is nobody to send to or the endpoint is closed."""
+        dest = self.destination
+        if dest is None or self._closed or self._transport is None or self._transport.is_closing():
+            self.stats.no_destination += 1
+            return False
+        if self.spec.mode == "connect":
+            self._transport.sendto(data)
+        else:
+            self._transport.sendto(data, dest)     # an OSError comes back through error_received
+        self.stats.datagrams_out += 1
+        self.stats.bytes_out += len(data)
+        return True
+
+    async def recv(self) -> bytes:
+        """The next accepted datagram; EndpointClosed once the endpoint is closed and drained."""
+        while not self._queue:
+            if self._closed:
+                raise EndpointClosed(f"udp {self.spec} is closed")
+            if self._waiter is not None:
+                raise RuntimeError("UdpEndpoint.recv() is already being awaited by another task")
+            self._waiter = asyncio.get_running_loop().create_future()
+            try:
+                await self._waiter
+            finally:
+                self._waiter = None
+        return self._queue.popleft()
+
+    def recv_nowait(self) -> bytes | None:
+        """The next queued datagram, or None."""
+        return self._queue.popleft() if self._queue else None
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            if self._transport is not None:
+                self._transport.close()
+            self._wake_reader()
+
+    def _wake_reader(self) -> None:
+        if self._waiter is not None and not self._waiter.done():
+            self._waiter.set_result(None)
+
+    async def __aenter__(self) -> "UdpEndpoint":
+        return self
+
+    async def __aexit__(self, *exc_info) -> None:
+        self.close()

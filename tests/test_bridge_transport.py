@@ -1,0 +1,206 @@
+"""UdpEndpoint on real loopback sockets: partner latching, reply-to-sender, udpout, port in use, dead peers.
+
+Plain asyncio: each test runs its coroutine with asyncio.run. Ports are ephemeral (bind port 0) so tests do not
+collide with each other or with a running plant. Waits are bounded by asyncio.timeout, never sleeps.
+"""
+import asyncio
+import socket
+
+import pytest
+
+from mavlink_bridge import messages as mm
+from mavlink_bridge.connection import MavConnection
+from mavlink_bridge.transport import (AddressInUseError, EndpointClosed, EndpointError, EndpointSpec, Partner,
+                                      UdpEndpoint, parse_endpoint)
+
+WAIT_S = 5.0
+
+
+def run(coro):
+    return asyncio.run(asyncio.wait_for(coro, 20))
+
+
+async def recv(ep):
+    async with asyncio.timeout(WAIT_S):
+        return await ep.recv()
+
+
+def client_socket():
+    """A plain blocking UDP socket on an ephemeral loopback port, as a third-party peer."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(WAIT_S)
+    return s
+
+
+@pytest.mark.parametrize("text, spec", [
+    ("14540", EndpointSpec("bind", "127.0.0.1", 14540)),
+    ("udp:14540", EndpointSpec("bind", "127.0.0.1", 14540)),
+    ("udp::14540", EndpointSpec("bind", "127.0.0.1", 14540)),
+    ("udp:0.0.0.0:14550", EndpointSpec("bind", "0.0.0.0", 14550)),
+    ("udpin:127.0.0.1:14540", EndpointSpec("bind", "127.0.0.1", 14540)),
+    ("udpin://0.0.0.0:14540", EndpointSpec("bind", "0.0.0.0", 14540)),
+    ("udpout:localhost:14580", EndpointSpec("connect", "localhost", 14580)),
+    ("udpout://127.0.0.1:14580", EndpointSpec("connect", "127.0.0.1", 14580)),
+    ("udp:[::1]:14540", EndpointSpec("bind", "::1", 14540)),
+])
+def test_parse_endpoint(text, spec):
+    assert parse_endpoint(text) == spec
+
+
+@pytest.mark.parametrize("text", ["tcp:127.0.0.1:5760", "udp:host", "udpout:14580", "udp:1.2.3.4:70000", ""])
+def test_parse_endpoint_errors_quote_the_text(text):
+    with pytest.raises(EndpointError, match="endpoint"):
+        parse_endpoint(text)
+
+
+def test_px4_partner_latching_keeps_the_first_loopback_sender():
+    async def main():
+        async with await UdpEndpoint.open("udpin:127.0.0.1:0") as ep:
+            port = ep.local_address[1]
+            first, third = client_socket(), client_socket()
+            first.sendto(b"hello from the first", ("127.0.0.1", port))
+            assert await recv(ep) == b"hello from the first"
+            assert ep.partner == first.getsockname()
+            third.sendto(b"take over", ("127.0.0.1", port))
+            first.sendto(b"still me", ("127.0.0.1", port))
+            assert await recv(ep) == b"still me"              # the third client's datagram was dropped
+            assert ep.stats.foreign_ignored == 1
+            assert ep.send(b"reply")
+            assert first.recvfrom(100) == (b"reply", ("127.0.0.1", port))
+            return first, third
+    for s in run(main()):
+        s.close()
+
+
+def test_px4_rule_latches_another_host_only_after_3_s():
+    """Non-loopback sources cannot be produced on loopback, so the protocol callback is driven directly."""
+    async def main():
+        async with await UdpEndpoint.open("udpin:127.0.0.1:0") as ep:           # PX4's 3 s
+            ep.datagram_received(b"early", ("192.0.2.7", 14550))        # TEST-NET-1, never sent on the wire
+            assert ep.partner is None and ep.stats.unlatched_ignored == 1 and ep.recv_nowait() is None
+            ep.datagram_received(b"local", ("127.0.0.1", 14550))       # loopback latches at once
+            assert ep.partner == ("127.0.0.1", 14550)
+        async with await UdpEndpoint.open("udpin:127.0.0.1:0", latch_any_host_after_s=0.0) as ep:
+            ep.datagram_received(b"late", ("192.0.2.7", 14550))         # as if 3 s had passed
+            assert ep.partner == ("192.0.2.7", 14550)
+            assert ep.recv_nowait() == b"late"
+    run(main())
+
+
+def test_first_policy_latches_any_host_at_once():
+    async def main():
+        async with await UdpEndpoint.open("udpin:127.0.0.1:0", partner=Partner.FIRST) as ep:
+            ep.datagram_received(b"x", ("192.0.2.7", 14550))
+            ep.datagram_received(b"y", ("192.0.2.8", 14550))
+            assert ep.partner == ("192.0.2.7", 14550) and ep.stats.foreign_ignored == 1
+    run(main())
+
+
+def test_last_policy_replies_to_the_latest_sender():
+    async def main():
+        async with await UdpEndpoint.open("udpin:127.0.0.1:0", partner=Partner.LAST) as ep:
+            port = ep.local_address[1]
+            a, b = client_socket(), client_socket()
+            a.sendto(b"a", ("127.0.0.1", port))
+            await recv(ep)
+            b.sendto(b"b", ("127.0.0.1", port))
+            await recv(ep)
+            ep.send(b"to b")
+            assert b.recvfrom(100)[0] == b"to b"
+            a.close(), b.close()
+    run(main())
+
+
+def test_bound_endpoint_talks_first_to_its_remote_then_replies_to_the_partner():
+    """PX4's pattern: send to 127.0.0.1:14540 from the bound port at once, then answer whoever latched."""
+    async def main():
+        listener = client_socket()
+        async with await UdpEndpoint.open("udpin:127.0.0.1:0", remote=listener.getsockname()) as ep:
+            assert ep.send(b"heartbeat")
+            data, source = listener.recvfrom(100)
+            assert data == b"heartbeat" and source == ep.local_address
+            other = client_socket()                                 # the app answers from another port
+            other.sendto(b"answer", source)
+            assert await recv(ep) == b"answer"
+            ep.send(b"reply")
+            assert other.recvfrom(100)[0] == b"reply"
+            other.close()
+        listener.close()
+    run(main())
+
+
+def test_udpout_client_and_reply_to_sender_server():
+    async def main():
+        async with await MavConnection.open("udpin:127.0.0.1:0", sysid=245, compid=190,
+                                            partner=Partner.FIRST) as server:
+            port = server.endpoint.local_address[1]
+            async with await MavConnection.open(f"udpout:127.0.0.1:{port}", sysid=1, compid=1) as client:
+                assert client.send(mm.heartbeat())
+                (hb,) = await asyncio.wait_for(server.recv(), WAIT_S)
+                assert hb.get_srcSystem() == 1
+                assert server.endpoint.partner == client.endpoint.local_address
+                server.send(mm.statustext("pong"))
+                (pong,) = await asyncio.wait_for(client.recv(), WAIT_S)
+                assert pong.text == "pong"
+    run(main())
+
+
+def test_port_in_use_is_a_clear_error():
+    async def main():
+        async with await UdpEndpoint.open("udpin:127.0.0.1:0") as ep:
+            port = ep.local_address[1]
+            with pytest.raises(AddressInUseError, match=f"udp 127.0.0.1:{port} is already in use"):
+                await UdpEndpoint.open(f"udpin:127.0.0.1:{port}")
+    run(main())
+
+
+def test_sending_to_a_dead_peer_never_raises():
+    async def main():
+        dead = client_socket()
+        dead_port = dead.getsockname()[1]
+        dead.close()                                                # nobody listens there any more
+        async with await UdpEndpoint.open(f"udpout:127.0.0.1:{dead_port}") as client:
+            refused = asyncio.Event()
+            count = client.error_received
+            client.error_received = lambda exc: (count(exc), refused.set())
+            assert client.send(b"anyone?")
+            await asyncio.wait_for(refused.wait(), WAIT_S)          # ECONNREFUSED comes back as an ICMP error
+            assert client.stats.send_errors == 1
+            assert client.send(b"still nobody?")                     # and the endpoint keeps working
+        async with await UdpEndpoint.open("udpin:127.0.0.1:0", remote=("127.0.0.1", dead_port)) as bound:
+            for _ in range(10):
+                assert bound.send(b"anyone?")
+        assert not client.send(b"closed")                          # closed: refused, counted, no exception
+        assert client.stats.no_destination == 1
+    run(main())
+
+
+def test_send_without_destination_is_counted():
+    async def main():
+        async with await UdpEndpoint.open("udpin:127.0.0.1:0") as ep:
+            assert ep.destination is None
+            assert not ep.send(b"nobody")
+            assert ep.stats.no_destination == 1
+    run(main())
+
+
+def test_close_wakes_a_waiting_reader():
+    async def main():
+        ep = await UdpEndpoint.open("udpin:127.0.0.1:0")
+        reader = asyncio.create_task(ep.recv())
+        await asyncio.sleep(0)                                      # let the reader start waiting
+        ep.close()
+        with pytest.raises(EndpointClosed):
+            await asyncio.wait_for(reader, WAIT_S)
+    run(main())
+
+
+def test_a_slow_reader_loses_the_oldest_datagrams_counted():
+    async def main():
+        async with await UdpEndpoint.open("udpin:127.0.0.1:0", partner=Partner.LAST, queue_len=2) as ep:
+            for k in range(5):
+                ep.datagram_received(bytes([k]), ("127.0.0.1", 9))
+            assert ep.stats.rx_overflow == 3
+            assert [ep.recv_nowait(), ep.recv_nowait(), ep.recv_nowait()] == [b"\x03", b"\x04", None]
+    run(main())
