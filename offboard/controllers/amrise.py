@@ -1,0 +1,354 @@
+"""Adaptive modified RISE (Kidambi et al., CDC 2023) and its non-adaptive MRISE baseline.
+
+The law as read in control-law.md section 3 (typos fixed; every choice is in docs/control-law-choices.md):
+
+  position   xi1 = P - P_d,  xi2 = (V - V_d) + k1 xi1,  eta1 = (V_dot - a_d) + (k1 + k2)(V - V_d) + k1 k2 xi1
+             dF_V/dt = -alpha_F ||F_V|| s(eta1) - (alpha1 + 1) eta1 - lambda_hat_1 o s(eta1)           eq. (FV)
+             dlambda_hat_1i/dt = beta1 eta1i s(eta1i)                          eq. (lamda1hatdot), typo 9
+  thrust     T = m ||F_V||, phi_d, theta_d from the 3-vector F_V and psi_d (typo 11), tilt-limited, F_z > 0;
+             a second-order command filter gives phi_d, theta_d and their first two derivatives
+  attitude   xi3 = omega - omega_d (psi wrapped), xi4 = xi3_dot + k3 xi3,
+             eta2 = (omega_ddot - omega_d_ddot) + (k3 + k4)(omega_dot - omega_d_dot) + k3 k4 xi3
+             dtau_Omega/dt = -alpha_tau ||tau_Omega|| s(eta2) - (alpha2 + 1) eta2 - lambda_hat_2 o s(eta2)  eq. (tauomega)
+             dlambda_hat_2i/dt = beta2 eta2i s(eta2i)                                         eq. (lamda2hatdot)
+  torque     "consistent": omega_dot = W Omega, omega_ddot = W_dot Omega + W Omega_dot, torque = I W^-1 tau_Omega;
+             "paper": omega_dot = Omega, omega_ddot = Omega_dot, torque = I tau_Omega (eq. (x3) read literally)
+
+with s(x) = tanh(kappa x) elementwise (paper, "Simulation Results"), optional cap and sigma-leakage on lambda-hat,
+and back-calculation anti-windup of F_V and tau_Omega towards what the nominal mixer realised. F_V, tau_Omega,
+lambda-hat and the command filter are controller states, integrated at each update over t - t_previous.
+
+V_dot comes from `Estimate.a_enu` (accelerometer), Omega_dot from `Estimate.omega_dot_flu` (filtered gyro
+derivative): the caller supplies both, so the same code runs in-process and behind MAVLink.
+
+All per-step arithmetic, the mixer included, is one numba kernel over the batch; the classes hold the arrays.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import numpy as np
+from numba import njit
+
+from offboard.controllers.base import Command, Estimate, Reference
+from offboard.filters import second_order_step
+from offboard.gain_checks import Finding, check_gains
+from offboard.gains import AmriseGains
+from sitl_plant.mixer import Mixer, mix_one
+from sitl_plant.params import VehicleParams
+from sitl_plant.rotations import euler_from_quat, quat_from_euler, wrap_pi
+
+# --- packed gain / nominal-parameter vector ---------------------------------------------------------------------
+(G_K1, G_K2, G_A1, G_AF, G_KAP1, G_B1, G_L1MAX, G_SIG1, G_L10,
+ G_K3, G_K4, G_A2, G_AT, G_KAP2, G_B2, G_L2MAX, G_SIG2, G_L20) = (0, 1, 2, 3, 4, 5, 6, 7, 8,
+                                                                  11, 12, 13, 14, 15, 16, 17, 18, 19)
+G_WN, G_ZETA, G_TANTILT, G_FZMIN, G_AW, G_ADAPT, G_CONSISTENT = 22, 23, 24, 25, 26, 27, 28
+G_MASS, G_INERTIA = 29, 30                          # nominal m [kg], 30:33 diag(I) [kg m^2]
+G_TSCALE, G_QSCALE, G_SMIN, G_UMAX = 33, 34, 37, 38  # nominal mixer: thrust scale, 34:37 torque scales, s_min, u_max
+G_GRAVITY, G_DRAG = 39, 40                          # nominal g [m/s^2], 40:43 K_d / m [1/s]
+G_DIM = 43
+
+# --- state columns (per vehicle) --------------------------------------------------------------------------------
+S_FV, S_TAU, S_LAM1, S_LAM2 = 0, 3, 6, 9   # F_V [m/s^2], tau_Omega [rad/s^2], lambda_hat_1, lambda_hat_2
+S_CF = 12                                  # command filter: phi_d, phi_d_dot, theta_d, theta_d_dot
+S_AWF, S_AWT = 16, 19                      # back-calculation errors of the previous step (realised - commanded)
+S_DIM = 22
+
+# --- output columns (per vehicle): command fields and logged signals --------------------------------------------
+O_XI1, O_XI2, O_ETA1, O_XI3, O_XI4, O_ETA2 = 0, 3, 6, 9, 12, 15
+O_THRUST, O_PHI_RAW, O_THETA_RAW, O_TILT = 18, 19, 20, 21
+O_OMD, O_OMD_DOT, O_OMD_DDOT = 22, 25, 28  # omega_d = (phi_d, theta_d, psi_d) filtered, and derivatives
+O_TORQUE, O_U, O_SAT, O_QSP, O_RSP = 31, 34, 38, 39, 43
+O_DIM = 46
+
+
+@njit(cache=True)
+def thrust_attitude(fx: float, fy: float, fz: float, yaw: float, tan_tilt: float, fz_min: float):
+    """Tilt-limited thrust acceleration and desired roll/pitch from the 3-vector F_V and psi_d (typo 11 fixed).
+
+    F_z is floored at fz_min (> 0), then the horizontal part is scaled so that its angle from world z is at most
+    atan(tan_tilt). Returns (fx, fy, fz, ||F||, phi_d, theta_d, limited) with R(phi_d, theta_d, psi_d) e3 ||F|| = F.
+    """
+    limited = fz < fz_min
+    fz = max(fz, fz_min)
+    h, h_max = math.sqrt(fx * fx + fy * fy), fz * tan_tilt
+    if h > h_max:
+        fx, fy, limited = fx * h_max / h, fy * h_max / h, True
+    fn = math.sqrt(fx * fx + fy * fy + fz * fz)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    phi = math.asin(min(1.0, max(-1.0, (fx * sy - fy * cy) / fn)))
+    theta = math.atan2(fx * cy + fy * sy, fz)
+    return fx, fy, fz, fn, phi, theta, limited
+
+
+@njit(cache=True)
+def _rise_update(st, base, lam0, eta, norm, g, gi, dt, adapt, aw_base, aw_gain, o, o_eta):
+    """One RISE integrator (F_V or tau_Omega) and its lambda-hat, per axis.
+
+    gi indexes (alpha, alpha_F or alpha_tau, kappa, beta, lambda_max, sigma, lambda_0[3]) in g.
+    """
+    alpha, alpha_n, kappa, beta, lam_max, sigma = g[gi], g[gi + 1], g[gi + 2], g[gi + 3], g[gi + 4], g[gi + 5]
+    for k in range(3):
+        s = math.tanh(kappa * eta[k])
+        lam = st[lam0 + k]
+        dot = -alpha_n * norm * s - (alpha + 1.0) * eta[k] - lam * s
+        st[base + k] += dt * dot + aw_gain * st[aw_base + k]
+        if adapt:
+            lam += dt * (beta * eta[k] * s - sigma * (lam - g[gi + 6 + k]))
+            st[lam0 + k] = min(lam, lam_max)
+        o[o_eta + k] = eta[k]
+
+
+@njit(cache=True)
+def _euler_rates(sp, cp, st, ct, w, wdot, consistent, out):
+    """omega_dot and omega_ddot (Euler-angle rates) from body rates and their derivative, into out (6,);
+    sp, cp, st, ct = sin/cos of roll and pitch."""
+    if not consistent:
+        for k in range(3):
+            out[k], out[3 + k] = w[k], wdot[k]
+        return
+    tt, sec2 = st / ct, 1.0 / (ct * ct)
+    p, q, r = w[0], w[1], w[2]
+    phid = p + sp * tt * q + cp * tt * r          # W Omega
+    thd = cp * q - sp * r
+    out[0], out[1], out[2] = phid, thd, (sp * q + cp * r) / ct
+    # W_dot Omega + W Omega_dot
+    out[3] = ((cp * tt * phid + sp * sec2 * thd) * q + (-sp * tt * phid + cp * sec2 * thd) * r
+              + wdot[0] + sp * tt * wdot[1] + cp * tt * wdot[2])
+    out[4] = -sp * phid * q - cp * phid * r + cp * wdot[1] - sp * wdot[2]
+    out[5] = (((cp * phid * ct + sp * st * thd) * q + (-sp * phid * ct + cp * st * thd) * r) * sec2
+              + (sp * wdot[1] + cp * wdot[2]) / ct)
+
+
+@njit(cache=True)
+def _w_inv(sp, cp, st, ct, x, consistent, out):
+    """Body vector W^-1 x of an Euler-rate vector x ("consistent"), or x itself ("paper")."""
+    if not consistent:
+        out[0], out[1], out[2] = x[0], x[1], x[2]
+        return
+    out[0] = x[0] - st * x[2]
+    out[1] = cp * x[1] + sp * ct * x[2]
+    out[2] = -sp * x[1] + cp * ct * x[2]
+
+
+@njit(cache=True)
+def _mix(st, o, g, thrust, fvec, fn, limited, sp, cp, stt, ct, consistent, s_arr):
+    """Nominal mixer (yaw-first desaturation) and the back-calculation errors for the next step."""
+    sat = mix_one(o[O_TORQUE] / g[G_QSCALE], o[O_TORQUE + 1] / g[G_QSCALE + 1], o[O_TORQUE + 2] / g[G_QSCALE + 2],
+                  thrust / g[G_TSCALE], g[G_SMIN], s_arr)
+    for m in range(4):
+        o[O_U + m] = g[G_UMAX] * math.sqrt(s_arr[m])
+    o[O_SAT] = 1.0 if sat else 0.0
+    d_acc = (0.25 * (s_arr[0] + s_arr[1] + s_arr[2] + s_arr[3]) * g[G_TSCALE] - thrust) / g[G_MASS]
+    for k in range(3):
+        st[S_AWF + k] = d_acc * fvec[k] / fn + fvec[k] - st[S_FV + k] if (sat or limited) else 0.0
+        st[S_AWT + k] = 0.0
+    if sat:
+        real = (0.5 * (s_arr[3] - s_arr[1]), 0.5 * (s_arr[0] - s_arr[2]),
+                0.25 * (s_arr[0] - s_arr[1] + s_arr[2] - s_arr[3]))
+        da = np.empty(3)   # body angular-acceleration shortfall [rad/s^2]
+        for k in range(3):
+            da[k] = (real[k] * g[G_QSCALE + k] - o[O_TORQUE + k]) / g[G_INERTIA + k]
+        if consistent:     # W da: the same shortfall in tau_Omega (Euler-acceleration) units
+            st[S_AWT] = da[0] + sp * stt / ct * da[1] + cp * stt / ct * da[2]
+            st[S_AWT + 1] = cp * da[1] - sp * da[2]
+            st[S_AWT + 2] = (sp * da[1] + cp * da[2]) / ct
+        else:
+            for k in range(3):
+                st[S_AWT + k] = da[k]
+
+
+@njit(cache=True)
+def _ground_reset(st, g, ad, yaw_d, v):
+    """Held on the ground: F_V = g e3 + a_d + K_d V / m, tau_Omega = 0, the command filter at rest on the raw angles
+    (the ground holds the attitude, so integrating would only wind up). lambda-hat is kept."""
+    for k in range(3):
+        st[S_FV + k] = ad[k] + g[G_DRAG + k] * v[k] + (g[G_GRAVITY] if k == 2 else 0.0)
+        st[S_TAU + k], st[S_AWF + k], st[S_AWT + k] = 0.0, 0.0, 0.0
+    att = thrust_attitude(st[S_FV], st[S_FV + 1], st[S_FV + 2], yaw_d, g[G_TANTILT], g[G_FZMIN])
+    st[S_CF], st[S_CF + 1], st[S_CF + 2], st[S_CF + 3] = att[4], 0.0, att[5], 0.0
+
+
+@njit(cache=True)
+def _step_one(st, o, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q, w, wdot, s_arr, tmp, held):
+    adapt, consistent = g[G_ADAPT] != 0.0, g[G_CONSISTENT] != 0.0
+    if held:
+        _ground_reset(st, g, ad, yaw_d, v)
+        dt, adapt = 0.0, False
+    aw_gain = min(g[G_AW] * dt, 1.0)
+    k1, k2, k3, k4 = g[G_K1], g[G_K2], g[G_K3], g[G_K4]
+    # --- position loop, eqs. (xi1), (xi2), (eta1), (FV), (lamda1hatdot)
+    eta = tmp[0:3]
+    for k in range(3):
+        ep, ev = p[k] - pd[k], v[k] - vd[k]
+        o[O_XI1 + k], o[O_XI2 + k] = ep, ev + k1 * ep
+        eta[k] = (a[k] - ad[k]) + (k1 + k2) * ev + k1 * k2 * ep
+    fv_norm = math.sqrt(st[S_FV] ** 2 + st[S_FV + 1] ** 2 + st[S_FV + 2] ** 2)
+    _rise_update(st, S_FV, S_LAM1, eta, fv_norm, g, G_A1, dt, adapt, S_AWF, aw_gain, o, O_ETA1)
+    # --- thrust and desired attitude, command filter
+    fx, fy, fz, fn, phi_raw, theta_raw, limited = thrust_attitude(st[S_FV], st[S_FV + 1], st[S_FV + 2], yaw_d,
+                                                                  g[G_TANTILT], g[G_FZMIN])
+    thrust = g[G_MASS] * fn
+    ph, phd, phdd = second_order_step(st[S_CF], st[S_CF + 1], phi_raw, dt, g[G_WN], g[G_ZETA])
+    th, thd, thdd = second_order_step(st[S_CF + 2], st[S_CF + 3], theta_raw, dt, g[G_WN], g[G_ZETA])
+    st[S_CF], st[S_CF + 1], st[S_CF + 2], st[S_CF + 3] = ph, phd, th, thd
+    # --- attitude loop, eqs. (xi3), (xi4), (eta2), (tauomega), (lamda2hatdot)
+    eul = euler_from_quat(q)
+    phi, theta = eul[0], eul[1]
+    sp, cp, sth, cth = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
+    rates = tmp[3:9]
+    _euler_rates(sp, cp, sth, cth, w, wdot, consistent, rates)
+    e = (phi - ph, theta - th, wrap_pi(eul[2] - yaw_d))
+    ed = (rates[0] - phd, rates[1] - thd, rates[2] - yaw_rate_d)
+    edd = (rates[3] - phdd, rates[4] - thdd, rates[5] - yaw_acc_d)
+    for k in range(3):
+        o[O_XI3 + k], o[O_XI4 + k] = e[k], ed[k] + k3 * e[k]
+        eta[k] = edd[k] + (k3 + k4) * ed[k] + k3 * k4 * e[k]
+    tau_norm = math.sqrt(st[S_TAU] ** 2 + st[S_TAU + 1] ** 2 + st[S_TAU + 2] ** 2)
+    _rise_update(st, S_TAU, S_LAM2, eta, tau_norm, g, G_A2, dt, adapt, S_AWT, aw_gain, o, O_ETA2)
+    # --- body torque I W^-1 tau_Omega, rate setpoint W^-1 (omega_d_dot - k3 xi3), attitude setpoint
+    body = tmp[9:12]
+    _w_inv(sp, cp, sth, cth, st[S_TAU:S_TAU + 3], consistent, body)
+    for k in range(3):
+        o[O_TORQUE + k] = g[G_INERTIA + k] * body[k]
+        tmp[12 + k] = (phd, thd, yaw_rate_d)[k] - k3 * e[k]
+    _w_inv(sp, cp, sth, cth, tmp[12:15], consistent, body)
+    o[O_RSP:O_RSP + 3] = body
+    o[O_QSP:O_QSP + 4] = quat_from_euler(ph, th, yaw_d)
+    o[O_THRUST], o[O_PHI_RAW], o[O_THETA_RAW], o[O_TILT] = thrust, phi_raw, theta_raw, 1.0 if limited else 0.0
+    o[O_OMD], o[O_OMD + 1], o[O_OMD + 2] = ph, th, yaw_d
+    o[O_OMD_DOT], o[O_OMD_DOT + 1], o[O_OMD_DOT + 2] = phd, thd, yaw_rate_d
+    o[O_OMD_DDOT], o[O_OMD_DDOT + 1], o[O_OMD_DDOT + 2] = phdd, thdd, yaw_acc_d
+    _mix(st, o, g, thrust, (fx, fy, fz), fn, limited, sp, cp, sth, cth, consistent, s_arr)
+
+
+@njit(cache=True)
+def amrise_kernel(state, out, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q, w, wdot, held):
+    """One control step of dt [s] for every vehicle: integrates `state` (N, S_DIM), writes `out` (N, O_DIM).
+    Vehicles with held[i] (on the ground) are re-initialised instead of integrated."""
+    s_arr = np.empty(4)
+    tmp = np.empty(15)
+    for i in range(state.shape[0]):
+        _step_one(state[i], out[i], g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p[i], v[i], a[i], q[i], w[i],
+                  wdot[i], s_arr, tmp, held[i])
+
+
+def pack_gains(gains: AmriseGains, nominal: VehicleParams, mixer: Mixer) -> np.ndarray:
+    """The kernel's gain / nominal-parameter vector (layout G_*)."""
+    g = np.zeros(G_DIM)
+    for base, names in ((G_K1, ("k1", "k2", "alpha1", "alpha_f", "kappa1", "beta1", "lambda1_max", "sigma1")),
+                        (G_K3, ("k3", "k4", "alpha2", "alpha_tau", "kappa2", "beta2", "lambda2_max", "sigma2"))):
+        g[base:base + 8] = [getattr(gains, n) for n in names]
+    g[G_L10:G_L10 + 3], g[G_L20:G_L20 + 3] = gains.lambda1_0, gains.lambda2_0
+    g[G_WN], g[G_ZETA] = gains.omega_n_rad_s, gains.zeta
+    g[G_TANTILT], g[G_FZMIN] = math.tan(math.radians(gains.tilt_max_deg)), gains.thrust_acc_min_m_s2
+    g[G_AW], g[G_ADAPT] = gains.back_calc_rate_1_s, float(gains.adapt)
+    g[G_CONSISTENT] = float(gains.kinematics == "consistent")
+    g[G_MASS], g[G_INERTIA:G_INERTIA + 3] = nominal.mass_kg, nominal.inertia_kg_m2
+    g[G_TSCALE], g[G_QSCALE:G_QSCALE + 3] = mixer.thrust_scale_n[0], mixer.torque_scale_nm[0]
+    g[G_SMIN], g[G_UMAX] = mixer.s_min[0], mixer.u_max[0]
+    g[G_GRAVITY], g[G_DRAG:G_DRAG + 3] = nominal.gravity_m_s2, np.asarray(nominal.drag_n_per_m_s) / nominal.mass_kg
+    return g
+
+
+# Finite-difference step for the command filter's initial rates at reset [s].
+_RESET_FD_S = 1e-4
+
+
+class AdaptiveMrise:
+    """Adaptive MRISE for N vehicles, with the nominal parameters and mixer it was built with.
+
+    States (N, ...) are the columns S_* of `state`: F_V, tau_Omega, lambda-hat 1 and 2, the command filter and
+    the anti-windup errors. `update()` on a fresh controller (or with another batch size) resets it first.
+    """
+
+    name = "amrise"
+
+    def __init__(self, nominal: VehicleParams, gains: AmriseGains) -> None:
+        self.nominal = nominal
+        self.gains = gains
+        self.mixer = Mixer(nominal)
+        self._g = pack_gains(gains, nominal, self.mixer)
+        self.state = np.zeros((0, S_DIM))
+        self._out = np.zeros((0, O_DIM))
+        self._held = np.zeros(0, dtype=np.bool_)   # (N,) on the ground: integrators held (set_ground_hold)
+        self._t_prev: float | None = None
+
+    def reset(self, n: int, t: float, est: Estimate, ref: Reference) -> None:
+        """F_V(0) = g e3 + a_d(0) + K_d V(0) / m (nominal), tau_Omega(0) = 0, lambda-hat(0) from the gains, the
+        command filter at the desired roll/pitch with the rates implied by the reference jerk and yaw rate."""
+        g, nom = self._g, self.nominal
+        self.state = np.zeros((n, S_DIM))
+        self._out = np.zeros((n, O_DIM))
+        self._held = np.zeros(n, dtype=np.bool_)
+        fv = (np.array([0.0, 0.0, nom.gravity_m_s2]) + ref.a_enu
+              + np.asarray(nom.drag_n_per_m_s) * np.asarray(est.v_enu) / nom.mass_kg)
+        self.state[:, S_FV:S_FV + 3] = fv
+        self.state[:, S_LAM1:S_LAM1 + 3] = self.gains.lambda1_0
+        self.state[:, S_LAM2:S_LAM2 + 3] = self.gains.lambda2_0
+        for i in range(n):
+            now = thrust_attitude(*fv[i], ref.yaw, g[G_TANTILT], g[G_FZMIN])
+            ahead = thrust_attitude(*(fv[i] + _RESET_FD_S * ref.jerk_enu), ref.yaw + _RESET_FD_S * ref.yaw_rate,
+                                    g[G_TANTILT], g[G_FZMIN])
+            self.state[i, S_CF:S_CF + 4] = (now[4], (ahead[4] - now[4]) / _RESET_FD_S,
+                                            now[5], (ahead[5] - now[5]) / _RESET_FD_S)
+        self._t_prev = float(t)
+
+    def update(self, t: float, est: Estimate, ref: Reference) -> Command:
+        if self._t_prev is None or self.state.shape[0] != est.n:
+            self.reset(est.n, t, est, ref)
+        dt = float(t) - self._t_prev
+        if dt < 0:
+            raise ValueError(f"{self.name}: time went backwards: t = {t} s after {self._t_prev} s")
+        self._t_prev = float(t)
+        amrise_kernel(self.state, self._out, self._g, dt, ref.p_enu, ref.v_enu, ref.a_enu, ref.yaw, ref.yaw_rate,
+                      ref.yaw_acc, est.p_enu, est.v_enu, est.a_enu, est.q_enu_flu, est.omega_flu,
+                      est.omega_dot_flu, self._held)
+        o = self._out.copy()
+        return Command(thrust_n=o[:, O_THRUST], torque_flu_nm=o[:, O_TORQUE:O_TORQUE + 3],
+                       motor_speed_cmd_rad_s=o[:, O_U:O_U + 4], saturated=o[:, O_SAT] != 0.0,
+                       q_sp_enu_flu=o[:, O_QSP:O_QSP + 4], rates_sp_flu=o[:, O_RSP:O_RSP + 3])
+
+    def set_ground_hold(self, on_ground: np.ndarray) -> None:
+        """(N,) bool: vehicles resting on the ground. Until they lift off, their F_V, tau_Omega and command filter are
+        re-initialised at every update (the ground holds position and attitude, so the integrators would wind up;
+        PX4 resets its integrators while landed for the same reason). Applies from the next update."""
+        held = np.array(on_ground, dtype=np.bool_).reshape(-1)
+        if held.shape[0] != self.state.shape[0]:
+            raise ValueError(f"{self.name}: ground hold for {held.shape[0]} vehicles, controller has "
+                             f"{self.state.shape[0]} (reset first)")
+        self._held = held
+
+    @functools.cached_property
+    def findings(self) -> list[Finding]:
+        """The gain checks for these gains on the nominal vehicle (+-10 % uncertainty, motor lag only); callers
+        with a known sensor filter and control period call `check_gains` with them."""
+        return check_gains(self.gains, self.nominal)
+
+    def signals(self) -> dict[str, np.ndarray]:
+        o, s = self._out.copy(), self.state.copy()   # two copies; the entries are views into them
+        out = {name: o[:, c:c + 3] for name, c in (("xi1", O_XI1), ("xi2", O_XI2), ("eta1", O_ETA1),
+                                                   ("xi3", O_XI3), ("xi4", O_XI4), ("eta2", O_ETA2),
+                                                   ("omega_d", O_OMD), ("omega_d_dot", O_OMD_DOT),
+                                                   ("omega_d_ddot", O_OMD_DDOT))}
+        out |= {name: s[:, c:c + 3] for name, c in (("F_V", S_FV), ("tau_Omega", S_TAU),
+                                                    ("lambda_hat_1", S_LAM1), ("lambda_hat_2", S_LAM2))}
+        out |= {"thrust": o[:, O_THRUST], "phi_d_raw": o[:, O_PHI_RAW], "theta_d_raw": o[:, O_THETA_RAW],
+                "phi_d": o[:, O_OMD], "theta_d": o[:, O_OMD + 1], "tilt_limited": o[:, O_TILT] != 0.0,
+                "saturated": o[:, O_SAT] != 0.0}
+        return out
+
+
+class Mrise(AdaptiveMrise):
+    """The non-adaptive MRISE baseline (control-law.md section 5.1): lambda-hat frozen at lambda_0.
+
+    The variant without the alpha_F ||F_V|| and alpha_tau ||tau_Omega|| terms is the same class with
+    alpha_f = alpha_tau = 0 (e.g. `make_controller("mrise", nominal, alpha_f=0, alpha_tau=0)`).
+    """
+
+    name = "mrise"
+
+    def __init__(self, nominal: VehicleParams, gains: AmriseGains) -> None:
+        super().__init__(nominal, dataclasses.replace(gains, adapt=False))

@@ -1,0 +1,109 @@
+"""In-process sensor models: what the controller would get from an IMU and an estimator, from the plant's state.
+
+- position, velocity, attitude: the plant's true state (an ideal estimator);
+- accelerometer: the plant's specific force f_flu (all forces but gravity, over m), optionally with white noise,
+  turned into the acceleration eta_1 needs: a_enu = R f_flu - g e3 (control-law.md section 3 (b)), with the
+  controller's nominal g;
+- gyro: the body rates, optionally with white noise;
+- angular acceleration: a dirty derivative s / (tau s + 1) of the gyro samples, as behind MAVLink where no
+  message carries it (control-law.md section 3 (c)), or the plant's exact Omega_dot ("exact").
+
+Noise is off by default; when on, it is drawn from numpy's default_rng(seed), so runs repeat exactly.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from offboard.controllers.base import Estimate
+from offboard.filters import dirty_derivative_step
+from sitl_plant.model import IDX_W, Plant
+
+OMEGA_DOT_SOURCES = ("filtered", "exact")
+
+
+class SensorError(ValueError):
+    """A sensor configuration value is wrong (one line)."""
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    omega_dot: str = "filtered"          # "filtered": dirty derivative of the gyro; "exact": plant Omega_dot
+    omega_dot_tau_s: float = 0.005       # dirty-derivative time constant [s]
+    accel_noise_std_m_s2: float = 0.0    # white noise on each accelerometer axis [m/s^2]
+    gyro_noise_std_rad_s: float = 0.0    # white noise on each gyro axis [rad/s]
+    gravity_m_s2: float = 9.81           # g the estimator subtracts (nominal)
+
+    def __post_init__(self) -> None:
+        if self.omega_dot not in OMEGA_DOT_SOURCES:
+            raise SensorError(f"sensors: omega_dot: expected one of {', '.join(OMEGA_DOT_SOURCES)}, "
+                              f"got {self.omega_dot!r}")
+        if not self.omega_dot_tau_s > 0:
+            raise SensorError(f"sensors: omega_dot_tau_s: must be > 0, got {self.omega_dot_tau_s!r}")
+        for name in ("accel_noise_std_m_s2", "gyro_noise_std_rad_s"):
+            if not getattr(self, name) >= 0:
+                raise SensorError(f"sensors: {name}: must be >= 0, got {getattr(self, name)!r}")
+
+
+@njit(cache=True)
+def _measure_kernel(x, f_flu, gravity, dt, tau, filtered, p, v, a, q, w, w_prev, wdot):
+    """Copy p, v, q, Omega out of the plant state, rotate the specific force (a = R(q) f - g e3) and, if
+    `filtered`, advance the dirty derivative of the gyro w (which the caller may have made noisy) into wdot."""
+    for i in range(x.shape[0]):
+        qw, qx, qy, qz = x[i, 6], x[i, 7], x[i, 8], x[i, 9]
+        fx, fy, fz = f_flu[i, 0], f_flu[i, 1], f_flu[i, 2]
+        a[i, 0] = (1 - 2 * (qy * qy + qz * qz)) * fx + 2 * (qx * qy - qw * qz) * fy + 2 * (qx * qz + qw * qy) * fz
+        a[i, 1] = 2 * (qx * qy + qw * qz) * fx + (1 - 2 * (qx * qx + qz * qz)) * fy + 2 * (qy * qz - qw * qx) * fz
+        a[i, 2] = (2 * (qx * qz - qw * qy) * fx + 2 * (qy * qz + qw * qx) * fy + (1 - 2 * (qx * qx + qy * qy)) * fz
+                   - gravity)
+        for k in range(3):
+            p[i, k], v[i, k] = x[i, k], x[i, 3 + k]
+            if filtered:
+                wdot[i, k] = dirty_derivative_step(wdot[i, k], w_prev[i, k], w[i, k], dt, tau)
+                w_prev[i, k] = w[i, k]
+        for k in range(4):
+            q[i, k] = x[i, 6 + k]
+
+
+class Sensors:
+    """Sensor models for the N vehicles of one plant. `measure()` returns an `Estimate` whose arrays are reused:
+    the next call overwrites them (copy what you keep)."""
+
+    def __init__(self, config: SensorConfig, n: int, seed: int = 0) -> None:
+        self.config = config
+        self.n = n
+        self._rng = np.random.default_rng(seed)
+        self._w_prev = np.zeros((n, 3))   # previous gyro sample, for the dirty derivative
+        z3 = np.zeros((n, 3))
+        self.estimate = Estimate(p_enu=z3.copy(), v_enu=z3.copy(), a_enu=z3.copy(), q_enu_flu=np.zeros((n, 4)),
+                                 omega_flu=z3.copy(), omega_dot_flu=z3.copy())
+
+    def reset(self, plant: Plant) -> Estimate:
+        """First sample; the derivative filter starts at the plant's exact Omega_dot (a steady start)."""
+        est = self.estimate
+        est.omega_dot_flu[:] = plant.derivatives()[:, IDX_W]
+        self._sample(plant, 0.0, False)
+        self._w_prev[:] = est.omega_flu
+        return est
+
+    def measure(self, plant: Plant, dt: float) -> Estimate:
+        """Sample the plant dt [s] after the previous sample."""
+        exact = self.config.omega_dot == "exact"
+        est = self._sample(plant, dt, not exact)
+        if exact:
+            est.omega_dot_flu[:] = plant.derivatives()[:, IDX_W]
+        return est
+
+    def _sample(self, plant: Plant, dt: float, filtered: bool) -> Estimate:
+        est, cfg = self.estimate, self.config
+        f = plant.specific_force_flu()
+        if cfg.accel_noise_std_m_s2 > 0:
+            f += self._rng.normal(0.0, cfg.accel_noise_std_m_s2, f.shape)
+        est.omega_flu[:] = plant.x[:, IDX_W]
+        if cfg.gyro_noise_std_rad_s > 0:
+            est.omega_flu += self._rng.normal(0.0, cfg.gyro_noise_std_rad_s, (self.n, 3))
+        _measure_kernel(plant.x, f, cfg.gravity_m_s2, dt, cfg.omega_dot_tau_s, filtered, est.p_enu, est.v_enu,
+                        est.a_enu, est.q_enu_flu, est.omega_flu, self._w_prev, est.omega_dot_flu)
+        return est

@@ -1,0 +1,335 @@
+"""The in-process closed loop: plant, sensor models and a controller in one process, with tracking metrics.
+
+`simulate()` steps N vehicles (one `Plant` of N, one controller of N; N = 1 for a single flight) through a
+trajectory: every control period it samples the sensors, runs one controller update, and holds the motor command
+(zero-order hold) for control_dt / physics_dt plant steps. A vehicle that diverges (NaN, position error beyond
+`divergence_m`, attitude beyond 90 deg) is flagged with its time; the run stops early, without raising, once all
+have diverged.
+
+Metrics per window [a, b] s (rows of `SimResult.metrics`, one value per vehicle): RMS and max of the position,
+velocity, attitude (angle between the attitude and the controller's q_sp) and body-rate (Omega - rates_sp) errors;
+per run: time with the mixer saturated [s], control effort (integral of sum u_i^2 [rad^2/s], RMS thrust [N], RMS
+torque norm [N m]).
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from offboard.controllers.amrise import thrust_attitude
+from offboard.controllers.base import Controller, Reference, Trajectory
+from offboard.sensors import SensorConfig, Sensors
+from offboard.trajectories.segments import WithTakeoff
+from sitl_plant.disturbances import Disturbance
+from sitl_plant.model import Plant, hover_state, resting_state
+from sitl_plant.params import VehicleParams
+from sitl_plant.rotations import euler_rate_matrix_inv, quat_from_euler
+
+STARTS = ("on_trajectory", "ground")
+DEFAULT_WINDOWS = ((5.0, 15.0), (15.0, 30.0))
+DIVERGENCE_M = 10.0   # position error that counts as divergence [m]
+_FD_S = 1e-4          # finite-difference step for the start state's attitude rates [s]
+
+
+class SimulationError(ValueError):
+    """A simulation argument is wrong (one line)."""
+
+
+@dataclass
+class SimResult:
+    """Time series (first axis: every `record_every`-th control step run, K) and metrics of a run of N vehicles."""
+
+    t: np.ndarray              # (K,) [s]
+    x: np.ndarray              # (K, N, 17) plant state: p, v, q, Omega, motor speeds u
+    p_d: np.ndarray            # (K, 3) reference position [m]
+    v_d: np.ndarray            # (K, 3) [m/s]
+    yaw_d: np.ndarray          # (K,) [rad]
+    thrust_n: np.ndarray       # (K, N) commanded collective thrust [N]
+    torque_flu_nm: np.ndarray  # (K, N, 3)
+    u_cmd_rad_s: np.ndarray    # (K, N, 4) commanded motor speeds
+    saturated: np.ndarray      # (K, N) bool
+    q_sp: np.ndarray           # (K, N, 4)
+    rates_sp: np.ndarray       # (K, N, 3)
+    signals_t: np.ndarray      # (J,) times of the controller signals [s]
+    signals: dict[str, np.ndarray]   # name -> (J, N, ...)
+    diverged: np.ndarray       # (N,) bool
+    t_diverged: np.ndarray     # (N,) [s], nan if not diverged
+    control_dt: float
+    metrics: dict[str, dict[str, np.ndarray]]   # window label (and "run") -> metric name -> (N,)
+
+    @property
+    def p(self) -> np.ndarray:
+        return self.x[:, :, 0:3]
+
+    @property
+    def v(self) -> np.ndarray:
+        return self.x[:, :, 3:6]
+
+    @property
+    def omega(self) -> np.ndarray:
+        return self.x[:, :, 10:13]
+
+    @property
+    def euler(self) -> np.ndarray:
+        """(K, N, 3) roll, pitch, yaw [rad] (ZYX)."""
+        return euler_zyx(self.x[:, :, 6:10])
+
+    def table(self) -> str:
+        """The metrics as a text table, one row per window and metric, one column per vehicle (or the batch
+        median / max when N > 3)."""
+        n = self.diverged.shape[0]
+        per_vehicle = n <= 3
+        cols = [f"vehicle {i}" for i in range(n)] if per_vehicle else ["median", "max"]
+        lines = [f"{'window':<14} {'metric':<22} " + " ".join(f"{c:>12}" for c in cols)]
+        for label, rows in self.metrics.items():
+            for name, values in rows.items():
+                cells = values if per_vehicle else [np.nanmedian(values), np.nanmax(values)]
+                lines.append(f"{label:<14} {name:<22} " + " ".join(f"{c:>12.4g}" for c in cells))
+        for i in np.flatnonzero(self.diverged)[:10]:
+            lines.append(f"vehicle {i} DIVERGED at t = {self.t_diverged[i]:.3f} s")
+        if self.diverged.sum() > 10:
+            lines.append(f"... {self.diverged.sum()} of {n} vehicles diverged")
+        return "\n".join(lines)
+
+
+def euler_zyx(q: np.ndarray) -> np.ndarray:
+    """(..., 4) quaternions (w, x, y, z) -> (..., 3) roll, pitch, yaw [rad], vectorised."""
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+# Columns of the streaming accumulators.
+A_COUNT, A_POS, A_VEL, A_ATT, A_RATE = 0, 1, 3, 5, 7   # per window: samples, then (sum of squares, max) pairs
+A_DIM = 9
+R_COUNT, R_SAT, R_EFFORT, R_THRUST2, R_TORQUE2 = 0, 1, 2, 3, 4
+R_DIM = 5
+C_THRUST, C_TORQUE, C_UCMD, C_SAT, C_QSP, C_RSP = 0, 1, 4, 8, 9, 13   # recorded command columns
+C_DIM = 16
+
+
+@njit(cache=True)
+def _errors(x, pd, vd, q_sp, rates_sp, out):
+    """Position [m], velocity [m/s], attitude [deg] (angle from q_sp) and body-rate [rad/s] errors of one vehicle."""
+    ep = ev = er = dot = 0.0
+    for k in range(3):
+        ep += (x[k] - pd[k]) ** 2
+        ev += (x[3 + k] - vd[k]) ** 2
+        er += (x[10 + k] - rates_sp[k]) ** 2
+    for k in range(4):
+        dot += x[6 + k] * q_sp[k]
+    out[0], out[1], out[3] = math.sqrt(ep), math.sqrt(ev), math.sqrt(er)
+    out[2] = math.degrees(2.0 * math.acos(min(1.0, abs(dot))))
+
+
+@njit(cache=True)
+def _diverged(x, e_pos, bound):
+    """NaN anywhere, position error beyond `bound` [m], or tilted beyond 90 deg (R[2, 2] < 0)."""
+    for a in range(x.shape[0]):
+        if not math.isfinite(x[a]):
+            return True
+    return not e_pos <= bound or 1.0 - 2.0 * (x[7] ** 2 + x[8] ** 2) < 0.0
+
+
+@njit(cache=True)
+def _observe(t, dt, x, pd, vd, yaw_d, thrust, torque, u_cmd, sat, q_sp, rates_sp, windows, acc, run, diverged,
+             t_div, bound, j, buf_t, buf_x, buf_ref, buf_cmd):
+    """Divergence check and streaming metrics of every vehicle at one control step; record it at row j (j >= 0).
+    Returns the number of diverged vehicles."""
+    e = np.empty(4)
+    count = 0
+    for i in range(x.shape[0]):
+        if not diverged[i]:
+            _errors(x[i], pd, vd, q_sp[i], rates_sp[i], e)
+            if _diverged(x[i], e[0], bound):
+                diverged[i], t_div[i] = True, t
+        if diverged[i]:
+            count += 1
+            continue
+        for w in range(windows.shape[0]):
+            if windows[w, 0] - 1e-9 <= t <= windows[w, 1] + 1e-9:
+                a = acc[w, i]
+                a[A_COUNT] += 1.0
+                for m in range(4):
+                    a[1 + 2 * m] += e[m] * e[m]
+                    a[2 + 2 * m] = max(a[2 + 2 * m], e[m])
+        r = run[i]
+        r[R_COUNT] += 1.0
+        r[R_SAT] += dt if sat[i] else 0.0
+        r[R_THRUST2] += thrust[i] ** 2
+        for k in range(4):
+            r[R_EFFORT] += dt * x[i, 13 + k] ** 2
+        for k in range(3):
+            r[R_TORQUE2] += torque[i, k] ** 2
+    if j >= 0:
+        buf_t[j] = t
+        buf_x[j] = x
+        buf_ref[j, 0:3], buf_ref[j, 3:6], buf_ref[j, 6] = pd, vd, yaw_d
+        for i in range(x.shape[0]):
+            c = buf_cmd[j, i]
+            c[C_THRUST], c[C_SAT] = thrust[i], 1.0 if sat[i] else 0.0
+            c[C_TORQUE:C_TORQUE + 3], c[C_UCMD:C_UCMD + 4] = torque[i], u_cmd[i]
+            c[C_QSP:C_QSP + 4], c[C_RSP:C_RSP + 3] = q_sp[i], rates_sp[i]
+    return count
+
+
+def initial_state(params: list[VehicleParams], ref: Reference, start: str) -> np.ndarray:
+    """(N, 17) start states. "on_trajectory": on the flat state of the reference at t = 0 (control-law.md
+    section 4, "start on the trajectory"): p_d, v_d, yaw_d, the attitude whose thrust gives a_d (with the vehicle's
+    drag), body rates from the reference jerk and yaw rate, every motor at the speed of that thrust. "ground": at
+    rest on the ground below p_d(0), level at yaw_d(0), motors stopped."""
+    n = len(params)
+    if start == "ground":
+        return resting_state(n, (ref.p_enu[0], ref.p_enu[1], 0.0), ref.yaw)
+    x = hover_state(params, n, tuple(ref.p_enu), ref.yaw, tuple(ref.v_enu))
+    for i, prm in enumerate(params):
+        g = np.array([0.0, 0.0, prm.gravity_m_s2])
+        acc = g + ref.a_enu + np.asarray(prm.drag_n_per_m_s) * ref.v_enu / prm.mass_kg   # thrust / m, world
+        now = thrust_attitude(*acc, ref.yaw, math.inf, 0.0)
+        ahead = thrust_attitude(*(acc + _FD_S * ref.jerk_enu), ref.yaw + _FD_S * ref.yaw_rate, math.inf, 0.0)
+        phi, theta = now[4], now[5]
+        euler_rates = np.array([(ahead[4] - phi) / _FD_S, (ahead[5] - theta) / _FD_S, ref.yaw_rate])
+        x[i, 6:10] = quat_from_euler(phi, theta, ref.yaw)
+        x[i, 10:13] = euler_rate_matrix_inv(phi, theta) @ euler_rates
+        x[i, 13:17] = math.sqrt(prm.mass_kg * now[3] / (4.0 * prm.thrust_coeff_n_s2_per_rad2))
+    return x
+
+
+def simulate(controller: Controller, trajectory: Trajectory, *, true_params: VehicleParams | Sequence[VehicleParams],
+             duration_s: float = 30.0, physics_dt: float = 1e-3, control_dt: float = 2e-3,
+             disturbance: Disturbance | Sequence[Disturbance] | None = None, sensors: SensorConfig = SensorConfig(),
+             n: int = 1, start: str = "on_trajectory", windows: Sequence[tuple[float, float]] = DEFAULT_WINDOWS,
+             seed: int = 0, divergence_m: float = DIVERGENCE_M, record_every: int = 1,
+             signals_every: int = 10) -> SimResult:
+    """Run the closed loop; `true_params` is one parameter set for all n vehicles or one per vehicle.
+
+    start "on_trajectory": on the reference's flat state at t = 0, ground off; "ground": at rest on the ground,
+    ground on, flying `WithTakeoff(trajectory)` unless it already is one (window times count from the rest on the
+    ground; the takeoff lasts `takeoff_duration_s`). Metrics use every control step; the time series
+    keep every `record_every`-th step and the controller signals every `signals_every`-th (0: none, for batches).
+    """
+    plist = list(true_params) if isinstance(true_params, Sequence) else [true_params] * n
+    n_sub = _check_args(duration_s, physics_dt, control_dt, start, record_every, signals_every, plist, windows)
+    n = len(plist)
+    steps = int(round(duration_s / control_dt))
+    if start == "ground" and not isinstance(trajectory, WithTakeoff):
+        trajectory = WithTakeoff(trajectory)
+    ref = trajectory.sample(0.0)
+    plant = Plant(plist, dt=physics_dt, disturbance=disturbance, x0=initial_state(plist, ref, start),
+                  ground=start == "ground")
+    sens = Sensors(sensors, n, seed)
+    est = sens.reset(plant)
+    controller.reset(n, 0.0, est, ref)
+    rec = _Recorder(steps, n, record_every, windows, control_dt)
+    # Controllers with integrators may offer a ground hold (AdaptiveMrise.set_ground_hold); fed from the plant's
+    # contact state, as the MAVLink app would feed it from the landed state.
+    hold = getattr(controller, "set_ground_hold", None) if start == "ground" else None
+    for k in range(steps + 1):
+        t = k * control_dt
+        if k > 0:
+            ref = trajectory.sample(t)
+            est = sens.measure(plant, control_dt)
+        if hold is not None:
+            hold(plant.on_ground())
+        cmd = controller.update(t, est, ref)
+        if rec.observe(k, t, plant.x, ref, cmd, divergence_m) == n:
+            break
+        if signals_every and k % signals_every == 0:
+            rec.record_signals(t, controller.signals())
+        if k < steps:
+            plant.step(cmd.motor_speed_cmd_rad_s, n_sub)
+    return rec.result(windows)
+
+
+def _check_args(duration_s, physics_dt, control_dt, start, record_every, signals_every, plist, windows) -> int:
+    if start not in STARTS:
+        raise SimulationError(f"start: expected one of {', '.join(STARTS)}, got {start!r}")
+    if not plist:
+        raise SimulationError("n: need at least one vehicle")
+    for name, value in (("duration_s", duration_s), ("physics_dt", physics_dt), ("control_dt", control_dt)):
+        if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise SimulationError(f"{name}: must be a positive number of seconds, got {value!r}")
+    n_sub = int(round(control_dt / physics_dt))
+    if n_sub < 1 or abs(n_sub * physics_dt - control_dt) > 1e-9 * control_dt:
+        raise SimulationError(f"control_dt: must be a whole multiple of physics_dt = {physics_dt} s, "
+                              f"got {control_dt}")
+    for name, value in (("record_every", record_every), ("signals_every", signals_every)):
+        if not (isinstance(value, int) and value >= 0):
+            raise SimulationError(f"{name}: must be an integer >= 0, got {value!r}")
+    for a, b in windows:
+        if not 0 <= a < b:
+            raise SimulationError(f"windows: expected (start, end) with 0 <= start < end, got ({a}, {b})")
+    return n_sub
+
+
+def _fmt(t: float) -> str:
+    """A window bound for a label: at most two decimals, no trailing zeros."""
+    return f"{t:.2f}".rstrip("0").rstrip(".")
+
+
+class _Recorder:
+    """Streaming metrics of every control step, and the time series of every `record_every`-th."""
+
+    def __init__(self, steps: int, n: int, record_every: int, windows, control_dt: float) -> None:
+        self.n, self.every = n, record_every
+        rows = steps // record_every + 1 if record_every else 0
+        self.t, self.x = np.zeros(rows), np.zeros((rows, n, 17))
+        self.ref, self.cmd = np.zeros((rows, 7)), np.zeros((rows, n, C_DIM))
+        self.rows = 0
+        self.windows = np.array(windows, dtype=np.float64).reshape(-1, 2)
+        self.acc = np.zeros((self.windows.shape[0], n, A_DIM))
+        self.acc[:, :, A_POS + 1::2] = -np.inf
+        self.run = np.zeros((n, R_DIM))
+        self.diverged, self.t_div = np.zeros(n, dtype=np.bool_), np.full(n, np.nan)
+        self.dt = control_dt
+        self.sig_t: list[float] = []
+        self.sig: list[dict[str, np.ndarray]] = []
+
+    def observe(self, k: int, t: float, x: np.ndarray, ref: Reference, cmd, bound: float) -> int:
+        j = k // self.every if self.every and k % self.every == 0 else -1
+        if j >= 0:
+            self.rows = j + 1
+        return _observe(t, self.dt, x, ref.p_enu, ref.v_enu, ref.yaw, cmd.thrust_n, cmd.torque_flu_nm,
+                        cmd.motor_speed_cmd_rad_s, cmd.saturated, cmd.q_sp_enu_flu, cmd.rates_sp_flu, self.windows,
+                        self.acc, self.run, self.diverged, self.t_div, bound, j, self.t, self.x, self.ref, self.cmd)
+
+    def record_signals(self, t: float, signals: dict[str, np.ndarray]) -> None:
+        self.sig_t.append(t)
+        self.sig.append(signals)
+
+    def result(self, windows) -> SimResult:
+        k, c = self.rows, self.cmd[:self.rows]
+        names = self.sig[0].keys() if self.sig else ()
+        return SimResult(t=self.t[:k], x=self.x[:k], p_d=self.ref[:k, 0:3], v_d=self.ref[:k, 3:6],
+                         yaw_d=self.ref[:k, 6], thrust_n=c[:, :, C_THRUST], torque_flu_nm=c[:, :, C_TORQUE:C_TORQUE + 3],
+                         u_cmd_rad_s=c[:, :, C_UCMD:C_UCMD + 4], saturated=c[:, :, C_SAT] != 0.0,
+                         q_sp=c[:, :, C_QSP:C_QSP + 4], rates_sp=c[:, :, C_RSP:C_RSP + 3],
+                         signals_t=np.array(self.sig_t),
+                         signals={name: np.stack([s[name] for s in self.sig]) for name in names},
+                         diverged=self.diverged, t_diverged=self.t_div, control_dt=self.dt,
+                         metrics=self._metrics(windows))
+
+    def _metrics(self, windows) -> dict[str, dict[str, np.ndarray]]:
+        out: dict[str, dict[str, np.ndarray]] = {}
+        for w, (a, b) in enumerate(windows):
+            acc = self.acc[w]
+            count = acc[:, A_COUNT]
+            reached = count > 0
+            rows = {}
+            for name, col, unit in (("pos", A_POS, "m"), ("vel", A_VEL, "m/s"), ("att", A_ATT, "deg"),
+                                    ("rate", A_RATE, "rad/s")):
+                rows[f"{name}_rms_{unit}"] = np.where(reached, np.sqrt(acc[:, col] / np.maximum(count, 1)), np.nan)
+                rows[f"{name}_max_{unit}"] = np.where(reached, acc[:, col + 1], np.nan)
+            out[f"{_fmt(a)}-{_fmt(b)} s"] = rows
+        run = self.run
+        samples = np.maximum(run[:, R_COUNT], 1)
+        out["run"] = {"saturated_s": run[:, R_SAT].copy(), "effort_rad2_s": run[:, R_EFFORT].copy(),
+                      "thrust_rms_n": np.sqrt(run[:, R_THRUST2] / samples),
+                      "torque_rms_nm": np.sqrt(run[:, R_TORQUE2] / samples)}
+        return out

@@ -1,0 +1,151 @@
+"""The adaptive MRISE controller kernel: round trips, fixed points, variants, anti-windup, batch = single."""
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from offboard.controllers import make_controller
+from offboard.controllers.amrise import AdaptiveMrise, Mrise, thrust_attitude
+from offboard.controllers.base import Estimate, Reference
+from offboard.gains import load_gains
+from offboard.simulate import simulate
+from offboard.trajectories import Helix
+from sitl_plant.params import load_vehicle
+from sitl_plant.rotations import quat_from_euler, quat_to_rotmat
+
+NOMINAL = load_vehicle("os4")
+G = NOMINAL.gravity_m_s2
+TAN45 = math.tan(math.radians(45.0))
+
+
+def _estimate(n=1, q=(1.0, 0.0, 0.0, 0.0), omega=(0.0, 0.0, 0.0), p=(0.0, 0.0, 1.0), a=(0.0, 0.0, 0.0)):
+    rows = lambda v: np.tile(np.asarray(v, dtype=float), (n, 1))   # noqa: E731
+    return Estimate(p_enu=rows(p), v_enu=rows((0, 0, 0)), a_enu=rows(a), q_enu_flu=rows(q), omega_flu=rows(omega),
+                    omega_dot_flu=rows((0, 0, 0)))
+
+
+def _hover_ref(p=(0.0, 0.0, 1.0), yaw=0.0):
+    z = np.zeros(3)
+    return Reference(p_enu=np.array(p), v_enu=z, a_enu=z, jerk_enu=z, snap_enu=z, yaw=yaw, yaw_rate=0.0, yaw_acc=0.0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(tilt=st.floats(0.0, 0.99 * math.radians(45)), heading=st.floats(-math.pi, math.pi),
+       yaw=st.floats(-math.pi, math.pi), norm=st.floats(1.5, 30.0))
+def test_fv_to_thrust_and_attitude_round_trip(tilt, heading, yaw, norm):
+    f = norm * np.array([math.sin(tilt) * math.cos(heading), math.sin(tilt) * math.sin(heading), math.cos(tilt)])
+    fx, fy, fz, fn, phi, theta, limited = thrust_attitude(*f, yaw, TAN45, 1.0)
+    assert not limited and (fx, fy, fz) == tuple(f)
+    thrust = NOMINAL.mass_kg * fn
+    # R(phi_d, theta_d, psi_d) e3 T / m reproduces F_V (typo 11 corrected)
+    back = quat_to_rotmat(quat_from_euler(phi, theta, yaw))[:, 2] * thrust / NOMINAL.mass_kg
+    np.testing.assert_allclose(back, f, atol=1e-9 * norm)
+
+
+def test_tilt_limit_and_thrust_floor():
+    fx, fy, fz, fn, phi, theta, limited = thrust_attitude(30.0, 0.0, 9.81, 0.0, TAN45, 1.0)
+    assert limited and math.degrees(math.atan2(math.hypot(fx, fy), fz)) == pytest.approx(45.0)
+    assert theta == pytest.approx(math.radians(45.0)) and phi == pytest.approx(0.0)
+    fx, fy, fz, *_, limited = thrust_attitude(0.0, 0.0, -5.0, 0.0, TAN45, 1.0)
+    assert limited and fz == 1.0   # F_z > 0 always: never command an upside-down thrust
+
+
+def test_hover_is_a_fixed_point_and_every_command_field_is_filled():
+    c = make_controller("amrise", NOMINAL)
+    est, ref = _estimate(q=quat_from_euler(0.0, 0.0, 0.3)), _hover_ref(yaw=0.3)
+    for k in range(50):
+        cmd = c.update(k * 2e-3, est, ref)
+    sig = c.signals()
+    np.testing.assert_allclose(sig["F_V"], [[0.0, 0.0, G]], atol=1e-12)
+    np.testing.assert_allclose(sig["tau_Omega"], 0.0, atol=1e-12)
+    assert cmd.thrust_n == pytest.approx([NOMINAL.weight_n])
+    np.testing.assert_allclose(cmd.torque_flu_nm, 0.0, atol=1e-12)
+    np.testing.assert_allclose(cmd.motor_speed_cmd_rad_s, NOMINAL.hover_motor_speed_rad_s, rtol=1e-12)
+    np.testing.assert_allclose(cmd.rates_sp_flu, 0.0, atol=1e-12)
+    np.testing.assert_allclose(cmd.q_sp_enu_flu, [quat_from_euler(0.0, 0.0, 0.3)], atol=1e-12)
+    assert cmd.saturated.tolist() == [False]
+    assert {"xi1", "xi2", "eta1", "xi3", "xi4", "eta2", "F_V", "tau_Omega", "lambda_hat_1", "lambda_hat_2",
+            "thrust", "phi_d", "theta_d", "phi_d_raw", "theta_d_raw", "omega_d", "omega_d_dot", "omega_d_ddot",
+            "saturated"} <= set(sig)
+
+
+def test_position_error_drives_fv_against_it_and_adapts_lambda():
+    c = make_controller("amrise", NOMINAL)
+    ref = _hover_ref()
+    est = _estimate(p=(0.1, 0.0, 1.0))   # 10 cm east of the setpoint
+    for k in range(10):
+        c.update(k * 2e-3, est, ref)
+    sig = c.signals()
+    assert sig["eta1"][0, 0] == pytest.approx(5.0 * 2.5 * 0.1)   # eta1 = k1 k2 xi1 at rest
+    assert sig["F_V"][0, 0] < 0.0                                 # pushes back west
+    assert sig["lambda_hat_1"][0, 0] > 1.0 and sig["lambda_hat_1"][0, 1] == pytest.approx(1.0)
+    frozen = make_controller("mrise", NOMINAL)
+    for k in range(10):
+        frozen.update(k * 2e-3, est, ref)
+    assert isinstance(frozen, Mrise) and frozen.signals()["lambda_hat_1"][0, 0] == 1.0
+
+
+def test_kinematics_variants_agree_level_and_differ_when_tilted_and_turning():
+    ref = _hover_ref()
+    torques = {}
+    for variant in ("consistent", "paper"):
+        for label, q, omega in (("level", (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+                                ("tilted", quat_from_euler(0.3, 0.2, 0.0), (0.2, -0.1, 0.8))):
+            c = AdaptiveMrise(NOMINAL, load_gains("amrise").with_overrides(kinematics=variant))
+            est = _estimate(q=q, omega=omega)
+            c.update(0.0, est, ref)
+            torques[variant, label] = c.update(2e-3, est, ref).torque_flu_nm[0]
+    np.testing.assert_allclose(torques["consistent", "level"], torques["paper", "level"], atol=1e-12)
+    assert np.max(np.abs(torques["consistent", "tilted"] - torques["paper", "tilted"])) > 1e-3
+
+
+def test_back_calculation_stops_tau_omega_windup_while_saturated():
+    """A 57 deg roll error at hover saturates the mixer. Without back-calculation tau_Omega grows without bound;
+    with it, tau_Omega settles where the law's rate balances the pull towards the realised ~100 rad/s^2."""
+    ref, est = _hover_ref(), _estimate(q=quat_from_euler(1.0, 0.0, 0.0))
+    roll = {}
+    for rate in (0.0, 50.0):
+        c = AdaptiveMrise(NOMINAL, load_gains("mrise").with_overrides(back_calc_rate_1_s=rate))
+        for k in range(201):
+            cmd = c.update(k * 2e-3, est, ref)
+            if k in (100, 200):
+                roll[rate, k] = abs(c.signals()["tau_Omega"][0, 0])
+        assert cmd.saturated[0]
+    assert roll[0.0, 200] > 1.8 * roll[0.0, 100]
+    assert roll[50.0, 200] == pytest.approx(roll[50.0, 100], rel=0.02)
+    assert roll[50.0, 200] < 0.15 * roll[0.0, 200]
+
+
+def test_ground_hold_reinitialises_the_integrators():
+    c = make_controller("amrise", NOMINAL)
+    ref = _hover_ref()
+    est = _estimate(n=2, p=(0.5, 0.0, 1.0), q=quat_from_euler(0.2, 0.0, 0.0))
+    c.update(0.0, est, ref)
+    c.set_ground_hold(np.array([True, False]))
+    for k in range(1, 20):
+        c.update(k * 2e-3, est, ref)
+    sig = c.signals()
+    np.testing.assert_allclose(sig["F_V"][0], [0.0, 0.0, G])
+    np.testing.assert_allclose(sig["tau_Omega"][0], 0.0)
+    assert abs(sig["F_V"][1, 0]) > 0.1 and abs(sig["tau_Omega"][1, 0]) > 0.1
+
+
+def test_time_going_backwards_is_an_error():
+    c = make_controller("amrise", NOMINAL)
+    c.update(1.0, _estimate(), _hover_ref())
+    with pytest.raises(ValueError, match="time went backwards"):
+        c.update(0.5, _estimate(), _hover_ref())
+
+
+def test_same_controller_object_gives_identical_single_and_batch_runs():
+    c = make_controller("amrise", NOMINAL)
+    kw = dict(true_params=NOMINAL, duration_s=3.0, signals_every=1)
+    single = simulate(c, Helix(), n=1, **kw)
+    batch = simulate(c, Helix(), n=3, **kw)
+    for i in range(3):
+        np.testing.assert_array_equal(batch.x[:, i], single.x[:, 0])
+        np.testing.assert_array_equal(batch.u_cmd_rad_s[:, i], single.u_cmd_rad_s[:, 0])
+        for name in ("F_V", "tau_Omega", "lambda_hat_1", "lambda_hat_2", "eta2"):
+            np.testing.assert_array_equal(batch.signals[name][:, i], single.signals[name][:, 0])

@@ -1,0 +1,147 @@
+"""The in-process closed loop: helix tracking, disturbance, the paper's gains, ground start, metrics, CLI."""
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from offboard.controllers import CONTROLLERS, make_controller
+from offboard.sensors import SensorConfig
+from offboard.simulate import SimulationError, simulate
+from offboard.trajectories import Helix
+from sitl_plant import disturbances
+from sitl_plant.params import load_vehicle
+from sitl_plant.uncertainty import sample_uncertainty
+
+REPO = Path(__file__).resolve().parents[1]
+NOMINAL = load_vehicle("os4")
+# Bound on the helix position RMS over 5-30 s: the independent reimplementation of control-law.md section 4
+# reached ~3.5 cm with 20 ms motor lag; the tuned default measures 1.5 cm (MRISE 1.5 cm), so 3 cm keeps a 2x
+# margin and still fails anything worse than the section-4 reference.
+HELIX_RMS_BOUND_M = 0.03
+
+
+def _run(name, **kw):
+    kw.setdefault("true_params", NOMINAL)
+    return simulate(make_controller(name, NOMINAL, **kw.pop("gains_overrides", {})), kw.pop("trajectory", Helix()),
+                    **kw)
+
+
+@pytest.mark.parametrize("name", ["amrise", "mrise"])
+def test_mrise_family_tracks_the_helix_on_the_nominal_plant(name):
+    res = _run(name, windows=((5.0, 30.0),))
+    assert not res.diverged[0]
+    assert res.metrics["5-30 s"]["pos_rms_m"][0] < HELIX_RMS_BOUND_M
+    assert res.metrics["run"]["saturated_s"][0] == 0.0
+
+
+def test_mrise_without_the_alpha_terms_tracks_about_twice_as_badly():
+    # measured 1.49 cm with alpha_F ||F_V|| and alpha_tau ||tau_Omega|| (the tuned 0.25 / 0.4), 3.07 cm without
+    full = _run("mrise", windows=((5.0, 30.0),)).metrics["5-30 s"]["pos_rms_m"][0]
+    bare = _run("mrise", gains_overrides=dict(alpha_f=0.0, alpha_tau=0.0),
+                windows=((5.0, 30.0),)).metrics["5-30 s"]["pos_rms_m"][0]
+    assert 1.5 * full < bare < 0.05
+
+
+@pytest.mark.parametrize("name, bound_m", [("px4", 1.0), ("se3", 0.01)])
+def test_baselines_run_in_the_same_loop(name, bound_m):
+    # measured: px4 0.49 m (a decade worse than MRISE; reported to its owner), se3 0.4 mm (exact model feed-forward
+    # on the nominal plant)
+    res = _run(name, windows=((5.0, 30.0),))
+    assert not res.diverged[0] and res.metrics["5-30 s"]["pos_rms_m"][0] < bound_m
+
+
+def test_adaptive_mrise_recovers_from_the_disturbance_and_lambda_hat_grows():
+    windows = ((5.0, 15.0), (15.0, 20.0), (20.0, 30.0))
+    calm = _run("amrise", windows=windows)
+    hit = _run("amrise", windows=windows, disturbance=disturbances.paper_sinusoid(1.0, 15.0))
+    m = hit.metrics
+    assert not hit.diverged[0]
+    assert m["5-15 s"]["pos_rms_m"][0] == pytest.approx(calm.metrics["5-15 s"]["pos_rms_m"][0])   # not yet on
+    assert m["20-30 s"]["pos_rms_m"][0] < m["15-20 s"]["pos_rms_m"][0] < 2 * HELIX_RMS_BOUND_M
+    assert m["20-30 s"]["pos_max_m"][0] < 0.04
+    i15 = np.searchsorted(hit.signals_t, 15.0)
+
+    def growth(res):
+        lam = res.signals["lambda_hat_1"][:, 0]
+        return lam[-1] - lam[i15]
+    # the helix has no vertical jerk: lambda_hat_1,z only moves when the disturbance pushes
+    assert growth(calm)[2] == pytest.approx(0.0, abs=1e-3) and growth(hit)[2] > 0.02
+    assert growth(hit).sum() > 1.5 * growth(calm).sum()
+
+
+@pytest.mark.parametrize("kinematics", ["consistent", "paper"])
+def test_the_papers_published_gains_diverge_on_the_default_plant(kinematics):
+    """The documented outcome (docs/control-law-choices.md): alpha2 = 5 violates the linearised attitude condition
+    with 20 ms motor lag; the run diverges within 2 s (measured 1.59 s consistent, 1.51 s paper) and stops."""
+    c = make_controller("amrise", NOMINAL, "amrise_paper", kinematics=kinematics)
+    res = simulate(c, Helix(), true_params=NOMINAL, duration_s=30.0)
+    assert res.diverged[0] and 0.5 < res.t_diverged[0] < 2.0
+    assert res.t[-1] == pytest.approx(res.t_diverged[0]) and np.isnan(res.metrics["5-15 s"]["pos_rms_m"][0])
+
+
+def test_ground_start_takes_off_and_tracks():
+    res = _run("amrise", trajectory=Helix(centre_enu=(0.0, 0.0, 2.0)), start="ground", duration_s=35.0,
+               windows=((10.0, 35.0),))
+    assert res.x[0, 0, 2] == 0.0 and np.all(res.x[0, 0, 13:17] == 0.0)   # at rest, motors stopped
+    assert not res.diverged[0] and res.metrics["10-35 s"]["pos_rms_m"][0] < HELIX_RMS_BOUND_M
+
+
+def test_uncertain_batch_does_not_diverge():
+    params, _ = sample_uncertainty(NOMINAL, 0.1, 8, seed=1)
+    res = _run("amrise", true_params=params, record_every=0, signals_every=0)
+    assert res.x.shape[0] == 0 and not res.diverged.any()
+    assert np.max(res.metrics["15-30 s"]["pos_rms_m"]) < HELIX_RMS_BOUND_M
+
+
+def test_streaming_metrics_match_the_recorded_series():
+    res = _run("amrise", duration_s=8.0, windows=((2.0, 8.0),))
+    t = res.t
+    sel = (t >= 2.0 - 1e-9) & (t <= 8.0 + 1e-9)
+    pos = np.linalg.norm(res.p[sel, 0] - res.p_d[sel], axis=1)
+    rate = np.linalg.norm(res.omega[sel, 0] - res.rates_sp[sel, 0], axis=1)
+    att = np.degrees(2 * np.arccos(np.clip(np.abs(np.sum(res.x[sel, 0, 6:10] * res.q_sp[sel, 0], axis=1)), 0, 1)))
+    m = res.metrics["2-8 s"]
+    assert m["pos_rms_m"][0] == pytest.approx(np.sqrt(np.mean(pos ** 2)), rel=1e-9)
+    assert m["pos_max_m"][0] == pytest.approx(pos.max(), rel=1e-12)
+    assert m["rate_rms_rad/s"][0] == pytest.approx(np.sqrt(np.mean(rate ** 2)), rel=1e-9)
+    assert m["att_max_deg"][0] == pytest.approx(att.max(), rel=1e-9)
+    u = res.x[:, 0, 13:17]
+    assert res.metrics["run"]["effort_rad2_s"][0] == pytest.approx(np.sum(u ** 2) * 2e-3, rel=1e-9)
+
+
+def test_sensor_noise_is_off_by_default_and_seeded_when_on():
+    noisy = SensorConfig(accel_noise_std_m_s2=0.05, gyro_noise_std_rad_s=0.002)
+    runs = [_run("amrise", duration_s=1.0, sensors=cfg, seed=seed)
+            for cfg, seed in ((SensorConfig(), 0), (SensorConfig(), 7), (noisy, 1), (noisy, 1), (noisy, 2))]
+    np.testing.assert_array_equal(runs[0].x, runs[1].x)      # no noise: the seed does not matter
+    np.testing.assert_array_equal(runs[2].x, runs[3].x)      # same seed, same noise
+    assert not np.array_equal(runs[2].x, runs[4].x) and not np.array_equal(runs[0].x, runs[2].x)
+
+
+def test_every_registered_controller_has_a_factory():
+    for name in CONTROLLERS:
+        assert make_controller(name, NOMINAL).name == name
+
+
+@pytest.mark.parametrize("kw, problem", [
+    (dict(start="air"), "start"), (dict(control_dt=1.5e-3), "whole multiple"), (dict(duration_s=-1.0), "duration_s"),
+    (dict(windows=((5.0, 1.0),)), "windows"), (dict(record_every=-1), "record_every"),
+])
+def test_bad_arguments_raise_one_line_simulation_errors(kw, problem):
+    with pytest.raises(SimulationError, match=problem):
+        _run("amrise", **kw)
+
+
+def test_cli_simulate_prints_gain_warnings_and_the_metrics_table():
+    proc = subprocess.run([sys.executable, "-m", "offboard.cli", "simulate", "--controller", "amrise", "--gains",
+                           "amrise_paper", "--duration", "4"], cwd=REPO, capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "warning: gain check attitude_linear" in proc.stderr and "6.21" in proc.stderr
+    assert "pos_rms_m" in proc.stdout and "DIVERGED at t = 1.5" in proc.stdout
+    proc = subprocess.run([sys.executable, "-m", "offboard.cli", "simulate", "--duration", "6", "--uncertainty",
+                           "0.1", "--seed", "1", "--disturbance", "paper", "--n", "2"], cwd=REPO,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stderr == "" and "vehicle 1" in proc.stdout
