@@ -1,0 +1,194 @@
+"""The PX4 parameters the plant really has, and the MAVLink parameter protocol over them (pure, no I/O).
+
+Every parameter here changes what the plant does: the commander's timers and failsafe action, the flight tasks'
+speeds, and every gain of the on-board position / attitude / rate loops (`sitl_plant.px4_control`, whose field
+names are the PX4 names in lower case). MAV_SYS_ID and MAV_TYPE are read-only (PX4 applies them after a reboot).
+
+Protocol (https://mavlink.io/en/services/parameter.html, PX4 `mavlink_parameters.cpp`):
+- PARAM_REQUEST_LIST: one PARAM_VALUE per parameter, param_index 0..param_count-1 in name order;
+- PARAM_REQUEST_READ: by param_index when it is >= 0, else by param_id; an unknown one gets no answer (PX4);
+- PARAM_SET: the new value is applied and echoed in a PARAM_VALUE; a refused value (unknown type, out of range,
+  read-only) is answered with the unchanged value and a STATUSTEXT, which is how the protocol says "no".
+Integer parameters travel byte-wise in the float field, as PX4 sends them (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_
+BYTEWISE): the int32's four bytes reinterpreted as a float32. A pymavlink client decodes them with
+`struct.unpack("<i", struct.pack("<f", value))[0]`.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import struct
+from dataclasses import dataclass
+from typing import Callable
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from mavlink_bridge import px4
+from sitl_plant.commander import CommanderParams, FailsafeAction
+from sitl_plant.px4_control import (AttitudeGains, PositionGains, Px4ControlError, RateGains, pack_attitude_gains,
+                                    pack_position_gains, pack_rate_gains)
+
+REAL32, INT32 = mavlink.MAV_PARAM_TYPE_REAL32, mavlink.MAV_PARAM_TYPE_INT32
+
+
+class ParamError(ValueError):
+    """A start-up parameter value that cannot be used; one line `params.NAME: problem`."""
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    name: str
+    default: float
+    kind: int = REAL32                  # MAV_PARAM_TYPE
+    minimum: float = -math.inf
+    maximum: float = math.inf
+    read_only: bool = False
+    choices: tuple[int, ...] = ()       # allowed values of an enum parameter
+    unit: str = ""
+
+    def problem(self, value: object) -> str | None:
+        """Why `value` is not acceptable, or None."""
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            return f"expected a finite number, got {value!r}"
+        if self.kind == INT32 and value != int(value):
+            return f"expected an integer, got {value!r}"
+        if self.choices and int(value) not in self.choices:
+            return f"expected one of {', '.join(map(str, self.choices))}, got {value!r}"
+        if not self.minimum <= value <= self.maximum:
+            return f"must be in [{self.minimum:g}, {self.maximum:g}] {self.unit}".rstrip() + f", got {value!r}"
+        return None
+
+
+# Flight-task parameters (PX4 mc_pos_control / navigator params): speeds of the Land and Takeoff modes.
+MPC_LAND_SPEED = 0.7        # [m/s] landing descent speed below MPC_LAND_ALT2 (v1.13 default)
+MPC_LAND_ALT1 = 10.0        # [m] above this height Land descends at MPC_Z_VEL_MAX_DN
+MPC_LAND_ALT2 = 5.0         # [m] below this height Land descends at MPC_LAND_SPEED
+MPC_TKO_SPEED = 1.5         # [m/s] takeoff climb speed
+MIS_TAKEOFF_ALT = 2.5       # [m] takeoff altitude above home when NAV_TAKEOFF gives none
+
+
+def _gain_specs(cls) -> list[ParamSpec]:
+    """One REAL32 parameter per gain field (PX4 name = field name upper case), default = PX4 v1.13's."""
+    specs = []
+    for f in dataclasses.fields(cls):
+        hi = 1.0 if f.name in ("mpc_thr_min", "mpc_thr_max", "mpc_thr_xy_marg", "mc_yaw_weight") else 1000.0
+        if f.name == "mpc_tiltmax_air":
+            hi = 89.0
+        specs.append(ParamSpec(f.name.upper(), f.default, minimum=0.0, maximum=hi))
+    return specs
+
+
+def _all_specs() -> dict[str, ParamSpec]:
+    c = CommanderParams()
+    specs = [
+        ParamSpec("COM_OF_LOSS_T", c.of_loss_t_s, minimum=0.0, maximum=60.0, unit="s"),
+        ParamSpec("COM_OBL_RC_ACT", int(c.failsafe_action), INT32, choices=tuple(int(a) for a in FailsafeAction)),
+        ParamSpec("COM_FAIL_ACT_T", c.failsafe_hold_delay_s, minimum=0.0, maximum=300.0, unit="s"),
+        ParamSpec("COM_DISARM_LAND", c.disarm_land_s, minimum=-1.0, maximum=20.0, unit="s"),
+        ParamSpec("COM_DISARM_PRFLT", c.disarm_preflight_s, minimum=-1.0, maximum=20.0, unit="s"),
+        ParamSpec("MPC_LAND_SPEED", MPC_LAND_SPEED, minimum=0.1, maximum=5.0, unit="m/s"),
+        ParamSpec("MPC_LAND_ALT1", MPC_LAND_ALT1, minimum=0.0, maximum=122.0, unit="m"),
+        ParamSpec("MPC_LAND_ALT2", MPC_LAND_ALT2, minimum=0.0, maximum=122.0, unit="m"),
+        ParamSpec("MPC_TKO_SPEED", MPC_TKO_SPEED, minimum=0.1, maximum=5.0, unit="m/s"),
+        ParamSpec("MIS_TAKEOFF_ALT", MIS_TAKEOFF_ALT, minimum=0.0, maximum=100.0, unit="m"),
+        # PX4's hover thrust estimator converges to the true value; the plant's position loop starts there.
+        ParamSpec("MPC_THR_HOVER", 0.5, minimum=0.05, maximum=0.95),
+        ParamSpec("MAV_SYS_ID", px4.PX4_SYSID, INT32, minimum=1, maximum=250, read_only=True),
+        ParamSpec("MAV_TYPE", mavlink.MAV_TYPE_QUADROTOR, INT32, minimum=0, maximum=255, read_only=True),
+    ]
+    specs += _gain_specs(PositionGains) + _gain_specs(AttitudeGains) + _gain_specs(RateGains)
+    return {s.name: s for s in sorted(specs, key=lambda s: s.name)}
+
+
+PARAM_SPECS: dict[str, ParamSpec] = _all_specs()
+
+
+def encode_value(spec: ParamSpec, value: float) -> float:
+    """The float32 that goes in param_value: the number itself, or an int32's bytes (PX4 byte-wise encoding)."""
+    if spec.kind == INT32:
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return float(value)
+
+
+def decode_value(spec: ParamSpec, wire: float) -> float:
+    if spec.kind == INT32:
+        return float(struct.unpack("<i", struct.pack("<f", wire))[0])
+    return float(wire)
+
+
+class ParamStore:
+    """Current values of every parameter; `on_change(name, value)` is called after a successful set."""
+
+    def __init__(self, initial: dict[str, float] | None = None,
+                 on_change: Callable[[str, float], None] | None = None) -> None:
+        self.values = {name: float(spec.default) for name, spec in PARAM_SPECS.items()}
+        self.names = list(PARAM_SPECS)               # index order = name order
+        self.on_change = on_change
+        for name, value in (initial or {}).items():
+            problem = self.set(name, value, startup=True)
+            if problem:
+                raise ParamError(f"params.{name}: {problem}")
+
+    def set(self, name: str, value: float, *, startup: bool = False) -> str | None:
+        """Set one parameter; returns why it was refused, or None. `startup` may set read-only ones."""
+        spec = PARAM_SPECS.get(name)
+        if spec is None:
+            return "unknown parameter"
+        if spec.read_only and not startup:
+            return "read-only (applied after a reboot on PX4)"
+        problem = spec.problem(value) or self._gains_problem(name, value)
+        if problem:
+            return problem
+        self.values[name] = float(value)
+        if self.on_change is not None:
+            self.on_change(name, float(value))
+        return None
+
+    def _gains_problem(self, name: str, value: float) -> str | None:
+        """Cross-field rules of the loops (e.g. MPC_THR_MIN < MPC_THR_MAX), checked by packing the candidate."""
+        trial = dict(self.values, **{name: float(value)})
+        try:
+            pack_position_gains(gains(PositionGains, trial))
+            pack_attitude_gains(gains(AttitudeGains, trial))
+            pack_rate_gains(gains(RateGains, trial))
+        except Px4ControlError as exc:
+            return str(exc).split(": ", 2)[-1]
+        return None
+
+    # --- the protocol ------------------------------------------------------------------------------------------
+    def value_message(self, name: str) -> mavlink.MAVLink_param_value_message:
+        spec = PARAM_SPECS[name]
+        return mavlink.MAVLink_param_value_message(name.encode(), encode_value(spec, self.values[name]), spec.kind,
+                                                   len(self.names), self.names.index(name))
+
+    def list_messages(self) -> list[mavlink.MAVLink_param_value_message]:
+        return [self.value_message(name) for name in self.names]
+
+    def read(self, param_id: str, param_index: int) -> str | None:
+        """The name PARAM_REQUEST_READ asks for (by index when >= 0), or None if there is no such parameter."""
+        if param_index >= 0:
+            return self.names[param_index] if param_index < len(self.names) else None
+        return param_id if param_id in PARAM_SPECS else None
+
+    def handle_set(self, param_id: str, wire_value: float, param_type: int) -> tuple[str | None, str | None]:
+        """PARAM_SET -> (name to echo in a PARAM_VALUE or None if unknown, refusal text or None)."""
+        spec = PARAM_SPECS.get(param_id)
+        if spec is None:
+            return None, f"param {param_id}: unknown parameter"
+        if param_type not in (spec.kind, 0):      # 0: some clients leave the type unset
+            return param_id, f"param {param_id}: wrong type {param_type}, expected {spec.kind}"
+        problem = self.set(param_id, decode_value(spec, wire_value))
+        return param_id, None if problem is None else f"param {param_id}: {problem}"
+
+
+# --- what the plant's components read --------------------------------------------------------------------------
+def gains(cls, values: dict[str, float]):
+    """PositionGains / AttitudeGains / RateGains from parameter values."""
+    return cls(**{f.name: values[f.name.upper()] for f in dataclasses.fields(cls)})
+
+
+def commander_params(values: dict[str, float]) -> CommanderParams:
+    return CommanderParams(of_loss_t_s=values["COM_OF_LOSS_T"],
+                           failsafe_action=FailsafeAction(int(values["COM_OBL_RC_ACT"])),
+                           failsafe_hold_delay_s=values["COM_FAIL_ACT_T"],
+                           disarm_land_s=values["COM_DISARM_LAND"], disarm_preflight_s=values["COM_DISARM_PRFLT"])

@@ -1,0 +1,672 @@
+"""The `sitl-plant` process: the uncertain quadrotor behind a PX4-like MAVLink face, on two UDP links.
+
+Links (as PX4 SITL instance 0): offboard/API 14580 -> 127.0.0.1:14540 and ground station 18570 -> 127.0.0.1:14550,
+each bound on loopback by default, sysid 1 / compid 1, latching its partner by PX4's rule
+(`mavlink_bridge.transport.Partner.PX4`: a second client on the same port gets nothing).
+
+Clocks:
+- real time: one control tick every 4 ms of wall time on a monotonic deadline schedule (k-th tick due at
+  start + k * 4 ms; a late tick runs at once, a lag over 0.1 s is dropped rather than caught up); each tick runs
+  the on-board controller once, the physics 4 RK4 steps of 1 ms, the commander, then the due telemetry.
+- lockstep (docs/lockstep.md): simulated time advances only by accepted setpoints on the offboard link, one
+  lockstep period each; after the advance the offboard link gets one datagram with HIGHRES_IMU, every other
+  due stream and ODOMETRY last. Without setpoints for `timeout` wall seconds (after they had flowed) the plant
+  runs in real time until they resume. Before the first setpoint, HEARTBEAT and the telemetry set (same stamps,
+  time frozen) are repeated once per wall second so a late client still gets its first ODOMETRY.
+
+Everything that changes the vehicle's state goes through here in one thread, in the order datagrams arrive;
+the pieces it drives are pure (commander, flight tasks, on-board controller, telemetry builders, parameters).
+`PlantHook.on_step(t, plant)` is called after every physics advance and `on_event(t, text, level)` for every
+STATUSTEXT and mode change, for the ground-truth logger (sitl_plant.recording).
+"""
+from __future__ import annotations
+
+import asyncio
+import functools
+import json
+import math
+import os
+import selectors
+import signal
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Protocol
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from mavlink_bridge import messages, px4
+from mavlink_bridge.link import Link, LinkEvent
+from mavlink_bridge.px4 import Px4Mode
+from mavlink_bridge.signing import Signer, load_key
+from mavlink_bridge.transport import Partner, UdpEndpoint
+from sitl_plant import commander as cmd
+from sitl_plant import setpoints, telemetry
+from sitl_plant.config import PlantConfig
+from sitl_plant.flight_tasks import FlightTasks
+from sitl_plant.impairments import Impairer
+from sitl_plant.land_detector import LandDetector
+from sitl_plant.model import IDX_P, IDX_Q, IDX_V, IDX_W, Plant, resting_state
+from sitl_plant.onboard import CONTROL_PERIOD_S, IDLE, OnboardController
+from sitl_plant.params_protocol import ParamStore, commander_params, gains
+from sitl_plant.px4_control import (AttitudeGains, PositionGains, Px4ControlError, RateGains,
+                                    hover_thrust_normalised)
+from sitl_plant.sensors import Sensors
+
+M = mavlink
+MAX_REALTIME_LAG_S = 0.1          # a real-time tick later than this drops the lost time instead of catching up
+REFUSAL_TEXT_PERIOD_S = 1.0       # at most one STATUSTEXT per second per refusal reason (wall time)
+_SEVERITY_LEVEL = {0: "CRITICAL", 1: "CRITICAL", 2: "CRITICAL", 3: "ERROR", 4: "WARN", 5: "INFO", 6: "INFO",
+                   7: "DEBUG"}
+
+
+class PlantHook(Protocol):
+    def on_step(self, t: float, plant: Plant) -> None: ...
+
+    def on_event(self, t: float, text: str, level: str = "INFO") -> None: ...
+
+
+@dataclass
+class ServerStats:
+    setpoints_accepted: int = 0
+    setpoints_refused: int = 0        # invalid values (STATUSTEXT sent, rate-limited)
+    wrong_target: int = 0             # commands / setpoints / param requests for another system or component
+    own_ids_ignored: int = 0          # from sysid/compid 1/1 ("ignoring CMD with same SYS/COMP")
+    commands: int = 0
+    commands_unsupported: int = 0
+    late_setpoints: int = 0           # lockstep: echo older than the last ODOMETRY sent
+    lockstep_steps: int = 0
+    realtime_fallbacks: int = 0       # lockstep -> real time after the timeout
+    realtime_overruns: int = 0        # real-time ticks dropped after a lag over MAX_REALTIME_LAG_S
+    handler_errors: int = 0           # decoded messages whose values could not be used (counted, dropped)
+
+
+@dataclass
+class LinkState:
+    name: str                         # "offboard" | "gcs"
+    link: Link
+    endpoint: UdpEndpoint
+    streams: telemetry.StreamScheduler
+    impair_in: Impairer | None = None
+    impair_out: Impairer | None = None
+    refusal_text_t: dict[str, float] = field(default_factory=dict)
+
+
+class _DispatchingEndpoint(UdpEndpoint):
+    """The bridge's endpoint (partner latching, statistics, queue) handing every accepted datagram to the server
+    straight from the protocol callback: in lockstep that saves a future, a task switch and an event-loop
+    iteration per setpoint, a quarter of the plant's share of a round trip (bench/bench_lockstep.py)."""
+
+    on_datagram = None                 # the server's handler, set after open()
+
+    def datagram_received(self, data: bytes, addr: tuple) -> None:
+        super().datagram_received(data, addr)
+        handler = self.on_datagram
+        if handler is not None:
+            while (queued := self.recv_nowait()) is not None:
+                handler(queued)
+
+
+def _as_int(value: float) -> int | None:
+    """C's lroundf (halves away from zero, as PX4 reads integer command params), None if not finite or huge
+    (fuzzed commands carry NaN and 1e38)."""
+    if not math.isfinite(value) or abs(value) > 2 ** 31:
+        return None
+    return int(math.copysign(math.floor(abs(value) + 0.5), value))
+
+
+class PlantServer:
+    """One vehicle, its commander and its two MAVLink links; `await serve(stop)` runs it until `stop` is set."""
+
+    def __init__(self, config: PlantConfig, hooks: tuple[PlantHook, ...] = ()) -> None:
+        self.config = config
+        self.hooks = hooks
+        self.stats = ServerStats()
+        seeds = config.seeds()
+        self.nominal = config.nominal_params()
+        self.params = config.true_params()
+        x0 = resting_state(1, config.initial.position_enu_m, config.initial.yaw_rad)
+        self.plant = Plant(self.params, dt=config.physics.dt_s, disturbance=config.disturbance, x0=x0)
+        self.steps_per_tick = max(1, round(CONTROL_PERIOD_S / config.physics.dt_s))
+        self.tick_s = self.steps_per_tick * config.physics.dt_s
+        initial = {"COM_OBL_RC_ACT": int(config.failsafe_action), "COM_FAIL_ACT_T": config.failsafe.hold_delay_s,
+                   "COM_OF_LOSS_T": config.failsafe.offboard_loss_timeout_s,
+                   "MPC_THR_HOVER": hover_thrust_normalised(self.params)}
+        self.param_store = ParamStore({**initial, **config.params})
+        values = self.param_store.values
+        self.commander = cmd.Commander(commander_params(values))
+        self.onboard = OnboardController(self.params, gains(PositionGains, values), gains(AttitudeGains, values),
+                                         gains(RateGains, values), values["MPC_THR_HOVER"])
+        self.tasks = FlightTasks(**_task_params(values))
+        self.param_store.on_change = self._param_changed
+        self.land_detector = LandDetector()
+        self.sensors = Sensors(config.imu, seeds["sensors"])
+        self._link_seed = seeds["link"]
+        self.links: list[LinkState] = []
+        self._offboard_sp: setpoints.Setpoint | None = None
+        self._u_cmd = np.zeros(4)
+        self._k_in_tick = 0
+        self._status_key = self.commander.status_key()
+        self._mode_seen = self.commander.mode
+        self._snapshot: telemetry.Snapshot | None = None
+        self._imu_cache: tuple[float, object] | None = None
+        self._last_odometry_t = -1.0
+        # lockstep
+        self.lockstep = config.lockstep.enabled
+        self._lockstep_active = self.lockstep
+        self._flowing = False
+        self._last_setpoint_wall = 0.0
+        # AUTOPILOT_VERSION.uid: random per process, fixed in lockstep (identical telemetry for identical runs)
+        self._uid = int.from_bytes(os.urandom(8), "little") if not self.lockstep else 0x5171_7000_0000_0001
+        self._busy_s = 0.0
+        self._load_t0 = time.monotonic()
+        self._stop = asyncio.Event()
+        self._fatal: Exception | None = None
+        self._load_permille = 0
+
+    # --- lifecycle -----------------------------------------------------------------------------------------------
+    async def open(self) -> None:
+        """Bind both sockets (AddressInUseError for a taken port) and send the first HEARTBEAT and telemetry."""
+        m = self.config.mavlink
+        key = load_key(m.signing_key) if m.signing_key else None
+        plan = [("offboard", m.offboard_port, m.offboard_remote_port, telemetry.ONBOARD_RATES_HZ)]
+        if m.gcs:
+            plan.append(("gcs", m.gcs_port, m.gcs_remote_port, telemetry.GCS_RATES_HZ))
+        try:
+            for i, (name, port, remote_port, rates) in enumerate(plan):
+                endpoint = await _DispatchingEndpoint.open(f"udpin:{m.bind_host}:{port}",
+                                                           remote=(m.remote_host, remote_port), partner=Partner.PX4)
+                signer = None if key is None else Signer(key, link_id=i)
+                link = Link(px4.PX4_SYSID, px4.PX4_COMPID, signer=signer)
+                state = LinkState(name, link, endpoint, telemetry.StreamScheduler(rates))
+                imp = self.config.link
+                if name == "offboard" and imp.active:
+                    state.impair_in = Impairer(imp, self._link_seed) if imp.applies("in") else None
+                    state.impair_out = Impairer(imp, self._link_seed + 1) if imp.applies("out") else None
+                endpoint.on_datagram = functools.partial(self._on_datagram, state)
+                self.links.append(state)
+        except OSError:
+            self.close()
+            raise
+        for ls in self.links:
+            self._send_set(ls, list(ls.streams.period_s), force=())
+
+    def banner(self) -> str:
+        """PX4's boot line per link ("mode: Onboard, ... on udp port 14580 remote port 14540"), on one line."""
+        m = self.config.mavlink
+        clock = (f"lockstep {self.config.lockstep.period_s * 1e3:g} ms" if self.lockstep else "real time")
+        parts = [f"mode: Onboard, on udp port {m.offboard_port} remote port {m.offboard_remote_port}"]
+        if m.gcs:
+            parts.append(f"mode: Normal, on udp port {m.gcs_port} remote port {m.gcs_remote_port}")
+        signed = ", signed" if m.signing_key else ""
+        return f"sitl-plant {self.params.name} ({clock}{signed}, {m.bind_host}): " + "; ".join(parts)
+
+    async def serve(self, stop: asyncio.Event) -> None:
+        """Run until `stop` is set. Datagrams are handled in the endpoints' callbacks; the clock is the one task.
+        A bug in a handler stops the server and is raised here, once."""
+        self._stop = stop
+        async with asyncio.TaskGroup() as tg:
+            clock = tg.create_task(self._lockstep_clock() if self.lockstep else self._realtime())
+            await stop.wait()
+            clock.cancel()
+        if self._fatal is not None:
+            raise self._fatal
+
+    def close(self) -> None:
+        for ls in self.links:
+            ls.endpoint.close()
+
+    def stats_dict(self) -> dict:
+        """Counters of the server and of each link, and the final true state (ENU / FLU) as a test hook."""
+        x = self.plant.x[0]
+        return {"server": asdict(self.stats), "sim_time_s": self.plant.t,
+                "final_state": {"p_enu_m": x[IDX_P].tolist(), "v_enu_m_s": x[IDX_V].tolist(),
+                                "q_enu_flu": x[IDX_Q].tolist(), "armed": self.commander.armed,
+                                "mode": self.commander.mode.label},
+                "links": {ls.name: {"link": ls.link.stats.as_dict(), "endpoint": ls.endpoint.stats.as_dict(),
+                                    "impaired_in": _impairer_stats(ls.impair_in),
+                                    "impaired_out": _impairer_stats(ls.impair_out)} for ls in self.links}}
+
+    # --- clocks --------------------------------------------------------------------------------------------------
+    async def _realtime(self, until=None) -> None:
+        """Ticks of `tick_s` paced to the monotonic clock until `until()` is true (forever if None)."""
+        loop = asyncio.get_running_loop()
+        start, k = loop.time(), 0
+        while until is None or not until():
+            k += 1
+            delay = start + k * self.tick_s - loop.time()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            elif delay < -MAX_REALTIME_LAG_S:
+                start, self.stats.realtime_overruns = loop.time() - k * self.tick_s, self.stats.realtime_overruns + 1
+            if until is not None and until():
+                break
+            busy0 = time.perf_counter()
+            self._advance(self.steps_per_tick)
+            for ls in self.links:
+                self._send_set(ls, ls.streams.due(self.plant.t), force=())
+            self._account_busy(time.perf_counter() - busy0)
+
+    async def _lockstep_clock(self) -> None:
+        """Wall-clock duties of lockstep: heartbeats before the first setpoint, the real-time fallback."""
+        timeout = self.config.lockstep.timeout_s
+        while True:
+            if not self._flowing:
+                await asyncio.sleep(px4.HEARTBEAT_PERIOD_S)
+                if not self._flowing:
+                    for ls in self.links:
+                        self._send_set(ls, list(ls.streams.period_s), force=())
+                continue
+            remaining = self._last_setpoint_wall + timeout - time.monotonic()
+            if remaining > 0:
+                await asyncio.sleep(remaining)
+                continue
+            self._lockstep_active = False
+            self.stats.realtime_fallbacks += 1
+            await self._realtime(until=lambda: self._lockstep_active)
+
+    def _account_busy(self, seconds: float) -> None:
+        """SYS_STATUS.load: the fraction of wall time spent working, over the last second (real time only)."""
+        self._busy_s += seconds
+        now = time.monotonic()
+        if now - self._load_t0 >= 1.0:
+            self._load_permille = min(1000, round(1000 * self._busy_s / (now - self._load_t0)))
+            self._load_t0, self._busy_s = now, 0.0
+
+    # --- physics and control -------------------------------------------------------------------------------------
+    def _advance(self, n_steps: int) -> None:
+        """n physics steps; the on-board controller runs at every tick boundary (every steps_per_tick steps)."""
+        while n_steps > 0:
+            if self._k_in_tick == 0:
+                self._control_tick()
+            chunk = min(n_steps, self.steps_per_tick - self._k_in_tick)
+            self.plant.step(self._u_cmd, chunk)
+            self._k_in_tick = (self._k_in_tick + chunk) % self.steps_per_tick
+            n_steps -= chunk
+            self._after_physics()
+
+    def _control_tick(self) -> None:
+        c = self.commander
+        x = self.plant.x[0]
+        landed = c.landed
+        if not c.armed:
+            mode, sp = IDLE, None
+        elif c.mode is Px4Mode.OFFBOARD:
+            sp_msg = self._offboard_sp
+            mode, sp = (IDLE, None) if sp_msg is None else (sp_msg.control_mode, sp_msg.values)
+        else:
+            mode, sp, done = self.tasks.setpoint(c.mode, x, landed)
+            if done:
+                self._reply(c.handle(self.plant.t, cmd.TakeoffDone()))
+        if landed or mode == IDLE:
+            self.onboard.reset()              # PX4 keeps its integrators at zero on the ground
+        self._u_cmd = self.onboard.update(mode, sp if sp is not None else _NO_SETPOINT, x, landed, self.tick_s)
+
+    def _after_physics(self) -> None:
+        t = self.plant.t
+        # Plant.on_ground() for vehicle 0 with the ground on (always, here), without its array operations.
+        landed = self.land_detector.update(t, self.plant.x[0, 2] <= 0.0)
+        self._reply(self.commander.handle(t, _TICK_LANDED if landed else _TICK_IN_AIR))
+        self._snapshot = None
+        for hook in self.hooks:
+            hook.on_step(t, self.plant)
+
+    # --- telemetry -----------------------------------------------------------------------------------------------
+    def snapshot(self) -> telemetry.Snapshot:
+        """The state in MAVLink frames at the current time (cached until the next physics step or state change)."""
+        if self._snapshot is None:
+            self._snapshot = telemetry.Snapshot(self.plant.t, self.plant.x[0], self.commander, self.config.home,
+                                                self._imu_sample, self.onboard.attitude_sp, self._errors_comm,
+                                                self._load_permille)
+        return self._snapshot
+
+    def _errors_comm(self) -> int:
+        return sum(ls.link.stats.errors for ls in self.links)
+
+    def _imu_sample(self):
+        """One sensor sample per simulated instant, shared by every link that sends HIGHRES_IMU then."""
+        t = self.plant.t
+        if self._imu_cache is None or self._imu_cache[0] != t:
+            x = self.plant.x[0]
+            sample = self.sensors.sample(t, self.plant.specific_force_flu()[0], x[IDX_W], x[IDX_Q],
+                                         self.config.home.alt_amsl_m + x[2])
+            self._imu_cache = (t, sample)
+        return self._imu_cache[1]
+
+    def _send_set(self, ls: LinkState, due: list[int], force: tuple[int, ...]) -> None:
+        """One datagram with the due streams; `force`d ones (lockstep) come first and ODOMETRY last, so that a
+        lockstep client has the matching HIGHRES_IMU when the ODOMETRY that triggers its step arrives."""
+        if force:
+            ids = [m for m in force if m != telemetry.ODOMETRY] + [m for m in due if m not in force]
+        else:
+            ids = due
+        odometry = telemetry.ODOMETRY in ids or telemetry.ODOMETRY in force
+        if odometry:
+            ids = [m for m in ids if m != telemetry.ODOMETRY] + [telemetry.ODOMETRY]
+            self._last_odometry_t = self.plant.t
+        elif not ids:
+            return
+        snap = self.snapshot()
+        builders = telemetry.BUILDERS
+        self._send(ls, [builders[m](snap) for m in ids])
+
+    def _send(self, ls: LinkState, msgs: list) -> None:
+        data = b"".join(ls.link.encode(m) for m in msgs)
+        if ls.impair_out is None:
+            ls.endpoint.send(data)
+            return
+        loop = asyncio.get_running_loop()
+        now = loop.time()
+        for at, d in ls.impair_out.process(now, data):
+            loop.call_at(at, ls.endpoint.send, d)
+
+    def _broadcast(self, msgs: list) -> None:
+        for ls in self.links:
+            self._send(ls, msgs)
+
+    def _heartbeat_if_changed(self) -> None:
+        """A HEARTBEAT at once when mode, armed state or system status changed, on top of the 1 Hz stream, so
+        that a client sees a failsafe within its own reaction time rather than up to a second later."""
+        key = self.commander.status_key()
+        if key != self._status_key:
+            self._status_key = key
+            self._snapshot = None
+            self._broadcast([telemetry.heartbeat(self.snapshot())])
+        mode = self.commander.mode
+        if mode is not self._mode_seen:
+            self._mode_seen = mode
+            if mode is Px4Mode.OFFBOARD:
+                self.tasks.forget()
+            self._event(f"mode {mode.label}", "INFO")
+
+    def _event(self, text: str, level: str) -> None:
+        for hook in self.hooks:
+            hook.on_event(self.plant.t, text, level)
+
+    def _reply(self, reply: cmd.Reply) -> None:
+        """STATUSTEXTs of a commander reply on every link, then the status heartbeat if anything changed."""
+        if reply.texts:
+            self._broadcast([messages.statustext(s.text, severity=s.severity) for s in reply.texts])
+            for s in reply.texts:
+                self._event(s.text, _SEVERITY_LEVEL.get(s.severity, "INFO"))
+        self._heartbeat_if_changed()
+
+    # --- receiving -----------------------------------------------------------------------------------------------
+    def _on_datagram(self, ls: LinkState, data: bytes) -> None:
+        """Every datagram an endpoint accepted, in arrival order (impaired: delivered when due)."""
+        try:
+            if ls.impair_in is None:
+                self._datagram(ls, data)
+            else:
+                loop = asyncio.get_running_loop()
+                for at, d in ls.impair_in.process(loop.time(), data):
+                    loop.call_at(at, self._datagram, ls, d)
+        except Exception as exc:          # a bug, not bad input (that is counted): stop and surface it once
+            self._fatal = exc
+            self._stop.set()
+
+    def _datagram(self, ls: LinkState, data: bytes) -> None:
+        for item in ls.link.receive_datagram(data):
+            if isinstance(item, LinkEvent):                # counted in the link's statistics
+                continue
+            handler = _HANDLERS.get(item.get_msgId())
+            if handler is None:
+                continue
+            try:
+                handler(self, ls, item)
+            except (ValueError, OverflowError, TypeError, IndexError):
+                self.stats.handler_errors += 1
+
+    def _for_us(self, msg, target_system: int, target_component: int | None) -> bool:
+        """PX4's target filter (sysid or broadcast, compid 1 or broadcast) and its own-ids filter."""
+        if (msg.get_srcSystem(), msg.get_srcComponent()) == (px4.PX4_SYSID, px4.PX4_COMPID):
+            self.stats.own_ids_ignored += 1
+            return False
+        ok = target_system in (px4.PX4_SYSID, 0) and (target_component is None
+                                                      or target_component in (px4.PX4_COMPID, 0))
+        if not ok:
+            self.stats.wrong_target += 1
+        return ok
+
+    def _ack(self, ls: LinkState, msg, command: int, result: int) -> None:
+        self._send(ls, [messages.command_ack(command, result, target_system=msg.get_srcSystem(),
+                                             target_component=msg.get_srcComponent())])
+
+    # commands
+    def _on_command_long(self, ls: LinkState, msg) -> None:
+        if self._for_us(msg, msg.target_system, msg.target_component):
+            params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+            self._command(ls, msg, msg.command, params)
+
+    def _on_command_int(self, ls: LinkState, msg) -> None:
+        if self._for_us(msg, msg.target_system, msg.target_component):
+            params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+            self._command(ls, msg, msg.command, params)
+
+    def _on_set_mode(self, ls: LinkState, msg) -> None:
+        """SET_MODE (deprecated): PX4 turns it into DO_SET_MODE and the commander ACKs that command."""
+        if self._for_us(msg, msg.target_system, None):
+            event = cmd.SetMode(msg.base_mode, (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF)
+            reply = self.commander.handle(self.plant.t, event)
+            self._ack(ls, msg, M.MAV_CMD_DO_SET_MODE, reply.result)
+            self._reply(reply)
+
+    def _command(self, ls: LinkState, msg, command: int, p: tuple) -> None:
+        self.stats.commands += 1
+        t = self.plant.t
+        event = self._commander_event(command, p)
+        if event is not None:
+            if isinstance(event, cmd.Reply):          # refused before reaching the commander
+                self._ack(ls, msg, command, event.result)
+                self._reply(event)
+                return
+            reply = self.commander.handle(t, event)
+            if isinstance(event, cmd.Arm) and reply.result == M.MAV_RESULT_ACCEPTED:
+                self.onboard.reset()
+            self._ack(ls, msg, command, reply.result)
+            self._reply(reply)
+            return
+        result, extra = self._mavlink_command(ls, command, p)
+        if result == M.MAV_RESULT_UNSUPPORTED:
+            self.stats.commands_unsupported += 1
+        self._ack(ls, msg, command, result)
+        if extra:                                    # PX4 ACKs first, the stream sends the message after
+            self._send(ls, extra)
+
+    def _commander_event(self, command: int, p: tuple):
+        """The commander event of a command, a Reply for a malformed one, or None (not the commander's)."""
+        if command == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            action = _as_int(p[0])
+            if action not in (0, 1):
+                return cmd.Reply(M.MAV_RESULT_UNSUPPORTED,
+                                 (cmd.StatusText(M.MAV_SEVERITY_CRITICAL, f"Unsupported ARM_DISARM param: {p[0]:.3f}"),))
+            force = _as_int(p[1]) == px4.ARM_FORCE_MAGIC
+            return cmd.Arm(force) if action == 1 else cmd.Disarm(force)
+        if command == M.MAV_CMD_DO_SET_MODE:
+            base, main, sub = _as_int(p[0]), _as_int(p[1]), _as_int(p[2])
+            if None in (base, main, sub):
+                return cmd.Reply(M.MAV_RESULT_DENIED, (cmd.StatusText(M.MAV_SEVERITY_CRITICAL, "Unsupported mode"),))
+            return cmd.SetMode(base & 0xFF, main & 0xFF, sub & 0xFF)
+        if command == M.MAV_CMD_NAV_TAKEOFF:
+            alt_amsl = p[6]
+            rel = alt_amsl - self.config.home.alt_amsl_m if math.isfinite(alt_amsl) else None
+            self.tasks.takeoff_altitude_m = (self.param_store.values["MIS_TAKEOFF_ALT"] if rel is None
+                                             else min(max(rel, 0.5), 100.0))
+            return cmd.Takeoff()
+        if command == M.MAV_CMD_NAV_LAND:
+            return cmd.Land()
+        return None
+
+    def _mavlink_command(self, ls: LinkState, command: int, p: tuple) -> tuple[int, list]:
+        """Commands the mavlink module answers itself (mavlink_receiver.cpp): (result, messages to send after)."""
+        snap = self.snapshot
+        if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msgid = _as_int(p[0])
+            return (M.MAV_RESULT_FAILED if msgid is None
+                    else ls.streams.set_interval(msgid, p[1], self.plant.t)), []
+        if command == M.MAV_CMD_GET_MESSAGE_INTERVAL:
+            msgid = _as_int(p[0])
+            if msgid is None or not 0 <= msgid <= 0xFFFF:        # MESSAGE_INTERVAL.message_id is a uint16
+                return M.MAV_RESULT_FAILED, []
+            return M.MAV_RESULT_ACCEPTED, [M.MAVLink_message_interval_message(msgid, ls.streams.interval_us(msgid))]
+        if command == M.MAV_CMD_REQUEST_MESSAGE:
+            msgid = _as_int(p[0])
+            if msgid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+                return M.MAV_RESULT_ACCEPTED, [telemetry.autopilot_version(self._uid)]
+            if msgid in telemetry.BUILDERS:
+                return M.MAV_RESULT_ACCEPTED, [telemetry.BUILDERS[msgid](snap())]
+            return M.MAV_RESULT_FAILED, []
+        if command == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return M.MAV_RESULT_ACCEPTED, [telemetry.autopilot_version(self._uid)]
+        if command == M.MAV_CMD_GET_HOME_POSITION:
+            return M.MAV_RESULT_ACCEPTED, [telemetry.home_position(snap())]
+        return M.MAV_RESULT_UNSUPPORTED, []
+
+    # setpoints
+    def _on_setpoint(self, ls: LinkState, msg, decoded) -> None:
+        if isinstance(decoded, setpoints.Refusal):
+            self.stats.setpoints_refused += 1
+            now = time.monotonic()
+            if now - ls.refusal_text_t.get(decoded.reason, -math.inf) >= REFUSAL_TEXT_PERIOD_S:
+                ls.refusal_text_t[decoded.reason] = now
+                self._send(ls, [messages.statustext(decoded.reason, severity=M.MAV_SEVERITY_WARNING)])
+            return
+        self.stats.setpoints_accepted += 1
+        self.commander.handle(self.plant.t, cmd.OffboardSetpoint(decoded.kind))
+        self._offboard_sp = decoded
+        if self.lockstep and ls.name == "offboard":
+            self._lockstep_step(ls, decoded)
+
+    def _lockstep_step(self, ls: LinkState, sp: setpoints.Setpoint) -> None:
+        self._last_setpoint_wall = time.monotonic()
+        self._flowing = True
+        if not self._lockstep_active:
+            self._lockstep_active = True      # the real-time fallback stops at its next tick
+        if sp.echo_time_s < self._last_odometry_t - 1e-3:
+            self.stats.late_setpoints += 1
+        self.stats.lockstep_steps += 1
+        self._advance(round(self.config.lockstep.period_s / self.config.physics.dt_s))
+        force = (telemetry.HIGHRES_IMU, telemetry.ODOMETRY)
+        for other in self.links:
+            self._send_set(other, other.streams.due(self.plant.t), force=force if other is ls else ())
+
+    def _on_attitude_target(self, ls: LinkState, msg) -> None:
+        if self._for_us(msg, msg.target_system, msg.target_component):
+            self._on_setpoint(ls, msg, setpoints.attitude_target(msg))
+
+    def _on_position_target(self, ls: LinkState, msg) -> None:
+        if self._for_us(msg, msg.target_system, msg.target_component):
+            self._on_setpoint(ls, msg, setpoints.position_target(msg, self.plant.x[0, IDX_Q]))
+
+    def _on_actuator_target(self, ls: LinkState, msg) -> None:
+        if self._for_us(msg, msg.target_system, msg.target_component):
+            self._on_setpoint(ls, msg, setpoints.actuator_target(msg))
+
+    # parameters
+    def _on_param_request_list(self, ls: LinkState, msg) -> None:
+        if self._for_us(msg, msg.target_system, msg.target_component):
+            for m in self.param_store.list_messages():
+                self._send(ls, [m])
+
+    def _on_param_request_read(self, ls: LinkState, msg) -> None:
+        if self._for_us(msg, msg.target_system, msg.target_component):
+            name = self.param_store.read(_param_id(msg.param_id), msg.param_index)
+            if name is not None:
+                self._send(ls, [self.param_store.value_message(name)])
+
+    def _on_param_set(self, ls: LinkState, msg) -> None:
+        if not self._for_us(msg, msg.target_system, msg.target_component):
+            return
+        name, refusal = self.param_store.handle_set(_param_id(msg.param_id), msg.param_value, msg.param_type)
+        out = [] if name is None else [self.param_store.value_message(name)]
+        if refusal is not None:
+            out.append(messages.statustext(refusal, severity=M.MAV_SEVERITY_WARNING))
+        self._send(ls, out)
+
+    def _param_changed(self, name: str, value: float) -> None:
+        """Apply a new parameter value to the component that uses it."""
+        values = self.param_store.values
+        self.commander.params = commander_params(values)
+        for key, value in _task_params(values).items():
+            setattr(self.tasks, key, value)
+        try:
+            self.onboard.set_gains(gains(PositionGains, values), gains(AttitudeGains, values),
+                                   gains(RateGains, values), values["MPC_THR_HOVER"])
+        except Px4ControlError:
+            self.stats.handler_errors += 1           # ParamStore checks the gains first; not reached in practice
+
+    # time sync
+    def _on_timesync(self, ls: LinkState, msg) -> None:
+        """Answer a TIMESYNC request (tc1 = 0) with our boot time [ns] (PX4 Timesync.cpp); answers are ignored."""
+        if msg.tc1 == 0:
+            self._send(ls, [messages.timesync(tc1_ns=round(self.plant.t * 1e9), ts1_ns=msg.ts1)])
+
+
+def _impairer_stats(imp: Impairer | None) -> dict[str, int]:
+    if imp is None:
+        return {}
+    return {"dropped": imp.dropped, "duplicated": imp.duplicated, "reordered": imp.reordered}
+
+
+def _task_params(values: dict[str, float]) -> dict[str, float]:
+    return {"land_speed_m_s": values["MPC_LAND_SPEED"], "descent_speed_m_s": values["MPC_Z_VEL_MAX_DN"],
+            "land_alt1_m": values["MPC_LAND_ALT1"], "land_alt2_m": values["MPC_LAND_ALT2"],
+            "takeoff_speed_m_s": values["MPC_TKO_SPEED"], "takeoff_altitude_m": values["MIS_TAKEOFF_ALT"]}
+
+
+def _param_id(raw) -> str:
+    text = raw.decode("ascii", "replace") if isinstance(raw, bytes) else str(raw)
+    return text.split("\0", 1)[0]
+
+
+_NO_SETPOINT = np.full(23, np.nan)
+_TICK_LANDED, _TICK_IN_AIR = cmd.Tick(True), cmd.Tick(False)
+_HANDLERS = {
+    M.MAVLINK_MSG_ID_COMMAND_LONG: PlantServer._on_command_long,
+    M.MAVLINK_MSG_ID_COMMAND_INT: PlantServer._on_command_int,
+    M.MAVLINK_MSG_ID_SET_MODE: PlantServer._on_set_mode,
+    M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: PlantServer._on_attitude_target,
+    M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: PlantServer._on_position_target,
+    M.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET: PlantServer._on_actuator_target,
+    M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: PlantServer._on_param_request_list,
+    M.MAVLINK_MSG_ID_PARAM_REQUEST_READ: PlantServer._on_param_request_read,
+    M.MAVLINK_MSG_ID_PARAM_SET: PlantServer._on_param_set,
+    M.MAVLINK_MSG_ID_TIMESYNC: PlantServer._on_timesync,
+}
+
+
+def run_process(config: PlantConfig, *, hooks: tuple[PlantHook, ...] = (), banner=None,
+                stats_path: str | None = None) -> None:
+    """`run` on an event loop whose selector is select(): its timeout has microsecond resolution where epoll
+    rounds up to whole milliseconds, which would put up to 1 ms of jitter on every real-time tick (with two or
+    three sockets select() costs nothing)."""
+    with asyncio.Runner(loop_factory=lambda: asyncio.SelectorEventLoop(selectors.SelectSelector())) as runner:
+        runner.run(run(config, hooks=hooks, banner=banner, stats_path=stats_path))
+
+
+async def run(config: PlantConfig, *, hooks: tuple[PlantHook, ...] = (), banner=None,
+              stats_path: str | None = None) -> None:
+    """The whole process: open, banner, serve until SIGINT/SIGTERM, close, write the statistics file."""
+    if config.cpu is not None:
+        os.sched_setaffinity(0, {config.cpu})
+    if config.rt_priority is not None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(config.rt_priority))
+        except PermissionError:
+            raise PermissionError(f"--rt-priority {config.rt_priority}: SCHED_FIFO not permitted "
+                                  f"(needs CAP_SYS_NICE or an rtprio limit)") from None
+    server = PlantServer(config, hooks)
+    await server.open()
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    if banner is not None:
+        banner(server.banner())
+    try:
+        await server.serve(stop)
+    finally:
+        server.close()
+        if stats_path:
+            with open(stats_path, "w") as f:
+                json.dump(server.stats_dict(), f, indent=1)

@@ -1,0 +1,266 @@
+"""Telemetry: the stream scheduler of one link and the messages PX4 streams, built from the plant's state (pure).
+
+`StreamScheduler` keeps each stream's period in simulated time (PX4 `Mavlink::configure_streams_to_default`
+rates for the onboard link, px4-mavlink.md section 5; the GCS link runs PX4's "Normal" rates with the SITL
+boosts of px4-rc.mavlink). SET_MESSAGE_INTERVAL changes a period: -1 disables, 0 restores the default,
+HEARTBEAT and messages the plant cannot build are refused (MAV_RESULT_FAILED, as PX4's mavlink module).
+
+`Snapshot` is the vehicle state in MAVLink's frames (NED / FRD) at one instant, converted once by
+`mavlink_bridge.frames`; the builders turn it into messages. Times are the plant's boot time (simulated time):
+`time_usec` [us], `time_boot_ms` [ms].
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Callable
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from mavlink_bridge import frames, messages
+from sitl_plant.config import Home
+from sitl_plant.rotations import euler_from_quat
+from sitl_plant.sensors import ImuSample
+
+M = mavlink
+HEARTBEAT, ODOMETRY, HIGHRES_IMU = M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_ODOMETRY, M.MAVLINK_MSG_ID_HIGHRES_IMU
+
+# Onboard-mode default rates [Hz] (mavlink_main.cpp configure_streams_to_default, MAVLINK_MODE_ONBOARD).
+ONBOARD_RATES_HZ = {
+    HEARTBEAT: 1.0, M.MAVLINK_MSG_ID_TIMESYNC: 10.0, HIGHRES_IMU: 50.0, M.MAVLINK_MSG_ID_ATTITUDE: 100.0,
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0, ODOMETRY: 30.0,
+    M.MAVLINK_MSG_ID_ALTITUDE: 10.0, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0, M.MAVLINK_MSG_ID_SYS_STATUS: 5.0,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0, M.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 0.5, M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+}
+# Normal-mode rates with the SITL boosts (px4-rc.mavlink raises ATTITUDE and LOCAL_POSITION_NED to 50 Hz).
+GCS_RATES_HZ = {
+    HEARTBEAT: 1.0, M.MAVLINK_MSG_ID_SYS_STATUS: 1.0, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 50.0, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0, M.MAVLINK_MSG_ID_ALTITUDE: 1.0, M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0, M.MAVLINK_MSG_ID_TIMESYNC: 10.0,
+}
+
+# Variances of the (ideal) estimate in ODOMETRY: small but honest about being an estimate.
+POSITION_VARIANCE_M2 = 1e-4
+ORIENTATION_VARIANCE_RAD2 = 1e-6
+VELOCITY_VARIANCE_M2_S2 = 1e-4
+# Earth radius for the local tangent-plane projection of GLOBAL_POSITION_INT (PX4 map_projection CONSTANTS_RADIUS).
+EARTH_RADIUS_M = 6371000.0
+PX4_VERSION = (1, 13, 3)          # reported in AUTOPILOT_VERSION: the last PX4 that takes SET_ACTUATOR_CONTROL_TARGET
+CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
+
+
+class StreamScheduler:
+    """Periods in simulated time of one link's streams; `due(t)` lists the streams to send now."""
+
+    def __init__(self, defaults_hz: dict[int, float]) -> None:
+        self.defaults_hz = dict(defaults_hz)
+        self.period_s: dict[int, float] = {m: 1.0 / r for m, r in defaults_hz.items() if r > 0}
+        self._next: dict[int, float] = {m: 0.0 for m in self.period_s}
+
+    def set_interval(self, msgid: int, interval_us: float, t: float) -> int:
+        """SET_MESSAGE_INTERVAL at time t [s]; returns the MAV_RESULT."""
+        if msgid == HEARTBEAT or msgid not in BUILDERS or not math.isfinite(interval_us):
+            return M.MAV_RESULT_FAILED
+        if interval_us == -1:
+            self.period_s.pop(msgid, None)
+            self._next.pop(msgid, None)
+            return M.MAV_RESULT_ACCEPTED
+        if interval_us == 0:
+            rate = self.defaults_hz.get(msgid, 0.0)
+            if rate <= 0:
+                self.period_s.pop(msgid, None)
+                return M.MAV_RESULT_ACCEPTED
+            period = 1.0 / rate
+        elif interval_us > 0:
+            period = interval_us * 1e-6
+        else:
+            return M.MAV_RESULT_DENIED
+        self.period_s[msgid] = period
+        self._next[msgid] = t
+        return M.MAV_RESULT_ACCEPTED
+
+    def interval_us(self, msgid: int) -> int:
+        """MESSAGE_INTERVAL's interval_us: -1 disabled, else the period [us]."""
+        period = self.period_s.get(msgid)
+        return -1 if period is None else round(period * 1e6)
+
+    def due(self, t: float) -> list[int]:
+        out = []
+        nxt = self._next
+        for msgid, period in self.period_s.items():
+            when = nxt[msgid]
+            if t + 1e-9 >= when:
+                out.append(msgid)
+                when += period
+                nxt[msgid] = when if when > t else t + period    # after a stall: no burst of catch-up sends
+        return out
+
+
+class Snapshot:
+    """The vehicle at one instant in MAVLink frames (converted by mavlink_bridge.frames), built once per send.
+    `commander` is read as it is when a builder runs; the IMU is sampled on demand (its noise generator advances
+    only when HIGHRES_IMU is sent)."""
+
+    __slots__ = ("t_s", "time_usec", "time_boot_ms", "p_ned", "v_ned", "q_ned_frd", "rates_frd", "commander", "home",
+                 "imu", "_attitude_sp", "errors_comm", "load_permille")
+
+    def __init__(self, t_s: float, x: np.ndarray, commander, home: Home, imu: Callable[[], ImuSample],
+                 attitude_sp_enu_flu: np.ndarray, errors_comm: Callable[[], int], load_permille: int) -> None:
+        self.t_s = t_s
+        self.time_usec = round(t_s * 1e6)
+        self.time_boot_ms = int(t_s * 1e3 + 1e-6)
+        self.p_ned = frames.vec_enu_to_ned(x[0:3])
+        self.v_ned = frames.vec_enu_to_ned(x[3:6])
+        self.q_ned_frd = frames.quat_enu_flu_to_ned_frd(x[6:10])
+        self.rates_frd = frames.rates_flu_to_frd(x[10:13])
+        self.commander = commander
+        self.home = home
+        self.imu = imu
+        self._attitude_sp = attitude_sp_enu_flu.copy()
+        self.errors_comm = errors_comm
+        self.load_permille = load_permille
+
+    def attitude_sp_ned_frd(self) -> np.ndarray:
+        """(5,): q of the on-board attitude setpoint (NED <- FRD), normalised thrust."""
+        return np.concatenate([frames.quat_enu_flu_to_ned_frd(self._attitude_sp[:4]), self._attitude_sp[4:]])
+
+
+def heartbeat(s: Snapshot):
+    c = s.commander
+    return M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, c.base_mode, c.mode.custom_mode,
+                                       c.system_status, 3)
+
+
+def highres_imu(s: Snapshot):
+    """Bias-corrected specific force and rates in body FRD, mag [gauss], baro [hPa, m, degC]; no airspeed sensor,
+    so diff_pressure is 0 and its fields_updated bit never set. `id` 0 (the primary IMU)."""
+    imu = s.imu()
+    (ax, ay, az), (gx, gy, gz), (mx, my, mz) = frames.vec_flu_to_frd(imu.vectors_flu).tolist()
+    return M.MAVLink_highres_imu_message(s.time_usec, ax, ay, az, gx, gy, gz, mx, my, mz, imu.abs_pressure_hpa,
+                                         0.0, imu.pressure_alt_m, imu.temperature_c, imu.fields_updated, 0)
+
+
+_POSE_COV = np.full(21, math.nan)
+_POSE_COV[[0, 6, 11]] = POSITION_VARIANCE_M2
+_POSE_COV[[15, 18, 20]] = ORIENTATION_VARIANCE_RAD2
+_VEL_COV = np.full(21, math.nan)
+_VEL_COV[[0, 6, 11]] = VELOCITY_VARIANCE_M2_S2
+_POSE_COV_LIST, _VEL_COV_LIST = _POSE_COV.tolist(), _VEL_COV.tolist()
+
+
+def odometry(s: Snapshot):
+    """EKF2's vehicle_odometry as streams/ODOMETRY.hpp sends it: pose in LOCAL_NED, velocity in LOCAL_NED
+    (child_frame_id = LOCAL_NED, *not* body), q FRD -> NED, bias-corrected body rates FRD."""
+    return M.MAVLink_odometry_message(s.time_usec, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_NED,
+                                      *s.p_ned.tolist(), s.q_ned_frd.tolist(), *s.v_ned.tolist(),
+                                      *s.rates_frd.tolist(), _POSE_COV_LIST, _VEL_COV_LIST, 0,
+                                      M.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)
+
+
+def _euler(s: Snapshot) -> tuple[float, float, float]:
+    roll, pitch, yaw = euler_from_quat(np.ascontiguousarray(s.q_ned_frd))
+    return float(roll), float(pitch), float(yaw)
+
+
+def attitude(s: Snapshot):
+    roll, pitch, yaw = _euler(s)
+    return M.MAVLink_attitude_message(s.time_boot_ms, roll, pitch, yaw, *s.rates_frd.tolist())
+
+
+def attitude_quaternion(s: Snapshot):
+    return M.MAVLink_attitude_quaternion_message(s.time_boot_ms, *s.q_ned_frd.tolist(), *s.rates_frd.tolist(),
+                                                 [0.0, 0.0, 0.0, 0.0])
+
+
+def local_position_ned(s: Snapshot):
+    return M.MAVLink_local_position_ned_message(s.time_boot_ms, *s.p_ned.tolist(), *s.v_ned.tolist())
+
+
+def global_position(s: Snapshot) -> tuple[float, float, float]:
+    """(lat [deg], lon [deg], alt AMSL [m]) of the local position, by PX4's azimuthal equidistant projection
+    around home (lib/geo map_projection_reproject), which is what a flat SITL world implies."""
+    h = s.home
+    x, y = float(s.p_ned[0]), float(s.p_ned[1])
+    lat0, lon0 = math.radians(h.lat_deg), math.radians(h.lon_deg)
+    xr, yr = x / EARTH_RADIUS_M, y / EARTH_RADIUS_M
+    c = math.hypot(xr, yr)
+    if c < 1e-12:
+        return h.lat_deg, h.lon_deg, h.alt_amsl_m - float(s.p_ned[2])
+    sin_c, cos_c = math.sin(c), math.cos(c)
+    lat = math.asin(cos_c * math.sin(lat0) + xr * sin_c * math.cos(lat0) / c)
+    lon = lon0 + math.atan2(yr * sin_c, c * math.cos(lat0) * cos_c - xr * math.sin(lat0) * sin_c)
+    return math.degrees(lat), math.degrees(lon), h.alt_amsl_m - float(s.p_ned[2])
+
+
+def global_position_int(s: Snapshot):
+    lat, lon, alt = global_position(s)
+    _, _, yaw = _euler(s)
+    hdg = round(math.degrees(yaw) % 360.0 * 100) % 36000
+    vx, vy, vz = (round(v * 100) for v in s.v_ned.tolist())
+    return M.MAVLink_global_position_int_message(s.time_boot_ms, round(lat * 1e7), round(lon * 1e7),
+                                                 round(alt * 1000), round(-float(s.p_ned[2]) * 1000), vx, vy, vz,
+                                                 hdg)
+
+
+def altitude(s: Snapshot):
+    local = -float(s.p_ned[2])
+    amsl = s.home.alt_amsl_m + local
+    # PX4: monotonic is the barometric altitude; terrain and bottom clearance are unknown without a range sensor.
+    return messages.altitude(time_usec=s.time_usec, monotonic_m=amsl, amsl_m=amsl, local_m=local, relative_m=local)
+
+
+def sys_status(s: Snapshot):
+    sensors = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+               | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+               | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+               | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+               | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_PREARM_CHECK)
+    return messages.sys_status(sensors_present=sensors, sensors_enabled=sensors, sensors_health=sensors,
+                               load_permille=s.load_permille, errors_comm=min(s.errors_comm(), 0xFFFF))
+
+
+def extended_sys_state(s: Snapshot):
+    # PX4 reports MAV_VTOL_STATE_UNDEFINED for a vehicle that is not a VTOL (streams/EXTENDED_SYS_STATE.hpp).
+    return messages.extended_sys_state(landed_state=s.commander.landed_state, vtol_state=M.MAV_VTOL_STATE_UNDEFINED)
+
+
+def home_position(s: Snapshot):
+    h = s.home
+    return messages.home_position(latitude_e7=round(h.lat_deg * 1e7), longitude_e7=round(h.lon_deg * 1e7),
+                                  altitude_mm=round(h.alt_amsl_m * 1000), position_ned=(0.0, 0.0, 0.0),
+                                  time_usec=s.time_usec)
+
+
+def attitude_target(s: Snapshot):
+    sp = s.attitude_sp_ned_frd()
+    return M.MAVLink_attitude_target_message(s.time_boot_ms, 0, sp[:4].tolist(), 0.0, 0.0, 0.0, float(sp[4]))
+
+
+def timesync_request(s: Snapshot):
+    return messages.timesync(tc1_ns=0, ts1_ns=round(s.t_s * 1e9))
+
+
+def system_time(s: Snapshot):
+    return M.MAVLink_system_time_message(int(time.time() * 1e6), s.time_boot_ms)
+
+
+def autopilot_version(uid: int):
+    major, minor, patch = PX4_VERSION
+    version = major << 24 | minor << 16 | patch << 8 | M.FIRMWARE_VERSION_TYPE_OFFICIAL
+    return messages.autopilot_version(capabilities=CAPABILITIES, flight_sw_version=version, uid=uid)
+
+
+BUILDERS: dict[int, Callable[[Snapshot], object]] = {
+    HEARTBEAT: heartbeat, HIGHRES_IMU: highres_imu, ODOMETRY: odometry, M.MAVLINK_MSG_ID_ATTITUDE: attitude,
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: attitude_quaternion,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: local_position_ned,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: global_position_int, M.MAVLINK_MSG_ID_ALTITUDE: altitude,
+    M.MAVLINK_MSG_ID_SYS_STATUS: sys_status, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: extended_sys_state,
+    M.MAVLINK_MSG_ID_HOME_POSITION: home_position, M.MAVLINK_MSG_ID_ATTITUDE_TARGET: attitude_target,
+    M.MAVLINK_MSG_ID_TIMESYNC: timesync_request, M.MAVLINK_MSG_ID_SYSTEM_TIME: system_time,
+}
