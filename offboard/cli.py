@@ -1,0 +1,160 @@
+"""The `offboard` command: one subparser and one small function per subcommand.
+
+    offboard simulate --controller amrise --trajectory helix --duration 30 --vehicle os4 --uncertainty 0.1 \\
+                      --seed 1 --disturbance paper --gains FILE --n 1
+    offboard --udp 14540 [flight options]          fly over MAVLink (the `fly` subcommand is implied)
+    offboard demo [--realtime] [flight options]    the helix against an `sitl-plant` subprocess
+
+Flight exit codes are `offboard.app.EXIT_*` (docs/offboard-app.md).
+
+Every user error (bad file, field or value) ends as one line `offboard: error: ...` on stderr and exit status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from offboard.app import EXIT_INTERRUPTED
+from offboard.controllers import CONTROLLERS, UnknownControllerError, make_controller
+from offboard.flight_cli import FLIGHT_USER_ERRORS, add_demo_parser, add_fly_parser
+from offboard.gain_checks import check_gains, violations
+from offboard.gains import GainsError
+from offboard.sensors import OMEGA_DOT_SOURCES, SensorConfig, SensorError
+from offboard.simulate import STARTS, SimulationError, simulate
+from offboard.trajectories import TrajectoryError, WithTakeoff, from_spec
+from sitl_plant import disturbances
+from sitl_plant.params import DEFAULT_VEHICLE, ParamsError, load_vehicle
+from sitl_plant.uncertainty import sample_uncertainty
+
+# Errors a user can cause with arguments or files; each carries a one-line message.
+USER_ERRORS = (GainsError, ParamsError, TrajectoryError, SimulationError, SensorError, UnknownControllerError)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors reduced to one line (no usage block)."""
+
+    def error(self, message: str):
+        sys.stderr.write(f"offboard: error: {message}\n")
+        sys.exit(2)
+
+
+class UsageError(ValueError):
+    """A command-line value that argparse accepted but that makes no sense."""
+
+
+def _overrides(items: Sequence[str]) -> dict[str, object]:
+    out: dict[str, object] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise UsageError(f"--set: expected KEY=VALUE, got {item!r}")
+        lowered = raw.strip().lower()
+        if lowered in ("true", "false"):
+            out[key] = lowered == "true"
+            continue
+        try:
+            out[key] = float(raw)
+        except ValueError:
+            out[key] = raw
+    return out
+
+
+def _disturbance(spec: str) -> disturbances.Disturbance | None:
+    """none | paper[:AMPLITUDE_N[:T0_S]]: the paper's d_1 = A [sin t, cos t, sin t] N from t0 (0.5 N, 15 s)."""
+    kind, *rest = spec.split(":")
+    if kind == "none" and not rest:
+        return None
+    if kind == "paper" and len(rest) <= 2:
+        try:
+            values = [float(v) for v in rest]
+        except ValueError:
+            raise UsageError(f"--disturbance: expected paper[:AMPLITUDE_N[:T0_S]], got {spec!r}") from None
+        return disturbances.paper_sinusoid(*values)
+    raise UsageError(f"--disturbance: expected none or paper[:AMPLITUDE_N[:T0_S]], got {spec!r}")
+
+
+def _windows(duration: float, offset: float) -> tuple[tuple[float, float], ...]:
+    """5-15 s and 15 s-end of a flight of `duration` [s] that starts at `offset` (control-law.md section 6)."""
+    end = offset + duration
+    if duration <= 0:
+        raise UsageError(f"--duration: must be longer than the takeoff ({offset:.2f} s)")
+    if duration > 15.0:
+        return ((offset + 5.0, offset + 15.0), (offset + 15.0, end))
+    return ((offset + min(5.0, duration / 2), end),)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    nominal = load_vehicle(args.vehicle)
+    controller = make_controller(args.controller, nominal, args.gains, **_overrides(args.set))
+    trajectory = from_spec(args.trajectory)
+    offset = 0.0
+    if args.start == "ground":   # windows count from the end of the takeoff
+        trajectory = WithTakeoff(trajectory)
+        offset = trajectory.takeoff_duration_s
+    sensors = SensorConfig(omega_dot=args.omega_dot, omega_dot_tau_s=args.omega_dot_tau)
+    if args.uncertainty < 0 or args.uncertainty >= 1:
+        raise UsageError(f"--uncertainty: expected a fraction in [0, 1), got {args.uncertainty}")
+    true = sample_uncertainty(nominal, args.uncertainty, args.n, args.seed)[0] if args.uncertainty else nominal
+    if args.controller in ("amrise", "mrise"):
+        findings = check_gains(controller.gains, nominal, uncertainty=args.uncertainty or 0.1,
+                               omega_dot_tau_s=args.omega_dot_tau if args.omega_dot == "filtered" else 0.0,
+                               delay_s=args.control_dt / 2)
+        for finding in violations(findings):
+            print(f"warning: gain check {finding.name}: {finding.message}", file=sys.stderr)
+    result = simulate(controller, trajectory, true_params=true, duration_s=args.duration, n=args.n,
+                      control_dt=args.control_dt, disturbance=_disturbance(args.disturbance), sensors=sensors,
+                      start=args.start, seed=args.seed, record_every=1 if args.n == 1 else 0, signals_every=0,
+                      windows=_windows(args.duration - offset, offset))
+    print(f"{controller.name} on {args.trajectory}, {args.vehicle}, n = {args.n}, uncertainty +-{args.uncertainty:g}, "
+          f"seed {args.seed}, disturbance {args.disturbance}, start {args.start}")
+    print(result.table())
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="offboard", description="Offboard control of the adaptive MRISE quadrotor law.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sim = sub.add_parser("simulate", help="in-process closed loop with metrics (no MAVLink)")
+    sim.add_argument("--controller", choices=list(CONTROLLERS), default="amrise")
+    sim.add_argument("--trajectory", default="helix", help="helix, hover, figure8, minsnap:FILE (with :key=value)")
+    sim.add_argument("--duration", type=float, default=30.0, help="[s]")
+    sim.add_argument("--vehicle", default=DEFAULT_VEHICLE, help="shipped name (os4, luukkonen) or a .toml file")
+    sim.add_argument("--uncertainty", type=float, default=0.0,
+                     help="true = nominal x (1 + delta), delta ~ U[-u, u] per parameter (seeded)")
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--disturbance", default="none", help="none | paper[:AMPLITUDE_N[:T0_S]] (default 0.5 N, 15 s)")
+    sim.add_argument("--gains", default=None, help="gain file (default: the controller's shipped file)")
+    sim.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one gain")
+    sim.add_argument("--n", type=int, default=1, help="number of vehicles (one uncertainty sample each)")
+    sim.add_argument("--start", choices=STARTS, default="on_trajectory")
+    sim.add_argument("--control-dt", type=float, default=2e-3, help="[s] (physics runs at 1 ms)")
+    sim.add_argument("--omega-dot", choices=OMEGA_DOT_SOURCES, default="filtered",
+                     help="angular acceleration: dirty derivative of the gyro, or the plant's exact value")
+    sim.add_argument("--omega-dot-tau", type=float, default=0.005, help="dirty-derivative time constant [s]")
+    sim.set_defaults(func=cmd_simulate)
+    add_fly_parser(sub)
+    add_demo_parser(sub)
+    return parser
+
+
+SUBCOMMANDS = ("simulate", "fly", "demo")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in (*SUBCOMMANDS, "-h", "--help"):
+        argv.insert(0, "fly")        # `offboard --udp 14540 ...` flies without naming the subcommand
+    try:
+        args = build_parser().parse_args(argv)
+        return args.func(args)
+    except (*USER_ERRORS, *FLIGHT_USER_ERRORS, UsageError) as exc:
+        sys.stderr.write(f"offboard: error: {exc}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("offboard: interrupted before the flight started\n")
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,138 @@
+"""The offboard app's state estimate, from the vehicle's telemetry only (ODOMETRY and HIGHRES_IMU).
+
+- ODOMETRY (331): position, velocity, attitude and body rates. PX4 sends the pose in LOCAL_NED (frame_id 1) and
+  the velocity in LOCAL_NED (child_frame_id 1; <= v1.13 used BODY_FRD, 12); both velocity frames are taken, any
+  other frame is refused (px4-mavlink.md section 5).
+- HIGHRES_IMU (105): the accelerometer's specific force f (body FRD), turned into the acceleration the position
+  loop needs, a_enu = R(q) f_flu - g e3 (control-law.md section 3 (b), with the controller's nominal g), and the
+  gyro, whose dirty derivative s / (tau s + 1) is the angular acceleration (section 3 (c); no MAVLink message
+  carries it). The derivative steps on the IMU's own time stamps, so it is independent of the control rate.
+
+Every NED/FRD -> ENU/FLU conversion goes through `mavlink_bridge.frames`. A sample with a non-finite field, a
+degenerate quaternion or an unknown frame is refused and counted; so is one not newer than the last accepted
+(time_usec), so a repeated datagram never counts as fresh telemetry. The caller passes its clock (`now_s`) in;
+staleness is measured against it.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from mavlink_bridge import frames, mavlink
+from offboard.controllers.base import Estimate
+from offboard.filters import DirtyDerivative
+
+DEFAULT_OMEGA_DOT_TAU_S = 0.005     # dirty-derivative time constant: control-law.md section 3 (c), 5-10 ms
+_VELOCITY_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD)
+_QUAT_NORM_TOL = 0.1                # |q| outside 1 +- this is a broken sample, not rounding
+
+
+@njit(cache=True)
+def _acceleration(q: np.ndarray, f: np.ndarray, g: float, out: np.ndarray) -> None:
+    """out = R(q) f - g e3 (q: w, x, y, z, body FLU -> world ENU; f: specific force FLU)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    fx, fy, fz = f[0], f[1], f[2]
+    out[0] = (1 - 2 * (y * y + z * z)) * fx + 2 * (x * y - w * z) * fy + 2 * (x * z + w * y) * fz
+    out[1] = 2 * (x * y + w * z) * fx + (1 - 2 * (x * x + z * z)) * fy + 2 * (y * z - w * x) * fz
+    out[2] = 2 * (x * z - w * y) * fx + 2 * (y * z + w * x) * fy + (1 - 2 * (x * x + y * y)) * fz - g
+
+
+def _finite(*values: float) -> bool:
+    return all(map(math.isfinite, values))
+
+
+@dataclass
+class EstimatorStats:
+    odometry: int = 0              # accepted samples
+    imu: int = 0
+    not_newer: int = 0             # refused: time_usec not after the last accepted one of its kind
+    non_finite: int = 0            # refused: NaN / inf in a field used, or a degenerate quaternion
+    bad_frame: int = 0             # refused: an ODOMETRY frame the estimator does not handle
+
+
+class Estimator:
+    """Holds the latest `Estimate` (N = 1) and when each telemetry kind last arrived."""
+
+    def __init__(self, gravity_m_s2: float, omega_dot_tau_s: float = DEFAULT_OMEGA_DOT_TAU_S) -> None:
+        self.gravity = float(gravity_m_s2)
+        z3 = np.zeros((1, 3))
+        self.estimate = Estimate(p_enu=z3.copy(), v_enu=z3.copy(), a_enu=z3.copy(),
+                                 q_enu_flu=np.array([[1.0, 0.0, 0.0, 0.0]]), omega_flu=z3.copy(),
+                                 omega_dot_flu=z3.copy())
+        self.stats = EstimatorStats()
+        self.odometry_time_usec = -1          # vehicle time of the last accepted sample [us]; -1: none yet
+        self.imu_time_usec = -1
+        self.odometry_rx_s = -math.inf        # caller's clock when it arrived [s]
+        self.imu_rx_s = -math.inf
+        self._f_flu = np.array([0.0, 0.0, self.gravity])    # specific force; level hover until the first IMU
+        self._gyro = DirtyDerivative(1, 3, omega_dot_tau_s)
+
+    @property
+    def ready(self) -> bool:
+        """Both kinds have arrived at least once."""
+        return self.odometry_time_usec >= 0 and self.imu_time_usec >= 0
+
+    def odometry_age_s(self, now_s: float) -> float:
+        return now_s - self.odometry_rx_s
+
+    def imu_age_s(self, now_s: float) -> float:
+        return now_s - self.imu_rx_s
+
+    def on_odometry(self, msg, now_s: float) -> bool:
+        """Take an ODOMETRY message; True if it was accepted as a new sample."""
+        if msg.time_usec <= self.odometry_time_usec:
+            self.stats.not_newer += 1
+            return False
+        if msg.frame_id != mavlink.MAV_FRAME_LOCAL_NED or msg.child_frame_id not in _VELOCITY_FRAMES:
+            self.stats.bad_frame += 1
+            return False
+        q = msg.q
+        norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        if not (_finite(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.rollspeed, msg.pitchspeed, msg.yawspeed,
+                        norm) and abs(norm - 1.0) < _QUAT_NORM_TOL):
+            self.stats.non_finite += 1
+            return False
+        est = self.estimate
+        est.q_enu_flu[0] = frames.quat_ned_frd_to_enu_flu((q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm))
+        est.omega_flu[0] = frames.rates_frd_to_flu((msg.rollspeed, msg.pitchspeed, msg.yawspeed))
+        if msg.child_frame_id == mavlink.MAV_FRAME_LOCAL_NED:
+            est.p_enu[0], est.v_enu[0] = frames.vec_ned_to_enu(((msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)))
+        else:
+            est.p_enu[0] = frames.vec_ned_to_enu((msg.x, msg.y, msg.z))
+            v_flu = frames.vec_frd_to_flu((msg.vx, msg.vy, msg.vz))
+            _acceleration(est.q_enu_flu[0], v_flu, 0.0, est.v_enu[0])    # R(q) v_flu: a rotation, no gravity
+        self.odometry_time_usec, self.odometry_rx_s = msg.time_usec, now_s
+        self.stats.odometry += 1
+        self._update_acceleration()
+        return True
+
+    def on_highres_imu(self, msg, now_s: float) -> bool:
+        """Take a HIGHRES_IMU message; True if it was accepted as a new sample."""
+        if msg.time_usec <= self.imu_time_usec:
+            self.stats.not_newer += 1
+            return False
+        if not _finite(msg.xacc, msg.yacc, msg.zacc, msg.xgyro, msg.ygyro, msg.zgyro):
+            self.stats.non_finite += 1
+            return False
+        # Specific force and gyro in one conversion (vec_frd_to_flu is rates_frd_to_flu: the same axis flip).
+        both = frames.vec_frd_to_flu(((msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro)))
+        self._f_flu[:] = both[0]
+        gyro_flu = both[1:2]
+        if self.imu_time_usec < 0:
+            self._gyro.reset(gyro_flu)            # first sample: no slope yet, start at zero
+        else:
+            dt = (msg.time_usec - self.imu_time_usec) * 1e-6
+            self.estimate.omega_dot_flu[:] = self._gyro.step(gyro_flu, dt)
+        self.imu_time_usec, self.imu_rx_s = msg.time_usec, now_s
+        self.stats.imu += 1
+        if msg.time_usec <= self.odometry_time_usec:
+            self._update_acceleration()           # else the coming ODOMETRY updates it, with its attitude
+        return True
+
+    def _update_acceleration(self) -> None:
+        """a_enu = R(q) f_flu - g e3 with the newest attitude and specific force."""
+        est = self.estimate
+        _acceleration(est.q_enu_flu[0], self._f_flu, self.gravity, est.a_enu[0])

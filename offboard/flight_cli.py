@@ -1,0 +1,179 @@
+"""The MAVLink flight subcommands of `offboard`: `fly` (implied by `offboard --udp 14540 ...`) and `demo`.
+
+`offboard.cli` owns the parser and registers these with `add_fly_parser` / `add_demo_parser`. Every bad value or
+file ends as one line and exit status 2 before any socket opens; a flight ends with `offboard.app`'s exit codes
+(docs/offboard-app.md), the summary on stdout and, on failure, one `offboard: error: ...` line on stderr.
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import math
+import sys
+import time
+from typing import TextIO
+
+from mavlink_bridge import EndpointError, SigningKeyError, load_key, parse_endpoint
+from mavlink_bridge.px4 import OFFBOARD_REMOTE_PORT
+from offboard.app import FlightOutcome, FlightSetup, fly
+from offboard.controllers import CONTROLLERS, make_controller
+from offboard.setpoints import SetpointMode
+from offboard.trajectories import TrajectoryError, WithTakeoff, from_spec
+from sitl_plant.params import DEFAULT_VEHICLE, load_vehicle
+
+DEFAULT_TRAJECTORY = "helix:z=2"     # the paper's helix lifted 2 m: it starts on the ground otherwise
+MAX_RATE_HZ = 1000.0                 # the plant's physics step is 1 ms
+
+
+class FlightUsageError(ValueError):
+    """A flight option that argparse accepted but that cannot be used (one line)."""
+
+
+# Errors a user can cause with flight options or files, beyond offboard.cli.USER_ERRORS; each is one line.
+FLIGHT_USER_ERRORS = (FlightUsageError, SigningKeyError, EndpointError)
+
+
+def _number(low: float, high: float = math.inf):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not (math.isfinite(value) and low < value <= high):
+            raise argparse.ArgumentTypeError(f"must be in ({low:g}, {high:g}], got {text!r}")
+        return value
+    return parse
+
+
+def _bind(text: str) -> str:
+    """--udp PORT | HOST:PORT -> an udpin endpoint string."""
+    try:
+        spec = parse_endpoint(text if text.startswith("udp") else f"udpin:{text}")
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    if spec.mode != "bind":
+        raise argparse.ArgumentTypeError(f"--udp binds; use --connect {text} to send to a server")
+    return str(spec)
+
+
+def _connect(text: str) -> str:
+    """--connect udpout:HOST:PORT -> that endpoint string."""
+    try:
+        spec = parse_endpoint(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    if spec.mode != "connect":
+        raise argparse.ArgumentTypeError(f"--connect needs udpout:HOST:PORT (to bind, use --udp), got {text!r}")
+    return str(spec)
+
+
+def add_flight_options(p: argparse.ArgumentParser, *, duration: float | None = None) -> None:
+    p.add_argument("--controller", choices=list(CONTROLLERS), default="amrise")
+    p.add_argument("--trajectory", default=DEFAULT_TRAJECTORY,
+                   help=f"helix, hover, figure8, minsnap:FILE (with :key=value), default {DEFAULT_TRAJECTORY}")
+    p.add_argument("--gains", default=None, metavar="FILE", help="gain file (default: the controller's own)")
+    p.add_argument("--vehicle", default=DEFAULT_VEHICLE, metavar="FILE|NAME",
+                   help="the controller's nominal parameters (shipped name or .toml)")
+    p.add_argument("--duration", type=_number(0.0), default=duration, metavar="S",
+                   help="trajectory phase [s] after the take-off (default 30, or the trajectory's length)")
+    p.add_argument("--rate", type=_number(0.0, MAX_RATE_HZ), default=250.0, metavar="HZ",
+                   help="control rate and requested telemetry rate [Hz], default 250 (lockstep: match the "
+                        "plant's --lockstep-period)")
+    p.add_argument("--mode", choices=[m.value for m in SetpointMode], default=SetpointMode.ACTUATOR.value,
+                   help="actuator: SET_ACTUATOR_CONTROL_TARGET (PX4 <= 1.13, our plant); rates: "
+                        "SET_ATTITUDE_TARGET body rates + thrust (PX4 >= 1.14)")
+    p.add_argument("--signing-key", default=None, metavar="FILE", help="MAVLink 2 signing key (32 bytes or hex)")
+    p.add_argument("--log", default=None, metavar="FILE.rrd", help="write a rerun recording of the flight")
+    p.add_argument("--spawn", action="store_true", help="stream the recording to a live rerun viewer")
+
+
+def add_fly_parser(sub) -> None:
+    fly_p = sub.add_parser("fly", help="fly over MAVLink (implied: `offboard --udp 14540 ...`)")
+    link = fly_p.add_mutually_exclusive_group()
+    link.add_argument("--udp", type=_bind, default=None, metavar="[HOST:]PORT",
+                      help=f"bind this UDP port and wait for the vehicle, as MAVSDK's udpin (default "
+                           f"127.0.0.1:{OFFBOARD_REMOTE_PORT})")
+    link.add_argument("--connect", type=_connect, default=None, metavar="udpout:HOST:PORT",
+                      help="talk first to a vehicle listening at HOST:PORT")
+    fly_p.add_argument("--lockstep", action="store_true",
+                       help="one control step per telemetry sample (docs/lockstep.md) instead of a fixed rate")
+    fly_p.add_argument("--connect-timeout", type=_number(0.0), default=10.0, metavar="S",
+                       help="wait this long for the vehicle's HEARTBEAT [s]")
+    add_flight_options(fly_p)
+    fly_p.set_defaults(func=cmd_fly)
+
+
+def flight_setup(args: argparse.Namespace, endpoint: str, lockstep: bool,
+                 connect_timeout_s: float = 10.0) -> FlightSetup:
+    """Load and check everything (ParamsError, GainsError, TrajectoryError, ... one line each)."""
+    nominal = load_vehicle(args.vehicle)
+    controller = make_controller(args.controller, nominal, args.gains)
+    trajectory = from_spec(args.trajectory)
+    try:
+        WithTakeoff(trajectory)      # refuses now, not in the air, a trajectory a take-off cannot reach
+    except TrajectoryError as exc:
+        raise TrajectoryError(f"--trajectory {args.trajectory}: {exc}") from None
+    duration = args.duration
+    if duration is None:
+        finite = trajectory.duration_s is not None and math.isfinite(trajectory.duration_s)
+        duration = trajectory.duration_s if finite else 30.0
+    key = load_key(args.signing_key) if args.signing_key else None
+    return FlightSetup(endpoint=endpoint, nominal=nominal, controller=controller, trajectory=trajectory,
+                       duration_s=duration, rate_hz=args.rate, mode=SetpointMode(args.mode), lockstep=lockstep,
+                       signing_key=key, connect_timeout_s=connect_timeout_s)
+
+
+def make_recorder(args: argparse.Namespace, setup: FlightSetup):
+    """The rerun recorder for --log / --spawn, or None (rerun is imported only then)."""
+    if args.log is None and not args.spawn:
+        return None
+    from offboard.recording import FlightRecorder, RecordingError, sample_path
+    try:
+        return FlightRecorder(args.log, spawn=args.spawn,
+                              desired_path_enu=sample_path(setup.trajectory, setup.duration_s))
+    except RecordingError as exc:
+        raise FlightUsageError(str(exc)) from None
+
+
+class Console:
+    """Event lines on stdout, stamped with the wall time since the command started."""
+
+    def __init__(self, out: TextIO = sys.stdout) -> None:
+        self.out = out
+        self.t0 = time.monotonic()
+
+    def __call__(self, text: str) -> None:
+        print(f"offboard: [{time.monotonic() - self.t0:6.2f} s] {text}", file=self.out, flush=True)
+
+
+def report_outcome(outcome: FlightOutcome, recorder) -> int:
+    """Print the summary, close the recording, print the result line; the exit code."""
+    for line in outcome.summary.lines():
+        print(f"offboard: {line}")
+    if recorder is not None:
+        try:
+            print(f"offboard: {recorder.close().line()}")
+        except (ValueError, OSError) as exc:          # RecordingError is a ValueError
+            print(f"offboard: recording not finished: {exc}")
+    if outcome.code == 0:
+        print(f"offboard: {outcome.reason}", flush=True)
+    else:
+        sys.stdout.flush()
+        print(f"offboard: error: {outcome.reason} (exit {outcome.code})", file=sys.stderr, flush=True)
+    return outcome.code
+
+
+def cmd_fly(args: argparse.Namespace) -> int:
+    endpoint = args.connect or args.udp or str(parse_endpoint(f"udpin:127.0.0.1:{OFFBOARD_REMOTE_PORT}"))
+    setup = flight_setup(args, endpoint, args.lockstep, args.connect_timeout)
+    recorder = make_recorder(args, setup)
+    outcome = asyncio.run(fly(setup, recorder, Console()))
+    return report_outcome(outcome, recorder)
+
+
+def add_demo_parser(sub) -> None:
+    from offboard.demo import add_demo_options, cmd_demo
+    demo = sub.add_parser("demo", help="the paper's helix with adaptive MRISE against an sitl-plant subprocess")
+    add_demo_options(demo)
+    add_flight_options(demo, duration=30.0)
+    demo.set_defaults(func=cmd_demo)

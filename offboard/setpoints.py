@@ -1,0 +1,109 @@
+"""A controller `Command` as the MAVLink setpoint the vehicle takes: actuator controls or body rates + thrust.
+
+Two modes (`--mode`):
+- "actuator": SET_ACTUATOR_CONTROL_TARGET, group 0 = [roll, pitch, yaw, thrust, 0, 0, 0, 0] (PX4 <= v1.13 and our
+  plant). The physical thrust [N] and torque [N m, FLU] are normalised by the *nominal* mixer
+  (`Mixer.normalise`: thrust / 4 K_T u_max^2, roll and pitch / 2 l K_T u_max^2, yaw / 4 K_D u_max^2), so the
+  vehicle's true K_T, K_D, l turn them into the actuator uncertainty of the paper's (x2)/(x4). PX4's group-0
+  torques are about the body FRD axes, so the torque part goes through `frames.vec_flu_to_frd` (pitch and yaw
+  change sign); thrust is 0..1 along -z FRD. The values are clipped to the message's ranges (roll, pitch, yaw in
+  [-1, 1], thrust in [0, 1]), the constraint PX4 v1.13's `MultirotorMixer::mix` applies first anyway; our plant
+  refuses values outside them (a refused setpoint does not advance lockstep).
+- "rates": SET_ATTITUDE_TARGET with type_mask 128 (attitude ignored; MAVSDK `set_attitude_rate`), body rates
+  `Command.rates_sp_flu` through `frames.rates_flu_to_frd`, and the normalised thrust
+  thrust_n / (4 K_T u_max^2) = thrust / nominal maximum thrust, clipped to PX4's 0..1. That is the scale of a
+  vehicle whose thrust is linear in the throttle with all motors at u_max for 1 (our plant, and PX4 with
+  THR_MDL_FAC = 1); a real PX4 maps it through its own thrust curve, so MPC_THR_HOVER replaces the nominal model.
+  The desired attitude `q_sp_enu_flu` rides along in `q` (ignored by PX4 under mask 128, shown by tools).
+Each setpoint echoes the telemetry time it was computed from (docs/lockstep.md): `time_usec` of
+SET_ACTUATOR_CONTROL_TARGET, `time_boot_ms` of SET_ATTITUDE_TARGET; PX4 itself ignores both.
+"""
+from __future__ import annotations
+
+import enum
+import math
+
+from mavlink_bridge import frames, messages
+from mavlink_bridge.codec import MAVLinkMessage
+from mavlink_bridge.px4 import PX4_COMPID, PX4_SYSID
+from offboard.controllers.base import Command
+from sitl_plant.mixer import Mixer
+from sitl_plant.params import VehicleParams
+
+
+class NonFiniteCommand(ValueError):
+    """A command with a NaN or infinite field: never sent."""
+
+
+class SetpointMode(enum.Enum):
+    ACTUATOR = "actuator"
+    RATES = "rates"
+
+
+_UNUSED_CONTROLS = (0.0, 0.0, 0.0, 0.0)   # group 0 channels 4..7 (flaps, spoilers, airbrakes, gear)
+
+
+class SetpointEncoder:
+    """Builds the setpoint messages of one mode for one vehicle (row 0 of a batch-first `Command`)."""
+
+    def __init__(self, mode: SetpointMode, nominal: VehicleParams, *, target_system: int = PX4_SYSID,
+                 target_component: int = PX4_COMPID) -> None:
+        self.mode = mode
+        self.mixer = Mixer(nominal)
+        self.max_thrust_n = float(self.mixer.thrust_scale_n[0])    # 4 K_T u_max^2, the thrust of controls = 1
+        self.target = dict(target_system=target_system, target_component=target_component)
+        self._last: dict | None = None      # the keyword arguments of the last command's message
+
+    def normalised_thrust(self, thrust_n: float) -> float:
+        """SET_ATTITUDE_TARGET.thrust: thrust / nominal maximum thrust, within PX4's 0..1."""
+        return _clip(thrust_n / self.max_thrust_n, 0.0)
+
+    def actuator_controls(self, cmd: Command) -> list[float]:
+        """The 8 group-0 controls of `cmd`, torques in body FRD (module docstring)."""
+        c = self.mixer.normalise(cmd.thrust_n[:1], cmd.torque_flu_nm[:1])[0]
+        roll, pitch, yaw = frames.vec_flu_to_frd(c[:3]).tolist()
+        controls = [_clip(roll, -1.0), _clip(pitch, -1.0), _clip(yaw, -1.0), _clip(float(c[3]), 0.0),
+                    *_UNUSED_CONTROLS]
+        if not _finite(controls):
+            raise NonFiniteCommand(f"actuator controls {controls[:4]}")
+        return controls
+
+    def command(self, cmd: Command, time_usec: int) -> MAVLinkMessage:
+        """The setpoint for `cmd`, echoing the telemetry time `time_usec` [us]; NonFiniteCommand if it has a NaN.
+        The values are kept for `repeat`."""
+        if self.mode is SetpointMode.ACTUATOR:
+            self._last = dict(controls=self.actuator_controls(cmd))
+        else:
+            thrust = float(cmd.thrust_n[0])
+            rates = frames.rates_flu_to_frd(cmd.rates_sp_flu[0]).tolist()
+            if not _finite([thrust, *rates]):
+                raise NonFiniteCommand(f"thrust {thrust} N, rates {rates} rad/s")
+            self._last = dict(thrust=self.normalised_thrust(thrust), rates_frd=rates,
+                              q_ned_frd=frames.quat_enu_flu_to_ned_frd(cmd.q_sp_enu_flu[0]))
+        return self.repeat(time_usec)
+
+    def repeat(self, time_usec: int) -> MAVLinkMessage:
+        """The last command's setpoint again with a new time stamp (idle if there was none)."""
+        if self._last is None:
+            return self.idle(time_usec)
+        if self.mode is SetpointMode.ACTUATOR:
+            return messages.set_actuator_control_target(time_usec=time_usec, **self._last, **self.target)
+        return messages.set_attitude_target(type_mask=messages.ATTITUDE_MASK_RATES_THRUST,
+                                            time_boot_ms=time_usec // 1000, **self._last, **self.target)
+
+    def idle(self, time_usec: int) -> MAVLinkMessage:
+        """Zero thrust, zero torque / rates: the proof-of-life stream on the ground before arming."""
+        if self.mode is SetpointMode.ACTUATOR:
+            return messages.set_actuator_control_target(controls=[0.0] * 8, time_usec=time_usec, **self.target)
+        return messages.set_attitude_target(thrust=0.0, rates_frd=(0.0, 0.0, 0.0),
+                                            type_mask=messages.ATTITUDE_MASK_RATES_THRUST,
+                                            time_boot_ms=time_usec // 1000, **self.target)
+
+
+def _clip(x: float, low: float) -> float:
+    """x within [low, 1]."""
+    return low if x < low else 1.0 if x > 1.0 else x
+
+
+def _finite(values: list[float]) -> bool:
+    return all(map(math.isfinite, values))

@@ -1,0 +1,265 @@
+"""The offboard app over real MAVLink: `offboard --udp PORT` and `sitl-plant` as real subprocesses on loopback UDP.
+
+Every test uses its own free ports. Synchronisation is on the processes' output lines and exits; the timeouts
+only bound a wait for a hung process. The plant lands at 3 m/s here (`MPC_LAND_SPEED`, PX4's own range allows up
+to 5) so the landing from the helix' top takes a fraction of the flight.
+"""
+from __future__ import annotations
+
+import os
+import re
+import select
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from offboard.app import EXIT_INTERRUPTED, EXIT_LOST, EXIT_NO_VEHICLE, EXIT_OK, EXIT_REFUSED
+from plant_harness import LAND, M, PlantProcess, free_udp_ports, heartbeat
+from test_simulate import HELIX_RMS_BOUND_M
+
+REPO = Path(__file__).resolve().parents[1]
+HANG_S = 120.0          # bounds a wait for a process that hangs; never a timing assertion
+# Over MAVLink the loop has one lockstep period of transport delay and an estimate from telemetry (filtered gyro
+# derivative instead of the in-process sensor model). Actuator mode flies the in-process bound as it is; rates mode
+# hands the attitude loop to the plant's PX4 rate controller, whose tracking the MRISE bound does not cover: 2x.
+RMS_BOUND_M = {"actuator": HELIX_RMS_BOUND_M, "rates": 2.0 * HELIX_RMS_BOUND_M}
+RMS = re.compile(r"position RMS ([\d.]+) m")
+
+
+@pytest.fixture
+def fast_land(tmp_path) -> str:
+    cfg = tmp_path / "plant.toml"
+    cfg.write_text("[params]\nMPC_LAND_SPEED = 3.0\n")
+    return str(cfg)
+
+
+def offboard(*args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "offboard.cli", *args], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(REPO)))
+
+
+def wait_line(proc: subprocess.Popen, pattern: str) -> list[str]:
+    """stdout lines up to and including the first that matches `pattern`."""
+    lines: list[str] = []
+    deadline = time.monotonic() + HANG_S
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([proc.stdout], [], [], deadline - time.monotonic())
+        if not ready:
+            break
+        line = proc.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        if re.search(pattern, line):
+            return lines
+    raise AssertionError(f"no line matching {pattern!r}; got {''.join(lines)}{proc.stderr.read()}")
+
+
+def finish(proc: subprocess.Popen) -> tuple[int, str, str]:
+    out, err = proc.communicate(timeout=HANG_S)
+    return proc.returncode, out, err
+
+
+def test_helix_in_lockstep_flies_lands_and_disarms_in_both_modes(tmp_path, fast_land):
+    """The issue's main flight, 30 s of the lifted helix, once per setpoint mode; the two fly at the same time
+    (each pair of processes in lockstep is one request-response chain, so two chains share the two CPUs)."""
+    with PlantProcess(tmp_path, "--lockstep", "--config", fast_land) as p_act, \
+            PlantProcess(tmp_path, "--lockstep", "--config", fast_land) as p_rates:
+        apps = {mode: offboard("--udp", str(plant.remote_port), "--lockstep", "--mode", mode)
+                for mode, plant in (("actuator", p_act), ("rates", p_rates))}
+        results = {mode: finish(app) for mode, app in apps.items()}
+        plants = {"actuator": p_act.stop(), "rates": p_rates.stop()}
+    for mode, (rc, out, err) in results.items():
+        assert rc == EXIT_OK, out + err
+        assert "mode OFFBOARD" in out and "armed" in out and "landing (AUTO.LAND)" in out
+        assert "disarm accepted" in out and "30.0 s trajectory" in out
+        assert "flight complete: landed and disarmed" in out
+        rms = float(RMS.search(out).group(1))
+        print(f"{mode}: position RMS {rms:.4f} m over the 30 s trajectory phase")
+        assert rms < RMS_BOUND_M[mode], out
+        prc, stats, _ = plants[mode]
+        server = stats["server"]
+        assert prc == 0 and server["handler_errors"] == 0 and server["setpoints_refused"] == 0
+        assert server["late_setpoints"] == 0, "every setpoint echoes the sample it was computed from"
+        assert server["lockstep_steps"] > 34.0 / 0.004
+
+
+def test_a_lockstep_flight_is_deterministic(tmp_path, fast_land):
+    """Same plant configuration, same app: the same simulated flight to the last bit (docs/lockstep.md 6)."""
+    finals = []
+    for _ in range(2):
+        with PlantProcess(tmp_path, "--lockstep", "--config", fast_land) as plant:
+            rc, out, err = finish(offboard("--udp", str(plant.remote_port), "--lockstep", "--trajectory",
+                                           "figure8", "--duration", "2"))
+            _, stats, _ = plant.stop()
+        assert rc == EXIT_OK, out + err
+        finals.append((stats["sim_time_s"], stats["final_state"], RMS.search(out).group(0)))
+    assert finals[0] == finals[1]
+
+
+def test_plant_killed_mid_flight_ends_the_app_with_a_clear_reason_and_a_valid_recording(tmp_path, fast_land):
+    from offboard.recording import verify
+    log = tmp_path / "flight.rrd"
+    with PlantProcess(tmp_path, "--lockstep", "--config", fast_land) as plant:
+        app = offboard("--udp", str(plant.remote_port), "--lockstep", "--log", str(log))
+        wait_line(app, r"\] track: ")
+        plant.proc.kill()
+        t_kill = time.monotonic()
+        rc, out, err = finish(app)
+        elapsed = time.monotonic() - t_kill
+    print(f"app exit {elapsed:.2f} s after the plant was killed")
+    assert rc == EXIT_LOST, out + err
+    assert re.fullmatch(r"offboard: error: telemetry lost: no ODOMETRY for 0\.5\d s.*\(exit 5\)\n", err), err
+    assert "Traceback" not in out + err
+    assert log.exists() and verify(log) is None
+
+
+def test_app_killed_mid_flight_leaves_the_landing_to_the_plant_failsafe(tmp_path, fast_land):
+    with PlantProcess(tmp_path, "--lockstep", "--config", fast_land, gcs=True) as plant:
+        gcs = plant.client(port=plant.gcs_remote_port)
+        app = offboard("--udp", str(plant.remote_port), "--lockstep", "--trajectory", "hover:z=1.5",
+                       "--duration", "60")
+        wait_line(app, r"\] track: ")
+        app.kill()
+        app.communicate(timeout=HANG_S)
+        landing = heartbeat(gcs, lambda m: m.custom_mode == LAND, timeout=30.0)
+        disarmed = heartbeat(gcs, lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, timeout=60.0)
+        prc, stats, _ = plant.stop()
+    assert landing is not None, "the plant's offboard-loss failsafe did not switch to Land"
+    assert disarmed is not None, "the vehicle was not disarmed after the failsafe landing"
+    assert prc == 0 and stats["server"]["realtime_fallbacks"] >= 1
+
+
+def test_ctrl_c_mid_flight_lands_and_disarms(tmp_path, fast_land):
+    with PlantProcess(tmp_path, "--lockstep", "--config", fast_land) as plant:
+        app = offboard("--udp", str(plant.remote_port), "--lockstep", "--trajectory", "hover:z=1.5",
+                       "--duration", "60")
+        wait_line(app, r"\] track: ")
+        app.send_signal(signal.SIGINT)
+        rc, out, err = finish(app)
+    assert rc == EXIT_INTERRUPTED, out + err
+    assert "interrupted (Ctrl-C): landing" in out and "landing (AUTO.LAND)" in out and "disarm accepted" in out
+    assert err == f"offboard: error: interrupted (Ctrl-C): landed and disarmed (exit {EXIT_INTERRUPTED})\n"
+
+
+def test_a_real_time_flight_at_a_fixed_rate(tmp_path, fast_land):
+    """`offboard --udp` without --lockstep against a real-time plant: the fixed-rate loop flies it too."""
+    with PlantProcess(tmp_path, "--config", fast_land) as plant:
+        rc, out, err = finish(offboard("--udp", str(plant.remote_port), "--trajectory", "hover:z=1",
+                                       "--duration", "1"))
+        prc, stats, _ = plant.stop()
+    assert rc == EXIT_OK, out + err
+    steps = int(re.search(r"timing: (\d+) control steps", out).group(1))
+    assert steps > 250 * 4 and stats["server"]["setpoints_accepted"] >= steps - 5
+    assert stats["server"]["lockstep_steps"] == 0
+
+
+def test_a_signed_link_flies_with_the_app_talking_first(tmp_path, fast_land):
+    """--connect udpout: the app sends first and the plant latches it (its remote port has nobody); signed."""
+    from mavlink_bridge import write_key
+    key = tmp_path / "key.hex"
+    write_key(key, bytes(range(32)))
+    with PlantProcess(tmp_path, "--lockstep", "--config", fast_land, "--signing-key", str(key)) as plant:
+        rc, out, err = finish(offboard("--connect", f"udpout:127.0.0.1:{plant.port}", "--lockstep", "--signing-key",
+                                       str(key), "--trajectory", "hover:z=1", "--duration", "1"))
+        _, stats, _ = plant.stop()
+    assert rc == EXIT_OK, out + err
+    link = stats["links"]["offboard"]["link"]
+    assert link["unsigned_refused"] == link["bad_signatures"] == 0 and "0 dropped as invalid" in out
+
+
+def test_no_vehicle_on_the_port_times_out_clearly():
+    (port,) = free_udp_ports(1)
+    rc, out, err = finish(offboard("--udp", str(port), "--connect-timeout", "0.5"))
+    assert rc == EXIT_NO_VEHICLE
+    assert err == (f"offboard: error: no vehicle on udpin:127.0.0.1:{port}: no HEARTBEAT from an autopilot within "
+                   f"0.5 s (expected PX4 or `sitl-plant` sending to this port) (exit 3)\n")
+    assert "Traceback" not in out
+
+
+def test_a_port_in_use_is_named():
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        rc, out, err = finish(offboard("--udp", str(port)))
+    assert rc == EXIT_NO_VEHICLE and f"udp 127.0.0.1:{port} is already in use" in err and "Traceback" not in err
+
+
+class FakeVehicle(threading.Thread):
+    """A pymavlink vehicle for the refusals a well-behaved plant never makes: sends HEARTBEAT (of `mav_type`) and
+    telemetry at 50 Hz to the app's port, ACKs SET_MESSAGE_INTERVAL and refuses DO_SET_MODE with a STATUSTEXT."""
+
+    def __init__(self, port: int, mav_type: int = M.MAV_TYPE_QUADROTOR):
+        super().__init__(daemon=True)
+        from pymavlink import mavutil
+        self.c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1,
+                                            dialect="common")
+        self.mav_type = mav_type
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        t = 0
+        while not self.stop.wait(0.02):
+            t += 20_000
+            mav = self.c.mav
+            mav.heartbeat_send(self.mav_type, M.MAV_AUTOPILOT_PX4, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3 << 24 | 4 << 16,
+                               M.MAV_STATE_STANDBY)
+            mav.highres_imu_send(t, 0, 0, -9.81, 0, 0, 0, 0, 0, 0, 1013, 0, 0, 20, 0x1FFF)
+            mav.odometry_send(t, 1, 1, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, [float("nan")] * 21,
+                              [float("nan")] * 21, 0, M.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)
+            while (m := self.c.recv_match(type="COMMAND_LONG", blocking=False)) is not None:
+                if m.command == M.MAV_CMD_DO_SET_MODE:
+                    mav.statustext_send(M.MAV_SEVERITY_CRITICAL, b"Switching to Offboard is currently not available")
+                    mav.command_ack_send(m.command, M.MAV_RESULT_TEMPORARILY_REJECTED, 0, 0, 245, 190)
+                else:
+                    mav.command_ack_send(m.command, M.MAV_RESULT_ACCEPTED, 0, 0, 245, 190)
+
+
+def test_a_refused_mode_switch_quotes_the_vehicle_and_the_result():
+    (port,) = free_udp_ports(1)
+    app = offboard("--udp", str(port))
+    vehicle = FakeVehicle(port)
+    vehicle.start()
+    try:
+        rc, out, err = finish(app)
+    finally:
+        vehicle.stop.set()
+        vehicle.join()
+    assert rc == EXIT_REFUSED, out + err
+    assert "MAV_RESULT_TEMPORARILY_REJECTED" in err and "Switching to Offboard is currently not available" in err
+    assert err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_a_vehicle_that_is_not_a_multicopter_is_refused():
+    (port,) = free_udp_ports(1)
+    app = offboard("--udp", str(port))
+    vehicle = FakeVehicle(port, mav_type=M.MAV_TYPE_FIXED_WING)
+    vehicle.start()
+    try:
+        rc, out, err = finish(app)
+    finally:
+        vehicle.stop.set()
+        vehicle.join()
+    assert rc == EXIT_NO_VEHICLE
+    assert err == "offboard: error: vehicle 1/1 is MAV_TYPE_FIXED_WING, not a multicopter: refusing to fly it (exit 3)\n"
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--rate", "0"], "argument --rate: must be in (0, 1000], got '0'"),
+    (["--udp", "udpout:127.0.0.1:5"], "--udp binds; use --connect"),
+    (["--connect", "14540"], "--connect needs udpout:HOST:PORT"),
+    (["--trajectory", "spiral"], "unknown trajectory 'spiral'"),
+    (["--trajectory", "helix"], "takeoff"),
+    (["--vehicle", "nosuch"], "nosuch: no such vehicle"),
+    (["--controller", "pid"], "argument --controller: invalid choice"),
+    (["--log", "flight.txt"], "expected a file name ending in .rrd"),
+])
+def test_bad_values_are_one_line_and_exit_2(args, message):
+    rc, out, err = finish(offboard("--udp", "0", *args))
+    assert rc == 2 and err.startswith("offboard: error: ") and err.count("\n") == 1 and message in err, err
