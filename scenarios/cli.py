@@ -1,0 +1,209 @@
+"""The `scenarios` command (also `offboard scenario FILE...`, which is `scenarios run FILE...`).
+
+    scenarios run FILE|NAME... [--all] [--out DIR] [--jobs 2] [--no-record]
+    scenarios sweep [FILE|NAME] [--controllers amrise,mrise] [--levels 0,0.1] [--disturbance off,on]
+                    [--seeds 10] [--duration 30] [--out DIR] [--jobs 2] [--mavlink] [--png FILE]
+    scenarios list
+    scenarios check FILE|NAME...
+
+Exit status: 0 every criterion passed; 1 a criterion failed (named on stderr); 2 a bad file, key or option (one
+line, before anything runs); 130 interrupted (Ctrl-C: the children are stopped, finished scenarios are written).
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from scenarios.schema import Scenario, ScenarioError, find_scenario, load_scenario, shipped_scenarios
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+DEFAULT_SWEEP = "paper_sweep"
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):
+        sys.stderr.write(f"scenarios: error: {message}\n")
+        sys.exit(EXIT_USAGE)
+
+
+def _list(kind):
+    def parse(text: str):
+        try:
+            return tuple(kind(item) for item in text.split(",") if item)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a comma-separated list, got {text!r}") from None
+    return parse
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
+    return value
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
+    return value
+
+
+def _timestamp_dir() -> Path:
+    return Path("runs") / time.strftime("%Y%m%d-%H%M%S")
+
+
+def _load_all(items: Sequence[str], kind: str | None = None) -> list[Scenario]:
+    scenarios = [load_scenario(find_scenario(item)) for item in items]
+    names = [s.name for s in scenarios]
+    for s in scenarios:
+        if kind is not None and s.kind != kind:
+            raise ScenarioError(f"{s.source}: kind: expected {kind!r} here, got {s.kind!r}")
+        if names.count(s.name) > 1:
+            raise ScenarioError(f"{s.source}: name: {s.name!r} given twice (it names the run folder)")
+    return scenarios
+
+
+# --- run ---------------------------------------------------------------------------------------------------------
+def cmd_run(args: argparse.Namespace) -> int:
+    from scenarios.runner import run_all
+    items = list(args.files)
+    if args.all:
+        items += [str(p) for p in shipped_scenarios() if load_scenario(p).kind == "flight"]
+    if not items:
+        raise ScenarioError("run: name scenario files (or shipped names), or --all")
+    scenarios = _load_all(items, "flight")
+    out = args.out or _timestamp_dir()
+    print(f"scenarios: {len(scenarios)} scenario(s) -> {out}", flush=True)
+    t0 = time.monotonic()
+    results = asyncio.run(run_all(scenarios, out, jobs=args.jobs, record=not args.no_record,
+                                  progress=lambda line: print(f"scenarios: {line}", flush=True)))
+    failed = [r for r in results if not r["passed"]]
+    print(f"scenarios: {len(results) - len(failed)} of {len(results)} passed in {time.monotonic() - t0:.1f} s; "
+          f"results in {out}", flush=True)
+    for r in failed:
+        names = ", ".join(c["name"] for c in r["criteria"] if not c["passed"])
+        sys.stderr.write(f"scenarios: FAILED {r['scenario']}: {names}\n")
+    return EXIT_FAILED if failed else EXIT_OK
+
+
+# --- sweep -------------------------------------------------------------------------------------------------------
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from scenarios import report, sweep
+    (base,) = _load_all([args.file or DEFAULT_SWEEP], "sweep")
+    grid = sweep.grid_from_scenario(base, controllers=args.controllers, levels=args.levels,
+                                    disturbance=args.disturbance, seeds=args.seeds, duration_s=args.duration)
+    _check_grid(grid, base)
+    out = args.out or _timestamp_dir() / base.name
+    out.mkdir(parents=True, exist_ok=True)
+    n = len(grid.controllers) * len(grid.cases)
+    print(f"scenarios: sweep {base.name}: {n} flights of {grid.scenario.duration_s:g} s "
+          f"({'MAVLink' if args.mavlink else 'in-process'}) -> {out}", flush=True)
+    runner = None
+    if args.mavlink:
+        from scenarios.runner import run_all
+
+        def runner(scenarios):
+            return asyncio.run(run_all(scenarios, out / "flights", jobs=args.jobs, record=False,
+                                       progress=lambda line: print(f"scenarios: {line}", flush=True)))
+    rows, cells, wall = sweep.run_sweep(grid, jobs=args.jobs, mavlink_runner=runner)
+    command = "scenarios " + " ".join(sys.argv[1:])
+    written = report.write_sweep_outputs(grid, rows, cells, out, wall_s=wall, command=command, png=args.png,
+                                         how="MAVLink" if args.mavlink else "in-process")
+    for line in written:
+        print(f"scenarios: {line}", flush=True)
+    print(f"scenarios: sweep done in {wall:.1f} s", flush=True)
+    diverged = [r for r in rows if r["diverged"]]
+    if base.criteria.diverged is False and diverged:
+        cases = ", ".join(f"{r['controller']} {100 * r['level']:g} % {r['disturbance']} seed {r['seed']}"
+                          for r in diverged[:5])
+        sys.stderr.write(f"scenarios: FAILED {base.name}: diverged: {len(diverged)} of {len(rows)} vehicles "
+                         f"({cases}{', ...' if len(diverged) > 5 else ''})\n")
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def _check_grid(grid, base: Scenario) -> None:
+    from scenarios.schema import CONTROLLER_NAMES
+    for c in grid.controllers:
+        if c not in CONTROLLER_NAMES:
+            raise ScenarioError(f"--controllers: unknown {c!r} (known: {', '.join(CONTROLLER_NAMES)})")
+    for lv in grid.levels:
+        if not 0.0 <= lv < 1.0:
+            raise ScenarioError(f"--levels: expected fractions in [0, 1), got {lv:g}")
+    for d in grid.disturbance:
+        if d not in ("off", "on"):
+            raise ScenarioError(f"--disturbance: expected off and/or on, got {d!r}")
+    if not grid.windows_s:
+        raise ScenarioError(f"{base.source}: sweep.windows_s: none ends within the duration")
+
+
+# --- list / check ------------------------------------------------------------------------------------------------
+def cmd_list(args: argparse.Namespace) -> int:
+    for path in shipped_scenarios():
+        s = load_scenario(path)
+        print(f"{s.name:<26} {s.kind:<6} {s.description}")
+    return EXIT_OK
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    for s in _load_all(args.files):
+        print(f"{s.source}: ok ({s.kind}, {s.name})")
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="scenarios", description="Declarative scenario files: MAVLink runs and the paper's sweep.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    run = sub.add_parser("run", help="fly scenario files over MAVLink against sitl-plant")
+    run.add_argument("files", nargs="*", metavar="FILE|NAME")
+    run.add_argument("--all", action="store_true", help="every shipped flight scenario")
+    run.add_argument("--out", type=Path, default=None, help="run folder (default runs/<timestamp>)")
+    run.add_argument("--jobs", type=_positive_int, default=2, help="lockstep scenarios at a time (one CPU each)")
+    run.add_argument("--no-record", action="store_true", help="no rerun recording (flight.rrd)")
+    run.set_defaults(func=cmd_run)
+    sw = sub.add_parser("sweep", help="the paper's comparison: controllers x uncertainty x disturbance x seeds")
+    sw.add_argument("file", nargs="?", metavar="FILE|NAME",
+                    help=f"a kind = \"sweep\" scenario, default {DEFAULT_SWEEP}")
+    sw.add_argument("--controllers", type=_list(str), default=None, help="e.g. amrise,mrise,px4,se3")
+    sw.add_argument("--levels", type=_list(float), default=None, help="uncertainty fractions, e.g. 0,0.05,0.1,0.15")
+    sw.add_argument("--disturbance", type=_list(str), default=None, help="off,on")
+    sw.add_argument("--seeds", type=_positive_int, default=None, help="seeds per cell")
+    sw.add_argument("--duration", type=_positive, default=None, help="flight length [s]")
+    sw.add_argument("--out", type=Path, default=None, help="output folder (default runs/<timestamp>/<name>)")
+    sw.add_argument("--jobs", type=_positive_int, default=2, help="processes")
+    sw.add_argument("--mavlink", action="store_true", help="fly every case over MAVLink through the runner")
+    sw.add_argument("--png", type=Path, default=None, help="also write the bar graph here (e.g. docs/img/...)")
+    sw.set_defaults(func=cmd_sweep)
+    ls = sub.add_parser("list", help="the shipped scenarios")
+    ls.set_defaults(func=cmd_list)
+    check = sub.add_parser("check", help="validate scenario files without running them")
+    check.add_argument("files", nargs="+", metavar="FILE|NAME")
+    check.set_defaults(func=cmd_check)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        return args.func(args)
+    except ScenarioError as exc:
+        sys.stderr.write(f"scenarios: error: {exc}\n")
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        sys.stderr.write("scenarios: interrupted: children stopped; finished scenarios are in the run folder\n")
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

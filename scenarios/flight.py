@@ -1,0 +1,283 @@
+"""One MAVLink flight of a scenario, in its own process: `python -m scenarios.flight FILE --port P --out DIR`.
+
+The runner (scenarios.runner) starts this process, then the plant. This process binds the app's UDP port,
+flies the scenario with the offboard app's Python API (`offboard.app.fly`) and writes `flight.json` in the run
+folder. It talks to the runner in JSON lines on stdout, one object each:
+
+    {"ready": {"plant_args": [...]}}    the port is bound; start the plant with these extra arguments
+    {"done": {"outcome": ...}}          flight.json is written
+    {"recording": "..."}                after the runner wrote "plant-stopped" on stdin: the .rrd is merged
+    {"error": "..."}                    a one-line problem (exit status 2 for a bad file, 3 for a taken port)
+
+The app's logging hook is `Observer`: tracking metrics per criterion window (the app's own streaming metrics,
+`offboard.summary.TrackLog`, on the telemetry estimate, in trajectory time), a divergence flag, the injected
+fault, and the rerun recorder behind it. The fault `stop_setpoints_at_s` models a companion computer that hangs:
+from that trajectory time nothing more leaves the app (no setpoint, heartbeat or command), the flight task is
+cancelled, and what the vehicle does next (failsafe, landing) is for the runner's ground-station monitor to see.
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from offboard.app import Cause, FlightOutcome, FlightSetup, fly, open_connection
+from offboard.controllers import make_controller
+from offboard.controllers.base import Estimate
+from offboard.setpoints import SetpointMode
+from offboard.simulate import DIVERGENCE_M
+from offboard.summary import TrackLog
+from offboard.trajectories import WithTakeoff, from_spec
+from scenarios.files import write_json
+from scenarios.schema import Scenario, ScenarioError, load_scenario, scenario_from_resolved
+
+PRESTREAM_S = 1.0            # FlightSetup.prestream_s: setpoints streamed before OFFBOARD is asked for
+CONNECT_TIMEOUT_S = 10.0
+MAX_EVENTS = 200             # event lines kept in flight.json
+
+
+@dataclass(frozen=True)
+class FlightPlan:
+    """Where the plant starts and when the trajectory starts, as the app will compute it."""
+
+    start_position_enu: tuple[float, float, float]   # on the ground below the trajectory's start
+    start_yaw_rad: float
+    takeoff_s: float           # WithTakeoff from there: trajectory time 0 is this long after the arming
+    trajectory_start_s: float  # plant time at trajectory time 0 (pre-stream + take-off; a few ms of kicks more)
+
+
+def flight_plan(scenario: Scenario) -> FlightPlan:
+    ref = from_spec(scenario.trajectory).sample(0.0)
+    start = (float(ref.p_enu[0]), float(ref.p_enu[1]), 0.0)
+    takeoff = WithTakeoff(from_spec(scenario.trajectory), start_position_enu=start, start_yaw=ref.yaw)
+    # plant time at trajectory time 0: the first (kick) setpoint advances one period, then pre-stream, take-off
+    kick = 1.0 / scenario.rate_hz if scenario.clock == "lockstep" else 0.0
+    takeoff_s = takeoff.takeoff_duration_s
+    return FlightPlan(start, float(ref.yaw), takeoff_s, kick + PRESTREAM_S + takeoff_s)
+
+
+class SilenceableConnection:
+    """The app's MavConnection with a switch: after `silence()` nothing is sent (the companion computer hangs)."""
+
+    def __init__(self, conn) -> None:
+        self._conn = conn
+        self.silent = False
+
+    def silence(self) -> None:
+        self.silent = True
+
+    def send(self, msg) -> bool:
+        return False if self.silent else self._conn.send(msg)
+
+    def send_many(self, msgs) -> bool:
+        return False if self.silent else self._conn.send_many(msgs)
+
+    def __getattr__(self, name: str):
+        return getattr(self._conn, name)
+
+
+class Observer:
+    """The app's FlightHook for a scenario: windowed metrics, divergence, the fault, the recorder."""
+
+    def __init__(self, scenario: Scenario, plan: FlightPlan, recorder=None, silence=None) -> None:
+        dt, self.takeoff_s = 1.0 / scenario.rate_hz, plan.takeoff_s
+        windows = sorted({c.window_s for c in scenario.criteria.errors} | {(0.0, scenario.duration_s)})
+        # TrackLog counts in control time (0 = the controller takes over); windows are in trajectory time
+        self.logs = {w: TrackLog((w[0] + self.takeoff_s, w[1] + self.takeoff_s), dt) for w in windows}
+        self.recorder = recorder
+        self.silence = silence
+        self.stop_at_s = scenario.stop_setpoints_at_s
+        self.stopped = asyncio.Event()
+        self.stopped_at_s: float | None = None
+        self.t0_plant_s: float | None = None       # plant time of the first control step
+        self.last_tc = 0.0
+        self.diverged_at_s: float | None = None    # trajectory time of the first divergence
+        self.events: list[str] = []
+        self.statustexts: list[str] = []
+
+    # --- FlightHook ----------------------------------------------------------------------------------------------
+    def on_tick(self, t: float, est, ref, cmd, signals, link_stats) -> None:
+        if self.stopped_at_s is not None:
+            return
+        if self.t0_plant_s is None:
+            self.t0_plant_s = t
+        tc = t - self.t0_plant_s
+        self.last_tc = tc
+        for log in self.logs.values():
+            log.record(tc, est, ref, cmd)
+        if self.diverged_at_s is None and _diverged(est, ref):
+            self.diverged_at_s = tc - self.takeoff_s
+        if self.recorder is not None:
+            self.recorder.on_tick(t, est, ref, cmd, signals, link_stats)
+        if self.stop_at_s is not None and tc - self.takeoff_s >= self.stop_at_s:
+            self.stopped_at_s = tc - self.takeoff_s
+            self.silence()
+            self.stopped.set()
+
+    def on_event(self, text: str, level: str = "INFO") -> None:
+        if self.recorder is not None:
+            self.recorder.on_event(text, level)
+
+    def on_statustext(self, text: str, level: str = "INFO") -> None:
+        self.statustexts.append(text)
+        if self.recorder is not None:
+            self.recorder.on_statustext(text, level)
+
+    def flush(self) -> None:
+        if self.recorder is not None:
+            self.recorder.flush()
+
+    def report(self, text: str) -> None:
+        """The app's event lines (its console), stamped with the trajectory time of the last step."""
+        if len(self.events) < MAX_EVENTS:
+            self.events.append(f"[{self.last_tc - self.takeoff_s:8.3f} s] {text}")
+
+    # --- the record ----------------------------------------------------------------------------------------------
+    def record(self, outcome: FlightOutcome | None, scenario: Scenario, plan: FlightPlan, wall_s: float) -> dict:
+        windows = [{"window_s": list(w), "metrics": log.metrics()} for w, log in self.logs.items()]
+        if outcome is None:
+            name, code, reason, summary, loop = ("stream_stopped", None,
+                                                 f"setpoints stopped at t = {self.stopped_at_s:.3f} s (fault)",
+                                                 None, None)
+        else:
+            name, code, reason = Cause(outcome.code).name.lower(), outcome.code, outcome.reason
+            summary, loop = asdict(outcome.summary), _loop_stats(outcome)
+        start = None if self.t0_plant_s is None else self.t0_plant_s + self.takeoff_s
+        return {"scenario": scenario.name, "outcome": name, "code": code, "reason": reason,
+                "takeoff_s": plan.takeoff_s, "trajectory_start_plant_s": start,
+                "trajectory_start_planned_s": plan.trajectory_start_s, "flown_s": self.last_tc - self.takeoff_s,
+                "windows": windows, "diverged": self.diverged_at_s is not None, "diverged_at_s": self.diverged_at_s,
+                "stopped_at_s": self.stopped_at_s, "summary": summary, "loop": loop, "events": self.events,
+                "statustexts": self.statustexts[-MAX_EVENTS:], "wall_s": wall_s}
+
+
+def _diverged(est, ref) -> bool:
+    """As offboard.simulate counts it: a position error beyond DIVERGENCE_M, or tilted beyond 90 deg."""
+    e = float(np.linalg.norm(est.p_enu[0] - ref.p_enu))
+    q = est.q_enu_flu[0]
+    return not e <= DIVERGENCE_M or 1.0 - 2.0 * (q[1] ** 2 + q[2] ** 2) < 0.0
+
+
+def _loop_stats(outcome: FlightOutcome) -> dict:
+    loop = outcome.loop
+    rtt = np.asarray(loop.rtt_s)
+    return {"steps": loop.steps, "deadline_misses": loop.deadline_misses, "stale_steps": loop.stale_steps,
+            "rtt_median_s": float(np.median(rtt)) if rtt.size else None,
+            "rtt_p99_s": float(np.percentile(rtt, 99)) if rtt.size else None}
+
+
+# --- the process ---------------------------------------------------------------------------------------------------
+def flight_setup(scenario: Scenario, port: int) -> FlightSetup:
+    nominal = scenario.nominal_params()
+    controller = make_controller(scenario.controller, nominal, scenario.gains, **scenario.gain_overrides)
+    return FlightSetup(endpoint=f"udpin:127.0.0.1:{port}", nominal=nominal, controller=controller,
+                       trajectory=from_spec(scenario.trajectory), duration_s=scenario.duration_s,
+                       rate_hz=scenario.rate_hz, mode=SetpointMode(scenario.setpoint_mode),
+                       lockstep=scenario.clock == "lockstep", connect_timeout_s=CONNECT_TIMEOUT_S,
+                       prestream_s=PRESTREAM_S)
+
+
+def warm_up(setup: FlightSetup, plan: FlightPlan, windows: int) -> None:
+    """Run the controller and the metrics kernels a few steps on a resting estimate before connecting: the
+    first call of a numba kernel loads (or compiles) it, which can stall the first control step by seconds,
+    and a lockstep plant waiting that long falls back to real time (docs/lockstep.md step 6). The app resets
+    the controller when it takes over, so nothing of this survives into the flight."""
+    ref = WithTakeoff(setup.trajectory, start_position_enu=plan.start_position_enu,
+                      start_yaw=plan.start_yaw_rad).sample(0.0)
+    q = np.array([[np.cos(plan.start_yaw_rad / 2), 0.0, 0.0, np.sin(plan.start_yaw_rad / 2)]])
+    est = Estimate(p_enu=np.array([plan.start_position_enu]), v_enu=np.zeros((1, 3)), a_enu=np.zeros((1, 3)),
+                   q_enu_flu=q, omega_flu=np.zeros((1, 3)), omega_dot_flu=np.zeros((1, 3)))
+    dt = 1.0 / setup.rate_hz
+    setup.controller.reset(1, 0.0, est, ref)
+    logs = [TrackLog((0.0, 1.0), dt) for _ in range(windows)]
+    for k in range(3):
+        cmd = setup.controller.update(k * dt, est, ref)
+        for log in logs:
+            log.record(k * dt, est, ref, cmd)
+    setup.controller.signals()
+
+
+def emit(kind: str, value) -> None:
+    print(json.dumps({kind: value}), flush=True)
+
+
+async def fly_scenario(scenario: Scenario, plan: FlightPlan, port: int, out: Path, recorder) -> dict:
+    setup = flight_setup(scenario, port)
+    warm_up(setup, plan, len(scenario.criteria.errors) + 1)
+    try:
+        conn = await open_connection(setup)
+    except OSError as exc:
+        raise ConnectionError(f"udp port {port}: {exc.strerror or exc}") from None
+    tap = SilenceableConnection(conn)
+    observer = Observer(scenario, plan, recorder, tap.silence)
+    emit("ready", {"plant_args": recorder.plant_args() if recorder is not None else []})
+    t_wall = time.monotonic()
+    flight = asyncio.create_task(fly(setup, observer, observer.report, conn=tap))
+    stop = asyncio.create_task(observer.stopped.wait())
+    await asyncio.wait({flight, stop}, return_when=asyncio.FIRST_COMPLETED)
+    outcome = None
+    if flight.done():
+        outcome = flight.result()
+        stop.cancel()
+    else:                                     # the fault: the app goes silent now
+        flight.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await flight                      # fly() closes the connection on its way out
+    record = observer.record(outcome, scenario, plan, time.monotonic() - t_wall)
+    write_json(out / "flight.json", record)
+    return record
+
+
+def _recorder(scenario: Scenario, out: Path, record: bool):
+    if not record:
+        return None
+    from offboard.recording import FlightRecorder, sample_path
+    return FlightRecorder(out / "flight.rrd", desired_path_enu=sample_path(from_spec(scenario.trajectory),
+                                                                           scenario.duration_s))
+
+
+def _load(path: Path) -> Scenario:
+    """A scenario file (.toml), or the resolved scenario the runner wrote (scenario.json)."""
+    if path.suffix == ".json":
+        return scenario_from_resolved(json.loads(path.read_text()))
+    return load_scenario(path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m scenarios.flight", description=__doc__.splitlines()[0])
+    p.add_argument("scenario", type=Path, help="scenario file (.toml) or resolved scenario (.json)")
+    p.add_argument("--port", type=int, required=True, help="the app's UDP port (the plant sends to it)")
+    p.add_argument("--out", type=Path, required=True, help="the run folder")
+    p.add_argument("--record", action="store_true", help="write flight.rrd (rerun) with the plant's part")
+    p.add_argument("--cpu", type=int, default=None, help="pin this process to one CPU")
+    args = p.parse_args(argv)
+    if args.cpu is not None:
+        os.sched_setaffinity(0, {args.cpu})
+    try:
+        scenario = _load(args.scenario)
+        plan = flight_plan(scenario)
+        recorder = _recorder(scenario, args.out, args.record)
+        record = asyncio.run(fly_scenario(scenario, plan, args.port, args.out, recorder))
+    except ScenarioError as exc:
+        emit("error", str(exc))
+        return 2
+    except ConnectionError as exc:
+        emit("error", str(exc))
+        return 3
+    emit("done", {"outcome": record["outcome"], "reason": record["reason"]})
+    if recorder is not None:
+        sys.stdin.readline()                  # the runner has stopped the plant: its part is complete
+        emit("recording", recorder.close().line())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
