@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
+
+from sitl_plant.tomlfile import read_toml, shipped_names
 
 Vec3 = tuple[float, float, float]
 
@@ -166,25 +166,13 @@ def gains_from_dict(data: dict, source: str = "<dict>") -> AmriseGains:
 
 
 def shipped_gains() -> list[str]:
-    return sorted(p.name.removesuffix(".toml") for p in resources.files("offboard").joinpath("gains").iterdir()
-                  if p.name.endswith(".toml"))
+    return shipped_names(*SHIPPED_GAINS[:2])
+
+
+SHIPPED_GAINS = ("offboard", "gains", "gain set")
 
 
 def load_gains(path_or_name: str | Path) -> AmriseGains:
     """Load a gain file by path, or a shipped set by name ("amrise", "amrise_paper", "mrise")."""
-    path = Path(path_or_name)
-    if path.suffix != ".toml" and path.parent == Path("."):
-        shipped = resources.files("offboard").joinpath("gains", f"{path}.toml")
-        if not shipped.is_file():
-            raise GainsError(f"{path}: no such gain set (shipped: {', '.join(shipped_gains())})")
-        text, source = shipped.read_text(), f"{path}.toml"
-    else:
-        try:
-            text, source = path.read_text(), str(path)
-        except OSError as exc:
-            raise GainsError(f"{path}: cannot read: {exc.strerror}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise GainsError(f"{source}: not valid TOML: {exc}") from None
+    data, source = read_toml(path_or_name, GainsError, shipped=SHIPPED_GAINS)
     return gains_from_dict(data, source)

@@ -15,10 +15,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
+
+from sitl_plant.tomlfile import read_toml, shipped_names
 
 Vec3 = tuple[float, float, float]
 
@@ -143,30 +143,13 @@ def params_from_dict(data: dict, source: str = "<dict>") -> VehicleParams:
 
 def load_vehicle(path_or_name: str | Path) -> VehicleParams:
     """Load a vehicle parameter file by path, or a shipped set by name ("os4", "luukkonen")."""
-    text, source = _read(path_or_name)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ParamsError(f"{source}: not valid TOML: {exc}") from None
+    data, source = read_toml(path_or_name, ParamsError, shipped=_SHIPPED)
     return params_from_dict(data, source)
 
 
 def shipped_vehicles() -> list[str]:
-    return sorted(p.name.removesuffix(".toml") for p in resources.files("sitl_plant.vehicles").iterdir()
-                  if p.name.endswith(".toml"))
+    return shipped_names(*_SHIPPED[:2])
 
 
-def _read(path_or_name: str | Path) -> tuple[str, str]:
-    path = Path(path_or_name)
-    if path.suffix != ".toml" and path.parent == Path("."):
-        shipped = resources.files("sitl_plant.vehicles") / f"{path}.toml"
-        if not shipped.is_file():
-            raise ParamsError(f"{path}: no such vehicle (shipped: {', '.join(shipped_vehicles())})")
-        return shipped.read_text(), f"{path}.toml"
-    try:
-        return path.read_text(), str(path)
-    except OSError as exc:
-        raise ParamsError(f"{path}: cannot read: {exc.strerror}") from None
-
-
+_SHIPPED = ("sitl_plant", "vehicles", "vehicle")
 DEFAULT_VEHICLE = "os4"

@@ -8,30 +8,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
-from importlib import resources
 from pathlib import Path
 
-from offboard.gains import GainsError
+from offboard.gains import SHIPPED_GAINS, GainsError
+from sitl_plant.tomlfile import read_toml
 
 
 def read_gain_file(path_or_name: str | Path) -> tuple[dict, str]:
     """The parsed TOML of a gain file given by path, or by shipped name ("px4", "se3"), and its source label."""
-    path = Path(path_or_name)
-    if path.suffix != ".toml" and path.parent == Path("."):
-        shipped = resources.files("offboard").joinpath("gains", f"{path}.toml")
-        if not shipped.is_file():
-            raise GainsError(f"{path}: no such gain set in offboard/gains")
-        text, source = shipped.read_text(), f"{path}.toml"
-    else:
-        try:
-            text, source = path.read_text(), str(path)
-        except OSError as exc:
-            raise GainsError(f"{path}: cannot read: {exc.strerror}") from None
-    try:
-        return tomllib.loads(text), source
-    except tomllib.TOMLDecodeError as exc:
-        raise GainsError(f"{source}: not valid TOML: {exc}") from None
+    return read_toml(path_or_name, GainsError, shipped=SHIPPED_GAINS)
 
 
 def numbers_from_table(cls, table: object, source: str, section: str = ""):

@@ -11,11 +11,11 @@
 """
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 
 from offboard.trajectories.common import TrajectoryError, finite, vec3
 from offboard.trajectories.minsnap import MinimumSnap
+from sitl_plant.tomlfile import read_toml
 
 TOP_KEYS = ("name", "average_speed_m_s", "yaw_rad", "waypoints")
 WAYPOINT_KEYS = ("position_enu_m", "time_s", "yaw_rad")
@@ -69,14 +69,7 @@ def waypoints_from_dict(data: dict, default_name: str) -> MinimumSnap:
 def load_waypoints(path: str | Path) -> MinimumSnap:
     """The minimum-snap trajectory of a waypoint file; `TrajectoryError` `file: key: problem` on any mistake."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise TrajectoryError(f"{path}: cannot read: {exc.strerror}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise TrajectoryError(f"{path}: not valid TOML: {exc}") from None
+    data, _ = read_toml(path, TrajectoryError)
     try:
         return waypoints_from_dict(data, path.stem)
     except TrajectoryError as exc:

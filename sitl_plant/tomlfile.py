@@ -1,0 +1,45 @@
+"""Reading the project's TOML data files (vehicles, gains, configurations, scenarios, waypoints) in one way.
+
+Every loader turns a file into a dict and reports any problem as one line `file: problem` through its own
+exception type, so a user never sees a traceback for a bad file: unreadable, not UTF-8, or not valid TOML.
+A bare name without ".toml" can refer to a data file shipped inside a package
+(`shipped=("offboard", "gains", "gain set")`: package, folder, and what one file is called in messages).
+"""
+from __future__ import annotations
+
+import tomllib
+from importlib import resources
+from pathlib import Path
+
+
+def shipped_names(package: str, folder: str) -> list[str]:
+    """The names (without .toml) of the data files shipped in `package/folder`."""
+    return sorted(p.name.removesuffix(".toml") for p in resources.files(package).joinpath(folder).iterdir()
+                  if p.name.endswith(".toml"))
+
+
+def read_toml(path_or_name: str | Path, error: type[Exception],
+              shipped: tuple[str, str, str] | None = None) -> tuple[dict, str]:
+    """(parsed table, source label for messages) of a TOML file given by path, or by shipped name.
+
+    Raises `error` with one line naming the file and what is wrong.
+    """
+    path = Path(path_or_name)
+    if shipped is not None and path.suffix != ".toml" and path.parent == Path("."):
+        package, folder, what = shipped
+        resource = resources.files(package).joinpath(folder, f"{path}.toml")
+        if not resource.is_file():
+            raise error(f"{path}: no such {what} (shipped: {', '.join(shipped_names(package, folder))})")
+        raw, source = resource.read_bytes(), f"{path}.toml"
+    else:
+        source = str(path)
+        try:
+            raw = path.read_bytes()
+        except OSError as exc:
+            raise error(f"{source}: cannot read: {exc.strerror or exc}") from None
+    try:
+        return tomllib.loads(raw.decode("utf-8")), source
+    except UnicodeDecodeError:
+        raise error(f"{source}: not valid TOML: not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{source}: not valid TOML: {exc}") from None
