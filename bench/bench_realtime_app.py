@@ -96,7 +96,7 @@ def run_once(duration: float, cpu: str, tmp: Path) -> dict[str, float]:
         other = sorted(os.sched_getaffinity(0) - {my_cpu})
         os.sched_setaffinity(0, {my_cpu})
         cmd += ["--cpu", str(other[0] if other else my_cpu)]
-    outcome = asyncio.run(demo.run_demo(setup, cmd, my_cpu if cpu == "same" else None, None, lambda text: None))
+    outcome, _ = asyncio.run(demo.run_demo(setup, cmd, my_cpu if cpu == "same" else None, lambda text: None))
     os.sched_setaffinity(0, set(range(os.cpu_count())))
     if outcome.code != 0:
         raise SystemExit(f"flight failed: {outcome.reason}")

@@ -5,9 +5,11 @@ One asyncio `TaskGroup` holds the concurrent loops, each with one job:
 - heartbeat: our HEARTBEAT at 1 Hz of wall time (px4-mavlink.md section 1: a GCS-type client);
 - control: one controller step and one setpoint per step, either at a fixed rate on a monotonic schedule
   (deadline misses counted, no sleep drift) or, in lockstep, once per new telemetry sample (docs/lockstep.md);
-- supervisor: vehicle heartbeat (lost after 1.5 s), telemetry staleness (hold at 100 ms, stop at 500 ms), Ctrl-C;
+- supervisor: vehicle heartbeat (lost after 1.5 s without one and 0.5 s without any message), telemetry
+  staleness (hold at 100 ms, stop at 500 ms), Ctrl-C;
 - mission: the flight sequence of `offboard.sequencer`, then the shutdown.
-The shutdown is one path for every cause (flight done, Ctrl-C, vehicle or telemetry lost, refusal, controller
+Before anything is sent, `warm_up` runs every numba kernel of the flight once (their first call loads or compiles
+them). The shutdown is one path for every cause (flight done, Ctrl-C, vehicle or telemetry lost, refusal, controller
 failure): Land if airborne, wait for the ground, disarm, then the caller flushes the recording and the socket closes.
 
 Lockstep determinism: a command the sequence sends is placed between two setpoints. The mission waits on a
@@ -50,11 +52,15 @@ EXIT_ERROR = 1            # internal error, or the controller produced a non-fin
 EXIT_USAGE = 2            # bad command line, file or value (nothing was sent)
 EXIT_NO_VEHICLE = 3       # port in use, no autopilot heartbeat, no telemetry, or not a multicopter
 EXIT_REFUSED = 4          # the vehicle refused or did not answer a step, or did not land / disarm in time
-EXIT_LOST = 5             # vehicle heartbeat lost for 1.5 s, or telemetry (ODOMETRY) lost for 0.5 s
+EXIT_LOST = 5             # vehicle lost (no HEARTBEAT for 1.5 s, nothing at all for 0.5 s), or no ODOMETRY for 0.5 s
 EXIT_INTERRUPTED = 130    # Ctrl-C (128 + SIGINT): the vehicle was landed and disarmed
 
 # --- timing (what each number protects) --------------------------------------------------------------------------
-HEARTBEAT_LOST_S = 1.5          # 1.5 missed PX4 heartbeats (1 Hz, HEARTBEAT.hpp)
+HEARTBEAT_LOST_S = 1.5          # 1.5 missed PX4 heartbeats (1 Hz, HEARTBEAT.hpp) ...
+# ... and nothing else from the vehicle for this long. A lossy link drops heartbeats (at 10 % loss nearly every 40 s
+# flight loses at least one, a 2 s gap) while the telemetry behind them says the vehicle is there: a heartbeat gap
+# with live telemetry is a warning, counted in the summary.
+SILENCE_LOST_S = 0.5
 TELEMETRY_STALE_S = 0.1         # hold the last command after this long without ODOMETRY ...
 TELEMETRY_LOST_S = 0.5          # ... and stop (Land) after this long, well inside PX4's COM_OF_LOSS_T = 1 s
 SUPERVISOR_PERIOD_S = 0.02      # how often those ages are checked
@@ -99,7 +105,8 @@ class FlightError(Exception):
 class FlightHook(Protocol):
     """The app's logging hook (offboard.recording.FlightRecorder implements it)."""
 
-    def on_tick(self, t: float, est, ref: Reference, cmd: Command, signals: dict, link_stats: dict) -> None: ...
+    def on_tick(self, t: float, est, ref: Reference, cmd: Command, signals: Callable[[], dict],
+                link_stats: Callable[[], dict]) -> None: ...
     def on_event(self, text: str, level: str = "INFO") -> None: ...
     def on_statustext(self, text: str, level: str = "INFO") -> None: ...
     def flush(self) -> None: ...
@@ -208,6 +215,7 @@ class _Flight:
         self._fly_task: asyncio.Task | None = None
         self._mission_task: asyncio.Task | None = None
         self._heartbeat_usec = -1               # telemetry time when the last HEARTBEAT came (lockstep)
+        self._heartbeat_gap = False             # a gap > HEARTBEAT_LOST_S with live telemetry, reported once
         self._interrupts = 0
         self.loops: list[asyncio.Task] = []     # every task of the group but the mission's
         self._inline_steps = False              # lockstep loop running: complete samples step at once
@@ -342,14 +350,35 @@ class _Flight:
             return (self.estimator.odometry_time_usec - self._heartbeat_usec) * 1e-6
         return self.status.heartbeat_age_s(now)
 
+    def silence_s(self, now: float) -> float:
+        """Wall time without any datagram from the vehicle (lockstep: since the last setpoint still unanswered)."""
+        if self.setup.lockstep:
+            return now - self._last_tx_s if self._last_tx_s > self._last_rx_s else 0.0
+        return now - self._last_rx_s
+
+    def check_heartbeat(self, now: float, armed: bool) -> None:
+        """Lost: no HEARTBEAT for HEARTBEAT_LOST_S and nothing at all for SILENCE_LOST_S (while disarmed on the
+        ground: GROUND_SILENCE_S each). A heartbeat gap while other messages still arrive is a link problem:
+        warned about and counted, once per gap."""
+        hb_age = self.heartbeat_age_s(now)
+        silence = self.silence_s(now)
+        if hb_age > (HEARTBEAT_LOST_S if armed else GROUND_SILENCE_S) and \
+                silence > (SILENCE_LOST_S if armed else GROUND_SILENCE_S):
+            self.abort(Cause.LOST, f"vehicle lost: no HEARTBEAT for {hb_age:.1f} s, no message for {silence:.2f} s")
+        elif hb_age > HEARTBEAT_LOST_S and silence <= SILENCE_LOST_S and not self._heartbeat_gap:
+            self._heartbeat_gap = True
+            self.summary.heartbeat_gaps += 1
+            self.event(f"no HEARTBEAT for {hb_age:.1f} s, but telemetry still arrives: heartbeats lost on the link",
+                       "WARN")
+        elif hb_age <= HEARTBEAT_LOST_S:
+            self._heartbeat_gap = False
+
     async def supervise(self) -> None:
         while True:
             await asyncio.sleep(SUPERVISOR_PERIOD_S)
             now = self.clock()
             armed = self.status.armed
-            hb_age = self.heartbeat_age_s(now)
-            if hb_age > (HEARTBEAT_LOST_S if armed else GROUND_SILENCE_S):
-                self.abort(Cause.LOST, f"vehicle lost: no HEARTBEAT for {hb_age:.1f} s")
+            self.check_heartbeat(now, armed)
             age = self.telemetry_age_s(now)
             if age > (TELEMETRY_LOST_S if armed else GROUND_SILENCE_S):
                 self.abort(Cause.LOST, f"telemetry lost: no ODOMETRY for {age:.2f} s")
@@ -443,7 +472,8 @@ class _Flight:
         self._send(msg)
         self.track.record(tc, est, ref, cmd)
         if self._tick_hook is not None:
-            self._tick_hook(time_usec * 1e-6, est, ref, cmd, self.controller.signals(), self.link_stats())
+            # callables: a hook that logs at a lower rate builds them only for the steps it keeps
+            self._tick_hook(time_usec * 1e-6, est, ref, cmd, self.controller.signals, self.link_stats)
 
     def _hold(self, time_usec: int) -> None:
         """Send the last command again, re-stamped (the hook sees only steps in which the controller ran)."""
@@ -555,18 +585,7 @@ class _Flight:
             raise FlightError(Cause.ERROR, f"take-off from {np.round(est.p_enu[0], 2)} m: {exc}") from None
         self.plan = FlightPlan(takeoff_s=self.reference.takeoff_duration_s, track_s=self.setup.duration_s,
                                prestream_s=self.setup.prestream_s)
-        self._warm_up()
-        self.track = TrackLog((self.plan.takeoff_s, self.plan.controlled_s), 1.0 / self.setup.rate_hz)
-
-    def _warm_up(self) -> None:
-        """One throw-away pass through every per-step call before the loop runs, so that loading the numba kernels
-        from their cache (tens of ms on first call) does not miss control deadlines. The controller is reset again
-        when it takes over."""
-        est, ref = self.estimator.estimate, self.reference.sample(0.0)
-        self.controller.reset(1, 0.0, est, ref)
-        cmd = self.controller.update(0.0, est, ref)
-        SetpointEncoder(self.setup.mode, self.setup.nominal).command(cmd, 0)    # not ours: it keeps what it sent
-        TrackLog((0.0, 1.0), 1.0 / self.setup.rate_hz).record(0.0, est, ref, cmd)
+        self.track = TrackLog([(self.plan.takeoff_s, self.plan.controlled_s)], 1.0 / self.setup.rate_hz)
 
     async def fly(self) -> None:
         """Stream, OFFBOARD, arm, take off, fly the trajectory (the sequencer's table)."""
@@ -647,6 +666,8 @@ class _Flight:
         """Connect, configure, fly, shut down; then stop the other loops so the group can end."""
         self._mission_task = asyncio.current_task()
         try:
+            if self._cause is not None:                # Ctrl-C during the warm-up: nothing was sent yet
+                return
             await self.connect()
             await self.configure()
             self.prepare_reference()
@@ -693,11 +714,43 @@ class _Flight:
             s.takeoff_s = min(plan.takeoff_s, s.controlled_s)
             s.tracked_s = max(0.0, min(s.controlled_s - plan.takeoff_s, plan.track_s))
             s.tracking = self.track.metrics()
+            s.diverged_at_s = self.track.diverged_at_s
         s.control_steps = self.loop_stats.steps
         s.deadline_misses, s.stale_steps = self.loop_stats.deadline_misses, self.loop_stats.stale_steps
         s.messages_received, s.messages_sent, s.messages_lost = ls.messages_received, ls.messages_sent, ls.lost
         s.link_errors, s.wall_s = ls.errors, wall_s
         return s
+
+
+def warm_up(setup: FlightSetup) -> None:
+    """Run every per-step call of a flight once on throw-away inputs: estimator (both ODOMETRY velocity frames, the
+    gyro derivative), controller (ground hold on and off), signals, setpoint encoder, tracking metrics. The first
+    call of a numba kernel loads it from its cache (0.2 s for the adaptive MRISE) or, on a fresh machine, compiles
+    it (seconds); in the first control step that would stall a lockstep plant past its timeout (docs/lockstep.md
+    6). The controller is reset when it takes over, so nothing of this reaches the flight."""
+    dt, g = 1.0 / setup.rate_hz, setup.nominal.gravity_m_s2
+    estimator = Estimator(g)
+    for k, child in ((1, mavlink.MAV_FRAME_LOCAL_NED), (2, mavlink.MAV_FRAME_BODY_FRD)):
+        usec = round(k * dt * 1e6)
+        estimator.on_highres_imu(messages.highres_imu(time_usec=usec, acc_frd=(0.0, 0.0, -g),
+                                                      gyro_frd=(0.0, 0.0, 0.0)), 0.0)
+        estimator.on_odometry(messages.odometry(time_usec=usec, position_ned=(0.0, 0.0, 0.0),
+                                                q_ned_frd=(1.0, 0.0, 0.0, 0.0), velocity_ned=(0.0, 0.0, 0.0),
+                                                rates_frd=(0.0, 0.0, 0.0), child_frame_id=child), 0.0)
+    est, ref = estimator.estimate, setup.trajectory.sample(0.0)
+    controller, hold = setup.controller, getattr(setup.controller, "set_ground_hold", None)
+    controller.reset(1, 0.0, est, ref)
+    track = TrackLog([(0.0, 1.0)], dt)
+    encoder = SetpointEncoder(setup.mode, setup.nominal)
+    for k, on_ground in ((1, True), (2, False)):
+        if hold is not None:
+            hold(np.array([on_ground]))
+        cmd = controller.update(k * dt, est, ref)
+        track.record(k * dt, est, ref, cmd)
+        encoder.command(cmd, k)
+    controller.signals()
+    encoder.repeat(3)
+    encoder.idle(4)
 
 
 async def _run_tasks(flight: _Flight) -> None:
@@ -724,7 +777,8 @@ async def fly(setup: FlightSetup, hook: FlightHook | None = None, report: Callab
     """Fly `setup` once; never raises for a flight problem: the outcome has the exit code and the reason.
 
     `hook` gets every control step and event (the recording), `report` every event line (the console); `conn`
-    is an already open connection (from `open_connection`), which this closes.
+    is an already open connection (from `open_connection`), which this closes. `warm_up(setup)` runs first,
+    before anything is sent.
     """
     t_wall = time.monotonic()
     if conn is None:
@@ -736,6 +790,7 @@ async def fly(setup: FlightSetup, hook: FlightHook | None = None, report: Callab
     loop = asyncio.get_running_loop()
     loop.add_signal_handler(signal.SIGINT, flight.on_sigint)
     try:
+        warm_up(setup)
         await _run_tasks(flight)
     except* FlightError as group:
         exc = group.exceptions[0]

@@ -1,9 +1,10 @@
 """The `offboard` command: one subparser and one small function per subcommand.
 
     offboard simulate --controller amrise --trajectory helix --duration 30 --vehicle os4 --uncertainty 0.1 \\
-                      --seed 1 --disturbance paper --gains FILE --n 1
+                      --seed 1 --disturbance paper --gains FILE --n 1 [--log sim.rrd] [--spawn]
     offboard --udp 14540 [flight options]          fly over MAVLink (the `fly` subcommand is implied)
     offboard demo [--realtime] [flight options]    the helix against an `sitl-plant` subprocess
+    offboard scenario FILE|NAME...                 `scenarios run FILE|NAME...` (docs/scenarios.md)
 
 Flight exit codes are `offboard.app.EXIT_*` (docs/offboard-app.md).
 
@@ -25,6 +26,7 @@ from offboard.simulate import STARTS, SimulationError, simulate
 from offboard.trajectories import TrajectoryError, WithTakeoff, from_spec
 from sitl_plant import disturbances
 from sitl_plant.params import DEFAULT_VEHICLE, ParamsError, load_vehicle
+from sitl_plant.recording_plan import check_log_path
 from sitl_plant.uncertainty import sample_uncertainty
 
 # Errors a user can cause with arguments or files; each carries a one-line message.
@@ -85,6 +87,9 @@ def _windows(duration: float, offset: float) -> tuple[tuple[float, float], ...]:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    logging = args.log is not None or args.spawn
+    if args.log is not None:
+        check_log_path(args.log)              # now, not after the run
     nominal = load_vehicle(args.vehicle)
     controller = make_controller(args.controller, nominal, args.gains, **_overrides(args.set))
     trajectory = from_spec(args.trajectory)
@@ -102,13 +107,19 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                                delay_s=args.control_dt / 2)
         for finding in violations(findings):
             print(f"warning: gain check {finding.name}: {finding.message}", file=sys.stderr)
+    disturbance = _disturbance(args.disturbance)
     result = simulate(controller, trajectory, true_params=true, duration_s=args.duration, n=args.n,
-                      control_dt=args.control_dt, disturbance=_disturbance(args.disturbance), sensors=sensors,
-                      start=args.start, seed=args.seed, record_every=1 if args.n == 1 else 0, signals_every=0,
-                      windows=_windows(args.duration - offset, offset))
+                      control_dt=args.control_dt, disturbance=disturbance, sensors=sensors, start=args.start,
+                      seed=args.seed, record_every=1 if args.n == 1 or logging else 0,
+                      signals_every=1 if logging else 0, windows=_windows(args.duration - offset, offset))
     print(f"{controller.name} on {args.trajectory}, {args.vehicle}, n = {args.n}, uncertainty +-{args.uncertainty:g}, "
           f"seed {args.seed}, disturbance {args.disturbance}, start {args.start}")
     print(result.table())
+    if logging:                               # vehicle 0, with its own true parameters
+        from offboard.recording import log_sim_result
+        recording_id = log_sim_result(result, trajectory, true[0] if isinstance(true, list) else true,
+                                      log_path=args.log, spawn=args.spawn, disturbance=disturbance, nominal=nominal)
+        print(f"recording {recording_id}: {args.log or 'live viewer only'} (vehicle 0)")
     return 0
 
 
@@ -132,9 +143,14 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--omega-dot", choices=OMEGA_DOT_SOURCES, default="filtered",
                      help="angular acceleration: dirty derivative of the gyro, or the plant's exact value")
     sim.add_argument("--omega-dot-tau", type=float, default=0.005, help="dirty-derivative time constant [s]")
+    sim.add_argument("--log", default=None, metavar="FILE.rrd",
+                     help="write a rerun recording of vehicle 0 (the entity paths of a MAVLink flight)")
+    sim.add_argument("--spawn", action="store_true", help="show the recording in a live rerun viewer")
     sim.set_defaults(func=cmd_simulate)
     add_fly_parser(sub)
     add_demo_parser(sub)
+    sub.add_parser("scenario", help="run scenario files over MAVLink: the same as `scenarios run FILE|NAME...` "
+                                    "(see `scenarios run --help`)", add_help=False)
     return parser
 
 
@@ -143,6 +159,9 @@ SUBCOMMANDS = ("simulate", "fly", "demo")
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["scenario"]:
+        from scenarios import cli as scenarios_cli
+        return scenarios_cli.main(["run", *argv[1:]])
     if not argv or argv[0] not in (*SUBCOMMANDS, "-h", "--help"):
         argv.insert(0, "fly")        # `offboard --udp 14540 ...` flies without naming the subcommand
     try:

@@ -3,9 +3,13 @@
 The demo binds the app's port first, then starts `python -m sitl_plant` (in its own session, so a Ctrl-C in the
 terminal reaches only the app, which lands the vehicle before the plant is stopped), flies the flight of
 `offboard.app` against it (lockstep by default: as fast as the two processes go; `--realtime` to watch it at
-wall-clock speed), writes the rerun recording `flight.rrd` (`--log FILE.rrd` elsewhere, `--no-log` none), prints the
+wall-clock speed), writes the rerun recording `flight.rrd` (`--log FILE.rrd` elsewhere, `--no-log` none) with the
+plant's ground truth and the app's estimate, reference, command and controller signals on one timeline, prints the
 summary and stops the plant cleanly: SIGINT, wait, then kill. The recording is closed only after the plant has
 exited, so both of its parts (app and plant) are complete when they are merged.
+
+Start-up: the options are checked, the app's port bound and the plant started first; the app imports rerun, opens
+its part of the recording and loads its numba kernels (`offboard.app.warm_up`) while the plant boots.
 
 Ports default to PX4 SITL's (plant 14580 -> app 14540, ground station 18570 -> 14550); `0` picks a free port.
 A taken port fails with one line naming it. In lockstep the two processes are pinned to one CPU by default
@@ -21,11 +25,12 @@ import os
 import signal
 import socket
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from mavlink_bridge.px4 import GCS_LOCAL_PORT, GCS_REMOTE_PORT, OFFBOARD_LOCAL_PORT, OFFBOARD_REMOTE_PORT
 from offboard.app import EXIT_NO_VEHICLE, FlightOutcome, FlightSetup, LoopStats, fly, open_connection
-from offboard.flight_cli import Console, flight_setup, make_recorder, report_outcome
+from offboard.flight_cli import Console, flight_setup, make_recorder, recording_plan, report_outcome
 from offboard.summary import FlightSummary
 
 DEMO_LOG = "flight.rrd"            # the recording the demo writes unless --log says otherwise or --no-log
@@ -93,12 +98,6 @@ def plant_options(args: argparse.Namespace, lockstep: bool) -> list[str]:
     return out
 
 
-def plant_writes_its_part() -> bool:
-    """Whether this sitl-plant writes its part of a recording (`--recording-id`, `--log`; offboard.recording)."""
-    from sitl_plant import cli
-    return "--recording-id" in cli._parser()._option_string_actions    # noqa: SLF001 - its own argparse table
-
-
 def _demo_cpu(choice: str | int, lockstep: bool) -> int | None:
     if choice == "off" or (choice == "auto" and not lockstep):
         return None
@@ -133,21 +132,24 @@ async def _stop(proc: asyncio.subprocess.Process) -> None:
         await proc.wait()
 
 
-async def run_demo(setup: FlightSetup, plant_cmd: list[str], cpu: int | None, recorder, console: Console
-                   ) -> FlightOutcome:
-    """Bind, start the plant, fly, stop the plant; the flight's outcome (or why the plant did not fly)."""
+async def run_demo(setup: FlightSetup, plant_cmd: list[str], cpu: int | None, console: Callable[[str], None],
+                   open_recorder: Callable[[], object] = lambda: None) -> tuple[FlightOutcome, object]:
+    """Bind, start the plant, open the recording (`open_recorder()`, while the plant boots), fly, stop the plant;
+    the flight's outcome (or why the plant did not fly) and the recorder, still open."""
     try:
         conn = await open_connection(setup)
     except OSError as exc:
         return FlightOutcome(EXIT_NO_VEHICLE, f"{exc.strerror or exc}; --app-port 0 picks a free port",
-                             FlightSummary(), LoopStats())
+                             FlightSummary(), LoopStats()), None
     if cpu is not None:
-        os.sched_setaffinity(0, {cpu})
         plant_cmd = plant_cmd + ["--cpu", str(cpu)]
     proc = await asyncio.create_subprocess_exec(*plant_cmd, stdin=asyncio.subprocess.DEVNULL,
                                                 stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT,
                                                 start_new_session=True)
+    if cpu is not None:     # after the spawn, which would pass the mask on: the two start up on both CPUs, and
+        os.sched_setaffinity(0, {cpu})      # the plant pins itself once it has imported and opened everything
     try:
+        recorder = open_recorder()
         async with asyncio.TaskGroup() as tg:
             relay = tg.create_task(_relay(proc.stdout, console))
             flight = tg.create_task(fly(setup, recorder, console, conn=conn))
@@ -169,8 +171,8 @@ async def run_demo(setup: FlightSetup, plant_cmd: list[str], cpu: int | None, re
             await _stop(proc)
     if flight.cancelled():
         return FlightOutcome(EXIT_NO_VEHICLE, f"sitl-plant exited with status {proc.returncode} (its output is "
-                                              f"above)", FlightSummary(), LoopStats())
-    return flight.result()
+                                              f"above)", FlightSummary(), LoopStats()), recorder
+    return flight.result(), recorder
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -179,14 +181,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
     app_port = args.app_port or free_udp_port()
     plant_port = args.plant_port or free_udp_port()
     gcs_port = args.gcs_port or free_udp_port()
+    plan = recording_plan(args)
     setup = flight_setup(args, f"udpin:127.0.0.1:{app_port}", lockstep, connect_timeout_s=PLANT_START_TIMEOUT_S)
-    recorder = make_recorder(args, setup)
-    console = Console()
-    extra = plant_options(args, lockstep) + list(args.plant_arg)
-    if recorder is not None and plant_writes_its_part():
-        extra += recorder.plant_args()
-    elif recorder is not None:
-        console("recording: the app's part only; the plant's part is pending (this sitl-plant has no --recording-id)")
-    outcome = asyncio.run(run_demo(setup, plant_command(app_port, plant_port, gcs_port, lockstep, extra),
-                                   _demo_cpu(args.cpu, lockstep), recorder, console))
+    # --spawn: the viewer first, the plant streams to it; else the recorder (rerun's import) while the plant boots
+    spawned = make_recorder(plan, True, setup) if args.spawn else None
+    plan = spawned.plan if spawned is not None else plan
+    extra = plant_options(args, lockstep) + list(args.plant_arg) + (plan.plant_args() if plan else [])
+    outcome, recorder = asyncio.run(run_demo(
+        setup, plant_command(app_port, plant_port, gcs_port, lockstep, extra), _demo_cpu(args.cpu, lockstep),
+        Console(), lambda: spawned if spawned is not None else make_recorder(plan, False, setup)))
     return report_outcome(outcome, recorder)

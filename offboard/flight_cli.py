@@ -3,6 +3,8 @@
 `offboard.cli` owns the parser and registers these with `add_fly_parser` / `add_demo_parser`. Every bad value or
 file ends as one line and exit status 2 before any socket opens; a flight ends with `offboard.app`'s exit codes
 (docs/offboard-app.md), the summary on stdout and, on failure, one `offboard: error: ...` line on stderr.
+
+rerun is imported only when a flight records (`make_recorder`), after every option has been checked.
 """
 from __future__ import annotations
 
@@ -20,17 +22,14 @@ from offboard.controllers import CONTROLLERS, make_controller
 from offboard.setpoints import SetpointMode
 from offboard.trajectories import TrajectoryError, WithTakeoff, from_spec
 from sitl_plant.params import DEFAULT_VEHICLE, load_vehicle
+from sitl_plant.recording_plan import RecordingError, RecordingPlan
 
 DEFAULT_TRAJECTORY = "helix:z=2"     # the paper's helix lifted 2 m: it starts on the ground otherwise
 MAX_RATE_HZ = 1000.0                 # the plant's physics step is 1 ms
 
 
-class FlightUsageError(ValueError):
-    """A flight option that argparse accepted but that cannot be used (one line)."""
-
-
 # Errors a user can cause with flight options or files, beyond offboard.cli.USER_ERRORS; each is one line.
-FLIGHT_USER_ERRORS = (FlightUsageError, SigningKeyError, EndpointError)
+FLIGHT_USER_ERRORS = (SigningKeyError, EndpointError, RecordingError)
 
 
 def _number(low: float, high: float = math.inf):
@@ -85,6 +84,10 @@ def add_flight_options(p: argparse.ArgumentParser, *, duration: float | None = N
     p.add_argument("--signing-key", default=None, metavar="FILE", help="MAVLink 2 signing key (32 bytes or hex)")
     p.add_argument("--log", default=None, metavar="FILE.rrd", help="write a rerun recording of the flight")
     p.add_argument("--spawn", action="store_true", help="stream the recording to a live rerun viewer")
+    p.add_argument("--recording-id", default=None, metavar="ID",
+                   help="the recording id (default: a new one); give the plant the same (docs/recording.md)")
+    p.add_argument("--log-rate", type=_number(0.0), default=None, metavar="HZ",
+                   help="log one row per 1/HZ of simulated time instead of every control step")
 
 
 def add_fly_parser(sub) -> None:
@@ -123,16 +126,20 @@ def flight_setup(args: argparse.Namespace, endpoint: str, lockstep: bool,
                        signing_key=key, connect_timeout_s=connect_timeout_s)
 
 
-def make_recorder(args: argparse.Namespace, setup: FlightSetup):
-    """The rerun recorder for --log / --spawn, or None (rerun is imported only then)."""
+def recording_plan(args: argparse.Namespace) -> RecordingPlan | None:
+    """The recording --log / --spawn ask for (RecordingError on a bad file name or rate), or None."""
     if args.log is None and not args.spawn:
         return None
-    from offboard.recording import FlightRecorder, RecordingError, sample_path
-    try:
-        return FlightRecorder(args.log, spawn=args.spawn,
-                              desired_path_enu=sample_path(setup.trajectory, setup.duration_s))
-    except RecordingError as exc:
-        raise FlightUsageError(str(exc)) from None
+    return RecordingPlan.make(args.log, recording_id=args.recording_id, rate_hz=args.log_rate)
+
+
+def make_recorder(plan: RecordingPlan | None, spawn: bool, setup: FlightSetup):
+    """The rerun recorder of `plan` (`offboard.recording.FlightRecorder`), or None; rerun is imported only here."""
+    if plan is None:
+        return None
+    from offboard.recording import FlightRecorder, sample_path
+    return FlightRecorder(plan.log_path, spawn=spawn, recording_id=plan.recording_id, rate_hz=plan.rate_hz,
+                          desired_path_enu=sample_path(setup.trajectory, setup.duration_s))
 
 
 class Console:
@@ -165,8 +172,9 @@ def report_outcome(outcome: FlightOutcome, recorder) -> int:
 
 def cmd_fly(args: argparse.Namespace) -> int:
     endpoint = args.connect or args.udp or str(parse_endpoint(f"udpin:127.0.0.1:{OFFBOARD_REMOTE_PORT}"))
+    plan = recording_plan(args)
     setup = flight_setup(args, endpoint, args.lockstep, args.connect_timeout)
-    recorder = make_recorder(args, setup)
+    recorder = make_recorder(plan, args.spawn, setup)
     outcome = asyncio.run(fly(setup, recorder, Console()))
     return report_outcome(outcome, recorder)
 

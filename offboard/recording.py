@@ -5,7 +5,8 @@ Every name (entity paths, channels, timelines), the row buffer and the plant's l
 entity path. This module fills and sends the app's rows.
 
 A MAVLink flight writes two parts with one recording id: the app's `<log>.app.rrd` (this module) and the
-plant's `<log>.plant.rrd` (`sitl-plant --log ... --recording-id ...`, see `FlightRecorder.plant_args`).
+plant's `<log>.plant.rrd` (`sitl-plant --log ... --recording-id ...`, see `FlightRecorder.plant_args`; the names
+are `sitl_plant.recording_plan.RecordingPlan`'s, which a caller can fix before importing this module).
 `FlightRecorder.close()` merges them into `<log>` with `rerun rrd merge`, which also accepts a plant part whose
 writer was killed (no footer, possibly a truncated last message): the merged file is always complete, and the
 summary says what the plant part was. `--spawn` streams both processes to one live viewer instead of (or as
@@ -13,6 +14,7 @@ well as) the file.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import subprocess
@@ -40,6 +42,7 @@ from sitl_plant.recording import (APP_CHANNELS, APP_EVENTS, COMMAND_CHANNELS, DE
                                   controller_channels, euler_zyx, fill_plant_row, layout, link_channels, log_event,
                                   log_plant_statics, log_series_names, open_stream, plant_sends, pose_send,
                                   scalar_sends, send_scalar, time_columns)
+from sitl_plant.recording_plan import RecordingPlan
 
 
 # --- sends per group (shared by the live hook and SimResult logging) --------------------------------------------
@@ -195,15 +198,13 @@ class FlightRecorder:
     def __init__(self, log_path: str | os.PathLike | None = None, *, spawn: bool = False,
                  recording_id: str | None = None, desired_path_enu: np.ndarray | None = None,
                  rate_hz: float | None = None, viewer_port: int = 9876) -> None:
-        self._decimator, self._rate_hz = Decimator(rate_hz), rate_hz
-        self.recording_id = recording_id or uuid.uuid4().hex
-        self.log_path = Path(log_path) if log_path is not None else None
-        if self.log_path is not None and self.log_path.suffix != ".rrd":
-            raise RecordingError(f"--log {log_path}: expected a file name ending in .rrd")
-        if self.log_path is not None and not self.log_path.resolve().parent.is_dir():
-            raise RecordingError(f"--log {log_path}: directory {self.log_path.resolve().parent} does not exist")
-        self.connect_url = _spawn_viewer(viewer_port) if spawn else None
-        self.rec = open_stream(self.recording_id, self._part("app"), self.connect_url, default_blueprint())
+        plan = RecordingPlan.make(log_path, recording_id=recording_id, rate_hz=rate_hz)
+        if spawn:
+            plan = dataclasses.replace(plan, connect_url=_spawn_viewer(viewer_port))
+        self.plan = plan
+        self.recording_id, self.log_path, self.connect_url = plan.recording_id, plan.log_path, plan.connect_url
+        self._decimator = Decimator(rate_hz)
+        self.rec = open_stream(self.recording_id, plan.part("app"), self.connect_url, default_blueprint())
         log_desired_styles(self.rec)
         self.rec.log(ESTIMATE_AXES, rr.TransformAxes3D(0.25), static=True)
         log_series_names(self.rec, APP_CHANNELS)
@@ -214,19 +215,9 @@ class FlightRecorder:
         self._last_counts: dict[str, tuple[float, float]] = {}
         self._summary: RecordingSummary | None = None
 
-    def _part(self, side: str) -> Path | None:
-        return None if self.log_path is None else self.log_path.with_suffix(f".{side}.rrd")
-
     def plant_args(self) -> list[str]:
         """The `sitl-plant` arguments that make the plant write (or stream) its part of this recording."""
-        args = ["--recording-id", self.recording_id]
-        if self.log_path is not None:
-            args += ["--log", str(self._part("plant"))]
-        if self.connect_url is not None:
-            args += ["--connect", self.connect_url]
-        if self._rate_hz is not None:
-            args += ["--log-rate", f"{self._rate_hz:g}"]
-        return args
+        return self.plan.plant_args()
 
     def _start(self, t: float, est: Estimate, signals: Mapping[str, np.ndarray],
                link_stats: Mapping[str, float] | None) -> None:
@@ -317,7 +308,7 @@ class FlightRecorder:
 
     def _finish_file(self, rows: int) -> str:
         """Merge the parts into --log; a failed merge keeps both parts and says so (the flight is over anyway)."""
-        app, plant = self._part("app"), self._part("plant")
+        app, plant = self.plan.part("app"), self.plan.part("plant")
         state = part_state(plant, rows)
         try:
             merge_parts([app] + ([plant] if state != "missing" else []), self.log_path)

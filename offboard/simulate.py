@@ -9,7 +9,8 @@ have diverged.
 Metrics per window [a, b] s (rows of `SimResult.metrics`, one value per vehicle): RMS and max of the position,
 velocity, attitude (angle between the attitude and the controller's q_sp) and body-rate (Omega - rates_sp) errors;
 per run: time with the mixer saturated [s], control effort (integral of sum u_i^2 [rad^2/s], RMS thrust [N], RMS
-torque norm [N m]).
+torque norm [N m]). `TrackingMetrics` computes them as the run goes; it is the one implementation of these
+metrics: the MAVLink app (`offboard.summary.TrackLog`) and the scenarios run it on the telemetry estimate.
 """
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ import numpy as np
 from numba import njit
 
 from offboard.controllers.amrise import thrust_attitude
-from offboard.controllers.base import Controller, Reference, Trajectory
+from offboard.controllers.base import Command, Controller, Reference, Trajectory
 from offboard.sensors import SensorConfig, Sensors
 from offboard.trajectories.segments import WithTakeoff
 from sitl_plant.disturbances import Disturbance
@@ -139,19 +140,22 @@ def _diverged(x, e_pos, bound):
 
 @njit(cache=True)
 def _observe(t, dt, x, pd, vd, yaw_d, thrust, torque, u_cmd, sat, q_sp, rates_sp, windows, acc, run, diverged,
-             t_div, bound, j, buf_t, buf_x, buf_ref, buf_cmd):
-    """Divergence check and streaming metrics of every vehicle at one control step; record it at row j (j >= 0).
-    Returns the number of diverged vehicles."""
+             t_div, bound, stop, j, buf_t, buf_x, buf_ref, buf_cmd):
+    """Divergence check and streaming metrics of every vehicle at one control step (a diverged vehicle's metrics
+    stop if `stop`); record the step at row j (j >= 0). Returns the number of diverged vehicles."""
     e = np.empty(4)
     count = 0
     for i in range(x.shape[0]):
-        if not diverged[i]:
-            _errors(x[i], pd, vd, q_sp[i], rates_sp[i], e)
-            if _diverged(x[i], e[0], bound):
-                diverged[i], t_div[i] = True, t
-        if diverged[i]:
+        if diverged[i] and stop:
             count += 1
             continue
+        _errors(x[i], pd, vd, q_sp[i], rates_sp[i], e)
+        if not diverged[i] and _diverged(x[i], e[0], bound):
+            diverged[i], t_div[i] = True, t
+        if diverged[i]:
+            count += 1
+            if stop:
+                continue
         for w in range(windows.shape[0]):
             if windows[w, 0] - 1e-9 <= t <= windows[w, 1] + 1e-9:
                 a = acc[w, i]
@@ -215,8 +219,9 @@ def simulate(controller: Controller, trajectory: Trajectory, *, true_params: Veh
     keep every `record_every`-th step and the controller signals every `signals_every`-th (0: none, for batches).
     """
     plist = list(true_params) if isinstance(true_params, Sequence) else [true_params] * n
-    n_sub = _check_args(duration_s, physics_dt, control_dt, start, record_every, signals_every, plist, windows)
+    n_sub = _check_args(duration_s, physics_dt, control_dt, start, record_every, signals_every, plist)
     n = len(plist)
+    metrics = TrackingMetrics(n, windows, control_dt, divergence_m)
     steps = int(round(duration_s / control_dt))
     if start == "ground" and not isinstance(trajectory, WithTakeoff):
         trajectory = WithTakeoff(trajectory)
@@ -226,7 +231,7 @@ def simulate(controller: Controller, trajectory: Trajectory, *, true_params: Veh
     sens = Sensors(sensors, n, seed)
     est = sens.reset(plant)
     controller.reset(n, 0.0, est, ref)
-    rec = _Recorder(steps, n, record_every, windows, control_dt)
+    series = _Series(steps, n, record_every)
     # Controllers with integrators may offer a ground hold (AdaptiveMrise.set_ground_hold); fed from the plant's
     # contact state, as the MAVLink app would feed it from the landed state.
     hold = getattr(controller, "set_ground_hold", None) if start == "ground" else None
@@ -238,16 +243,16 @@ def simulate(controller: Controller, trajectory: Trajectory, *, true_params: Veh
         if hold is not None:
             hold(plant.on_ground())
         cmd = controller.update(t, est, ref)
-        if rec.observe(k, t, plant.x, ref, cmd, divergence_m) == n:
+        if metrics.observe(t, plant.x, ref, cmd, series, series.row(k)) == n:
             break
         if signals_every and k % signals_every == 0:
-            rec.record_signals(t, controller.signals())
+            series.record_signals(t, controller.signals())
         if k < steps:
             plant.step(cmd.motor_speed_cmd_rad_s, n_sub)
-    return rec.result(windows)
+    return series.result(metrics)
 
 
-def _check_args(duration_s, physics_dt, control_dt, start, record_every, signals_every, plist, windows) -> int:
+def _check_args(duration_s, physics_dt, control_dt, start, record_every, signals_every, plist) -> int:
     if start not in STARTS:
         raise SimulationError(f"start: expected one of {', '.join(STARTS)}, got {start!r}")
     if not plist:
@@ -262,9 +267,6 @@ def _check_args(duration_s, physics_dt, control_dt, start, record_every, signals
     for name, value in (("record_every", record_every), ("signals_every", signals_every)):
         if not (isinstance(value, int) and value >= 0):
             raise SimulationError(f"{name}: must be an integer >= 0, got {value!r}")
-    for a, b in windows:
-        if not 0 <= a < b:
-            raise SimulationError(f"windows: expected (start, end) with 0 <= start < end, got ({a}, {b})")
     return n_sub
 
 
@@ -273,37 +275,97 @@ def _fmt(t: float) -> str:
     return f"{t:.2f}".rstrip("0").rstrip(".")
 
 
-class _Recorder:
-    """Streaming metrics of every control step, and the time series of every `record_every`-th."""
+class TrackingMetrics:
+    """Streaming tracking metrics of N vehicles over time windows (module docstring), one numba call per control
+    step, no time series kept.
 
-    def __init__(self, steps: int, n: int, record_every: int, windows, control_dt: float) -> None:
-        self.n, self.every = n, record_every
+    `observe(t, x, ref, cmd)` once per control step with the (N, 17) state x (p, v, q, Omega, rotor speeds u;
+    u only enters the control effort). A vehicle diverges at the first step with a NaN, a position error beyond
+    `divergence_m` or a tilt beyond 90 deg (`diverged`, `t_diverged`); with `stop_at_divergence` its metrics
+    end there (in-process its state means nothing afterwards), else they go on (a real vehicle that tipped over
+    is still where the telemetry says).
+    """
+
+    def __init__(self, n: int, windows: Sequence[tuple[float, float]], control_dt: float,
+                 divergence_m: float = DIVERGENCE_M, stop_at_divergence: bool = True) -> None:
+        self.windows = np.array(windows, dtype=np.float64).reshape(-1, 2)
+        for a, b in self.windows:
+            if not 0 <= a < b:
+                raise SimulationError(f"windows: expected (start, end) with 0 <= start < end, got ({a}, {b})")
+        self.dt, self.bound, self.stop = float(control_dt), float(divergence_m), bool(stop_at_divergence)
+        self.acc = np.zeros((self.windows.shape[0], n, A_DIM))
+        self.acc[:, :, A_POS + 1::2] = -np.inf
+        self.run = np.zeros((n, R_DIM))
+        self.diverged, self.t_diverged = np.zeros(n, dtype=np.bool_), np.full(n, np.nan)
+        self._no_series = _Series(0, n, 0)
+
+    def observe(self, t: float, x: np.ndarray, ref: Reference, cmd: Command, series: "_Series | None" = None,
+                row: int = -1) -> int:
+        """One control step at time t [s]; also written to row `row` of `series` if row >= 0. Returns the number
+        of vehicles diverged so far."""
+        s = self._no_series if series is None else series
+        return _observe(t, self.dt, x, ref.p_enu, ref.v_enu, ref.yaw, cmd.thrust_n, cmd.torque_flu_nm,
+                        cmd.motor_speed_cmd_rad_s, cmd.saturated, cmd.q_sp_enu_flu, cmd.rates_sp_flu, self.windows,
+                        self.acc, self.run, self.diverged, self.t_diverged, self.bound, self.stop, row, s.t, s.x,
+                        s.ref, s.cmd)
+
+    @staticmethod
+    def label(a: float, b: float) -> str:
+        """The key of window [a, b] in `results()`: "5-15 s"."""
+        return f"{_fmt(a)}-{_fmt(b)} s"
+
+    def window(self, w: int) -> dict[str, np.ndarray]:
+        """Window w's metrics (pos_rms_m, pos_max_m, vel_rms_m/s, ..., rate_max_rad/s), (N,) each; NaN for a
+        vehicle that never had a step in it."""
+        acc = self.acc[w]
+        count = acc[:, A_COUNT]
+        reached = count > 0
+        rows = {}
+        for name, col, unit in (("pos", A_POS, "m"), ("vel", A_VEL, "m/s"), ("att", A_ATT, "deg"),
+                                ("rate", A_RATE, "rad/s")):
+            rows[f"{name}_rms_{unit}"] = np.where(reached, np.sqrt(acc[:, col] / np.maximum(count, 1)), np.nan)
+            rows[f"{name}_max_{unit}"] = np.where(reached, acc[:, col + 1], np.nan)
+        return rows
+
+    def totals(self) -> dict[str, np.ndarray]:
+        """Over every observed step: saturated_s, effort_rad2_s, thrust_rms_n, torque_rms_nm, (N,) each."""
+        run = self.run
+        samples = np.maximum(run[:, R_COUNT], 1)
+        return {"saturated_s": run[:, R_SAT].copy(), "effort_rad2_s": run[:, R_EFFORT].copy(),
+                "thrust_rms_n": np.sqrt(run[:, R_THRUST2] / samples),
+                "torque_rms_nm": np.sqrt(run[:, R_TORQUE2] / samples)}
+
+    def results(self) -> dict[str, dict[str, np.ndarray]]:
+        """`SimResult.metrics`: window label -> `window()`, and "run" -> `totals()`."""
+        out = {self.label(a, b): self.window(w) for w, (a, b) in enumerate(self.windows)}
+        out["run"] = self.totals()
+        return out
+
+
+class _Series:
+    """The time series of every `record_every`-th control step (rows preallocated) and the controller signals."""
+
+    def __init__(self, steps: int, n: int, record_every: int) -> None:
+        self.every = record_every
         rows = steps // record_every + 1 if record_every else 0
         self.t, self.x = np.zeros(rows), np.zeros((rows, n, 17))
         self.ref, self.cmd = np.zeros((rows, 7)), np.zeros((rows, n, C_DIM))
         self.rows = 0
-        self.windows = np.array(windows, dtype=np.float64).reshape(-1, 2)
-        self.acc = np.zeros((self.windows.shape[0], n, A_DIM))
-        self.acc[:, :, A_POS + 1::2] = -np.inf
-        self.run = np.zeros((n, R_DIM))
-        self.diverged, self.t_div = np.zeros(n, dtype=np.bool_), np.full(n, np.nan)
-        self.dt = control_dt
         self.sig_t: list[float] = []
         self.sig: list[dict[str, np.ndarray]] = []
 
-    def observe(self, k: int, t: float, x: np.ndarray, ref: Reference, cmd, bound: float) -> int:
-        j = k // self.every if self.every and k % self.every == 0 else -1
-        if j >= 0:
-            self.rows = j + 1
-        return _observe(t, self.dt, x, ref.p_enu, ref.v_enu, ref.yaw, cmd.thrust_n, cmd.torque_flu_nm,
-                        cmd.motor_speed_cmd_rad_s, cmd.saturated, cmd.q_sp_enu_flu, cmd.rates_sp_flu, self.windows,
-                        self.acc, self.run, self.diverged, self.t_div, bound, j, self.t, self.x, self.ref, self.cmd)
+    def row(self, k: int) -> int:
+        """The row of control step k, or -1 if it is not kept."""
+        if not self.every or k % self.every:
+            return -1
+        self.rows = k // self.every + 1
+        return self.rows - 1
 
     def record_signals(self, t: float, signals: dict[str, np.ndarray]) -> None:
         self.sig_t.append(t)
         self.sig.append(signals)
 
-    def result(self, windows) -> SimResult:
+    def result(self, metrics: TrackingMetrics) -> SimResult:
         k, c = self.rows, self.cmd[:self.rows]
         names = self.sig[0].keys() if self.sig else ()
         return SimResult(t=self.t[:k], x=self.x[:k], p_d=self.ref[:k, 0:3], v_d=self.ref[:k, 3:6],
@@ -312,24 +374,5 @@ class _Recorder:
                          q_sp=c[:, :, C_QSP:C_QSP + 4], rates_sp=c[:, :, C_RSP:C_RSP + 3],
                          signals_t=np.array(self.sig_t),
                          signals={name: np.stack([s[name] for s in self.sig]) for name in names},
-                         diverged=self.diverged, t_diverged=self.t_div, control_dt=self.dt,
-                         metrics=self._metrics(windows))
-
-    def _metrics(self, windows) -> dict[str, dict[str, np.ndarray]]:
-        out: dict[str, dict[str, np.ndarray]] = {}
-        for w, (a, b) in enumerate(windows):
-            acc = self.acc[w]
-            count = acc[:, A_COUNT]
-            reached = count > 0
-            rows = {}
-            for name, col, unit in (("pos", A_POS, "m"), ("vel", A_VEL, "m/s"), ("att", A_ATT, "deg"),
-                                    ("rate", A_RATE, "rad/s")):
-                rows[f"{name}_rms_{unit}"] = np.where(reached, np.sqrt(acc[:, col] / np.maximum(count, 1)), np.nan)
-                rows[f"{name}_max_{unit}"] = np.where(reached, acc[:, col + 1], np.nan)
-            out[f"{_fmt(a)}-{_fmt(b)} s"] = rows
-        run = self.run
-        samples = np.maximum(run[:, R_COUNT], 1)
-        out["run"] = {"saturated_s": run[:, R_SAT].copy(), "effort_rad2_s": run[:, R_EFFORT].copy(),
-                      "thrust_rms_n": np.sqrt(run[:, R_THRUST2] / samples),
-                      "torque_rms_nm": np.sqrt(run[:, R_TORQUE2] / samples)}
-        return out
+                         diverged=metrics.diverged, t_diverged=metrics.t_diverged, control_dt=metrics.dt,
+                         metrics=metrics.results())

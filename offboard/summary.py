@@ -1,47 +1,53 @@
 """The end-of-flight summary of a MAVLink flight: tracking errors over the trajectory phase, timing, link loss.
 
-The tracking metrics are those of the in-process closed loop, computed by the same streaming accumulator
-(`offboard.simulate`'s recorder, one numba call per step, no time series kept), with the plant state replaced by
-what the app knew: the telemetry estimate (p, v, q, Omega); the rotor speeds are unknown to the app and left at
-zero (the summary reports no effort). The window is the trajectory phase only: [take-off end, take-off end +
-track] in controller time.
+The tracking metrics are those of the in-process closed loop, computed by the same code
+(`offboard.simulate.TrackingMetrics`, one numba call per step, no time series kept), with the plant state
+replaced by what the app knew: the telemetry estimate (p, v, q, Omega); the rotor speeds are unknown to the app and
+left at zero (the summary reports no effort). The app's window is the trajectory phase only: [take-off end,
+take-off end + track] in controller time; the scenarios measure their criteria windows with the same `TrackLog`.
 """
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from offboard.controllers.base import Command, Estimate, Reference
-from offboard.simulate import _Recorder as MetricsRecorder
+from offboard.simulate import DIVERGENCE_M, TrackingMetrics
 
 
 class TrackLog:
-    """Streaming tracking metrics of the controlled phases (take-off and trajectory) of one vehicle."""
+    """Streaming tracking metrics of one vehicle from its telemetry estimate, over `windows` [s] of the caller's
+    time. Divergence (simulate's rule) is detected, with its time, but does not stop the metrics: the estimate of a
+    vehicle that tipped over is still what it reports."""
 
-    def __init__(self, window: tuple[float, float], control_dt: float) -> None:
-        self.window = window
+    def __init__(self, windows: Sequence[tuple[float, float]], control_dt: float) -> None:
+        self.windows = [tuple(map(float, w)) for w in windows]
         self.k = 0
         self.last_t = 0.0
-        self._metrics = MetricsRecorder(0, 1, 0, [window], control_dt)
+        self._metrics = TrackingMetrics(1, self.windows, control_dt, stop_at_divergence=False)
         self._x = np.zeros((1, 17))
 
     def record(self, t: float, est: Estimate, ref: Reference, cmd: Command) -> None:
-        """One control step at controller time t [s]."""
+        """One control step at time t [s]."""
         x = self._x[0]
         x[0:3], x[3:6], x[6:10], x[10:13] = est.p_enu[0], est.v_enu[0], est.q_enu_flu[0], est.omega_flu[0]
-        self._metrics.observe(self.k, t, self._x, ref, cmd, math.inf)
+        self._metrics.observe(t, self._x, ref, cmd)
         self.k += 1
         self.last_t = t
 
-    def metrics(self) -> dict[str, float]:
-        """metrics() names (pos_rms_m, pos_max_m, vel_rms_m/s, att_rms_deg, ...) -> value over the window; NaN if
-        the window was never reached; plus saturated_s over every recorded step."""
-        rows = self._metrics._metrics([self.window])
-        (label,) = [key for key in rows if key != "run"]
-        out = {name: float(values[0]) for name, values in rows[label].items()}
-        out["saturated_s"] = float(rows["run"]["saturated_s"][0])
+    @property
+    def diverged_at_s(self) -> float | None:
+        """Time of the first step with a position error beyond DIVERGENCE_M or a tilt beyond 90 deg, or None."""
+        return float(self._metrics.t_diverged[0]) if self._metrics.diverged[0] else None
+
+    def metrics(self, window: int = 0) -> dict[str, float]:
+        """TrackingMetrics.window names (pos_rms_m, pos_max_m, vel_rms_m/s, att_rms_deg, ...) -> value over window
+        number `window`, NaN if it was never reached; plus saturated_s over every recorded step."""
+        out = {name: float(v[0]) for name, v in self._metrics.window(window).items()}
+        out["saturated_s"] = float(self._metrics.totals()["saturated_s"][0])
         return out
 
 
@@ -53,7 +59,9 @@ class FlightSummary:
     takeoff_s: float = 0.0                # of which take-off
     tracked_s: float = 0.0                # of which the trajectory phase actually flown
     landing_s: float = math.nan           # from the Land command to landed / disarmed [s, vehicle time]
-    tracking: dict[str, float] = field(default_factory=dict)   # metrics() names -> value, trajectory window
+    tracking: dict[str, float] = field(default_factory=dict)   # TrackLog.metrics() names -> value, trajectory window
+    diverged_at_s: float | None = None    # controller time of the first divergence (simulate's rule), if any
+    heartbeat_gaps: int = 0               # HEARTBEAT gaps > 1.5 s while other messages kept arriving
     control_steps: int = 0
     deadline_misses: int = 0              # fixed-rate slots with no setpoint (0 in lockstep)
     stale_steps: int = 0                  # steps that held the last command for stale telemetry
@@ -79,8 +87,12 @@ class FlightSummary:
                        f"nominal mixer saturated {m['saturated_s']:.2f} s of the flight")
         else:
             out.append("tracking (trajectory phase): not reached")
+        if self.diverged_at_s is not None:
+            out.append(f"diverged at t = {self.diverged_at_s:.2f} s under control (position error > "
+                       f"{DIVERGENCE_M:g} m or tilt > 90 deg)")
         out.append(f"timing: {self.control_steps} control steps, {self.deadline_misses} deadline misses, "
                    f"{self.stale_steps} held on stale telemetry")
         out.append(f"link: {self.messages_received} received, {self.messages_sent} sent, {self.messages_lost} lost "
-                   f"({self.loss_pct:.2f} %), {self.link_errors} dropped as invalid")
+                   f"({self.loss_pct:.2f} %), {self.link_errors} dropped as invalid, {self.heartbeat_gaps} heartbeat "
+                   f"gaps")
         return out

@@ -9,11 +9,13 @@ folder. It talks to the runner in JSON lines on stdout, one object each:
     {"recording": "..."}                after the runner wrote "plant-stopped" on stdin: the .rrd is merged
     {"error": "..."}                    a one-line problem (exit status 2 for a bad file, 3 for a taken port)
 
-The app's logging hook is `Observer`: tracking metrics per criterion window (the app's own streaming metrics,
-`offboard.summary.TrackLog`, on the telemetry estimate, in trajectory time), a divergence flag, the injected
-fault, and the rerun recorder behind it. The fault `stop_setpoints_at_s` models a companion computer that hangs:
-from that trajectory time nothing more leaves the app (no setpoint, heartbeat or command), the flight task is
-cancelled, and what the vehicle does next (failsafe, landing) is for the runner's ground-station monitor to see.
+The app's logging hook is `Observer`: tracking metrics per criterion window and the divergence flag (the app's own
+streaming metrics, `offboard.summary.TrackLog`, on the telemetry estimate, in trajectory time), the injected
+fault, and the rerun recorder behind it; `fly` loads its numba kernels itself before connecting
+(`offboard.app.warm_up`), so the plant is started while it does. The fault `stop_setpoints_at_s` models a
+companion computer that hangs: from that trajectory time nothing more leaves the app (no setpoint, heartbeat or
+command), the flight task is cancelled, and what the vehicle does next (failsafe, landing) is for the runner's
+ground-station monitor to see.
 """
 from __future__ import annotations
 
@@ -31,13 +33,12 @@ import numpy as np
 
 from offboard.app import Cause, FlightOutcome, FlightSetup, fly, open_connection
 from offboard.controllers import make_controller
-from offboard.controllers.base import Estimate
 from offboard.setpoints import SetpointMode
-from offboard.simulate import DIVERGENCE_M
 from offboard.summary import TrackLog
 from offboard.trajectories import WithTakeoff, from_spec
 from scenarios.files import write_json
 from scenarios.schema import Scenario, ScenarioError, load_scenario, scenario_from_resolved
+from sitl_plant.recording_plan import RecordingError, RecordingPlan
 
 PRESTREAM_S = 1.0            # FlightSetup.prestream_s: setpoints streamed before OFFBOARD is asked for
 CONNECT_TIMEOUT_S = 10.0
@@ -89,9 +90,9 @@ class Observer:
 
     def __init__(self, scenario: Scenario, plan: FlightPlan, recorder=None, silence=None) -> None:
         dt, self.takeoff_s = 1.0 / scenario.rate_hz, plan.takeoff_s
-        windows = sorted({c.window_s for c in scenario.criteria.errors} | {(0.0, scenario.duration_s)})
+        self.windows = sorted({c.window_s for c in scenario.criteria.errors} | {(0.0, scenario.duration_s)})
         # TrackLog counts in control time (0 = the controller takes over); windows are in trajectory time
-        self.logs = {w: TrackLog((w[0] + self.takeoff_s, w[1] + self.takeoff_s), dt) for w in windows}
+        self.log = TrackLog([(a + self.takeoff_s, b + self.takeoff_s) for a, b in self.windows], dt)
         self.recorder = recorder
         self.silence = silence
         self.stop_at_s = scenario.stop_setpoints_at_s
@@ -99,7 +100,6 @@ class Observer:
         self.stopped_at_s: float | None = None
         self.t0_plant_s: float | None = None       # plant time of the first control step
         self.last_tc = 0.0
-        self.diverged_at_s: float | None = None    # trajectory time of the first divergence
         self.events: list[str] = []
         self.statustexts: list[str] = []
 
@@ -111,10 +111,7 @@ class Observer:
             self.t0_plant_s = t
         tc = t - self.t0_plant_s
         self.last_tc = tc
-        for log in self.logs.values():
-            log.record(tc, est, ref, cmd)
-        if self.diverged_at_s is None and _diverged(est, ref):
-            self.diverged_at_s = tc - self.takeoff_s
+        self.log.record(tc, est, ref, cmd)
         if self.recorder is not None:
             self.recorder.on_tick(t, est, ref, cmd, signals, link_stats)
         if self.stop_at_s is not None and tc - self.takeoff_s >= self.stop_at_s:
@@ -142,7 +139,9 @@ class Observer:
 
     # --- the record ----------------------------------------------------------------------------------------------
     def record(self, outcome: FlightOutcome | None, scenario: Scenario, plan: FlightPlan, wall_s: float) -> dict:
-        windows = [{"window_s": list(w), "metrics": log.metrics()} for w, log in self.logs.items()]
+        windows = [{"window_s": list(w), "metrics": self.log.metrics(i)} for i, w in enumerate(self.windows)]
+        diverged_at = self.log.diverged_at_s
+        diverged_at = None if diverged_at is None else diverged_at - self.takeoff_s   # trajectory time
         if outcome is None:
             name, code, reason, summary, loop = ("stream_stopped", None,
                                                  f"setpoints stopped at t = {self.stopped_at_s:.3f} s (fault)",
@@ -154,16 +153,9 @@ class Observer:
         return {"scenario": scenario.name, "outcome": name, "code": code, "reason": reason,
                 "takeoff_s": plan.takeoff_s, "trajectory_start_plant_s": start,
                 "trajectory_start_planned_s": plan.trajectory_start_s, "flown_s": self.last_tc - self.takeoff_s,
-                "windows": windows, "diverged": self.diverged_at_s is not None, "diverged_at_s": self.diverged_at_s,
+                "windows": windows, "diverged": diverged_at is not None, "diverged_at_s": diverged_at,
                 "stopped_at_s": self.stopped_at_s, "summary": summary, "loop": loop, "events": self.events,
                 "statustexts": self.statustexts[-MAX_EVENTS:], "wall_s": wall_s}
-
-
-def _diverged(est, ref) -> bool:
-    """As offboard.simulate counts it: a position error beyond DIVERGENCE_M, or tilted beyond 90 deg."""
-    e = float(np.linalg.norm(est.p_enu[0] - ref.p_enu))
-    q = est.q_enu_flu[0]
-    return not e <= DIVERGENCE_M or 1.0 - 2.0 * (q[1] ** 2 + q[2] ** 2) < 0.0
 
 
 def _loop_stats(outcome: FlightOutcome) -> dict:
@@ -185,40 +177,23 @@ def flight_setup(scenario: Scenario, port: int) -> FlightSetup:
                        prestream_s=PRESTREAM_S)
 
 
-def warm_up(setup: FlightSetup, plan: FlightPlan, windows: int) -> None:
-    """Run the controller and the metrics kernels a few steps on a resting estimate before connecting: the
-    first call of a numba kernel loads (or compiles) it, which can stall the first control step by seconds,
-    and a lockstep plant waiting that long falls back to real time (docs/lockstep.md step 6). The app resets
-    the controller when it takes over, so nothing of this survives into the flight."""
-    ref = WithTakeoff(setup.trajectory, start_position_enu=plan.start_position_enu,
-                      start_yaw=plan.start_yaw_rad).sample(0.0)
-    q = np.array([[np.cos(plan.start_yaw_rad / 2), 0.0, 0.0, np.sin(plan.start_yaw_rad / 2)]])
-    est = Estimate(p_enu=np.array([plan.start_position_enu]), v_enu=np.zeros((1, 3)), a_enu=np.zeros((1, 3)),
-                   q_enu_flu=q, omega_flu=np.zeros((1, 3)), omega_dot_flu=np.zeros((1, 3)))
-    dt = 1.0 / setup.rate_hz
-    setup.controller.reset(1, 0.0, est, ref)
-    logs = [TrackLog((0.0, 1.0), dt) for _ in range(windows)]
-    for k in range(3):
-        cmd = setup.controller.update(k * dt, est, ref)
-        for log in logs:
-            log.record(k * dt, est, ref, cmd)
-    setup.controller.signals()
-
-
 def emit(kind: str, value) -> None:
     print(json.dumps({kind: value}), flush=True)
 
 
-async def fly_scenario(scenario: Scenario, plan: FlightPlan, port: int, out: Path, recorder) -> dict:
+async def fly_scenario(scenario: Scenario, plan: FlightPlan, port: int, out: Path,
+                       recording: RecordingPlan | None) -> tuple[dict, object]:
+    """Fly and write flight.json; the record and the recorder (still open). The runner starts the plant on the
+    "ready" line, before rerun is imported and the recorder opened, so the two overlap the plant's start-up."""
     setup = flight_setup(scenario, port)
-    warm_up(setup, plan, len(scenario.criteria.errors) + 1)
     try:
         conn = await open_connection(setup)
     except OSError as exc:
         raise ConnectionError(f"udp port {port}: {exc.strerror or exc}") from None
+    emit("ready", {"plant_args": recording.plant_args() if recording is not None else []})
+    recorder = _recorder(scenario, recording)
     tap = SilenceableConnection(conn)
     observer = Observer(scenario, plan, recorder, tap.silence)
-    emit("ready", {"plant_args": recorder.plant_args() if recorder is not None else []})
     t_wall = time.monotonic()
     flight = asyncio.create_task(fly(setup, observer, observer.report, conn=tap))
     stop = asyncio.create_task(observer.stopped.wait())
@@ -233,15 +208,15 @@ async def fly_scenario(scenario: Scenario, plan: FlightPlan, port: int, out: Pat
             await flight                      # fly() closes the connection on its way out
     record = observer.record(outcome, scenario, plan, time.monotonic() - t_wall)
     write_json(out / "flight.json", record)
-    return record
+    return record, recorder
 
 
-def _recorder(scenario: Scenario, out: Path, record: bool):
-    if not record:
+def _recorder(scenario: Scenario, recording: RecordingPlan | None):
+    if recording is None:
         return None
     from offboard.recording import FlightRecorder, sample_path
-    return FlightRecorder(out / "flight.rrd", desired_path_enu=sample_path(from_spec(scenario.trajectory),
-                                                                           scenario.duration_s))
+    return FlightRecorder(recording.log_path, recording_id=recording.recording_id,
+                          desired_path_enu=sample_path(from_spec(scenario.trajectory), scenario.duration_s))
 
 
 def _load(path: Path) -> Scenario:
@@ -264,9 +239,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         scenario = _load(args.scenario)
         plan = flight_plan(scenario)
-        recorder = _recorder(scenario, args.out, args.record)
-        record = asyncio.run(fly_scenario(scenario, plan, args.port, args.out, recorder))
-    except ScenarioError as exc:
+        recording = RecordingPlan.make(args.out / "flight.rrd") if args.record else None
+        record, recorder = asyncio.run(fly_scenario(scenario, plan, args.port, args.out, recording))
+    except (ScenarioError, RecordingError) as exc:
         emit("error", str(exc))
         return 2
     except ConnectionError as exc:

@@ -2,6 +2,8 @@
 time on PX4 SITL's ports (offboard 14580 -> 14540, ground station 18570 -> 14550, loopback only).
 
 `--hover SECONDS` instead integrates the physics model in-process at the analytic hover speed (no MAVLink).
+`--log FILE.rrd` / `--connect URL` record the ground truth (the plant's part of a flight's rerun recording,
+docs/recording.md); rerun is imported only then.
 Errors in files, flags or ports are one line on stderr and exit status 2; SIGINT / SIGTERM stop the server
 cleanly (sockets closed, exit status 0).
 """
@@ -21,6 +23,7 @@ from sitl_plant.config import FAILSAFE_ACTIONS, ConfigError, PlantConfig, check,
 from sitl_plant.model import IDX_P, IDX_Q, IDX_U, IDX_V, Plant, hover_state
 from sitl_plant.params import ParamsError, VehicleParams
 from sitl_plant.params_protocol import INT32, PARAM_SPECS, ParamError
+from sitl_plant.recording_plan import RecordingError, RecordingPlan
 from sitl_plant.rotations import euler_from_quat
 from sitl_plant.server import run_process
 
@@ -89,6 +92,14 @@ def _parser() -> _Parser:
                    help="no server: hold the analytic hover motor speed for SECONDS from 1 m up, in-process, "
                         "print the state every second and the final drift")
     p.add_argument("--dt", type=_number(True), metavar="S", help="RK4 step [s], default 0.001")
+    rec = p.add_argument_group("recording (rerun, docs/recording.md)")
+    rec.add_argument("--log", metavar="FILE.rrd", help="write the plant's part of the flight's recording here")
+    rec.add_argument("--recording-id", metavar="ID", help="the flight's recording id, shared with the app "
+                                                          "(default: a new one)")
+    rec.add_argument("--connect", metavar="URL", help="stream the recording to a viewer, e.g. "
+                                                      "rerun+http://127.0.0.1:9876/proxy")
+    rec.add_argument("--log-rate", type=_number(True), metavar="HZ",
+                     help="rows per second of simulated time, default 250")
     return p
 
 
@@ -154,6 +165,17 @@ def _list_params(out: TextIO) -> None:
         print(f"{spec.name:17s} {kind:5s} default {spec.default:g}{choices}{extra}", file=out)
 
 
+def open_recorder(args: argparse.Namespace, config: PlantConfig):
+    """The plant's recorder for --log / --connect (RecordingError), or None; rerun is imported only then."""
+    if args.log is None and args.connect is None:
+        return None
+    plan = RecordingPlan.make(args.log, recording_id=args.recording_id, rate_hz=args.log_rate,
+                              connect_url=args.connect)
+    from sitl_plant.recording import DEFAULT_PLANT_RATE_HZ, PlantRecorder
+    return PlantRecorder.open(plan.log_path, plan.recording_id, config.true_params(), connect_url=plan.connect_url,
+                              rate_hz=plan.rate_hz or DEFAULT_PLANT_RATE_HZ, nominal=config.nominal_params())
+
+
 def main(argv: list[str] | None = None) -> int:
     # SIGTERM behaves like Ctrl-C until the server's own handlers are installed, so it always exits cleanly.
     signal.signal(signal.SIGTERM, signal.default_int_handler)
@@ -168,8 +190,14 @@ def main(argv: list[str] | None = None) -> int:
             run_hover(config.nominal_params(), args.hover, config.physics.dt_s, sys.stdout)
             return 0
         config.true_params()                       # fail here, before the sockets, on a bad vehicle
-        run_process(config, banner=lambda line: print(line, file=sys.stderr, flush=True), stats_path=args.stats)
-    except (ConfigError, ParamsError, ParamError, SigningKeyError) as exc:
+        recorder = open_recorder(args, config)     # before run() pins the process to its CPU
+        try:
+            run_process(config, hooks=() if recorder is None else (recorder,),
+                        banner=lambda line: print(line, file=sys.stderr, flush=True), stats_path=args.stats)
+        finally:
+            if recorder is not None:
+                recorder.close()
+    except (ConfigError, ParamsError, ParamError, SigningKeyError, RecordingError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:

@@ -21,7 +21,6 @@ from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import partial
-from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
@@ -29,6 +28,7 @@ import rerun as rr
 
 from sitl_plant.model import O_D2, O_THRUST, Plant
 from sitl_plant.params import VehicleParams
+from sitl_plant.recording_plan import RecordingError, check_log_path, check_rate, check_recording_id
 
 APPLICATION_ID = "mrise-offboard"
 SIM_TIMELINE = "sim_time"      # duration [s] of simulated time, the same clock on both sides
@@ -49,10 +49,6 @@ DISTURBANCE_M_PER_N = 1.0
 FLOWN_PATH = "world/flown_path"            # Points3D: true positions (the blueprint shows t = 0 .. cursor)
 PLANT_EVENTS = "plant/events"              # TextLog: mode, arming, failsafe, lockstep
 PLANT_PARAMETERS = "plant/parameters"      # TextDocument (static): true and nominal parameters
-
-
-class RecordingError(ValueError):
-    """A recording cannot be opened or finished; the message is one line naming the option and the problem."""
 
 
 @dataclass(frozen=True)
@@ -262,14 +258,10 @@ def euler_zyx(q: np.ndarray) -> np.ndarray:
 def open_stream(recording_id: str, path: str | os.PathLike | None = None, connect_url: str | None = None,
                 blueprint=None) -> rr.RecordingStream:
     """A recording stream of this flight writing to `path` (.rrd) and/or streaming to a viewer at `connect_url`."""
-    if not recording_id or not isinstance(recording_id, str):
-        raise RecordingError(f"--recording-id: expected a non-empty string, got {recording_id!r}")
+    check_recording_id(recording_id)
     sinks = []
     if path is not None:
-        parent = Path(path).resolve().parent
-        if not parent.is_dir() or not os.access(parent, os.W_OK):
-            raise RecordingError(f"--log {path}: directory {parent} does not exist or is not writable")
-        sinks.append(rr.FileSink(str(path)))
+        sinks.append(rr.FileSink(str(check_log_path(path))))
     if connect_url is not None:
         if not connect_url.startswith(("rerun://", "rerun+http://", "rerun+https://")):
             raise RecordingError(f"--connect {connect_url}: expected rerun+http://HOST:PORT/proxy")
@@ -335,9 +327,7 @@ class Decimator:
     """`due(t)`: the first call in each period 1 / rate_hz of simulated time (every call with rate_hz None)."""
 
     def __init__(self, rate_hz: float | None) -> None:
-        if rate_hz is not None and not (math.isfinite(rate_hz) and rate_hz > 0):
-            raise RecordingError(f"--log-rate: must be a positive number of Hz, got {rate_hz!r}")
-        self._period = None if rate_hz is None else 1.0 / rate_hz
+        self._period = None if check_rate(rate_hz) is None else 1.0 / rate_hz
         self._last = -1
 
     def due(self, t: float) -> bool:

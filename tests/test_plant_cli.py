@@ -109,3 +109,28 @@ def test_uncertainty_sampled_with_the_seed():
     assert abs(a.mass_kg / nominal.mass_kg - 1) <= 0.2
     fixed = config_from_dict({"uncertainty": {"deltas": {"mass": 0.1}}}).true_params()
     assert fixed.mass_kg == pytest.approx(nominal.mass_kg * 1.1) and fixed.inertia_kg_m2 == nominal.inertia_kg_m2
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["--log", "truth.txt"], "--log truth.txt: expected a file name ending in .rrd"),
+    (["--log", "/no/such/dir/truth.rrd"], "--log /no/such/dir/truth.rrd: directory /no/such/dir does not exist"),
+    (["--connect", "http://127.0.0.1:9876"], "--connect http://127.0.0.1:9876: expected rerun+http://HOST:PORT/proxy"),
+    (["--log", "t.rrd", "--log-rate", "0"], "argument --log-rate: must be > 0"),
+])
+def test_bad_recording_flags_are_one_line_exit_2(args, expected):
+    r = run_cli("--no-gcs", "--port", str(free_udp_ports(1)[0]), *args)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and expected in r.stderr, r.stderr
+
+
+def test_log_writes_the_plants_part_with_its_recording_id(tmp_path):
+    """The part a flight's app merges: complete once the plant has stopped, with the id it was given."""
+    from offboard.recording import verify
+    from rerun.chunk import RrdReader
+    part = tmp_path / "flight.plant.rrd"
+    with PlantProcess(tmp_path, "--log", str(part), "--recording-id", "flight-7") as plant:
+        rc, _, err = plant.stop()
+    assert rc == 0 and err == "" and verify(part) is None
+    reader = RrdReader(part)
+    assert [(r.application_id, r.recording_id) for r in reader.recordings()] == [("mrise-offboard", "flight-7")]
+    entities = {c.entity_path for c in reader.stream().to_chunks()}
+    assert {"/plant/parameters", "/world/vehicle/arms"} <= entities

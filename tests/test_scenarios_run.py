@@ -121,3 +121,19 @@ def test_write_atomic_keeps_the_old_file_when_writing_fails(tmp_path, monkeypatc
         write_atomic(path, '{"new": ')
     assert json.loads(path.read_text()) == {"old": True}
     assert [p.name for p in tmp_path.iterdir()] == ["result.json"]
+
+
+def test_a_run_records_both_sides_by_default(tmp_path):
+    """Without --no-record the run folder has one flight.rrd: the app's part and the plant's, merged."""
+    from offboard.recording import timed_rows, verify
+    out = tmp_path / "runs"
+    res = subprocess.run(_cli("run", str(_scenario(tmp_path, "recorded", duration=1.0)), "--out", str(out)),
+                         capture_output=True, text=True, cwd=REPO, timeout=300)
+    assert res.returncode == 0, res.stdout + res.stderr
+    result = json.loads((out / "recorded" / "result.json").read_text())
+    assert "flight.rrd (" in result["recording"] and "plant part complete (merged)" in result["recording"]
+    rrd = out / "recorded" / "flight.rrd"
+    assert verify(rrd) is None
+    rows = timed_rows(rrd)
+    assert rows["/plant/position"] > rows["/estimate/position"] > 0      # truth every period, the app per tick
+    assert not list((out / "recorded").glob("flight.*.rrd"))              # the parts are gone

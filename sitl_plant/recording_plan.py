@@ -1,0 +1,76 @@
+"""The names of one flight's recording, fixed before rerun is imported (`sitl_plant.recording` imports it: 0.5 s).
+
+A MAVLink flight is one recording in two parts with one recording id, merged when the flight ends: the app's
+`<log>.app.rrd` (`offboard.recording.FlightRecorder`) and the plant's `<log>.plant.rrd`, which the plant writes
+when started with `plant_args()` (`sitl-plant --log ... --recording-id ...`). Everything here is plain Python, so
+`offboard demo` can start the plant with its part named before the app has imported rerun, and `sitl-plant` can
+refuse a bad `--log` in one line without importing it either.
+"""
+from __future__ import annotations
+
+import math
+import os
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+
+class RecordingError(ValueError):
+    """A recording cannot be opened or finished; the message is one line naming the option and the problem."""
+
+
+def check_log_path(path: str | os.PathLike) -> Path:
+    """`path` as a Path if a recording can be written there: an .rrd name in a writable directory."""
+    p = Path(path)
+    if p.suffix != ".rrd":
+        raise RecordingError(f"--log {path}: expected a file name ending in .rrd")
+    parent = p.resolve().parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK):
+        raise RecordingError(f"--log {path}: directory {parent} does not exist or is not writable")
+    return p
+
+
+def check_recording_id(recording_id: str) -> str:
+    if not (isinstance(recording_id, str) and recording_id):
+        raise RecordingError(f"--recording-id: expected a non-empty string, got {recording_id!r}")
+    return recording_id
+
+
+def check_rate(rate_hz: float | None) -> float | None:
+    """--log-rate: None (every step) or a positive number of rows per simulated second."""
+    if rate_hz is not None and not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
+        raise RecordingError(f"--log-rate: must be a positive number of Hz, got {rate_hz!r}")
+    return rate_hz
+
+
+@dataclass(frozen=True)
+class RecordingPlan:
+    """One flight's recording: where it goes, its id, its rate, and the plant flags that make the plant's part."""
+
+    log_path: Path | None            # the merged file (--log); None: a live viewer only
+    recording_id: str
+    rate_hz: float | None = None     # rows per simulated second on both sides (--log-rate); None: every step
+    connect_url: str | None = None   # the live viewer both processes stream to (--spawn)
+
+    @classmethod
+    def make(cls, log_path: str | os.PathLike | None, *, recording_id: str | None = None,
+             rate_hz: float | None = None, connect_url: str | None = None) -> "RecordingPlan":
+        """Checked (RecordingError); a new random recording id unless one is given."""
+        return cls(None if log_path is None else check_log_path(log_path),
+                   uuid.uuid4().hex if recording_id is None else check_recording_id(recording_id),
+                   check_rate(rate_hz), connect_url)
+
+    def part(self, side: str) -> Path | None:
+        """The file of one side's part ("app" or "plant"), next to the merged file."""
+        return None if self.log_path is None else self.log_path.with_suffix(f".{side}.rrd")
+
+    def plant_args(self) -> list[str]:
+        """The `sitl-plant` arguments that make the plant write (or stream) its part of this recording."""
+        args = ["--recording-id", self.recording_id]
+        if self.log_path is not None:
+            args += ["--log", str(self.part("plant"))]
+        if self.connect_url is not None:
+            args += ["--connect", self.connect_url]
+        if self.rate_hz is not None:
+            args += ["--log-rate", f"{self.rate_hz:g}"]
+        return args

@@ -1,0 +1,77 @@
+"""The app's tracking metrics are simulate's: `TrackLog` fed what an in-process run saw gives its numbers; divergence
+is flagged without ending the metrics; the summary lines say what happened."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from offboard.controllers import make_controller
+from offboard.controllers.base import Command, Estimate
+from offboard.simulate import SimulationError, TrackingMetrics, simulate
+from offboard.summary import FlightSummary, TrackLog
+from offboard.trajectories import from_spec
+from sitl_plant.params import load_vehicle
+
+DT = 0.004
+WINDOWS = [(0.5, 2.0), (1.0, 1.5)]
+
+
+def estimate(x: np.ndarray) -> Estimate:
+    z = np.zeros((1, 3))
+    return Estimate(p_enu=x[None, 0:3], v_enu=x[None, 3:6], a_enu=z, q_enu_flu=x[None, 6:10],
+                    omega_flu=x[None, 10:13], omega_dot_flu=z)
+
+
+def command(res, k: int) -> Command:
+    return Command(thrust_n=res.thrust_n[k], torque_flu_nm=res.torque_flu_nm[k],
+                   motor_speed_cmd_rad_s=res.u_cmd_rad_s[k], saturated=res.saturated[k], q_sp_enu_flu=res.q_sp[k],
+                   rates_sp_flu=res.rates_sp[k])
+
+
+def test_tracklog_on_the_states_of_an_in_process_run_gives_its_metrics():
+    nominal = load_vehicle("os4")
+    trajectory = from_spec("figure8")
+    res = simulate(make_controller("amrise", nominal), trajectory, true_params=nominal.scaled(mass=0.1),
+                   duration_s=2.0, control_dt=DT, windows=WINDOWS, signals_every=0)
+    log = TrackLog(WINDOWS, DT)
+    for k, t in enumerate(res.t):
+        log.record(float(t), estimate(res.x[k, 0]), trajectory.sample(float(t)), command(res, k))
+    for i, (a, b) in enumerate(WINDOWS):
+        expected = res.metrics[TrackingMetrics.label(a, b)]
+        got = log.metrics(i)
+        assert got.pop("saturated_s") == pytest.approx(res.metrics["run"]["saturated_s"][0])
+        assert got == pytest.approx({name: v[0] for name, v in expected.items()}, rel=1e-12)
+        assert 0 < got["pos_rms_m"] < 0.05
+    assert log.diverged_at_s is None and log.k == len(res.t)
+
+
+def test_divergence_is_flagged_with_its_time_and_the_metrics_go_on():
+    ref = from_spec("hover:z=2").sample(0.0)
+    cmd = Command(thrust_n=np.array([5.0]), torque_flu_nm=np.zeros((1, 3)), motor_speed_cmd_rad_s=np.zeros((1, 4)),
+                  saturated=np.array([False]), q_sp_enu_flu=np.array([[1.0, 0, 0, 0]]), rates_sp_flu=np.zeros((1, 3)))
+    x = np.zeros(17)
+    x[6] = 1.0
+    log = TrackLog([(0.0, 1.0)], DT)
+    for k, z in enumerate((2.0, 2.0, 14.0, 2.0)):        # 12 m off at t = 0.008 s, back after
+        x[2] = z
+        log.record(k * DT, estimate(x), ref, cmd)
+    assert log.diverged_at_s == pytest.approx(2 * DT)
+    assert log.metrics()["pos_max_m"] == pytest.approx(12.0)       # counted: the metrics did not stop
+    stopping = TrackingMetrics(1, [(0.0, 1.0)], DT)               # simulate's default: they stop there
+    for k, z in enumerate((2.0, 2.0, 14.0, 2.0)):
+        x[2] = z
+        stopping.observe(k * DT, x[None, :], ref, cmd)
+    assert stopping.window(0)["pos_max_m"][0] == 0.0 and stopping.diverged[0]
+
+
+def test_bad_windows_are_refused():
+    with pytest.raises(SimulationError, match=r"^windows: expected \(start, end\) with 0 <= start < end"):
+        TrackingMetrics(1, [(2.0, 1.0)], DT)
+
+
+def test_summary_lines_name_divergence_and_heartbeat_gaps():
+    s = FlightSummary(controlled_s=10.0, diverged_at_s=3.25, heartbeat_gaps=2, messages_received=90,
+                      messages_lost=10)
+    lines = s.lines()
+    assert "diverged at t = 3.25 s under control (position error > 10 m or tilt > 90 deg)" in lines
+    assert lines[-1] == "link: 90 received, 0 sent, 10 lost (10.00 %), 0 dropped as invalid, 2 heartbeat gaps"
