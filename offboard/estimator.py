@@ -12,6 +12,15 @@ Every NED/FRD -> ENU/FLU conversion goes through `mavlink_bridge.frames`. A samp
 degenerate quaternion or an unknown frame is refused and counted; so is one not newer than the last accepted
 (time_usec), so a repeated datagram never counts as fresh telemetry. The caller passes its clock (`now_s`) in;
 staleness is measured against it.
+
+Sensor faults are refused the same way (issue 9, counted apart so the app can say what it saw):
+- out of range: an accelerometer axis beyond +-16 g or a gyro axis beyond +-2000 deg/s, the full scale PX4 sets
+  on its IMUs (e.g. the ICM-42688-P driver): no real sensor reports more, so such a sample is a fault, not a
+  motion. (A spike within the range is indistinguishable from a real knock and goes through.)
+- frozen: a sample whose every field the estimator uses equals the previous sample's while its time stamp moved
+  on, although the vehicle is moving (ODOMETRY velocity or HIGHRES_IMU gyro not exactly zero): a moving vehicle's
+  state never repeats to the last bit, a driver that stopped updating its data does. At rest on the ground the
+  plant's state repeats legitimately, and is then accepted.
 """
 from __future__ import annotations
 
@@ -28,6 +37,8 @@ from offboard.filters import DirtyDerivative
 DEFAULT_OMEGA_DOT_TAU_S = 0.005     # dirty-derivative time constant: control-law.md section 3 (c), 5-10 ms
 _VELOCITY_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD)
 _QUAT_NORM_TOL = 0.1                # |q| outside 1 +- this is a broken sample, not rounding
+ACCEL_RANGE_M_S2 = 16.0 * 9.80665   # PX4's IMU full scale: +-16 g ...
+GYRO_RANGE_RAD_S = math.radians(2000.0)   # ... and +-2000 deg/s
 
 
 @njit(cache=True)
@@ -51,6 +62,13 @@ class EstimatorStats:
     not_newer: int = 0             # refused: time_usec not after the last accepted one of its kind
     non_finite: int = 0            # refused: NaN / inf in a field used, or a degenerate quaternion
     bad_frame: int = 0             # refused: an ODOMETRY frame the estimator does not handle
+    out_of_range: int = 0          # refused: HIGHRES_IMU beyond the sensors' full scale
+    frozen: int = 0                # refused: the same values again while the vehicle moves
+
+    @property
+    def faults(self) -> int:
+        """Samples refused for what they said (not for their time stamp)."""
+        return self.non_finite + self.bad_frame + self.out_of_range + self.frozen
 
 
 class Estimator:
@@ -69,6 +87,9 @@ class Estimator:
         self.imu_rx_s = -math.inf
         self._f_flu = np.array([0.0, 0.0, self.gravity])    # specific force; level hover until the first IMU
         self._gyro = DirtyDerivative(1, 3, omega_dot_tau_s)
+        self._last_odometry: tuple | None = None             # the fields of the last sample seen (frozen check)
+        self._last_imu: tuple | None = None
+        self.last_refusal = ""                                # "ODOMETRY: non-finite field" etc., for the app
 
     @property
     def ready(self) -> bool:
@@ -87,14 +108,17 @@ class Estimator:
             self.stats.not_newer += 1
             return False
         if msg.frame_id != mavlink.MAV_FRAME_LOCAL_NED or msg.child_frame_id not in _VELOCITY_FRAMES:
-            self.stats.bad_frame += 1
-            return False
+            return self._refuse("bad_frame", f"ODOMETRY: frame {msg.frame_id} / {msg.child_frame_id} not handled")
         q = msg.q
         norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
         if not (_finite(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.rollspeed, msg.pitchspeed, msg.yawspeed,
                         norm) and abs(norm - 1.0) < _QUAT_NORM_TOL):
-            self.stats.non_finite += 1
-            return False
+            return self._refuse("non_finite", "ODOMETRY: non-finite field or degenerate quaternion")
+        values = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, *q, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+        frozen = values == self._last_odometry and (msg.vx, msg.vy, msg.vz) != (0.0, 0.0, 0.0)
+        self._last_odometry = values
+        if frozen:
+            return self._refuse("frozen", "ODOMETRY: frozen (the same state again while moving)")
         est = self.estimate
         est.q_enu_flu[0] = frames.quat_ned_frd_to_enu_flu((q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm))
         est.omega_flu[0] = frames.rates_frd_to_flu((msg.rollspeed, msg.pitchspeed, msg.yawspeed))
@@ -115,8 +139,15 @@ class Estimator:
             self.stats.not_newer += 1
             return False
         if not _finite(msg.xacc, msg.yacc, msg.zacc, msg.xgyro, msg.ygyro, msg.zgyro):
-            self.stats.non_finite += 1
-            return False
+            return self._refuse("non_finite", "HIGHRES_IMU: non-finite field")
+        if (max(abs(msg.xacc), abs(msg.yacc), abs(msg.zacc)) > ACCEL_RANGE_M_S2
+                or max(abs(msg.xgyro), abs(msg.ygyro), abs(msg.zgyro)) > GYRO_RANGE_RAD_S):
+            return self._refuse("out_of_range", "HIGHRES_IMU: beyond the sensors' full scale (16 g, 2000 deg/s)")
+        values = (msg.xacc, msg.yacc, msg.zacc, msg.xgyro, msg.ygyro, msg.zgyro)
+        frozen = values == self._last_imu and values[3:] != (0.0, 0.0, 0.0)
+        self._last_imu = values
+        if frozen:
+            return self._refuse("frozen", "HIGHRES_IMU: frozen (the same reading again while rotating)")
         # Specific force and gyro in one conversion (vec_frd_to_flu is rates_frd_to_flu: the same axis flip).
         both = frames.vec_frd_to_flu(((msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro)))
         self._f_flu[:] = both[0]
@@ -131,6 +162,11 @@ class Estimator:
         if msg.time_usec <= self.odometry_time_usec:
             self._update_acceleration()           # else the coming ODOMETRY updates it, with its attitude
         return True
+
+    def _refuse(self, counter: str, reason: str) -> bool:
+        setattr(self.stats, counter, getattr(self.stats, counter) + 1)
+        self.last_refusal = reason
+        return False
 
     def _update_acceleration(self) -> None:
         """a_enu = R(q) f_flu - g e3 with the newest attitude and specific force."""

@@ -2,18 +2,21 @@
 
 Two modes (`--mode`):
 - "actuator": SET_ACTUATOR_CONTROL_TARGET, group 0 = [roll, pitch, yaw, thrust, 0, 0, 0, 0] (PX4 <= v1.13 and our
-  plant). The physical thrust [N] and torque [N m, FLU] are normalised by the *nominal* mixer
-  (`Mixer.normalise`: thrust / 4 K_T u_max^2, roll and pitch / 2 l K_T u_max^2, yaw / 4 K_D u_max^2), so the
-  vehicle's true K_T, K_D, l turn them into the actuator uncertainty of the paper's (x2)/(x4). PX4's group-0
+  plant). The physical thrust [N] and torque [N m, FLU] are normalised by the *nominal* mixer (`Mixer.normalise`,
+  PX4 SITL output semantics: the nominal motor speeds u_i of the physical allocation, outputs out_i = u_i / u_max,
+  controls = their linear geometric inverse, so that the vehicle's mixer, out_i = t + p + y, ..., and its motors,
+  u_i = u_max out_i, reproduce u_i), and the vehicle's true K_T, K_D, l turn them into the actuator uncertainty
+  of the paper's (x2)/(x4). PX4's group-0
   torques are about the body FRD axes, so the torque part goes through `frames.vec_flu_to_frd` (pitch and yaw
   change sign); thrust is 0..1 along -z FRD. The values are clipped to the message's ranges (roll, pitch, yaw in
   [-1, 1], thrust in [0, 1]), the constraint PX4 v1.13's `MultirotorMixer::mix` applies first anyway; our plant
   refuses values outside them (a refused setpoint does not advance lockstep).
 - "rates": SET_ATTITUDE_TARGET with type_mask 128 (attitude ignored; MAVSDK `set_attitude_rate`), body rates
   `Command.rates_sp_flu` through `frames.rates_flu_to_frd`, and the normalised thrust
-  thrust_n / (4 K_T u_max^2) = thrust / nominal maximum thrust, clipped to PX4's 0..1. That is the scale of a
-  vehicle whose thrust is linear in the throttle with all motors at u_max for 1 (our plant, and PX4 with
-  THR_MDL_FAC = 1); a real PX4 maps it through its own thrust curve, so MPC_THR_HOVER replaces the nominal model.
+  sqrt(thrust_n / (4 K_T u_max^2)) with the nominal K_T, u_max, clipped to PX4's 0..1: the output whose rotor
+  speed u_max out holds thrust_n at zero torque (PX4 SITL: rotor speed linear in the output, thrust ~ out^2; the
+  plant's mixer does the same), so the nominal vehicle hovers at sqrt(m g / (4 K_T u_max^2)) = MPC_THR_HOVER. A
+  real vehicle with another thrust curve needs its own model here.
   The desired attitude `q_sp_enu_flu` rides along in `q` (ignored by PX4 under mask 128, shown by tools).
 Each setpoint echoes the telemetry time it was computed from (docs/lockstep.md): `time_usec` of
 SET_ACTUATOR_CONTROL_TARGET, `time_boot_ms` of SET_ATTITUDE_TARGET; PX4 itself ignores both.
@@ -50,16 +53,19 @@ class SetpointEncoder:
                  target_component: int = PX4_COMPID) -> None:
         self.mode = mode
         self.mixer = Mixer(nominal)
-        self.max_thrust_n = float(self.mixer.thrust_scale_n[0])    # 4 K_T u_max^2, the thrust of controls = 1
+        self.max_thrust_n = float(self.mixer.thrust_scale_n[0])    # 4 K_T u_max^2, the thrust of thrust = 1
         self.target = dict(target_system=target_system, target_component=target_component)
         self._last: dict | None = None      # the keyword arguments of the last command's message
 
     def normalised_thrust(self, thrust_n: float) -> float:
-        """SET_ATTITUDE_TARGET.thrust: thrust / nominal maximum thrust, within PX4's 0..1."""
-        return _clip(thrust_n / self.max_thrust_n, 0.0)
+        """SET_ATTITUDE_TARGET.thrust: sqrt(thrust / nominal maximum thrust), within PX4's 0..1."""
+        return math.sqrt(_clip(thrust_n / self.max_thrust_n, 0.0))
 
     def actuator_controls(self, cmd: Command) -> list[float]:
         """The 8 group-0 controls of `cmd`, torques in body FRD (module docstring)."""
+        wrench = [float(cmd.thrust_n[0]), *cmd.torque_flu_nm[0].tolist()]
+        if not _finite(wrench):              # the mixer would clamp an inf into a valid-looking command
+            raise NonFiniteCommand(f"thrust {wrench[0]} N, torque {wrench[1:]} N m")
         c = self.mixer.normalise(cmd.thrust_n[:1], cmd.torque_flu_nm[:1])[0]
         roll, pitch, yaw = frames.vec_flu_to_frd(c[:3]).tolist()
         controls = [_clip(roll, -1.0), _clip(pitch, -1.0), _clip(yaw, -1.0), _clip(float(c[3]), 0.0),

@@ -20,6 +20,7 @@ RC, mission or GPS failures needs (px4-mavlink.md sections 2-3):
 | armed, taken off      | Tick                     | landed for COM_DISARM_LAND         | disarmed "by landing"                     |
 | armed, not taken off  | Tick                     | armed for COM_DISARM_PRFLT         | disarmed "by auto preflight disarming"    |
 | AUTO_TAKEOFF          | TakeoffDone              |                                    | mode = Hold (the navigator's loiter)      |
+| any                   | Terminate                | the simulated state broke          | disarmed, CRITICAL until the next Arm     |
 
 Deliberate differences from PX4, all documented in docs/sitl-plant.md: the plant flies only OFFBOARD, Hold,
 Position (as Hold: there are no sticks), Land and Takeoff, so other modes are refused even while disarmed;
@@ -37,7 +38,7 @@ from mavlink_bridge.px4 import COM_DISARM_LAND_S, COM_DISARM_PRFLT_S, COM_OF_LOS
 
 __all__ = ["Arm", "Commander", "CommanderParams", "Disarm", "Event", "FailsafeAction", "Land",
            "OffboardSetpoint", "Reply", "SetMode", "SetpointKind", "StatusText", "SUPPORTED_MODES", "Takeoff",
-           "TakeoffDone", "Tick"]
+           "TakeoffDone", "Terminate", "Tick"]
 
 
 class FailsafeAction(enum.IntEnum):
@@ -122,7 +123,15 @@ class TakeoffDone:
     """The takeoff flight task reached its altitude."""
 
 
-Event = Arm | Disarm | SetMode | Takeoff | Land | OffboardSetpoint | Tick | TakeoffDone
+@dataclass(frozen=True)
+class Terminate:
+    """The vehicle cannot go on (the plant's simulated state stopped being finite): disarm at once wherever it is,
+    like PX4's flight termination, and report MAV_STATE_CRITICAL. Unlike PX4 (latched until reboot) the next
+    successful arming clears it, since the plant has put the vehicle back on the ground."""
+    reason: str
+
+
+Event = Arm | Disarm | SetMode | Takeoff | Land | OffboardSetpoint | Tick | TakeoffDone | Terminate
 COMMAND_EVENTS = (Arm, Disarm, SetMode, Takeoff, Land)
 
 
@@ -169,6 +178,7 @@ class Commander:
     mode: Px4Mode = Px4Mode.AUTO_LOITER      # PX4 >= 1.14 starts in Hold
     armed: bool = False
     failsafe: bool = False                   # a failsafe action is in charge (vehicle_status.failsafe)
+    terminated: bool = False                 # disarmed by Terminate; CRITICAL until the next arming
     landed: bool = True                      # land detector; PX4 starts landed
     taken_off: bool = False                  # _have_taken_off_since_arming
     last_setpoint_t: float | None = None     # time of the last accepted offboard setpoint [s]
@@ -190,6 +200,10 @@ class Commander:
             if self.mode is Px4Mode.AUTO_TAKEOFF:
                 self.mode = Px4Mode.AUTO_LOITER
             return Reply()
+        if isinstance(event, Terminate):
+            reply = self._disarm(True, event.reason)
+            self.terminated = True
+            return Reply(None, reply.texts)
         if isinstance(event, Arm):
             return self._arm(t, event.force)
         if isinstance(event, Disarm):
@@ -212,7 +226,10 @@ class Commander:
 
     @property
     def system_status(self) -> int:
-        """MAV_STATE as PX4's HEARTBEAT stream sets it: STANDBY disarmed, ACTIVE armed, CRITICAL armed in failsafe."""
+        """MAV_STATE as PX4's HEARTBEAT stream sets it: STANDBY disarmed, ACTIVE armed, CRITICAL armed in failsafe;
+        CRITICAL after a Terminate until the next arming."""
+        if self.terminated:
+            return mavlink.MAV_STATE_CRITICAL
         if not self.armed:
             return mavlink.MAV_STATE_STANDBY
         return mavlink.MAV_STATE_CRITICAL if self.failsafe else mavlink.MAV_STATE_ACTIVE
@@ -248,7 +265,7 @@ class Commander:
         """Changes exactly when the HEARTBEAT's base_mode, custom_mode or system_status can change (cheap to
         compare: the server sends a HEARTBEAT at once when it changes)."""
         kind = self.last_setpoint_kind if self.mode is Px4Mode.OFFBOARD else None
-        return self.mode, self.armed, self.failsafe, kind
+        return self.mode, self.armed, self.failsafe, self.terminated, kind
 
     # --- arming ----------------------------------------------------------------------------------------------
     def _arm(self, t: float, force: bool) -> Reply:
@@ -259,7 +276,7 @@ class Commander:
                 return Reply(_REJECTED, (StatusText(_CRIT, "Arming denied: No offboard signal"),))
             if self.mode in _PREVENT_ARMING:
                 return Reply(_REJECTED, (StatusText(_CRIT, "Arming denied: Mode not suitable for arming"),))
-        self.armed, self.taken_off, self._armed_t = True, False, t
+        self.armed, self.taken_off, self._armed_t, self.terminated = True, False, t, False
         return Reply(_OK, (StatusText(_INFO, "Armed by external command"),))
 
     def _disarm(self, force: bool, reason: str = "external command") -> Reply:

@@ -342,7 +342,7 @@ def _entry(entry: object, target: str, source: str, where: str) -> Disturbance:
     if not isinstance(entry, dict):
         raise DisturbanceError(f"{source}: {where}: expected a table")
     kind = entry.get("kind")
-    if kind not in _KIND_KEYS:
+    if not isinstance(kind, str) or kind not in _KIND_KEYS:
         raise DisturbanceError(f"{source}: {where}.kind: expected one of {', '.join(_KIND_KEYS)}, got {kind!r}")
     if kind == "paper_sinusoid" and target != "d1":
         raise DisturbanceError(f"{source}: {where}.kind: paper_sinusoid is a force, only allowed in d1")

@@ -8,37 +8,45 @@ Physical allocation (paper, "+" frame, control-law.md section 3 "Mixer"): the ro
     tau_theta = l K_T (u1^2 - u3^2)
     tau_psi   = K_D (u1^2 - u2^2 + u3^2 - u4^2)
 
-Normalised controls (PX4 v1.13 SET_ACTUATOR_CONTROL_TARGET group 0, controls[0..3] = roll, pitch, yaw in [-1, 1]
-and thrust in [0, 1]), as the project defines them:
+One geometric kernel (`mix_one`) serves two spaces. It maps (r, p, y, t) to four values
 
-    thrust = T / (4 K_T u_max^2)       roll = tau_phi / (2 l K_T u_max^2)
-    pitch  = tau_theta / (2 l K_T u_max^2)      yaw = tau_psi / (4 K_D u_max^2)
+    v1 = t + p + y      v2 = t - r - y      v3 = t - p + y      v4 = t + r - y
 
-With these scales M^-1 becomes pure geometry (s_i = u_i^2 / u_max^2):
+desaturated into [lo, 1] (below); `realised_one` is its exact linear inverse.
 
-    s1 = t + p + y      s2 = t - r - y      s3 = t - p + y      s4 = t + r - y
+- Physical (`motor_speeds`; the controllers' nominal mixers): v_i = s_i = u_i^2 / u_max^2 with the force-linear
+  scales t = T / (4 K_T u_max^2), r = tau_phi / (2 l K_T u_max^2), p = tau_theta / (2 l K_T u_max^2),
+  y = tau_psi / (4 K_D u_max^2) (`thrust_scale_n`, `torque_scale_nm`), so that v = M^-1 (T, tau) / u_max^2 exactly;
+  lo = s_min = (u_min / u_max)^2; u_i = u_max sqrt(s_i).
+- PX4 normalised (SET_ACTUATOR_CONTROL_TARGET controls, SET_ATTITUDE_TARGET thrust, PX4's rate-loop output;
+  `motor_speeds_from_normalised`): v_i = out_i, PX4's actuator outputs. PX4 v1.13's `MultirotorMixer` mixes the
+  controls linearly into outputs, and PX4 SITL's simulated motors turn an output into a rotor speed linearly
+  (gazebo `motor_model`: omega = out * maxRotVelocity), so u_i = u_max out_i, thrust grows with out^2 and a vehicle
+  hovers at sqrt(m g / (4 K_T u_max^2)) (os4: 0.75); lo = out_min = u_min / u_max. A plant that receives these
+  controls mixes them with its TRUE u_min, u_max and realises K_T,true u_i^2: the offboard side computed them with
+  its NOMINAL parameters, which is where the paper's actuator uncertainty enters (Delta_V, Delta_Omega of (x2)/(x4)).
+- `normalise(T, tau)` gives the PX4 controls that reproduce the physical allocation's motor speeds: u_i from the
+  physical path, out_i = u_i / u_max, controls = `realised_one(out)`; `denormalise(controls)` = the wrench of
+  u_max mix(controls). With nominal = true the two paths give the same motor speeds.
 
-so every allocation here, physical or normalised, runs through one kernel on (r, p, y, t). Physical commands are
-first normalised with this mixer's parameters. A plant that receives normalised controls mixes them by geometry
-alone and realises thrust with its TRUE K_T: the offboard side normalised with its NOMINAL K_T, K_D, l, which is
-where the paper's actuator uncertainty enters (Delta_V, Delta_Omega of (x2)/(x4)).
-
-Desaturation priority (each step only if the previous one left a motor outside [u_min^2, u_max^2]):
+Desaturation priority (each step only if the previous one left a value outside [lo, 1]):
 1. yaw: scale y by the largest k_y in [0, 1] that fits (K_D/(l K_T) ~ 0.1 on set A: yaw has the least authority and
    the least importance for tracking, control-law.md section 3);
-2. thrust, downwards only: lower t as far as needed for the highest motor to fit, but no lower than the level at
-   which the lowest motor would leave its range (if roll/pitch span more than the motor range, t goes to the
-   middle of the band). Thrust is never raised. This is PX4 v1.13's airmode-off mixer
-   (`MultirotorMixer::mix_airmode_disabled`: "never allow to increase the thrust to unsaturate a motor", thrust
-   reduce-only, then roll/pitch): a tilted vehicle that keeps its attitude authority can recover the lost thrust,
-   one that loses it cannot steer its thrust vector at all;
+2. thrust, downwards only: lower t as far as needed for the highest value to fit, but no lower than the level at
+   which the lowest would leave its range (if roll/pitch span more than the range, t goes to the middle of the
+   band). Thrust is never raised. This is PX4 v1.13's airmode-off mixer (`MultirotorMixer::mix_airmode_disabled`:
+   "never allow to increase the thrust to unsaturate a motor", thrust reduce-only, then roll/pitch): a tilted
+   vehicle that keeps its attitude authority can recover the lost thrust, one that loses it cannot steer its thrust
+   vector at all;
 3. roll and pitch: scale (r, p) by one common factor k_rp in [0, 1] (PX4 scales roll then pitch; one factor keeps
    the torque direction, so the attitude error is corrected along the same axis);
-4. clip each s_i into [s_min, 1] (only a thrust beyond the motor range itself gets here); u_i = u_max sqrt(s_i).
+4. clip each value into [lo, 1]. Every path ends with this clip: the earlier steps are exact only up to rounding
+   (a fitted yaw can leave s_i = -3e-17, and sqrt of it is NaN), and only a thrust beyond the range itself moves a
+   value by more than rounding here.
 As in PX4 v1.13's `MultirotorMixer::mix`, the normalised inputs are first constrained (roll, pitch, yaw to [-1, 1],
 thrust to [0, 1]); physically feasible commands never reach those bounds (|r|, |p|, |y| <= 1/2).
 
-`saturated` is true whenever any scale factor is below one or anything was clipped.
+`saturated` is true whenever any scale factor is below one or anything was clipped beyond rounding.
 """
 from __future__ import annotations
 
@@ -50,11 +58,11 @@ from numba import njit
 
 from sitl_plant.params import VehicleParams
 
-# Relative slack when testing s_i against its bounds, so that rounding of an exactly feasible command (e.g. a motor
-# at exactly u_max) does not count as saturation.
+# Relative slack when testing a value against its bounds, so that rounding of an exactly feasible command (e.g. a
+# motor at exactly u_max) does not count as saturation.
 _FEASIBLE_TOL = 1e-12
 
-# Coefficients of (r, p, y) in s_i = t + R_i r + P_i p + Y_i y, i = rotor 1..4 (module docstring).
+# Coefficients of (r, p, y) in v_i = t + R_i r + P_i p + Y_i y, i = rotor 1..4 (module docstring).
 _ROLL_COEF = (0.0, -1.0, 0.0, 1.0)
 _PITCH_COEF = (1.0, 0.0, -1.0, 0.0)
 _YAW_COEF = (1.0, -1.0, 1.0, -1.0)
@@ -65,15 +73,15 @@ class MixerError(ValueError):
 
 
 @njit(cache=True)
-def _fit_scale(base: np.ndarray, coef: np.ndarray, s_min: float) -> float:
-    """Largest k in [0, 1] with base_i + k coef_i in [s_min, 1] for all i, given base_i already in range."""
+def _fit_scale(base: np.ndarray, coef: np.ndarray, lo: float) -> float:
+    """Largest k in [0, 1] with base_i + k coef_i in [lo, 1] for all i, given base_i already in range."""
     k = 1.0
     for i in range(4):
         c = coef[i]
         if c > 0.0:
             room = 1.0 - base[i]
         elif c < 0.0:
-            room = base[i] - s_min
+            room = base[i] - lo
         else:
             continue
         k = min(k, max(room, 0.0) / abs(c))
@@ -81,100 +89,117 @@ def _fit_scale(base: np.ndarray, coef: np.ndarray, s_min: float) -> float:
 
 
 @njit(cache=True)
-def _in_range(s: np.ndarray, s_min: float) -> bool:
+def _in_range(v: np.ndarray, lo: float) -> bool:
     for i in range(4):
-        if s[i] > 1.0 + _FEASIBLE_TOL or s[i] < s_min - _FEASIBLE_TOL:
+        if v[i] > 1.0 + _FEASIBLE_TOL or v[i] < lo - _FEASIBLE_TOL:
             return False
     return True
 
 
 @njit(cache=True)
-def mix_one(roll: float, pitch: float, yaw: float, thrust: float, s_min: float, s_out: np.ndarray) -> bool:
-    """Normalised controls of one vehicle -> s_i = u_i^2 / u_max^2 in s_out (4,); returns `saturated`.
+def _clip_into(v: np.ndarray, lo: float) -> None:
+    """Step 4, and the exit of every path: v_i into [lo, 1] (removes rounding of the exact steps, see docstring)."""
+    for i in range(4):
+        v[i] = min(max(v[i], lo), 1.0)
 
-    The desaturation steps are those of the module docstring. Callable from other numba kernels.
+
+@njit(cache=True)
+def mix_one(roll: float, pitch: float, yaw: float, thrust: float, lo: float, v_out: np.ndarray) -> bool:
+    """Controls (r, p, y, t) of one vehicle -> the four values v_i in [lo, 1] in v_out (4,); returns `saturated`.
+
+    v_i = s_i = u_i^2 / u_max^2 with lo = s_min for the physical scales, v_i = out_i with lo = out_min for PX4's
+    normalised controls (module docstring). The desaturation steps are those of the module docstring; v_out is
+    always inside [lo, 1]. Callable from other numba kernels.
     """
     r, p, y, t = roll, pitch, yaw, thrust
     # PX4 v1.13 MultirotorMixer::mix constrains its inputs before mixing.
     r, p, y = min(max(r, -1.0), 1.0), min(max(p, -1.0), 1.0), min(max(y, -1.0), 1.0)
     t = min(max(t, 0.0), 1.0)
     sat = r != roll or p != pitch or y != yaw or t != thrust
-    d = np.empty(4)        # roll/pitch part of s_i
-    yc = np.empty(4)       # yaw part of s_i
+    d = np.empty(4)        # roll/pitch part of v_i
+    yc = np.empty(4)       # yaw part of v_i
     for i in range(4):
         d[i] = _ROLL_COEF[i] * r + _PITCH_COEF[i] * p
         yc[i] = _YAW_COEF[i] * y
-        s_out[i] = t + d[i] + yc[i]
-    if _in_range(s_out, s_min):
+        v_out[i] = t + d[i] + yc[i]
+    if _in_range(v_out, lo):
+        _clip_into(v_out, lo)
         return sat
     sat = True
     for i in range(4):
-        s_out[i] = t + d[i]
-    if _in_range(s_out, s_min):
+        v_out[i] = t + d[i]
+    if _in_range(v_out, lo):
         # Step 1: only yaw is infeasible; keep thrust, roll and pitch exactly.
-        k_y = _fit_scale(s_out, yc, s_min)
+        k_y = _fit_scale(v_out, yc, lo)
         for i in range(4):
-            s_out[i] += k_y * yc[i]
+            v_out[i] += k_y * yc[i]
+        _clip_into(v_out, lo)
         return sat
     # Step 2: yaw is dropped; lower thrust (never raise it) to make room at the top.
-    t_top = 1.0 - d.max()        # highest thrust with the highest motor in range
-    t_bottom = s_min - d.min()   # lowest thrust with the lowest motor in range
+    t_top = 1.0 - d.max()        # highest thrust with the highest value in range
+    t_bottom = lo - d.min()      # lowest thrust with the lowest value in range
     if t_top >= t_bottom:
         t = min(t, t_top)
     else:
         t = min(t, 0.5 * (t_top + t_bottom))
     # Step 3: scale roll and pitch together around the kept thrust.
-    base = np.full(4, min(max(t, s_min), 1.0))
-    k_rp = _fit_scale(base, d, s_min)
+    base = np.full(4, min(max(t, lo), 1.0))
+    k_rp = _fit_scale(base, d, lo)
     for i in range(4):
-        # Step 4: clip (only a thrust beyond the motor range itself is still outside here).
-        s_out[i] = min(max(t + k_rp * d[i], s_min), 1.0)
+        v_out[i] = t + k_rp * d[i]
+    _clip_into(v_out, lo)        # step 4: only a thrust beyond the range itself is still outside here
     return sat
 
 
 @njit(cache=True)
-def realised_one(s: np.ndarray, out: np.ndarray) -> None:
-    """Normalised controls (roll, pitch, yaw, thrust) into out (4,) that s_i = u_i^2 / u_max^2 (4,) produce."""
-    out[0] = 0.5 * (s[3] - s[1])
-    out[1] = 0.5 * (s[0] - s[2])
-    out[2] = 0.25 * (s[0] - s[1] + s[2] - s[3])
-    out[3] = 0.25 * (s[0] + s[1] + s[2] + s[3])
+def realised_one(v: np.ndarray, out: np.ndarray) -> None:
+    """The controls (roll, pitch, yaw, thrust) into out (4,) that `mix_one` maps to v (4,): its linear inverse."""
+    out[0] = 0.5 * (v[3] - v[1])
+    out[1] = 0.5 * (v[0] - v[2])
+    out[2] = 0.25 * (v[0] - v[1] + v[2] - v[3])
+    out[3] = 0.25 * (v[0] + v[1] + v[2] + v[3])
+
+
+@njit(cache=True)
+def speed_from_s(s: float, u_max: float) -> float:
+    """Motor speed [rad/s] of s = u^2 / u_max^2; s below zero (never from `mix_one`) counts as zero, never NaN."""
+    return u_max * math.sqrt(max(s, 0.0))
+
+
+@njit(cache=True)
+def _physical_batch(thrust: np.ndarray, torque: np.ndarray, thrust_scale: np.ndarray, torque_scale: np.ndarray,
+                    s_min: np.ndarray, u_max: np.ndarray, u_out: np.ndarray, sat_out: np.ndarray) -> None:
+    shared = s_min.shape[0] == 1
+    s = np.empty(4)
+    for i in range(thrust.shape[0]):
+        j = 0 if shared else i
+        sat_out[i] = mix_one(torque[i, 0] / torque_scale[j, 0], torque[i, 1] / torque_scale[j, 1],
+                             torque[i, 2] / torque_scale[j, 2], thrust[i] / thrust_scale[j], s_min[j], s)
+        for m in range(4):
+            u_out[i, m] = speed_from_s(s[m], u_max[j])
+
+
+@njit(cache=True)
+def _output_batch(controls: np.ndarray, out_min: np.ndarray, u_max: np.ndarray,
+                  u_out: np.ndarray, sat_out: np.ndarray) -> None:
+    shared = out_min.shape[0] == 1
+    out = np.empty(4)
+    for i in range(controls.shape[0]):
+        j = 0 if shared else i
+        sat_out[i] = mix_one(controls[i, 0], controls[i, 1], controls[i, 2], controls[i, 3], out_min[j], out)
+        for m in range(4):
+            u_out[i, m] = u_max[j] * out[m]      # PX4 SITL motor model: rotor speed linear in the output
 
 
 @njit(cache=True)
 def _realised_batch(u: np.ndarray, u_max: np.ndarray, out: np.ndarray) -> None:
     shared = u_max.shape[0] == 1
-    s = np.empty(4)
+    v = np.empty(4)
     for i in range(u.shape[0]):
         j = 0 if shared else i
         for m in range(4):
-            s[m] = (u[i, m] / u_max[j]) ** 2
-        realised_one(s, out[i])
-
-
-@njit(cache=True)
-def _mix_batch(controls: np.ndarray, s_min: np.ndarray, u_max: np.ndarray,
-               u_out: np.ndarray, sat_out: np.ndarray) -> None:
-    n = controls.shape[0]
-    shared = s_min.shape[0] == 1
-    s = np.empty(4)
-    for i in range(n):
-        j = 0 if shared else i
-        sat_out[i] = mix_one(controls[i, 0], controls[i, 1], controls[i, 2], controls[i, 3], s_min[j], s)
-        for m in range(4):
-            u_out[i, m] = u_max[j] * math.sqrt(s[m])
-
-
-@njit(cache=True)
-def _normalise_batch(thrust: np.ndarray, torque: np.ndarray, thrust_scale: np.ndarray, torque_scale: np.ndarray,
-                     out: np.ndarray) -> None:
-    shared = thrust_scale.shape[0] == 1
-    for i in range(thrust.shape[0]):
-        j = 0 if shared else i
-        out[i, 0] = torque[i, 0] / torque_scale[j, 0]
-        out[i, 1] = torque[i, 1] / torque_scale[j, 1]
-        out[i, 2] = torque[i, 2] / torque_scale[j, 2]
-        out[i, 3] = thrust[i] / thrust_scale[j]
+            v[m] = u[i, m] / u_max[j]
+        realised_one(v, out[i])
 
 
 @njit(cache=True)
@@ -211,7 +236,7 @@ class Mixer:
     """Allocation for one parameter set (shared by any batch size) or one set per vehicle (batch of P = N).
 
     Arrays are batch-first: thrust (N,) [N], torque (N, 3) [N m, body FLU], motor speeds (N, 4) [rad/s, rotor
-    1..4], normalised controls (N, 4) [roll, pitch, yaw, thrust].
+    1..4], PX4 normalised controls (N, 4) [roll, pitch, yaw, thrust] (output space, module docstring).
     """
 
     def __init__(self, params: VehicleParams | Sequence[VehicleParams]):
@@ -226,10 +251,12 @@ class Mixer:
         self.u_max = np.array([p.motor_speed_max_rad_s for p in sets])        # [rad/s]
         if np.any(self.kd <= 0.0):
             raise MixerError("mixer: yaw_drag_coeff_nm_s2_per_rad2 must be > 0 to allocate yaw torque")
-        self.s_min = (self.u_min / self.u_max) ** 2                           # lowest u_i^2 / u_max^2
+        self.out_min = self.u_min / self.u_max                                # lowest PX4 output
+        self.s_min = self.out_min ** 2                                        # lowest u_i^2 / u_max^2
         umax2 = self.u_max ** 2
-        self.thrust_scale_n = 4.0 * self.kt * umax2                           # (P,) thrust of controls[3] = 1
-        self.torque_scale_nm = np.stack([2.0 * self.arm * self.kt * umax2,    # (P, 3) torque of controls = 1
+        # Physical (force-linear) scales of the physical kernel's controls, not PX4's normalised ones.
+        self.thrust_scale_n = 4.0 * self.kt * umax2                           # (P,) thrust of t = 1 (= max thrust)
+        self.torque_scale_nm = np.stack([2.0 * self.arm * self.kt * umax2,    # (P, 3) torque of r, p, y = 1
                                          2.0 * self.arm * self.kt * umax2,
                                          4.0 * self.kd * umax2], axis=1)
 
@@ -261,39 +288,53 @@ class Mixer:
         _wrench_batch(u, self.kt, self.kd, self.arm, thrust, torque)
         return thrust, torque
 
-    def normalise(self, thrust_n: np.ndarray, torque_flu_nm: np.ndarray) -> np.ndarray:
-        """(T (N,) [N], tau (N, 3) [N m]) -> PX4 group-0 controls (N, 4) [roll, pitch, yaw, thrust], unclipped."""
-        thrust = np.ascontiguousarray(thrust_n, dtype=np.float64).reshape(-1)
-        torque = self._batch(torque_flu_nm, 3)
-        if torque.shape[0] != thrust.shape[0]:
-            raise MixerError(f"mixer: thrust has {thrust.shape[0]} rows, torque {torque.shape[0]}")
-        self._check_n(thrust.shape[0])
-        out = np.empty((thrust.shape[0], 4))
-        _normalise_batch(thrust, torque, self.thrust_scale_n, self.torque_scale_nm, out)
-        return out
-
-    def denormalise(self, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """PX4 group-0 controls (N, 4) -> (T (N,) [N], tau (N, 3) [N m]) with this mixer's parameters."""
-        c = self._batch(controls, 4)
-        return c[:, 3] * self.thrust_scale_n, c[:, :3] * self.torque_scale_nm
-
     def motor_speeds(self, thrust_n: np.ndarray, torque_flu_nm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(T, tau) -> (u_cmd (N, 4) [rad/s], saturated (N,) bool): M^-1, yaw-first desaturation, clip."""
-        return self.motor_speeds_from_normalised(self.normalise(thrust_n, torque_flu_nm))
+        thrust, torque = self._wrench_args(thrust_n, torque_flu_nm)
+        u, sat = np.empty((thrust.shape[0], 4)), np.empty(thrust.shape[0], dtype=np.bool_)
+        _physical_batch(thrust, torque, self.thrust_scale_n, self.torque_scale_nm, self.s_min, self.u_max, u, sat)
+        return u, sat
+
+    def normalise(self, thrust_n: np.ndarray, torque_flu_nm: np.ndarray) -> np.ndarray:
+        """(T (N,) [N], tau (N, 3) [N m]) -> PX4 group-0 controls (N, 4) [roll, pitch, yaw, thrust] that reproduce
+        `motor_speeds(T, tau)` through `motor_speeds_from_normalised` (so already desaturated, within range)."""
+        u, _ = self.motor_speeds(thrust_n, torque_flu_nm)
+        return self.realised_normalised(u)
+
+    def denormalise(self, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """PX4 group-0 controls (N, 4) -> (T (N,) [N], tau (N, 3) [N m]) they realise with this mixer's
+        parameters: the wrench of u_max mix(controls)."""
+        return self.wrench(self.motor_speeds_from_normalised(controls)[0])
+
+    def normalised_thrust(self, thrust_n: np.ndarray) -> np.ndarray:
+        """PX4 collective thrust (N,) in [0, 1] that gives thrust_n (N,) [N] at zero torque:
+        sqrt(T / (4 K_T u_max^2)) (SET_ATTITUDE_TARGET.thrust, MPC_THR_HOVER at T = m g)."""
+        thrust = np.ascontiguousarray(thrust_n, dtype=np.float64).reshape(-1)
+        self._check_n(thrust.shape[0])
+        return np.sqrt(np.clip(thrust / self.thrust_scale_n, 0.0, 1.0))
 
     def motor_speeds_from_normalised(self, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """PX4 group-0 controls (N, 4) -> (u_cmd (N, 4) [rad/s], saturated (N,)) by geometry and u_min/u_max only."""
+        """PX4 group-0 controls (N, 4) -> (u_cmd (N, 4) [rad/s], saturated (N,)): mixed in output space by
+        geometry, desaturated into [out_min, 1], u_i = u_max out_i."""
         c = self._batch(controls, 4)
         u, sat = np.empty((c.shape[0], 4)), np.empty(c.shape[0], dtype=np.bool_)
-        _mix_batch(c, self.s_min, self.u_max, u, sat)
+        _output_batch(c, self.out_min, self.u_max, u, sat)
         return u, sat
 
     def realised_normalised(self, u_rad_s: np.ndarray) -> np.ndarray:
-        """The controls (N, 4) [roll, pitch, yaw, thrust] that motor speeds (N, 4) realise (for saturation flags)."""
+        """The PX4 controls (N, 4) [roll, pitch, yaw, thrust] that motor speeds (N, 4) realise: the linear inverse
+        of the output-space mix on u / u_max (for PX4's saturation flags)."""
         u = self._batch(u_rad_s, 4)
         out = np.empty((u.shape[0], 4))
         _realised_batch(u, self.u_max, out)
         return out
+
+    def _wrench_args(self, thrust_n: np.ndarray, torque_flu_nm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        thrust = np.ascontiguousarray(thrust_n, dtype=np.float64).reshape(-1)
+        torque = self._batch(torque_flu_nm, 3)
+        if torque.shape[0] != thrust.shape[0]:
+            raise MixerError(f"mixer: thrust has {thrust.shape[0]} rows, torque {torque.shape[0]}")
+        return thrust, torque
 
     def _batch(self, a: np.ndarray, width: int) -> np.ndarray:
         arr = np.ascontiguousarray(a, dtype=np.float64)

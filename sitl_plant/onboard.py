@@ -10,6 +10,9 @@ mixer do in turn, so a lockstep tick costs one call (`sitl_plant.px4_control` ke
   ACTUATOR  normalised roll, pitch, yaw (FLU signs), thrust -> mixer      (PX4 v1.13 actuator_controls_0)
   IDLE      motors at their minimum speed (disarmed, or armed and landed in an auto mode)
 
+The mixer works in PX4's output space (`sitl_plant.mixer`): out_i in [out_min, 1] by geometry and desaturation,
+motor speed command u_ci = u_max out_i, so thrust grows with out^2 as on PX4 SITL.
+
 The loops run on the plant's true state (an ideal estimator); the acceleration and angular acceleration that PX4
 takes from its estimator and its gyro derivative are finite differences of the true velocity and rates over one
 control period. The control period is 4 ms (250 Hz, PX4 SITL's IMU rate and so its rate-loop rate).
@@ -51,7 +54,7 @@ def empty_setpoint() -> np.ndarray:
 
 @njit(cache=True)
 def _control(mode, sp, x, state, pos_g, att_g, rate_g, hover, gravity, vel_int, rate_int, sat_pos, sat_neg,
-             landed, dt, s_min, u_max, u_out, controls_out, att_out):
+             landed, dt, out_min, u_max, u_out, controls_out, att_out):
     """One tick: u_out (4,) motor speed command [rad/s]; controls_out (4,) normalised controls asked of the
     mixer; att_out (5,) the attitude setpoint and thrust the cascade used (for ATTITUDE_TARGET)."""
     p, v, q, w = x[0:3], x[3:6], x[6:10], x[10:13]
@@ -64,12 +67,11 @@ def _control(mode, sp, x, state, pos_g, att_g, rate_g, hover, gravity, vel_int, 
     state[_S_V:_S_V + 3] = v
     state[_S_W:_S_W + 3] = w
     state[_S_HAVE] = 1.0
-    s = np.empty(4)
+    out = np.empty(4)    # PX4 actuator outputs
     if mode == IDLE:
-        mix_one(0.0, 0.0, 0.0, 0.0, s_min, s)
         for i in range(4):
             controls_out[i] = 0.0
-            u_out[i] = u_max * math.sqrt(s[i])
+            u_out[i] = u_max * out_min
         return
     thrust = sp[16]
     q_sp = sp[9:13].copy()
@@ -96,12 +98,12 @@ def _control(mode, sp, x, state, pos_g, att_g, rate_g, hover, gravity, vel_int, 
         for i in range(3):
             controls_out[i] = torque[i]
         controls_out[3] = thrust
-    mix_one(controls_out[0], controls_out[1], controls_out[2], controls_out[3], s_min, s)
+    mix_one(controls_out[0], controls_out[1], controls_out[2], controls_out[3], out_min, out)
     realised = np.empty(4)
-    realised_one(s, realised)
+    realised_one(out, realised)
     axis_saturation(controls_out, realised, sat_pos, sat_neg)
     for i in range(4):
-        u_out[i] = u_max * math.sqrt(s[i])
+        u_out[i] = u_max * out[i]
         att_out[i] = q_sp[i]
     att_out[4] = thrust
 
@@ -112,7 +114,7 @@ class OnboardController:
     def __init__(self, params: VehicleParams, position: PositionGains, attitude: AttitudeGains, rate: RateGains,
                  hover_thrust: float) -> None:
         mixer = Mixer(params)
-        self.s_min = float(mixer.s_min[0])
+        self.out_min = float(mixer.out_min[0])
         self.u_max = float(mixer.u_max[0])
         self.gravity = params.gravity_m_s2
         self.set_gains(position, attitude, rate, hover_thrust)
@@ -143,6 +145,6 @@ class OnboardController:
     def update(self, mode: int, setpoint: np.ndarray, x: np.ndarray, landed: bool, dt: float) -> np.ndarray:
         """Motor speed command (4,) [rad/s] for one control tick of dt [s] from the true state x (17,)."""
         _control(mode, setpoint, x, self._state, self._pos_g, self._att_g, self._rate_g, self.hover_thrust,
-                 self.gravity, self.vel_int, self.rate_int, self.sat_pos, self.sat_neg, landed, dt, self.s_min,
+                 self.gravity, self.vel_int, self.rate_int, self.sat_pos, self.sat_neg, landed, dt, self.out_min,
                  self.u_max, self.u_cmd, self.controls, self.attitude_sp)
         return self.u_cmd

@@ -28,12 +28,17 @@ same meaning; the yaw-rate feed-forward is R^T e3 * yaw_rate with the ENU yaw ra
 The rate loop is axis-wise: roll and yaw FLU = roll and -yaw FRD, pitch FLU = -pitch FRD, applied consistently to
 rates, setpoints and torques, so gains are unchanged.
 
-Normalised torque is that of `sitl_plant.mixer` (roll, pitch per 2 l K_T u_max^2, yaw per 4 K_D u_max^2), thrust
-per 4 K_T u_max^2. MC_ROLLRATE_P = 0.15 thus means 0.15 x 1.76 N m per rad/s on set A (os4, I_xx 7.5e-3):
-Kp / I_xx = 35 s^-1, with the D term (0.003 x 1.76 N m s) adding 70 % apparent inertia, a rate bandwidth near
-21 rad/s; set B (luukkonen): 41 s^-1 and 23 rad/s. Both close well inside the 50 rad/s pole of the 20 ms motor lag
-and above the attitude loop's 6.5 rad/s, so PX4's defaults are used as they are (tests/test_px4_control.py
-checks the step response; docs/baselines.md has the numbers).
+Normalised thrust and torque are PX4's actuator controls as `sitl_plant.mixer` mixes them: linearly into outputs
+out_i (v1 = t + p + y, v2 = t - r - y, v3 = t - p + y, v4 = t + r - y), rotor speed u_i = u_max out_i (PX4 SITL's
+motor model), so thrust ~ out^2 and the hover thrust is sqrt(m g / (4 K_T u_max^2)) (os4 0.75, luukkonen 0.62).
+Linearised at hover output o_h, a roll control r gives tau_phi = 4 o_h l K_T u_max^2 r: MC_ROLLRATE_P = 0.15 thus
+means 0.15 x 1.95 N m per rad/s on set A (os4, I_xx 7.5e-3): Kp / I_xx = 39 s^-1, the D term (0.003 x 1.95 N m s)
+adding 78 % apparent inertia, a rate bandwidth near 22 rad/s; set B (luukkonen): 0.15 x 1.66 N m, 51 s^-1, D
+103 %, about 25 rad/s. Both close well inside the 50 rad/s pole of the 20 ms motor lag and above the attitude
+loop's 6.5 rad/s, so PX4's defaults are used as they are (tests/test_px4_control.py checks the step response;
+docs/baselines.md has the numbers). The position loop's thrust law (linear in the normalised thrust around MPC_THR_HOVER) is PX4's with
+THR_MDL_FAC = 0, as PX4 SITL runs it: the square law near hover doubles the effective vertical gain, and the
+velocity integrator absorbs the curvature.
 
 Gravity is the vehicle file's g (PX4 uses CONSTANTS_ONE_G = 9.80665), so that the nominal hover thrust holds the
 nominal vehicle exactly.
@@ -180,8 +185,9 @@ def pack_rate_gains(g: RateGains) -> np.ndarray:
 
 
 def hover_thrust_normalised(params: VehicleParams) -> float:
-    """Collective thrust that holds the vehicle, m g / (4 K_T u_max^2) (PX4's MPC_THR_HOVER) from these params."""
-    return params.weight_n / params.max_thrust_n
+    """Collective thrust that holds the vehicle (PX4's MPC_THR_HOVER) from these params: the output whose rotor
+    speed u_max out gives m g, sqrt(m g / (4 K_T u_max^2)) (`sitl_plant.mixer`, PX4 SITL output semantics)."""
+    return math.sqrt(params.weight_n / params.max_thrust_n)
 
 
 # --- small geometry (njit; explicit loops, since numba's `@` needs scipy's BLAS) ---------------------------------

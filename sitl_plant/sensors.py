@@ -74,7 +74,9 @@ class ImuSample:
 
 
 def isa_pressure_pa(alt_amsl_m: float) -> float:
-    return _P0_PA * (1.0 - _LAPSE_K_PER_M * alt_amsl_m / _T0_K) ** _ISA_EXP
+    # The troposphere formula reaches zero pressure at 44.3 km; clamped there, so that an absurd altitude never
+    # raises a negative base to a fractional power.
+    return _P0_PA * max(1.0 - _LAPSE_K_PER_M * alt_amsl_m / _T0_K, 0.0) ** _ISA_EXP
 
 
 def isa_altitude_m(pressure_pa: float) -> float:

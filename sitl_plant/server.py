@@ -18,6 +18,12 @@ Everything that changes the vehicle's state goes through here in one thread, in 
 the pieces it drives are pure (commander, flight tasks, on-board controller, telemetry builders, parameters).
 `PlantHook.on_step(t, plant)` is called after every physics advance and `on_event(t, text, level)` for every
 STATUSTEXT and mode change, for the ground-truth logger (sitl_plant.recording).
+
+A simulated state that is no longer finite (a NaN or inf from a bug upstream, e.g. a NaN motor command, or a value
+beyond float32 that no MAVLink field can carry) never stops the process: after the physics step it is reported
+(STATUSTEXT CRITICAL "Simulation: vehicle state not finite"), the vehicle is disarmed with system status CRITICAL
+and put back at rest on the ground, below its last finite position (z = 0, level, last finite yaw, motors stopped,
+on-board controller restarted); the links stay up.
 """
 from __future__ import annotations
 
@@ -54,6 +60,8 @@ from sitl_plant.px4_control import (AttitudeGains, PositionGains, Px4ControlErro
 from sitl_plant.sensors import Sensors
 
 M = mavlink
+# A state beyond float32 (MAVLink's float fields) is as broken as a NaN: MAVLink could not even carry it.
+FLOAT32_MAX = float(np.finfo(np.float32).max)
 MAX_REALTIME_LAG_S = 0.1          # a real-time tick later than this drops the lost time instead of catching up
 REFUSAL_TEXT_PERIOD_S = 1.0       # at most one STATUSTEXT per second per refusal reason (wall time)
 _SEVERITY_LEVEL = {0: "CRITICAL", 1: "CRITICAL", 2: "CRITICAL", 3: "ERROR", 4: "WARN", 5: "INFO", 6: "INFO",
@@ -79,6 +87,7 @@ class ServerStats:
     realtime_fallbacks: int = 0       # lockstep -> real time after the timeout
     realtime_overruns: int = 0        # real-time ticks dropped after a lag over MAX_REALTIME_LAG_S
     handler_errors: int = 0           # decoded messages whose values could not be used (counted, dropped)
+    non_finite_states: int = 0        # physics steps that ended non-finite (vehicle reset on the ground)
 
 
 @dataclass
@@ -135,8 +144,7 @@ class PlantServer:
         self.param_store = ParamStore({**initial, **config.params})
         values = self.param_store.values
         self.commander = cmd.Commander(commander_params(values))
-        self.onboard = OnboardController(self.params, gains(PositionGains, values), gains(AttitudeGains, values),
-                                         gains(RateGains, values), values["MPC_THR_HOVER"])
+        self.onboard = self._new_onboard()
         self.tasks = FlightTasks(**_task_params(values))
         self.param_store.on_change = self._param_changed
         self.land_detector = LandDetector()
@@ -145,6 +153,7 @@ class PlantServer:
         self.links: list[LinkState] = []
         self._offboard_sp: setpoints.Setpoint | None = None
         self._u_cmd = np.zeros(4)
+        self._x_before = self.plant.x[0].copy()      # the state before the last physics chunk (finite)
         self._k_in_tick = 0
         self._status_key = self.commander.status_key()
         self._mode_seen = self.commander.mode
@@ -166,7 +175,8 @@ class PlantServer:
 
     # --- lifecycle -----------------------------------------------------------------------------------------------
     async def open(self) -> None:
-        """Bind both sockets (AddressInUseError for a taken port) and send the first HEARTBEAT and telemetry."""
+        """Bind both sockets (AddressInUseError for a taken port), load every numba kernel (`_warm_up`), then send
+        the first HEARTBEAT and telemetry."""
         m = self.config.mavlink
         key = load_key(m.signing_key) if m.signing_key else None
         plan = [("offboard", m.offboard_port, m.offboard_remote_port, telemetry.ONBOARD_RATES_HZ)]
@@ -188,8 +198,43 @@ class PlantServer:
         except OSError:
             self.close()
             raise
+        self._warm_up()
         for ls in self.links:
             self._send_set(ls, list(ls.streams.period_s), force=())
+
+    def _warm_up(self) -> None:
+        """One tiny step of every numba kernel this process runs, on scratch objects: the model (step, outputs,
+        set_state), the on-board loops in every mode (the mixer's `mix_one` is compiled into them), the sensors,
+        the setpoint decoders and every telemetry builder. Each kernel is compiled (about 25 s on a fresh
+        checkout) or loaded from numba's cache (a few tens of ms) here, before the first HEARTBEAT, instead of
+        stalling the event loop under a client's first setpoint. The vehicle, its sensors' random streams and the
+        links are not touched, so lockstep runs stay identical."""
+        cfg = self.config
+        plant = Plant(self.params, dt=cfg.physics.dt_s, disturbance=cfg.disturbance, x0=resting_state(1))
+        onboard = self._new_onboard()
+        decoded = [setpoints.attitude_target(M.MAVLink_set_attitude_target_message(0, 1, 1, mask, [1, 0, 0, 0],
+                                                                                   0.0, 0.0, 0.0, 0.5))
+                   for mask in (messages.ATTITUDE_MASK_RATES_THRUST, 7)]
+        decoded += [setpoints.position_target(M.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, frame, mask, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), plant.x[0, IDX_Q])
+            for frame, mask in ((M.MAV_FRAME_LOCAL_NED, 0x9F8), (M.MAV_FRAME_BODY_NED, 0x9C7))]   # p / v + yaw
+        decoded.append(setpoints.actuator_target(M.MAVLink_set_actuator_control_target_message(
+            0, 0, 1, 1, [0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.0])))
+        plans = [(IDLE, _NO_SETPOINT)] + [(sp.control_mode, sp.values) for sp in decoded]
+        for landed in (True, False):
+            for mode, sp in plans:
+                u = onboard.update(mode, sp, plant.x[0], landed, self.tick_s)
+                plant.step(u, self.steps_per_tick)
+        plant.wrench()
+        sensors = Sensors(cfg.imu, 0)
+        x = plant.x[0]
+        snap = telemetry.Snapshot(plant.t, x, cmd.Commander(), cfg.home,
+                                  lambda: sensors.sample(plant.t, plant.specific_force_flu()[0], x[IDX_W], x[IDX_Q],
+                                                         cfg.home.alt_amsl_m + x[2]),
+                                  onboard.attitude_sp, lambda: 0, 0)
+        for build in telemetry.BUILDERS.values():
+            build(snap)
+        plant.set_state(resting_state(1))
 
     def banner(self) -> str:
         """PX4's boot line per link ("mode: Onboard, ... on udp port 14580 remote port 14540"), on one line."""
@@ -280,10 +325,37 @@ class PlantServer:
             if self._k_in_tick == 0:
                 self._control_tick()
             chunk = min(n_steps, self.steps_per_tick - self._k_in_tick)
+            self._x_before[:] = self.plant.x[0]
             self.plant.step(self._u_cmd, chunk)
+            if not np.abs(self.plant.x[0]).max() <= FLOAT32_MAX:     # NaN compares false
+                self._terminate_non_finite()
             self._k_in_tick = (self._k_in_tick + chunk) % self.steps_per_tick
             n_steps -= chunk
             self._after_physics()
+
+    def _new_onboard(self) -> OnboardController:
+        values = self.param_store.values
+        return OnboardController(self.params, gains(PositionGains, values), gains(AttitudeGains, values),
+                                 gains(RateGains, values), values["MPC_THR_HOVER"])
+
+    def _terminate_non_finite(self) -> None:
+        """The step left a NaN / inf in the state: report, disarm (CRITICAL), rest on the ground below the last
+        finite position with the motors stopped, restart the on-board controller (module docstring). The position
+        and yaw are those before the step (the initial pose if even they are not finite)."""
+        self.stats.non_finite_states += 1
+        last, initial = self._x_before, self.config.initial
+        p = last[IDX_P] if np.isfinite(last[IDX_P]).all() else np.asarray(initial.position_enu_m)
+        qw, qx, qy, qz = last[IDX_Q]
+        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        yaw = yaw if math.isfinite(yaw) else initial.yaw_rad
+        self.plant.set_state(resting_state(1, (p[0], p[1], 0.0), yaw))
+        self._u_cmd = np.zeros(4)
+        self.onboard = self._new_onboard()
+        self._snapshot, self._imu_cache = None, None
+        text = "Simulation: vehicle state not finite"
+        self._broadcast([messages.statustext(text, severity=M.MAV_SEVERITY_CRITICAL)])
+        self._event(text, "CRITICAL")
+        self._reply(self.commander.handle(self.plant.t, cmd.Terminate("simulation fault")))
 
     def _control_tick(self) -> None:
         c = self.commander

@@ -7,7 +7,9 @@ HEARTBEAT and messages the plant cannot build are refused (MAV_RESULT_FAILED, as
 
 `Snapshot` is the vehicle state in MAVLink's frames (NED / FRD) at one instant, converted once by
 `mavlink_bridge.frames`; the builders turn it into messages. Times are the plant's boot time (simulated time):
-`time_usec` [us], `time_boot_ms` [ms].
+`time_usec` [us], `time_boot_ms` [ms]. No builder raises on a non-finite or absurd state: float fields carry NaN /
+inf as they are, integer fields are clamped to their type's range and NaN becomes the field's "unknown" value
+(`_int`), so a broken simulation is reported, not crashed on (the server resets such a state at once).
 """
 from __future__ import annotations
 
@@ -181,11 +183,25 @@ def local_position_ned(s: Snapshot):
     return M.MAVLink_local_position_ned_message(s.time_boot_ms, *s.p_ned.tolist(), *s.v_ned.tolist())
 
 
+INT16, INT32 = (-2 ** 15, 2 ** 15 - 1), (-2 ** 31, 2 ** 31 - 1)
+UINT16_MAX = 2 ** 16 - 1
+
+
+def _int(value: float, bounds: tuple[int, int], invalid: int = 0) -> int:
+    """round(value) clamped to the integer field's bounds; `invalid` for NaN (round would raise on NaN and inf)."""
+    if math.isnan(value):
+        return invalid
+    return round(min(max(value, bounds[0]), bounds[1]))
+
+
 def global_position(s: Snapshot) -> tuple[float, float, float]:
     """(lat [deg], lon [deg], alt AMSL [m]) of the local position, by PX4's azimuthal equidistant projection
-    around home (lib/geo map_projection_reproject), which is what a flat SITL world implies."""
+    around home (lib/geo map_projection_reproject), which is what a flat SITL world implies. NaN for a
+    non-finite position."""
     h = s.home
     x, y = float(s.p_ned[0]), float(s.p_ned[1])
+    if not (math.isfinite(x) and math.isfinite(y)):
+        return math.nan, math.nan, h.alt_amsl_m - float(s.p_ned[2])
     lat0, lon0 = math.radians(h.lat_deg), math.radians(h.lon_deg)
     xr, yr = x / EARTH_RADIUS_M, y / EARTH_RADIUS_M
     c = math.hypot(xr, yr)
@@ -200,11 +216,11 @@ def global_position(s: Snapshot) -> tuple[float, float, float]:
 def global_position_int(s: Snapshot):
     lat, lon, alt = global_position(s)
     _, _, yaw = _euler(s)
-    hdg = round(math.degrees(yaw) % 360.0 * 100) % 36000
-    vx, vy, vz = (round(v * 100) for v in s.v_ned.tolist())
-    return M.MAVLink_global_position_int_message(s.time_boot_ms, round(lat * 1e7), round(lon * 1e7),
-                                                 round(alt * 1000), round(-float(s.p_ned[2]) * 1000), vx, vy, vz,
-                                                 hdg)
+    hdg = _int(math.degrees(yaw) % 360.0 * 100, (0, 36000)) % 36000 if math.isfinite(yaw) else UINT16_MAX
+    vx, vy, vz = (_int(v * 100, INT16) for v in s.v_ned.tolist())
+    return M.MAVLink_global_position_int_message(s.time_boot_ms, _int(lat * 1e7, INT32), _int(lon * 1e7, INT32),
+                                                 _int(alt * 1000, INT32), _int(-float(s.p_ned[2]) * 1000, INT32),
+                                                 vx, vy, vz, hdg)
 
 
 def altitude(s: Snapshot):

@@ -25,7 +25,9 @@ REPO = Path(__file__).resolve().parents[1]
 OFFBOARD = 6 << 16
 HOLD = (3 << 24) | (4 << 16)
 LAND = (6 << 24) | (4 << 16)
-STARTUP_TIMEOUT_S = 30.0
+# Upper bound on the wait for the banner: the plant loads every numba kernel before it (warm cache: under 1 s) or
+# compiles them (fresh checkout: about 27 s on this 2-CPU VM, longer under load).
+STARTUP_TIMEOUT_S = 120.0
 
 
 def free_udp_ports(n: int) -> list[int]:

@@ -118,18 +118,47 @@ def test_back_calculation_stops_tau_omega_windup_while_saturated():
     assert roll[50.0, 200] < 0.15 * roll[0.0, 200]
 
 
-def test_ground_hold_reinitialises_the_integrators():
+def test_on_the_rate_path_the_torque_takes_no_thrust_from_the_back_calculation():
+    """A 57 deg roll error at hover: counting its torque, the nominal mixer lowers thrust and the back-calculation
+    pulls F_V down; with set_torque_applied(False) (the vehicle's rate loop makes the torque) thrust is allocated
+    alone, F_V keeps hover and the motor command carries no torque."""
+    ref, est = _hover_ref(), _estimate(q=quat_from_euler(1.0, 0.0, 0.0))
+    fv = {}
+    for applied in (True, False):
+        c = make_controller("mrise", NOMINAL)
+        c.set_torque_applied(applied)
+        for k in range(101):
+            cmd = c.update(k * 2e-3, est, ref)
+        fv[applied] = np.linalg.norm(c.signals()["F_V"][0])
+        if not applied:
+            assert not cmd.saturated[0]
+            np.testing.assert_allclose(cmd.motor_speed_cmd_rad_s[0], cmd.motor_speed_cmd_rad_s[0, 0], rtol=1e-12)
+    assert cmd.torque_flu_nm[0, 0] < -0.1                   # the law still asks for the torque (rates_sp too)
+    assert fv[True] < 0.9 * G and fv[False] == pytest.approx(G, rel=0.02)
+
+
+def test_ground_hold_resets_lateral_and_attitude_and_lets_thrust_build():
+    """Held: lateral F_V and tau_Omega stay at zero and lambda-hat is frozen; F_V_z integrates upward when the
+    reference is above (a vehicle weaker than nominal must build thrust) but never below its take-off value."""
     c = make_controller("amrise", NOMINAL)
-    ref = _hover_ref()
-    est = _estimate(n=2, p=(0.5, 0.0, 1.0), q=quat_from_euler(0.2, 0.0, 0.0))
-    c.update(0.0, est, ref)
-    c.set_ground_hold(np.array([True, False]))
+    est = _estimate(n=3, p=(0.5, 0.0, 0.0), q=quat_from_euler(0.2, 0.0, 0.0))
+    above, below = _hover_ref(p=(0.0, 0.0, 1.0)), _hover_ref(p=(0.0, 0.0, -1.0))
+    c.update(0.0, est, above)
+    c.set_ground_hold(np.array([True, True, False]))
+    lam = c.signals()["lambda_hat_1"].copy()
     for k in range(1, 20):
-        c.update(k * 2e-3, est, ref)
+        c.update(k * 2e-3, est, above)
     sig = c.signals()
-    np.testing.assert_allclose(sig["F_V"][0], [0.0, 0.0, G])
+    np.testing.assert_allclose(sig["F_V"][0, :2], 0.0)
+    assert sig["F_V"][0, 2] > G + 0.5                                     # thrust builds towards the reference
     np.testing.assert_allclose(sig["tau_Omega"][0], 0.0)
-    assert abs(sig["F_V"][1, 0]) > 0.1 and abs(sig["tau_Omega"][1, 0]) > 0.1
+    np.testing.assert_allclose(sig["lambda_hat_1"][:2], lam[:2])
+    assert abs(sig["F_V"][2, 0]) > 0.1 and abs(sig["tau_Omega"][2, 0]) > 0.1   # airborne: the full law
+    c.reset(1, 0.0, _estimate(p=(0.0, 0.0, 0.0)), below)
+    c.set_ground_hold(np.array([True]))
+    for k in range(1, 20):
+        c.update(k * 2e-3, _estimate(p=(0.0, 0.0, 0.0)), below)
+    np.testing.assert_allclose(c.signals()["F_V"][0], [0.0, 0.0, G])     # one-sided: not wound down
 
 
 def test_time_going_backwards_is_an_error():

@@ -31,7 +31,7 @@ def estimate(plant: Plant) -> Estimate:
 
 
 def fly_helix(controller, duration_s: float = 30.0):
-    """(position errors (K, 3) [m], times (K,) [s], number of saturated steps)."""
+    """(position errors (K, 3) [m], times (K,) [s], saturated (K,) bool per control step)."""
     helix = Helix()
     ref = helix.sample(0.0)
     x0 = hover_state(OS4, position_enu=tuple(ref.p_enu), yaw=ref.yaw, velocity_enu=tuple(ref.v_enu))
@@ -39,11 +39,11 @@ def fly_helix(controller, duration_s: float = 30.0):
     plant = Plant(OS4, dt=DT_CONTROL / PHYSICS_STEPS, x0=x0, ground=False)
     controller.reset(1, 0.0, estimate(plant), ref)
     steps = round(duration_s / DT_CONTROL)
-    errors, saturated = np.empty((steps, 3)), 0
+    errors, saturated = np.empty((steps, 3)), np.zeros(steps, dtype=bool)
     for k in range(steps):
         t = k * DT_CONTROL
         cmd = controller.update(t, estimate(plant), helix.sample(t))
-        saturated += int(cmd.saturated[0])
+        saturated[k] = cmd.saturated[0]
         plant.step(cmd.motor_speed_cmd_rad_s, PHYSICS_STEPS)
         errors[k] = plant.x[0, 0:3] - helix.sample(plant.t).p_enu
     return errors, (np.arange(steps) + 1) * DT_CONTROL, saturated
@@ -68,6 +68,8 @@ def test_px4_cascade_tracks_the_helix_with_its_known_lag():
     value = rms(errors, times)
     # Measured 49 cm; the linear analysis of the module docstring predicts >= 36 cm from the D term alone.
     assert 0.30 < value < 0.60
-    assert saturated == 0
+    # Only the level start saturates: the rate loop's first roll command for the 17 deg the helix needs (0.29)
+    # does not fit on top of os4's hover output 0.75 for about 10 ms; never again after that.
+    assert not saturated[times > 0.05].any()
     # Bounded and periodic, not drifting: the last 5 s are no worse than 5-10 s.
     assert rms(errors, times, 25.0, 30.0) < 1.1 * rms(errors, times, 5.0, 10.0)

@@ -6,7 +6,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_bridge.px4 import Px4Mode
 from sitl_plant.commander import (Arm, Commander, CommanderParams, Disarm, FailsafeAction, Land, OffboardSetpoint,
-                                  SetMode, SetpointKind, Takeoff, TakeoffDone, Tick)
+                                  SetMode, SetpointKind, Takeoff, TakeoffDone, Terminate, Tick)
 
 OK = mavlink.MAV_RESULT_ACCEPTED
 REJ = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
@@ -192,3 +192,14 @@ def test_landed_state():
     assert c.landed_state == mavlink.MAV_LANDED_STATE_TAKEOFF
     c = make(armed=True, landed=False)
     assert c.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR
+
+
+def test_terminate_disarms_in_the_air_and_reports_critical_until_the_next_arming():
+    c = make(mode=Px4Mode.OFFBOARD, armed=True, landed=False, setpoint_t=10.0)
+    key = c.status_key()
+    reply = c.handle(10.0, Terminate("simulation fault"))
+    assert not c.armed and c.system_status == mavlink.MAV_STATE_CRITICAL and c.status_key() != key
+    assert [t.text for t in reply.texts] == ["Disarmed by simulation fault"]
+    assert c.handle(11.0, Tick(True)).texts == () and c.system_status == mavlink.MAV_STATE_CRITICAL
+    c.handle(11.0, SP)
+    assert c.handle(11.0, Arm()).result == OK and c.system_status == mavlink.MAV_STATE_ACTIVE

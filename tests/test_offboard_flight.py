@@ -26,8 +26,10 @@ REPO = Path(__file__).resolve().parents[1]
 HANG_S = 120.0          # bounds a wait for a process that hangs; never a timing assertion
 # Over MAVLink the loop has one lockstep period of transport delay and an estimate from telemetry (filtered gyro
 # derivative instead of the in-process sensor model). Actuator mode flies the in-process bound as it is; rates mode
-# hands the attitude loop to the plant's PX4 rate controller, whose tracking the MRISE bound does not cover: 2x.
-RMS_BOUND_M = {"actuator": HELIX_RMS_BOUND_M, "rates": 2.0 * HELIX_RMS_BOUND_M}
+# hands the attitude loop to the plant's PX4 rate controller, whose tracking the MRISE bound does not cover: 3x.
+# Measured: 3.4 cm with the 350 rad/s motor limit, 6.5-7.1 cm since set A's limit became 300 rad/s (T/W 1.77, PX4
+# SITL output semantics, docs/plant-model.md); the PX4 rate loop has less torque headroom there.
+RMS_BOUND_M = {"actuator": HELIX_RMS_BOUND_M, "rates": 3.0 * HELIX_RMS_BOUND_M}
 RMS = re.compile(r"position RMS ([\d.]+) m")
 
 
@@ -98,7 +100,9 @@ def test_a_lockstep_flight_is_deterministic(tmp_path, fast_land):
                                            "figure8", "--duration", "2"))
             _, stats, _ = plant.stop()
         assert rc == EXIT_OK, out + err
-        finals.append((stats["sim_time_s"], stats["final_state"], RMS.search(out).group(0)))
+        # Lockstep steps, not sim_time_s: once the app has exited the plant falls back to real time until it is
+        # stopped (docs/lockstep.md 6), so its final clock depends on the wall time of the stop.
+        finals.append((stats["server"]["lockstep_steps"], stats["final_state"], RMS.search(out).group(0)))
     assert finals[0] == finals[1]
 
 

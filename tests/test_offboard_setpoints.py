@@ -44,13 +44,16 @@ def test_actuator_controls_reach_the_plant_as_the_nominal_wrench():
 def test_actuator_controls_use_px4_frd_signs():
     enc = SetpointEncoder(SetpointMode.ACTUATOR, NOMINAL)
     roll, pitch, yaw, thrust = enc.actuator_controls(command(torque=(0.1, 0.1, 0.01)))[:4]
-    assert roll > 0 and pitch < 0 and yaw < 0 and thrust == pytest.approx(6.4 / enc.max_thrust_n)
+    assert roll > 0 and pitch < 0 and yaw < 0
+    # PX4 output semantics: the thrust control is the mean output, about sqrt(T / (4 K_T u_max^2)) for small torques.
+    assert thrust == pytest.approx(math.sqrt(6.4 / enc.max_thrust_n), rel=1e-2)
 
 
-def test_actuator_controls_are_clipped_to_the_message_ranges():
+def test_actuator_controls_are_desaturated_into_the_message_ranges():
     enc = SetpointEncoder(SetpointMode.ACTUATOR, NOMINAL)
     controls = enc.actuator_controls(command(thrust=1e3, torque=(50.0, -50.0, 5.0)))
-    assert controls == [1.0, 1.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0]
+    # The nominal mixer's desaturation: yaw dropped, thrust to the middle of the band, full roll and pitch.
+    assert controls == pytest.approx([0.5, 0.5, 0.0, 0.5, 0.0, 0.0, 0.0, 0.0], abs=1e-12)
     assert isinstance(plant_setpoints.actuator_target(on_the_wire(enc.command(command(thrust=-1.0), 1))),
                       plant_setpoints.Setpoint)
 
@@ -62,10 +65,13 @@ def test_body_rates_and_normalised_thrust_for_px4_1_14():
     assert msg.type_mask == 128 and msg.time_boot_ms == 8004
     assert (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate) == pytest.approx((0.3, 0.2, -0.1))
     max_thrust = 4 * NOMINAL.thrust_coeff_n_s2_per_rad2 * NOMINAL.motor_speed_max_rad_s ** 2
-    assert msg.thrust == pytest.approx(6.4 / max_thrust, rel=1e-6)
+    assert msg.thrust == pytest.approx(math.sqrt(6.4 / max_thrust), rel=1e-6)     # rotor speed linear in thrust
     sp = plant_setpoints.attitude_target(msg)
     np.testing.assert_allclose(sp.values[SP_RATES], [0.3, -0.2, 0.1], rtol=1e-6)
-    assert sp.values[SP_THRUST] == pytest.approx(6.4 / max_thrust, rel=1e-6)
+    assert sp.values[SP_THRUST] == pytest.approx(math.sqrt(6.4 / max_thrust), rel=1e-6)
+    # the plant's mixer turns it back into 6.4 N at zero torque
+    u, _ = Mixer(NOMINAL).motor_speeds_from_normalised(np.array([[0.0, 0.0, 0.0, sp.values[SP_THRUST]]]))
+    assert Mixer(NOMINAL).wrench(u)[0][0] == pytest.approx(6.4, rel=1e-6)
 
 
 def test_idle_setpoints_are_valid_proof_of_life_with_zero_thrust():

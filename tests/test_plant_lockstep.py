@@ -65,7 +65,7 @@ def fly(tmp_path, seed: int, steps: int = 400) -> tuple[list, dict]:
         assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
         times = [odo.time_usec]
         for k in range(steps):
-            odo = c.step(0.7 if k < 150 else 0.42, odo.time_usec // 1000)
+            odo = c.step(0.85 if k < 150 else 0.75, odo.time_usec // 1000)   # climb, then about hover
             times.append(odo.time_usec)
         c.close()
         rc, stats, _ = plant.stop()

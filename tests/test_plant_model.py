@@ -146,8 +146,9 @@ def test_motor_lag_reaches_63_percent_after_one_time_constant():
 def test_motor_command_is_clipped_to_the_speed_limits():
     plant = Plant(OS4, x0=state(OS4, u=200.0))
     plant.step(np.array([1000.0, -50.0, 200.0, 200.0]), 2000)
-    np.testing.assert_array_equal(plant.u_cmd_rad_s[0], [350.0, 0.0, 200.0, 200.0])
-    assert plant.x[0, 13] == pytest.approx(350.0, rel=1e-6)
+    u_max = OS4.motor_speed_max_rad_s
+    np.testing.assert_array_equal(plant.u_cmd_rad_s[0], [u_max, 0.0, 200.0, 200.0])
+    assert plant.x[0, 13] == pytest.approx(u_max, rel=1e-6)
     assert plant.x[0, 14] == pytest.approx(0.0, abs=1e-6)
 
 

@@ -176,13 +176,13 @@ def test_offboard_arming_rules_and_climb(tmp_path):
         assert heartbeat(c, lambda m: m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
                          and m.custom_mode == OFFBOARD) is not None
         z0 = wait_for(c, lambda m: True, "ODOMETRY", 1.0).z
-        stream(c, 1.0, 0.6)
+        stream(c, 1.0, 0.85)              # hover 0.75: PX4 SITL output semantics
         drain(c)
         odo = wait_for(c, lambda m: True, "ODOMETRY", 1.0)
         lpn = wait_for(c, lambda m: m.time_boot_ms >= odo.time_usec // 1000, "LOCAL_POSITION_NED", 1.0)
         alt = wait_for(c, lambda m: m.time_usec >= odo.time_usec, "ALTITUDE", 1.0)
         imu = wait_for(c, lambda m: m.time_usec >= odo.time_usec, "HIGHRES_IMU", 1.0)
-        stream(c, 0.2, 0.6)
+        stream(c, 0.2, 0.85)
         rc, stats, _ = plant.stop()
     assert odo.z < z0 - 0.3                       # NED: climbing is z decreasing
     assert lpn.z < z0 - 0.3 and lpn.vz < 0        # the same estimate in LOCAL_POSITION_NED
@@ -256,7 +256,7 @@ def test_actuator_control_target_flies(tmp_path):
         assert command(c, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
         t_end = time.monotonic() + 1.0
         while time.monotonic() < t_end:
-            c.mav.set_actuator_control_target_send(0, 0, 1, 1, [0, 0, 0, 0.6, 0, 0, 0, 0])
+            c.mav.set_actuator_control_target_send(0, 0, 1, 1, [0, 0, 0, 0.85, 0, 0, 0, 0])
             time.sleep(0.02)
         drain(c)
         odo = wait_for(c, lambda m: True, "ODOMETRY", 1.0)

@@ -1,12 +1,11 @@
 """The shared independent client ../shared/checks/px4_offboard_check.py (outside the repo; CI keeps a copy of
-shared/ beside the checkout) against the plant: heartbeat, offboard-rules, fuzz and signing, each against its own
-plant process, run at the same time."""
+shared/ beside the checkout) against the default plant (os4, hover output 0.75): heartbeat, offboard-rules, fuzz
+and signing, each against its own plant process, run at the same time."""
 from __future__ import annotations
 
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
@@ -14,15 +13,14 @@ from plant_harness import REPO, PlantProcess
 
 CHECK = REPO.parent / "shared" / "checks" / "px4_offboard_check.py"
 pytestmark = pytest.mark.skipif(not CHECK.is_file(), reason=f"{CHECK} not found (shared/ is not beside the repo)")
-DATA = Path(__file__).parent / "data"
 
 
 def test_px4_offboard_check(tmp_path):
     key_file = tmp_path / "signing.key"
     key_file.write_text(os.urandom(32).hex() + "\n")
     key_file.chmod(0o600)
-    runs = {"heartbeat": ([], []), "offboard-rules": (["--config", str(DATA / "px4_check_vehicle.toml")], []),
-            "fuzz": ([], []), "signing": (["--signing-key", str(key_file)], [str(key_file)])}
+    runs = {"heartbeat": ([], []), "offboard-rules": ([], []), "fuzz": ([], []),
+            "signing": (["--signing-key", str(key_file)], [str(key_file)])}
     plants, checks = {}, {}
     try:
         for name, (plant_args, check_args) in runs.items():

@@ -59,7 +59,7 @@ def test_fuzz_no_crash_all_counted_still_flies(tmp_path):
         sent += 2
         t_end = time.monotonic() + 0.8
         while time.monotonic() < t_end:
-            rates(c, 0.6)
+            rates(c, 0.85)
             sent += 1
             time.sleep(0.02)
         drain(c)

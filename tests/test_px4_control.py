@@ -111,9 +111,15 @@ def test_nan_setpoints_follow_px4():
 
 
 def test_tilt_and_velocity_limits():
-    _, _, q_sp, _ = position_step(np.array([100.0, 0.0, 0.0]))
+    luuk = PositionLoop(PositionGains(), hover_thrust_normalised(LUUK), LUUK.gravity_m_s2)   # hover 0.62
+    _, _, q_sp, _ = position_step(np.array([100.0, 0.0, 0.0]), loop=luuk)
     roll, pitch, _ = euler_from_quat(q_sp[0])
-    assert pitch == pytest.approx(math.radians(45.0))
+    assert pitch == pytest.approx(math.radians(45.0))                # MPC_TILTMAX_AIR
+    # os4 hovers at 0.75: at 45 deg the thrust would exceed 1, so vertical priority keeps 0.75 up and cuts xy.
+    hover = hover_thrust_normalised(OS4)
+    _, _, q_sp, thrust = position_step(np.array([100.0, 0.0, 0.0]))
+    assert thrust[0] == pytest.approx(1.0)
+    assert euler_from_quat(q_sp[0])[1] == pytest.approx(math.atan2(math.sqrt(1.0 - hover ** 2), hover))
     loop, *_ = position_step(np.array([0.0, 0.0, -100.0]))
     assert loop.v_sp[0, 2] == pytest.approx(-1.5)                  # MPC_Z_VEL_MAX_DN
 
@@ -198,14 +204,22 @@ def test_offboard_cascade_at_the_reference_commands_hover():
     assert set(ctrl.signals()) >= {"vel_int", "rate_int", "v_sp", "a_sp", "torque_norm"}
 
 
-def test_offboard_cascade_torque_is_the_rate_loop_output_scaled_by_the_nominal_mixer():
-    ctrl = Px4Cascade(OS4)
+def test_offboard_cascade_wrench_is_the_nominal_wrench_of_its_px4_outputs():
+    """The rate loop's normalised torque and thrust are mixed in PX4's output space (u = u_max out); the command's
+    wrench is what those motor speeds give, and normalising it returns the same controls."""
+    ctrl, mixer = Px4Cascade(OS4), Mixer(OS4)
     est = hover_estimate()
     est.omega_flu = np.array([[-0.2, 0.1, 0.0]])
     ctrl.reset(1, 0.0, est, hover_reference())
     cmd = ctrl.update(0.002, est, hover_reference())
-    expected = ctrl.signals()["torque_norm"] * Mixer(OS4).torque_scale_nm
-    np.testing.assert_allclose(cmd.torque_flu_nm, expected, rtol=1e-12)
+    sig = ctrl.signals()
+    controls = np.concatenate([sig["torque_norm"], np.linalg.norm(sig["thrust_vec_norm"], axis=1)[:, None]], axis=1)
+    u, _ = mixer.motor_speeds_from_normalised(controls)
+    np.testing.assert_allclose(cmd.motor_speed_cmd_rad_s, u, rtol=1e-12)
+    thrust, torque = mixer.denormalise(controls)
+    np.testing.assert_allclose(cmd.thrust_n, thrust, rtol=1e-12)
+    np.testing.assert_allclose(cmd.torque_flu_nm, torque, rtol=1e-12)
+    np.testing.assert_allclose(mixer.normalise(cmd.thrust_n, cmd.torque_flu_nm), controls, rtol=1e-9, atol=1e-12)
     assert cmd.torque_flu_nm[0, 0] > 0.0 and cmd.torque_flu_nm[0, 1] < 0.0
 
 

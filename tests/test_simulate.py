@@ -9,7 +9,7 @@ import pytest
 from offboard.controllers import CONTROLLERS, make_controller
 from offboard.sensors import SensorConfig
 from offboard.simulate import SimulationError, simulate
-from offboard.trajectories import Helix
+from offboard.trajectories import Helix, Hover
 from sitl_plant import disturbances
 from sitl_plant.params import load_vehicle
 from sitl_plant.uncertainty import sample_uncertainty
@@ -74,7 +74,7 @@ def test_adaptive_mrise_recovers_from_the_disturbance_and_lambda_hat_grows():
 @pytest.mark.parametrize("kinematics", ["consistent", "paper"])
 def test_the_papers_published_gains_diverge_on_the_default_plant(kinematics):
     """The documented outcome (docs/control-law-choices.md): alpha2 = 5 violates the linearised attitude condition
-    with 20 ms motor lag; the run diverges within 2 s (measured 1.59 s consistent, 1.51 s paper) and stops."""
+    with 20 ms motor lag; the run diverges within 2 s (measured 1.38 s consistent, 1.55 s paper) and stops."""
     c = make_controller("amrise", NOMINAL, "amrise_paper", kinematics=kinematics)
     res = simulate(c, Helix(), true_params=NOMINAL, duration_s=30.0)
     assert res.diverged[0] and 0.5 < res.t_diverged[0] < 2.0
@@ -86,6 +86,25 @@ def test_ground_start_takes_off_and_tracks():
                windows=((10.0, 35.0),))
     assert res.x[0, 0, 2] == 0.0 and np.all(res.x[0, 0, 13:17] == 0.0)   # at rest, motors stopped
     assert not res.diverged[0] and res.metrics["10-35 s"]["pos_rms_m"][0] < HELIX_RMS_BOUND_M
+
+
+@pytest.mark.parametrize("name, hover_bound_m, helix_bound_m", [("amrise", 1e-3, HELIX_RMS_BOUND_M),
+                                                                  ("px4", 0.01, 1.0)])
+def test_a_vehicle_with_less_thrust_than_nominal_lifts_off_and_tracks(name, hover_bound_m, helix_bound_m):
+    """True K_T -10 %: on the ground the vertical integrator builds the missing thrust (AdaptiveMrise used to reset
+    F_V to the nominal hover value at every step, so the vehicle never left the ground and the run diverged).
+    Measured, vertical take-off: lift-off (5 cm) at 1.14 s (amrise) / 1.11 s (px4), no saturation. Helix take-off:
+    the segment leaves laterally while the vehicle is still held, so amrise catches up saturated for 2.3 s (true
+    T/W 1.59), then tracks at 1.4 cm."""
+    weak = NOMINAL.scaled(thrust_coeff=-0.1)
+    res = _run(name, true_params=weak, trajectory=Hover((0.0, 0.0, 2.0)), start="ground", duration_s=12.0,
+               windows=((8.0, 12.0),))
+    z = res.x[:, 0, 2]
+    assert not res.diverged[0] and res.t[np.argmax(z > 0.05)] < 2.0
+    assert res.metrics["8-12 s"]["pos_rms_m"][0] < hover_bound_m and res.metrics["run"]["saturated_s"][0] == 0.0
+    res = _run(name, true_params=weak, trajectory=Helix(centre_enu=(0.0, 0.0, 2.0)), start="ground",
+               duration_s=35.0, windows=((10.0, 35.0),))
+    assert not res.diverged[0] and res.metrics["10-35 s"]["pos_rms_m"][0] < helix_bound_m
 
 
 def test_uncertain_batch_does_not_diverge():
@@ -140,7 +159,7 @@ def test_cli_simulate_prints_gain_warnings_and_the_metrics_table():
                           timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "warning: gain check attitude_linear" in proc.stderr and "6.21" in proc.stderr
-    assert "pos_rms_m" in proc.stdout and "DIVERGED at t = 1.5" in proc.stdout
+    assert "pos_rms_m" in proc.stdout and "DIVERGED at t = 1.38" in proc.stdout
     proc = subprocess.run([sys.executable, "-m", "offboard.cli", "simulate", "--duration", "6", "--uncertainty",
                            "0.1", "--seed", "1", "--disturbance", "paper", "--n", "2"], cwd=REPO,
                           capture_output=True, text=True, timeout=120)

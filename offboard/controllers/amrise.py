@@ -36,7 +36,7 @@ from offboard.controllers.base import Command, Estimate, Reference
 from offboard.filters import second_order_step
 from offboard.gain_checks import Finding, check_gains
 from offboard.gains import AmriseGains
-from sitl_plant.mixer import Mixer, mix_one
+from sitl_plant.mixer import Mixer, mix_one, speed_from_s
 from sitl_plant.params import VehicleParams
 from sitl_plant.rotations import euler_from_quat, quat_from_euler, wrap_pi
 
@@ -48,7 +48,8 @@ G_WN, G_ZETA, G_TANTILT, G_FZMIN, G_AW, G_ADAPT, G_CONSISTENT = 22, 23, 24, 25, 
 G_MASS, G_INERTIA = 29, 30                          # nominal m [kg], 30:33 diag(I) [kg m^2]
 G_TSCALE, G_QSCALE, G_SMIN, G_UMAX = 33, 34, 37, 38  # nominal mixer: thrust scale, 34:37 torque scales, s_min, u_max
 G_GRAVITY, G_DRAG = 39, 40                          # nominal g [m/s^2], 40:43 K_d / m [1/s]
-G_DIM = 43
+G_TORQUE_APPLIED = 43                               # 1: the vehicle realises our torque, 0: set_torque_applied(False)
+G_DIM = 44
 
 # --- state columns (per vehicle) --------------------------------------------------------------------------------
 S_FV, S_TAU, S_LAM1, S_LAM2 = 0, 3, 6, 9   # F_V [m/s^2], tau_Omega [rad/s^2], lambda_hat_1, lambda_hat_2
@@ -135,17 +136,20 @@ def _w_inv(sp, cp, st, ct, x, consistent, out):
 
 @njit(cache=True)
 def _mix(st, o, g, thrust, fvec, fn, limited, sp, cp, stt, ct, consistent, s_arr):
-    """Nominal mixer (yaw-first desaturation) and the back-calculation errors for the next step."""
-    sat = mix_one(o[O_TORQUE] / g[G_QSCALE], o[O_TORQUE + 1] / g[G_QSCALE + 1], o[O_TORQUE + 2] / g[G_QSCALE + 2],
-                  thrust / g[G_TSCALE], g[G_SMIN], s_arr)
+    """Nominal mixer (yaw-first desaturation) and the back-calculation errors for the next step. On the rate path
+    (torque not applied) only the thrust is allocated: the vehicle's own rate loop decides the torque, so thrust
+    lowered here to make room for our torque would pull F_V down for a shortfall that never happens."""
+    w = g[G_TORQUE_APPLIED]      # 1 or 0
+    sat = mix_one(w * o[O_TORQUE] / g[G_QSCALE], w * o[O_TORQUE + 1] / g[G_QSCALE + 1],
+                  w * o[O_TORQUE + 2] / g[G_QSCALE + 2], thrust / g[G_TSCALE], g[G_SMIN], s_arr)
     for m in range(4):
-        o[O_U + m] = g[G_UMAX] * math.sqrt(s_arr[m])
+        o[O_U + m] = speed_from_s(s_arr[m], g[G_UMAX])
     o[O_SAT] = 1.0 if sat else 0.0
     d_acc = (0.25 * (s_arr[0] + s_arr[1] + s_arr[2] + s_arr[3]) * g[G_TSCALE] - thrust) / g[G_MASS]
     for k in range(3):
         st[S_AWF + k] = d_acc * fvec[k] / fn + fvec[k] - st[S_FV + k] if (sat or limited) else 0.0
         st[S_AWT + k] = 0.0
-    if sat:
+    if sat and w != 0.0:
         real = (0.5 * (s_arr[3] - s_arr[1]), 0.5 * (s_arr[0] - s_arr[2]),
                 0.25 * (s_arr[0] - s_arr[1] + s_arr[2] - s_arr[3]))
         da = np.empty(3)   # body angular-acceleration shortfall [rad/s^2]
@@ -161,22 +165,21 @@ def _mix(st, o, g, thrust, fvec, fn, limited, sp, cp, stt, ct, consistent, s_arr
 
 
 @njit(cache=True)
-def _ground_reset(st, g, ad, yaw_d, v):
-    """Held on the ground: F_V = g e3 + a_d + K_d V / m, tau_Omega = 0, the command filter at rest on the raw angles
-    (the ground holds the attitude, so integrating would only wind up). lambda-hat is kept."""
+def _ground_hold(st, g, ad, v):
+    """Held on the ground, after the position update: the lateral F_V at its take-off value a_d + K_d V / m, F_V_z
+    integrated by eq. (FV) but never below g + a_d,z + K_d,z V_z / m (one-sided: a vehicle weaker than nominal
+    builds thrust until it lifts off, and the ground cannot wind it down), tau_Omega = 0 (the ground holds the
+    attitude, so integrating would only wind up). lambda-hat is frozen by the caller."""
     for k in range(3):
-        st[S_FV + k] = ad[k] + g[G_DRAG + k] * v[k] + (g[G_GRAVITY] if k == 2 else 0.0)
-        st[S_TAU + k], st[S_AWF + k], st[S_AWT + k] = 0.0, 0.0, 0.0
-    att = thrust_attitude(st[S_FV], st[S_FV + 1], st[S_FV + 2], yaw_d, g[G_TANTILT], g[G_FZMIN])
-    st[S_CF], st[S_CF + 1], st[S_CF + 2], st[S_CF + 3] = att[4], 0.0, att[5], 0.0
+        st[S_TAU + k], st[S_AWT + k] = 0.0, 0.0
+    st[S_FV], st[S_FV + 1], st[S_AWF], st[S_AWF + 1] = 0.0, 0.0, 0.0, 0.0
+    st[S_FV + 2] = max(st[S_FV + 2], g[G_GRAVITY] + ad[2] + g[G_DRAG + 2] * v[2])
 
 
 @njit(cache=True)
 def _step_one(st, o, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q, w, wdot, s_arr, tmp, held):
-    adapt, consistent = g[G_ADAPT] != 0.0, g[G_CONSISTENT] != 0.0
-    if held:
-        _ground_reset(st, g, ad, yaw_d, v)
-        dt, adapt = 0.0, False
+    adapt, consistent = g[G_ADAPT] != 0.0 and not held, g[G_CONSISTENT] != 0.0
+    dt_att = 0.0 if held else dt               # on the ground the attitude loop does not integrate
     aw_gain = min(g[G_AW] * dt, 1.0)
     k1, k2, k3, k4 = g[G_K1], g[G_K2], g[G_K3], g[G_K4]
     # --- position loop, eqs. (xi1), (xi2), (eta1), (FV), (lamda1hatdot)
@@ -187,12 +190,16 @@ def _step_one(st, o, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q
         eta[k] = (a[k] - ad[k]) + (k1 + k2) * ev + k1 * k2 * ep
     fv_norm = math.sqrt(st[S_FV] ** 2 + st[S_FV + 1] ** 2 + st[S_FV + 2] ** 2)
     _rise_update(st, S_FV, S_LAM1, eta, fv_norm, g, G_A1, dt, adapt, S_AWF, aw_gain, o, O_ETA1)
+    if held:
+        _ground_hold(st, g, ad, v)
     # --- thrust and desired attitude, command filter
     fx, fy, fz, fn, phi_raw, theta_raw, limited = thrust_attitude(st[S_FV], st[S_FV + 1], st[S_FV + 2], yaw_d,
                                                                   g[G_TANTILT], g[G_FZMIN])
     thrust = g[G_MASS] * fn
-    ph, phd, phdd = second_order_step(st[S_CF], st[S_CF + 1], phi_raw, dt, g[G_WN], g[G_ZETA])
-    th, thd, thdd = second_order_step(st[S_CF + 2], st[S_CF + 3], theta_raw, dt, g[G_WN], g[G_ZETA])
+    if held:                                   # the command filter at rest on the raw angles until lift-off
+        st[S_CF], st[S_CF + 1], st[S_CF + 2], st[S_CF + 3] = phi_raw, 0.0, theta_raw, 0.0
+    ph, phd, phdd = second_order_step(st[S_CF], st[S_CF + 1], phi_raw, dt_att, g[G_WN], g[G_ZETA])
+    th, thd, thdd = second_order_step(st[S_CF + 2], st[S_CF + 3], theta_raw, dt_att, g[G_WN], g[G_ZETA])
     st[S_CF], st[S_CF + 1], st[S_CF + 2], st[S_CF + 3] = ph, phd, th, thd
     # --- attitude loop, eqs. (xi3), (xi4), (eta2), (tauomega), (lamda2hatdot)
     eul = euler_from_quat(q)
@@ -207,7 +214,8 @@ def _step_one(st, o, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q
         o[O_XI3 + k], o[O_XI4 + k] = e[k], ed[k] + k3 * e[k]
         eta[k] = edd[k] + (k3 + k4) * ed[k] + k3 * k4 * e[k]
     tau_norm = math.sqrt(st[S_TAU] ** 2 + st[S_TAU + 1] ** 2 + st[S_TAU + 2] ** 2)
-    _rise_update(st, S_TAU, S_LAM2, eta, tau_norm, g, G_A2, dt, adapt, S_AWT, aw_gain, o, O_ETA2)
+    _rise_update(st, S_TAU, S_LAM2, eta, tau_norm, g, G_A2, dt_att, adapt, S_AWT, min(g[G_AW] * dt_att, 1.0), o,
+                 O_ETA2)
     # --- body torque I W^-1 tau_Omega, rate setpoint W^-1 (omega_d_dot - k3 xi3), attitude setpoint
     body = tmp[9:12]
     _w_inv(sp, cp, sth, cth, st[S_TAU:S_TAU + 3], consistent, body)
@@ -227,7 +235,7 @@ def _step_one(st, o, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q
 @njit(cache=True)
 def amrise_kernel(state, out, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q, w, wdot, held):
     """One control step of dt [s] for every vehicle: integrates `state` (N, S_DIM), writes `out` (N, O_DIM).
-    Vehicles with held[i] (on the ground) are re-initialised instead of integrated."""
+    Vehicles with held[i] (on the ground) integrate only F_V_z, one-sided (`_ground_hold`)."""
     s_arr = np.empty(4)
     tmp = np.empty(15)
     for i in range(state.shape[0]):
@@ -250,6 +258,7 @@ def pack_gains(gains: AmriseGains, nominal: VehicleParams, mixer: Mixer) -> np.n
     g[G_TSCALE], g[G_QSCALE:G_QSCALE + 3] = mixer.thrust_scale_n[0], mixer.torque_scale_nm[0]
     g[G_SMIN], g[G_UMAX] = mixer.s_min[0], mixer.u_max[0]
     g[G_GRAVITY], g[G_DRAG:G_DRAG + 3] = nominal.gravity_m_s2, np.asarray(nominal.drag_n_per_m_s) / nominal.mass_kg
+    g[G_TORQUE_APPLIED] = 1.0
     return g
 
 
@@ -312,14 +321,25 @@ class AdaptiveMrise:
                        q_sp_enu_flu=o[:, O_QSP:O_QSP + 4], rates_sp_flu=o[:, O_RSP:O_RSP + 3])
 
     def set_ground_hold(self, on_ground: np.ndarray) -> None:
-        """(N,) bool: vehicles resting on the ground. Until they lift off, their F_V, tau_Omega and command filter are
-        re-initialised at every update (the ground holds position and attitude, so the integrators would wind up;
-        PX4 resets its integrators while landed for the same reason). Applies from the next update."""
+        """(N,) bool: vehicles resting on the ground. Until they lift off, their lateral F_V, tau_Omega and command
+        filter are reset at every update and lambda-hat is frozen (the ground holds position and attitude, so those
+        integrators would only wind up; PX4 resets its integrators while landed for the same reason), while F_V_z
+        integrates eq. (FV), never below its take-off value, so that a vehicle with less thrust than nominal builds
+        the thrust to lift off (as PX4's take-off ramp builds it through the vertical integrator). Applies from the
+        next update."""
         held = np.array(on_ground, dtype=np.bool_).reshape(-1)
         if held.shape[0] != self.state.shape[0]:
             raise ValueError(f"{self.name}: ground hold for {held.shape[0]} vehicles, controller has "
                              f"{self.state.shape[0]} (reset first)")
         self._held = held
+
+    def set_torque_applied(self, applied: bool) -> None:
+        """False on the body-rate path (MAVLink SET_ATTITUDE_TARGET rates + thrust, PX4 >= 1.14): the vehicle's
+        rate loop makes the torque, so the nominal mixer allocates the thrust alone for the F_V back-calculation
+        and tau_Omega gets none (measured, lockstep helix in rates mode: 6.5 cm RMS with the torque counted, the
+        nominal mixer lowering thrust for a torque nobody applies for 21 s of the flight; 3.1 cm without).
+        Command.motor_speed_cmd_rad_s then carries zero torque. Default True (the actuator path, in-process)."""
+        self._g[G_TORQUE_APPLIED] = 1.0 if applied else 0.0
 
     @functools.cached_property
     def findings(self) -> list[Finding]:

@@ -3,8 +3,10 @@
 Per update: position P + velocity PID (reference position, velocity and acceleration as PX4 setpoints: the full
 offboard "position + velocity + acceleration" combination), thrust vector and attitude setpoint with psi_d and
 its rate as yaw feed-forward, quaternion attitude P, body-rate PID with D on `Estimate.omega_dot_flu`, then the
-nominal mixer. Normalised outputs are scaled with the nominal K_T, K_D, l and u_max (`sitl_plant.mixer`): the
-physical thrust is thrust_norm x 4 K_T u_max^2, so the nominal hover thrust m g / (4 K_T u_max^2) gives m g.
+nominal mixer in PX4's output space (`sitl_plant.mixer`): out_i from the normalised controls by geometry and
+desaturation, motor speeds u_max out_i (PX4 SITL's motor model), so the nominal hover thrust
+sqrt(m g / (4 K_T u_max^2)) gives m g. The command's thrust_n and torque_flu_nm are the nominal wrench of those
+motor speeds (K_T u_i^2 through the paper's matrix), so `Mixer.normalise` of them gives back the same outputs.
 The rate integrator's anti-windup uses the per-axis saturation of the previous step's allocation, as PX4 does
 with its control allocator's flags. Every step is one numba kernel over the batch.
 
@@ -65,43 +67,53 @@ S_DIM = 12
 # Output columns per vehicle.
 O_THR_VEC, O_QSP, O_RSP, O_TQ_NORM, O_THRUST, O_TORQUE, O_U, O_SAT, O_VSP, O_ASP = 0, 3, 7, 10, 13, 14, 17, 21, 22, 25
 O_DIM = 28
-# Nominal-vehicle vector: hover thrust, g, mixer thrust scale, 3 torque scales, s_min, u_max.
-N_HOVER, N_G, N_TSCALE, N_QSCALE, N_SMIN, N_UMAX = 0, 1, 2, 3, 6, 7
+# Nominal-vehicle vector: hover thrust, g, the mixer's physical thrust scale and 3 torque scales (4 K_T u_max^2,
+# 2 l K_T u_max^2, 2 l K_T u_max^2, 4 K_D u_max^2), lowest PX4 output out_min, u_max.
+N_HOVER, N_G, N_TSCALE, N_QSCALE, N_OMIN, N_UMAX = 0, 1, 2, 3, 6, 7
 N_DIM = 8
 
 
 @njit(cache=True)
 def _cascade_kernel(gp, ga, gr, nom, p, v, a, q, omega, omega_dot, ref_p, ref_v, ref_a, yaw, yaw_rate, dt,
-                    state, out):
+                    held, state, out):
     thr, q_sp, rates = np.empty(3), np.empty(4), np.empty(3)
-    tq, s, controls, realised = np.empty(3), np.empty(4), np.empty(4), np.empty(4)
+    tq, outp, controls, realised = np.empty(3), np.empty(4), np.empty(4), np.empty(4)   # outp: PX4 outputs
+    s, phys = np.empty(4), np.empty(4)
     v_sp, a_sp = np.empty(3), np.empty(3)
     sat_pos, sat_neg = np.empty(3, dtype=np.bool_), np.empty(3, dtype=np.bool_)
     for i in range(p.shape[0]):
         st, o = state[i], out[i]
         vel_int, rate_int = st[S_VEL_INT:S_VEL_INT + 3], st[S_RATE_INT:S_RATE_INT + 3]
+        if held[i]:
+            # On the ground (PX4 MulticopterPositionControl before and during the take-off ramp): no horizontal
+            # correction accumulates; the vertical integrator runs, so thrust builds until the vehicle lifts off.
+            vel_int[0], vel_int[1] = 0.0, 0.0
         position_step(gp, nom[N_HOVER], nom[N_G], p[i], v[i], a[i], ref_p, ref_v, ref_a, yaw, yaw, vel_int, dt,
                       thr, q_sp, v_sp, a_sp)
         attitude_step(ga, q[i], q_sp, yaw_rate, rates)
         for k in range(3):
             sat_pos[k] = st[S_SAT_POS + k] != 0.0
             sat_neg[k] = st[S_SAT_NEG + k] != 0.0
-        rate_step(gr, omega[i], rates, omega_dot[i], sat_pos, sat_neg, False, rate_int, dt, tq)
+        # PX4 mc_rate_control: the rate integrator is frozen while (maybe) landed.
+        rate_step(gr, omega[i], rates, omega_dot[i], sat_pos, sat_neg, held[i], rate_int, dt, tq)
         thrust_norm = math.sqrt(thr[0] ** 2 + thr[1] ** 2 + thr[2] ** 2)
         controls[0], controls[1], controls[2], controls[3] = tq[0], tq[1], tq[2], thrust_norm
-        sat = mix_one(tq[0], tq[1], tq[2], thrust_norm, nom[N_SMIN], s)
-        realised_one(s, realised)
+        sat = mix_one(tq[0], tq[1], tq[2], thrust_norm, nom[N_OMIN], outp)
+        realised_one(outp, realised)
         axis_saturation(controls, realised, sat_pos, sat_neg)
+        for k in range(4):
+            s[k] = outp[k] * outp[k]          # u_i^2 / u_max^2
+        realised_one(s, phys)               # the wrench in the physical scales
         for k in range(3):
             st[S_SAT_POS + k] = 1.0 if sat_pos[k] else 0.0
             st[S_SAT_NEG + k] = 1.0 if sat_neg[k] else 0.0
             o[O_THR_VEC + k], o[O_RSP + k], o[O_TQ_NORM + k] = thr[k], rates[k], tq[k]
-            o[O_TORQUE + k] = tq[k] * nom[N_QSCALE + k]
+            o[O_TORQUE + k] = phys[k] * nom[N_QSCALE + k]
             o[O_VSP + k], o[O_ASP + k] = v_sp[k], a_sp[k]
         for k in range(4):
             o[O_QSP + k] = q_sp[k]
-            o[O_U + k] = nom[N_UMAX] * math.sqrt(s[k])
-        o[O_THRUST] = thrust_norm * nom[N_TSCALE]
+            o[O_U + k] = nom[N_UMAX] * outp[k]
+        o[O_THRUST] = phys[3] * nom[N_TSCALE]
         o[O_SAT] = 1.0 if sat else 0.0
 
 
@@ -122,7 +134,7 @@ class Px4Cascade:
         self._nom[N_G] = params.gravity_m_s2
         self._nom[N_TSCALE] = self.mixer.thrust_scale_n[0]
         self._nom[N_QSCALE:N_QSCALE + 3] = self.mixer.torque_scale_nm[0]
-        self._nom[N_SMIN], self._nom[N_UMAX] = self.mixer.s_min[0], self.mixer.u_max[0]
+        self._nom[N_OMIN], self._nom[N_UMAX] = self.mixer.out_min[0], self.mixer.u_max[0]
         self._alloc(n)
         self._t_prev = 0.0
 
@@ -130,6 +142,7 @@ class Px4Cascade:
         self.n = n
         self.state = np.zeros((n, S_DIM))   # velocity and rate integrators, allocation saturation flags
         self.out = np.zeros((n, O_DIM))     # last command and internal setpoints
+        self.held = np.zeros(n, dtype=np.bool_)   # (N,) on the ground (set_ground_hold)
 
     def reset(self, n: int, t: float, est: Estimate, ref: Reference) -> None:
         """Integrators zero (the nominal hover thrust is the vertical feed-forward), no saturation."""
@@ -143,11 +156,21 @@ class Px4Cascade:
         self._t_prev = t
         _cascade_kernel(self._gp, self._ga, self._gr, self._nom, est.p_enu, est.v_enu, est.a_enu, est.q_enu_flu,
                         est.omega_flu, est.omega_dot_flu, ref.p_enu, ref.v_enu, ref.a_enu, ref.yaw, ref.yaw_rate,
-                        dt, self.state, self.out)
+                        dt, self.held, self.state, self.out)
         o = self.out
         return Command(thrust_n=o[:, O_THRUST].copy(), torque_flu_nm=o[:, O_TORQUE:O_TORQUE + 3].copy(),
                        motor_speed_cmd_rad_s=o[:, O_U:O_U + 4].copy(), saturated=o[:, O_SAT] != 0.0,
                        q_sp_enu_flu=o[:, O_QSP:O_QSP + 4].copy(), rates_sp_flu=o[:, O_RSP:O_RSP + 3].copy())
+
+    def set_ground_hold(self, on_ground: np.ndarray) -> None:
+        """(N,) bool: vehicles resting on the ground, PX4's landed handling from the next update on: the rate
+        integrator frozen (mc_rate_control while landed), the horizontal velocity integrator at zero (mc_pos_control
+        resets its integrators until the take-off ramp), the vertical one integrating so that a vehicle weaker than
+        nominal still builds the thrust to lift off (as PX4's ramp-up does)."""
+        held = np.array(on_ground, dtype=np.bool_).reshape(-1)
+        if held.shape[0] != self.n:
+            raise ValueError(f"px4: ground hold for {held.shape[0]} vehicles, controller has {self.n} (reset first)")
+        self.held = held
 
     def signals(self) -> dict[str, np.ndarray]:
         o, s = self.out, self.state

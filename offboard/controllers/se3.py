@@ -50,7 +50,7 @@ from numba import njit
 from offboard.controllers.base import Command, Estimate, Reference
 from offboard.controllers.gain_io import check_sections, numbers_from_table, read_gain_file
 from offboard.gains import GainsError
-from sitl_plant.mixer import Mixer, mix_one
+from sitl_plant.mixer import Mixer, mix_one, speed_from_s
 from sitl_plant.params import VehicleParams
 from sitl_plant.rotations import quat_from_rotmat, quat_to_rotmat
 
@@ -207,7 +207,7 @@ def _se3_kernel(c, p, v, a, q, omega, ref_p, ref_v, ref_a, ref_j, ref_s, yaw, ya
         sat = mix_one(o[O_TORQUE] / c[C_QSCALE], o[O_TORQUE + 1] / c[C_QSCALE + 1], o[O_TORQUE + 2] / c[C_QSCALE + 2],
                       f / c[C_TSCALE], c[C_SMIN], s)
         for k in range(4):
-            o[O_U + k] = c[C_UMAX] * math.sqrt(s[k])
+            o[O_U + k] = speed_from_s(s[k], c[C_UMAX])
         o[O_SAT] = 1.0 if sat else 0.0
         o[O_QSP:O_QSP + 4] = quat_from_rotmat(rd)
 
