@@ -63,6 +63,15 @@ def _timestamp_dir() -> Path:
     return Path("runs") / time.strftime("%Y%m%d-%H%M%S")
 
 
+def _out_dir(path: Path) -> Path:
+    """--out, created now (ScenarioError, one line, if it cannot be): not after the first flight."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ScenarioError(f"--out {path}: cannot create the run folder: {exc.strerror or exc}") from None
+    return path
+
+
 def _load_all(items: Sequence[str], kind: str | None = None) -> list[Scenario]:
     scenarios = [load_scenario(find_scenario(item)) for item in items]
     names = [s.name for s in scenarios]
@@ -83,7 +92,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if not items:
         raise ScenarioError("run: name scenario files (or shipped names), or --all")
     scenarios = _load_all(items, "flight")
-    out = args.out or _timestamp_dir()
+    out = _out_dir(args.out or _timestamp_dir())
     print(f"scenarios: {len(scenarios)} scenario(s) -> {out}", flush=True)
     t0 = time.monotonic()
     results = asyncio.run(run_all(scenarios, out, jobs=args.jobs, record=not args.no_record,
@@ -104,8 +113,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     grid = sweep.grid_from_scenario(base, controllers=args.controllers, levels=args.levels,
                                     disturbance=args.disturbance, seeds=args.seeds, duration_s=args.duration)
     _check_grid(grid, base)
-    out = args.out or _timestamp_dir() / base.name
-    out.mkdir(parents=True, exist_ok=True)
+    out = _out_dir(args.out or _timestamp_dir() / base.name)
     n = len(grid.controllers) * len(grid.cases)
     print(f"scenarios: sweep {base.name}: {n} flights of {grid.scenario.duration_s:g} s "
           f"({'MAVLink' if args.mavlink else 'in-process'}) -> {out}", flush=True)

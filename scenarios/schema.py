@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
 from dataclasses import asdict, dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -40,6 +39,7 @@ from sitl_plant.disturbances import Disturbance, disturbance_from_dict
 from sitl_plant.impairments import LinkImpairments
 from sitl_plant.params import ParamsError, VehicleParams, load_vehicle
 from sitl_plant.sensors import ImuNoise
+from sitl_plant.tomlfile import read_toml
 from sitl_plant.uncertainty import UNCERTAIN_NAMES, apply_uncertainty, sample_uncertainty
 
 KINDS = ("flight", "sweep")
@@ -51,7 +51,7 @@ SIGNALS = {"position": ("pos", "m"), "velocity": ("vel", "m/s"), "attitude": ("a
            "rates": ("rate", "rad/s")}
 STATS = ("rms", "max")
 # how a MAVLink flight can end (scenarios.flight): the app's causes, plus the injected fault
-APP_OUTCOMES = ("done", "error", "no_vehicle", "refused", "lost", "interrupted", "stream_stopped")
+APP_OUTCOMES = ("done", "error", "no_vehicle", "refused", "lost", "diverged", "interrupted", "stream_stopped")
 SWEEP_STARTS = ("on_trajectory", "ground")
 DISTURBANCE_SETTINGS = ("off", "on")
 MAX_DURATION_S = 600.0
@@ -515,15 +515,7 @@ def _check_controllers(s: Scenario, nominal: VehicleParams) -> None:
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate one scenario file; ScenarioError names the file and the key."""
     path = Path(path)
-    source = str(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ScenarioError(f"{source}: cannot read: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise ScenarioError(f"{source}: not valid TOML: not UTF-8 text") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+    data, source = read_toml(path, ScenarioError)
     return scenario_from_dict(data, source, path.parent.resolve(), path.stem)
 
 

@@ -135,7 +135,12 @@ def params_from_dict(data: dict, source: str = "<dict>") -> VehicleParams:
     params = VehicleParams(**values)  # type: ignore[arg-type]
     if params.motor_speed_max_rad_s <= params.motor_speed_min_rad_s:
         raise ParamsError(f"{source}: motor_speed_max_rad_s: must exceed motor_speed_min_rad_s")
-    if params.max_thrust_n <= params.weight_n:
+    try:
+        max_thrust = params.max_thrust_n
+    except OverflowError:                     # u_max ** 2 beyond a float: no vehicle is that fast
+        raise ParamsError(f"{source}: motor_speed_max_rad_s: too large, got {params.motor_speed_max_rad_s!r}") \
+            from None
+    if max_thrust <= params.weight_n:
         raise ParamsError(f"{source}: motor_speed_max_rad_s: maximum thrust {params.max_thrust_n:.2f} N does not "
                           f"exceed the weight {params.weight_n:.2f} N")
     return params

@@ -38,8 +38,24 @@ def read_toml(path_or_name: str | Path, error: type[Exception],
         except OSError as exc:
             raise error(f"{source}: cannot read: {exc.strerror or exc}") from None
     try:
-        return tomllib.loads(raw.decode("utf-8")), source
+        data = tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError:
         raise error(f"{source}: not valid TOML: not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{source}: not valid TOML: {exc}") from None
+    bad = _unprintable_key(data)
+    if bad is not None:      # every loader quotes keys in its messages: a newline in one would break the one line
+        raise error(f"{source}: key {bad!r}: not printable text on one line")
+    return data, source
+
+
+def _unprintable_key(node) -> str | None:
+    """The first key of a parsed document (at any depth) with a control character in it, or None."""
+    items = node.items() if isinstance(node, dict) else enumerate(node) if isinstance(node, list) else ()
+    for key, value in items:
+        if isinstance(key, str) and not key.isprintable():
+            return key
+        found = _unprintable_key(value)
+        if found is not None:
+            return found
+    return None
