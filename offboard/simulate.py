@@ -210,8 +210,11 @@ def simulate(controller: Controller, trajectory: Trajectory, *, true_params: Veh
              disturbance: Disturbance | Sequence[Disturbance] | None = None, sensors: SensorConfig = SensorConfig(),
              n: int = 1, start: str = "on_trajectory", windows: Sequence[tuple[float, float]] = DEFAULT_WINDOWS,
              seed: int = 0, divergence_m: float = DIVERGENCE_M, record_every: int = 1,
-             signals_every: int = 10) -> SimResult:
+             signals_every: int = 10, motor_effectiveness=None, motor_fault_t0_s: float = 0.0) -> SimResult:
     """Run the closed loop; `true_params` is one parameter set for all n vehicles or one per vehicle.
+
+    `motor_effectiveness` (4,) or (n, 4) scales each rotor's thrust and drag torque from `motor_fault_t0_s` [s] on
+    (an actuator fault, sitl_plant.model.Plant); None: healthy motors.
 
     start "on_trajectory": on the reference's flat state at t = 0, ground off; "ground": at rest on the ground,
     ground on, flying `WithTakeoff(trajectory)` unless it already is one (window times count from the rest on the
@@ -227,7 +230,7 @@ def simulate(controller: Controller, trajectory: Trajectory, *, true_params: Veh
         trajectory = WithTakeoff(trajectory)
     ref = trajectory.sample(0.0)
     plant = Plant(plist, dt=physics_dt, disturbance=disturbance, x0=initial_state(plist, ref, start),
-                  ground=start == "ground")
+                  ground=start == "ground", motor_effectiveness=motor_effectiveness, motor_fault_t0_s=motor_fault_t0_s)
     sens = Sensors(sensors, n, seed)
     est = sens.reset(plant)
     controller.reset(n, 0.0, est, ref)

@@ -19,6 +19,7 @@ File layout (every table and key optional; docs/sitl-plant.md has a commented ex
     [mavlink]  bind_host, remote_host, offboard_port, offboard_remote_port, gcs_port, gcs_remote_port, gcs,
                signing_key (a file)
     [physics]  dt_s
+    [faults]   motor_effectiveness, motor_fault_t0_s, [[faults.sensor]] (sitl_plant.faults: injected faults, tests)
     cpu = 0                         # pin the process to this CPU (os.sched_setaffinity); unset: no pinning
     rt_priority = 10                # run under SCHED_FIFO at this priority (1-99; needs CAP_SYS_NICE); unset: no
 
@@ -28,7 +29,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,9 +38,11 @@ import numpy as np
 from mavlink_bridge import px4
 from sitl_plant.commander import FailsafeAction
 from sitl_plant.disturbances import Disturbance, disturbance_from_dict
+from sitl_plant.faults import FaultError, Faults, faults_from_dict
 from sitl_plant.impairments import LinkImpairments
 from sitl_plant.params import DEFAULT_VEHICLE, ParamsError, VehicleParams, load_vehicle
 from sitl_plant.sensors import ImuNoise
+from sitl_plant.tomlfile import read_toml
 from sitl_plant.uncertainty import DISTRIBUTIONS, apply_uncertainty, sample_uncertainty
 
 
@@ -122,6 +124,7 @@ class PlantConfig:
     lockstep: Lockstep = field(default_factory=Lockstep)
     mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
     physics: Physics = field(default_factory=Physics)
+    faults: Faults = field(default_factory=Faults)
     source: str = "<defaults>"                # the file it came from, for error messages
     base_dir: Path = Path(".")                # relative paths in the file are relative to this
 
@@ -138,7 +141,8 @@ class PlantConfig:
         path = Path(self.vehicle)
         if path.suffix == ".toml" and not path.is_absolute():
             path = self.base_dir / path
-        return _params_or_config_error(lambda: load_vehicle(path if path.suffix == ".toml" else self.vehicle))
+        return _params_or_config_error(lambda: load_vehicle(path if path.suffix == ".toml" else self.vehicle),
+                                       self.source, "vehicle")
 
     def true_params(self) -> VehicleParams:
         """The plant's true parameters: nominal, sampled uncertainty, then the fixed deltas."""
@@ -147,10 +151,10 @@ class PlantConfig:
         if u.level:
             samples, _ = _params_or_config_error(lambda: sample_uncertainty(params, u.level, 1,
                                                                             self.seeds()["uncertainty"],
-                                                                            u.distribution))
+                                                                            u.distribution), self.source, "uncertainty")
             params = samples[0]
         if u.deltas:
-            params = _params_or_config_error(lambda: apply_uncertainty(params, u.deltas))
+            params = _params_or_config_error(lambda: apply_uncertainty(params, u.deltas), self.source, "uncertainty")
         return params
 
     @property
@@ -158,11 +162,19 @@ class PlantConfig:
         return FAILSAFE_ACTIONS[self.failsafe.action]
 
 
-def _params_or_config_error(fn):
+def _params_or_config_error(fn, source: str | None = None, key: str = ""):
+    """fn(); its ParamsError as a ConfigError, prefixed with `source: key:` when `source` is a file (a vehicle
+    file's own errors name the vehicle file; from a configuration file both are named)."""
     try:
         return fn()
     except ParamsError as exc:
-        raise ConfigError(str(exc)) from None
+        message = str(exc)
+        if source is not None and source not in _NOT_FILES and not message.startswith(f"{source}:"):
+            message = f"{source}: {key}: {message}"
+        raise ConfigError(message) from None
+
+
+_NOT_FILES = ("<defaults>", "<dict>", "command line")
 
 
 # --- loading -------------------------------------------------------------------------------------------------
@@ -174,18 +186,12 @@ _TOP_SCALARS = {"vehicle": str, "seed": int, "cpu": int, "rt_priority": int}
 def load_config(path: str | Path) -> PlantConfig:
     """Read and validate a configuration file; ConfigError names the file and the key."""
     path = Path(path)
-    source = str(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"{source}: cannot read: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    data, source = read_toml(path, ConfigError)
     return config_from_dict(data, source, path.parent)
 
 
 def config_from_dict(data: dict, source: str = "<dict>", base_dir: Path = Path(".")) -> PlantConfig:
-    known = set(_SECTIONS) | set(_TOP_SCALARS) | {"uncertainty", "disturbance", "params"}
+    known = set(_SECTIONS) | set(_TOP_SCALARS) | {"uncertainty", "disturbance", "params", "faults"}
     unknown = sorted(set(data) - known)
     if unknown:
         raise ConfigError(f"{source}: {unknown[0]}: unknown key (known: {', '.join(sorted(known))})")
@@ -203,6 +209,11 @@ def config_from_dict(data: dict, source: str = "<dict>", base_dir: Path = Path("
             lambda: disturbance_from_dict(data["disturbance"], source, "disturbance."))
     if "params" in data:
         values["params"] = _px4_params(data["params"], source)
+    if "faults" in data:
+        try:
+            values["faults"] = faults_from_dict(data["faults"], source)
+        except FaultError as exc:
+            raise ConfigError(str(exc)) from None
     config = PlantConfig(**values)
     check(config)
     return config
@@ -301,8 +312,13 @@ def check(config: PlantConfig) -> None:
         (0.0 < config.lockstep.timeout_s <= 60.0, "lockstep.timeout_s", "must be in (0, 60] s"),
         (0.0 < config.physics.dt_s <= 0.01, "physics.dt_s", "must be in (0, 0.01] s"),
         (config.cpu is None or config.cpu >= 0, "cpu", "must be a CPU number >= 0"),
+        (config.seed >= 0, "seed", f"must be >= 0 (a numpy seed), got {config.seed}"),
+        (config.uncertainty.seed is None or config.uncertainty.seed >= 0, "uncertainty.seed",
+         f"must be >= 0 (a numpy seed), got {config.uncertainty.seed}"),
         (config.rt_priority is None or 1 <= config.rt_priority <= 99, "rt_priority", "must be in 1..99"),
     ]
+    _raise_first(rules, src)                  # dt_s is valid from here on: the next rule divides by it
+    rules = []
     period_steps = config.lockstep.period_s / config.physics.dt_s
     rules.append((abs(period_steps - round(period_steps)) < 1e-9 * max(1.0, period_steps), "lockstep.period_s",
                   f"must be a whole number of physics steps ({config.physics.dt_s:g} s)"))
@@ -319,6 +335,10 @@ def check(config: PlantConfig) -> None:
         value = getattr(config.imu, f.name)
         if isinstance(value, float):                 # noise and random-walk levels; biases may be negative
             rules.append((value >= 0, f"imu.{f.name}", "must be >= 0"))
+    _raise_first(rules, src)
+
+
+def _raise_first(rules: list[tuple[bool, str, str]], src: str) -> None:
     for ok, key, problem in rules:
         if not ok:
             raise ConfigError(f"{src}: {key}: {problem}")

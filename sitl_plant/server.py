@@ -19,6 +19,10 @@ the pieces it drives are pure (commander, flight tasks, on-board controller, tel
 `PlantHook.on_step(t, plant)` is called after every physics advance and `on_event(t, text, level)` for every
 STATUSTEXT and mode change, for the ground-truth logger (sitl_plant.recording).
 
+Injected faults (`[faults]`, sitl_plant.faults, for tests): a weak motor goes into the model
+(`motor_effectiveness` from `motor_fault_t0_s`); sensor faults corrupt the ODOMETRY and HIGHRES_IMU the offboard
+link sends (never the ground-station link, never the physics or the on-board loops, which use the true state).
+
 A simulated state that is no longer finite (a NaN or inf from a bug upstream, e.g. a NaN motor command, or a value
 beyond float32 that no MAVLink field can carry) never stops the process: after the physics step it is reported
 (STATUSTEXT CRITICAL "Simulation: vehicle state not finite"), the vehicle is disarmed with system status CRITICAL
@@ -49,6 +53,7 @@ from mavlink_bridge.transport import Partner, UdpEndpoint
 from sitl_plant import commander as cmd
 from sitl_plant import setpoints, telemetry
 from sitl_plant.config import PlantConfig
+from sitl_plant.faults import FaultInjector
 from sitl_plant.flight_tasks import FlightTasks
 from sitl_plant.impairments import Impairer
 from sitl_plant.land_detector import LandDetector
@@ -135,7 +140,11 @@ class PlantServer:
         self.nominal = config.nominal_params()
         self.params = config.true_params()
         x0 = resting_state(1, config.initial.position_enu_m, config.initial.yaw_rad)
-        self.plant = Plant(self.params, dt=config.physics.dt_s, disturbance=config.disturbance, x0=x0)
+        faults = config.faults
+        self.plant = Plant(self.params, dt=config.physics.dt_s, disturbance=config.disturbance, x0=x0,
+                           motor_effectiveness=faults.motor_effectiveness if faults.motor_fault else None,
+                           motor_fault_t0_s=faults.motor_fault_t0_s)
+        self.faults = FaultInjector(faults.sensor) if faults.sensor else None
         self.steps_per_tick = max(1, round(CONTROL_PERIOD_S / config.physics.dt_s))
         self.tick_s = self.steps_per_tick * config.physics.dt_s
         initial = {"COM_OBL_RC_ACT": int(config.failsafe_action), "COM_FAIL_ACT_T": config.failsafe.hold_delay_s,
@@ -270,7 +279,10 @@ class PlantServer:
                                 "mode": self.commander.mode.label},
                 "links": {ls.name: {"link": ls.link.stats.as_dict(), "endpoint": ls.endpoint.stats.as_dict(),
                                     "impaired_in": _impairer_stats(ls.impair_in),
-                                    "impaired_out": _impairer_stats(ls.impair_out)} for ls in self.links}}
+                                    "impaired_out": _impairer_stats(ls.impair_out)} for ls in self.links},
+                "faults": {"sensor": self.faults.stats() if self.faults is not None else [],
+                           "motor_effectiveness": list(self.config.faults.motor_effectiveness),
+                           "motor_fault_t0_s": self.config.faults.motor_fault_t0_s}}
 
     # --- clocks --------------------------------------------------------------------------------------------------
     async def _realtime(self, until=None) -> None:
@@ -420,7 +432,11 @@ class PlantServer:
             return
         snap = self.snapshot()
         builders = telemetry.BUILDERS
-        self._send(ls, [builders[m](snap) for m in ids])
+        msgs = [builders[m](snap) for m in ids]
+        if self.faults is not None and ls.name == "offboard":
+            for msg in msgs:
+                self.faults.apply(snap.t_s, msg)
+        self._send(ls, msgs)
 
     def _send(self, ls: LinkState, msgs: list) -> None:
         data = b"".join(ls.link.encode(m) for m in msgs)
