@@ -6,11 +6,13 @@ One asyncio `TaskGroup` holds the concurrent loops, each with one job:
 - control: one controller step and one setpoint per step, either at a fixed rate on a monotonic schedule
   (deadline misses counted, no sleep drift) or, in lockstep, once per new telemetry sample (docs/lockstep.md);
 - supervisor: vehicle heartbeat (lost after 1.5 s without one and 0.5 s without any message), telemetry
-  staleness (hold at 100 ms, stop at 500 ms), Ctrl-C;
+  staleness (hold at 100 ms, stop at 500 ms; refused samples, e.g. a sensor fault, do not count as telemetry),
+  Ctrl-C;
 - mission: the flight sequence of `offboard.sequencer`, then the shutdown.
 Before anything is sent, `warm_up` runs every numba kernel of the flight once (their first call loads or compiles
 them). The shutdown is one path for every cause (flight done, Ctrl-C, vehicle or telemetry lost, refusal, controller
-failure): Land if airborne, wait for the ground, disarm, then the caller flushes the recording and the socket closes.
+failure, the divergence guard of `offboard.guard`, the vehicle leaving OFFBOARD by itself): Land if airborne, wait for
+the ground, disarm, then the caller flushes the recording and the socket closes.
 
 Lockstep determinism: a command the sequence sends is placed between two setpoints. The mission waits on a
 condition the control loop evaluates after each step; the step that fulfils it closes a gate, and the control
@@ -38,6 +40,7 @@ from mavlink_bridge import (CommandDenied, CommandError, CommandSender, Endpoint
 from mavlink_bridge.px4 import CLIENT_COMPID, CLIENT_SYSID, HEARTBEAT_PERIOD_S
 from offboard.controllers.base import Command, Controller, Reference, Trajectory
 from offboard.estimator import Estimator
+from offboard.guard import LAMBDA_SIGNALS, DivergenceGuard, GuardLimits
 from offboard.sequencer import (SETPOINT_OF_PHASE, FlightPlan, Phase, SetpointKind, ShutdownStep, VehicleStatus,
                                 shutdown_plan)
 from offboard.setpoints import SetpointEncoder, SetpointMode
@@ -53,6 +56,7 @@ EXIT_USAGE = 2            # bad command line, file or value (nothing was sent)
 EXIT_NO_VEHICLE = 3       # port in use, no autopilot heartbeat, no telemetry, or not a multicopter
 EXIT_REFUSED = 4          # the vehicle refused or did not answer a step, or did not land / disarm in time
 EXIT_LOST = 5             # vehicle lost (no HEARTBEAT for 1.5 s, nothing at all for 0.5 s), or no ODOMETRY for 0.5 s
+EXIT_DIVERGED = 6         # the divergence guard (offboard.guard) stopped the flight: landed and disarmed
 EXIT_INTERRUPTED = 130    # Ctrl-C (128 + SIGINT): the vehicle was landed and disarmed
 
 # --- timing (what each number protects) --------------------------------------------------------------------------
@@ -65,8 +69,10 @@ TELEMETRY_STALE_S = 0.1         # hold the last command after this long without 
 TELEMETRY_LOST_S = 0.5          # ... and stop (Land) after this long, well inside PX4's COM_OF_LOSS_T = 1 s
 SUPERVISOR_PERIOD_S = 0.02      # how often those ages are checked
 CONNECT_TIMEOUT_S = 10.0        # for the first autopilot HEARTBEAT
-# A disarmed vehicle on the ground may pause much longer without harm: sitl-plant compiles its numba kernels on
-# first use (15-35 s on a fresh 2-core machine, measured). Until the arming, silence is a loss only after this long.
+# A disarmed vehicle that has sent no telemetry yet may pause much longer without harm: an sitl-plant compiles its
+# numba kernels before its first telemetry (15-35 s on a fresh 2-core machine, measured). Once telemetry flows the
+# normal limits hold, disarmed or not: a plant killed on the ground is lost within 0.5 s of the app's next
+# setpoint, not after 120 s.
 GROUND_SILENCE_S = 120.0
 TELEMETRY_TIMEOUT_S = GROUND_SILENCE_S   # for ODOMETRY + HIGHRES_IMU after requesting them
 KICK_PERIOD_S = 0.1             # idle setpoint while waiting for telemetry (starts a lockstep plant's clock) ...
@@ -74,6 +80,10 @@ KICK_PERIOD_S = 0.1             # idle setpoint while waiting for telemetry (sta
 # setpoint (docs/lockstep.md 1), has had time to arrive: so every flight starts from simulated time 0.
 LOCKSTEP_KICK_AFTER_S = 1.2
 STATUS_RATE_HZ = 10.0           # EXTENDED_SYS_STATE (landed state), PX4 onboard default is 5 Hz
+# The same vehicle STATUSTEXT is shown and logged at most once per this long: a vehicle answering a flood of bad
+# commands repeats one line thousands of times a second, which would make the app slower than its input.
+TEXT_REPEAT_S = 1.0
+TEXTS_TRACKED = 256             # distinct texts remembered for that (then forgotten all at once)
 BASE_MODE_CUSTOM = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 # Streams of PX4's onboard link (px4-mavlink.md section 5) the app does not use; switched off (interval -1) because
 # every message costs both sides a pack or a parse per control step, and lockstep runs them in series.
@@ -91,6 +101,7 @@ class Cause(enum.Enum):
     NO_VEHICLE = EXIT_NO_VEHICLE
     REFUSED = EXIT_REFUSED
     LOST = EXIT_LOST
+    DIVERGED = EXIT_DIVERGED
     INTERRUPTED = EXIT_INTERRUPTED
 
 
@@ -143,6 +154,7 @@ class FlightSetup:
     signing_key: bytes | None = None
     connect_timeout_s: float = CONNECT_TIMEOUT_S
     prestream_s: float = 1.0
+    guard: GuardLimits = GuardLimits()  # the divergence guard's limits (offboard.guard)
 
 
 @dataclass
@@ -221,6 +233,18 @@ class _Flight:
         self._inline_steps = False              # lockstep loop running: complete samples step at once
         self._ground_hold = getattr(setup.controller, "set_ground_hold", None)
         self._held: bool | None = None
+        torque_applied = getattr(setup.controller, "set_torque_applied", None)
+        if torque_applied is not None:     # rates mode: the vehicle's rate loop makes the torque (AdaptiveMrise)
+            torque_applied(setup.mode is SetpointMode.ACTUATOR)
+        self.guard = DivergenceGuard(setup.guard, LAMBDA_SIGNALS if setup.mode is SetpointMode.ACTUATOR
+                                     else ("lambda_hat_1",))
+        self._in_offboard = False               # the vehicle reported OFFBOARD and armed since the take-off began
+        self._taken_over = False                # ... and then something else: its failsafe or another client
+        self._refusing: dict[str, bool] = {}    # message kind -> samples of it are being refused (logged once)
+        self._texts_seen: dict[str, float] = {} # STATUSTEXT -> when it was last shown
+        self._held_s = 0.0                      # controller time not integrated: steps held on stale telemetry
+        self._tc_updated = 0.0                  # controller time of the last update
+        self._hold_gap = False                  # steps were held since that update
 
     # --- events ----------------------------------------------------------------------------------------------------
     def event(self, text: str, level: str = "INFO") -> None:
@@ -280,6 +304,9 @@ class _Flight:
         return msg.get_srcSystem() == self.target[0] and msg.get_srcComponent() == self.target[1]
 
     def _on_heartbeat(self, msg, now: float) -> None:
+        if self.setup.signing_key is not None and not msg.get_signed():
+            return     # on a signed link HEARTBEAT may come unsigned (mavlink_bridge.signing), so anyone could forge
+            #            one; armed state and mode are taken from signed ones only (counted: unsigned_accepted)
         if self.target is None:
             if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
                 return                               # a GCS or companion, not a vehicle
@@ -288,11 +315,32 @@ class _Flight:
             self.event(change)
         self._heartbeat_usec = self.estimator.odometry_time_usec
         self._vehicle_seen.set()
+        self._watch_takeover()
+
+    def _watch_takeover(self) -> None:
+        """During the take-off and the trajectory the vehicle flies in OFFBOARD, armed. Once it has said so, a
+        heartbeat saying otherwise means its failsafe or another client took over: the flight ends (exit 4) and
+        the shutdown follows the vehicle (waits for its landing, or lands it) instead of "tracking" on. (A PX4
+        reports a mode change with its next 1 Hz heartbeat, so until OFFBOARD has been seen nothing is inferred.)"""
+        if self.phase not in (Phase.TAKEOFF, Phase.TRACK) or self._cause is not None:
+            return
+        st = self.status
+        if st.armed and st.mode is Px4Mode.OFFBOARD:
+            self._in_offboard = True
+        elif self._in_offboard:
+            self._taken_over = True
+            what = ("disarmed" if not st.armed else
+                    f"left OFFBOARD for {st.mode.label if st.mode else f'custom mode {st.custom_mode:#x}'}")
+            self.abort(Cause.REFUSED, f"the vehicle {what} during the {self.phase.value}: its failsafe or another "
+                                      f"client took over")
 
     def _on_odometry(self, msg, now: float) -> None:
         est = self.estimator
+        faults = est.stats.faults
         if not est.on_odometry(msg, now):
+            self._refusal("ODOMETRY", est.stats.faults > faults)
             return
+        self._refusal("ODOMETRY", False)
         if self._last_tx_s > -math.inf and self.setup.lockstep:
             self.loop_stats.rtt_s.append(now - self._last_tx_s)
         if self._pending_usec >= 0 or est.imu_time_usec >= msg.time_usec:
@@ -301,8 +349,23 @@ class _Flight:
             self._pending_usec = msg.time_usec       # wait for its HIGHRES_IMU
 
     def _on_imu(self, msg, now: float) -> None:
-        if self.estimator.on_highres_imu(msg, now) and 0 <= self._pending_usec <= msg.time_usec:
+        est = self.estimator
+        faults = est.stats.faults
+        accepted = est.on_highres_imu(msg, now)
+        self._refusal("HIGHRES_IMU", not accepted and est.stats.faults > faults)
+        if accepted and 0 <= self._pending_usec <= msg.time_usec:
             self._sample_ready()
+
+    def _refusal(self, kind: str, refused: bool) -> None:
+        """Log the first sample of `kind` refused for what it said (non-finite, frozen, out of range: a sensor
+        fault), and the first valid one after; refused samples never reach the controller, and do not count as
+        telemetry, so a long run of them is a telemetry loss (the supervisor)."""
+        if refused and not self._refusing.get(kind):
+            self._refusing[kind] = True
+            self.event(f"telemetry refused: {self.estimator.last_refusal}; flying on the last valid sample", "WARN")
+        elif not refused and self._refusing.get(kind):
+            self._refusing[kind] = False
+            self.event(f"{kind} valid again ({self.estimator.stats.faults} samples refused so far)")
 
     def _sample_ready(self) -> None:
         self._pending_usec = -1
@@ -323,6 +386,12 @@ class _Flight:
 
     def _on_statustext(self, msg, now: float) -> None:
         text = self.status.on_statustext(msg)
+        if now - self._texts_seen.get(text, -math.inf) < TEXT_REPEAT_S:
+            self.summary.texts_repeated += 1
+            return
+        if len(self._texts_seen) >= TEXTS_TRACKED:
+            self._texts_seen.clear()
+        self._texts_seen[text] = now
         level = "WARN" if msg.severity <= mavlink.MAV_SEVERITY_WARNING else "INFO"
         self.hook.on_statustext(text, level)
         self.event(f"vehicle: {text}", level)
@@ -335,12 +404,23 @@ class _Flight:
             await asyncio.sleep(HEARTBEAT_PERIOD_S)
 
     def telemetry_age_s(self, now: float) -> float:
-        """Wall time without ODOMETRY. In lockstep the plant only answers setpoints, so the age counts from the
-        last setpoint still unanswered (a pause for a command is not a telemetry loss)."""
-        rx = self.estimator.odometry_rx_s
+        """Wall time without a valid ODOMETRY, or (fixed rate) HIGHRES_IMU, whichever is older. In lockstep the
+        plant only answers setpoints, so the age counts from the last setpoint still unanswered (a pause for a
+        command is not a telemetry loss)."""
+        est = self.estimator
         if self.setup.lockstep:
-            return now - self._last_tx_s if self._last_tx_s > rx else 0.0
-        return now - rx
+            return now - self._last_tx_s if self._last_tx_s > est.odometry_rx_s else 0.0
+        return now - min(est.odometry_rx_s, est.imu_rx_s)
+
+    def _missing(self) -> str:
+        """What the telemetry age is about: "ODOMETRY", "HIGHRES_IMU", with the refusals if there are any."""
+        est = self.estimator
+        kind = "ODOMETRY" if self.setup.lockstep or est.odometry_rx_s <= est.imu_rx_s else "HIGHRES_IMU"
+        return kind if not self._refusing.get(kind) else f"valid {kind} ({est.last_refusal})"
+
+    def patient(self, armed: bool) -> bool:
+        """Disarmed, and no telemetry yet (GROUND_SILENCE_S)."""
+        return not armed and self.estimator.odometry_time_usec < 0
 
     def heartbeat_age_s(self, now: float) -> float:
         """Time without the vehicle's HEARTBEAT. In lockstep the plant sends it at 1 Hz of simulated time, so its
@@ -362,8 +442,9 @@ class _Flight:
         warned about and counted, once per gap."""
         hb_age = self.heartbeat_age_s(now)
         silence = self.silence_s(now)
-        if hb_age > (HEARTBEAT_LOST_S if armed else GROUND_SILENCE_S) and \
-                silence > (SILENCE_LOST_S if armed else GROUND_SILENCE_S):
+        patient = self.patient(armed)
+        if hb_age > (GROUND_SILENCE_S if patient else HEARTBEAT_LOST_S) and \
+                silence > (GROUND_SILENCE_S if patient else SILENCE_LOST_S):
             self.abort(Cause.LOST, f"vehicle lost: no HEARTBEAT for {hb_age:.1f} s, no message for {silence:.2f} s")
         elif hb_age > HEARTBEAT_LOST_S and silence <= SILENCE_LOST_S and not self._heartbeat_gap:
             self._heartbeat_gap = True
@@ -380,12 +461,13 @@ class _Flight:
             armed = self.status.armed
             self.check_heartbeat(now, armed)
             age = self.telemetry_age_s(now)
-            if age > (TELEMETRY_LOST_S if armed else GROUND_SILENCE_S):
-                self.abort(Cause.LOST, f"telemetry lost: no ODOMETRY for {age:.2f} s")
+            if age > (GROUND_SILENCE_S if self.patient(armed) else TELEMETRY_LOST_S):
+                self.abort(Cause.LOST, f"telemetry lost: no {self._missing()} for {age:.2f} s")
             if age > TELEMETRY_STALE_S and not self._stale:
                 self._stale = True
-                self.event(f"telemetry stale: no ODOMETRY for {age * 1e3:.0f} ms, holding the last command" if armed
-                           else f"no ODOMETRY for {age * 1e3:.0f} ms: waiting for the vehicle (disarmed)", "WARN")
+                self.event(f"telemetry stale: no {self._missing()} for {age * 1e3:.0f} ms, holding the last command"
+                           if armed else f"no ODOMETRY for {age * 1e3:.0f} ms: waiting for the vehicle (disarmed)",
+                           "WARN")
             elif age <= TELEMETRY_STALE_S and self._stale:
                 self._stale = False
                 self.event("telemetry back")
@@ -448,6 +530,7 @@ class _Flight:
         if self._t_control0 is None:
             self._t_control0 = t
             self.controller.reset(1, 0.0, est, self.reference.sample(0.0))
+            self.guard.reset()
         on_ground = self.status.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
         if self._ground_hold is not None and on_ground != self._held:
             self._held = on_ground                      # integrators held while resting (AdaptiveMrise)
@@ -459,11 +542,17 @@ class _Flight:
             self.event(f"{phase.value}: t = {tc:.2f} s")
         if self._stale and not self.setup.lockstep:
             self.loop_stats.stale_steps += 1
+            self._hold_gap = True
             self._hold(time_usec)
             return
         ref = self.reference.sample(tc)
+        diverged = self.guard.check(tc, est, ref, self.controller.signals)
+        if diverged is not None:
+            self.abort(Cause.DIVERGED, diverged)        # the shutdown lands; until then the last command holds
+            self._hold(time_usec)
+            return
         try:
-            cmd = self.controller.update(tc, est, ref)
+            cmd = self.controller.update(self._controller_time(tc), est, ref)
             msg = self.encoder.command(cmd, time_usec)
         except (ValueError, ArithmeticError) as exc:    # NonFiniteCommand is a ValueError
             self.abort(Cause.ERROR, f"controller {self.controller.name} failed at t = {tc:.3f} s: {exc}")
@@ -474,6 +563,17 @@ class _Flight:
         if self._tick_hook is not None:
             # callables: a hook that logs at a lower rate builds them only for the steps it keeps
             self._tick_hook(time_usec * 1e-6, est, ref, cmd, self.controller.signals, self.link_stats)
+
+    def _controller_time(self, tc: float) -> float:
+        """The controller's clock: controller time less the time held on stale telemetry. The controllers integrate
+        over t - t_previous; across a hold that would be one step of hundreds of ms on errors nobody observed (it
+        made lambda-hat jump 900x after a 300 ms sensor fault, measured), so a hold is not integrated, as PX4's
+        loops bound their dt (mc_rate_control: dt constrained to 20 ms). The reference keeps real time."""
+        if self._hold_gap:
+            self._held_s += max(0.0, tc - self._tc_updated - 1.0 / self.setup.rate_hz)
+            self._hold_gap = False
+        self._tc_updated = tc
+        return tc - self._held_s
 
     def _hold(self, time_usec: int) -> None:
         """Send the last command again, re-stamped (the hook sees only steps in which the controller ran)."""
@@ -614,6 +714,9 @@ class _Flight:
                 if problem:
                     return problem
             elif step is ShutdownStep.WAIT_LANDED and not lost:
+                if self._t_land is None:          # landing already (its failsafe, another client): no Land sent
+                    self.phase, self._t_land = Phase.LAND, self._flight_time()
+                    self.event("following the vehicle's own landing")
                 try:
                     landed = await self._step_until(lambda t: self.status.on_ground, self.plan.land_timeout_s)
                 except FlightError:
@@ -695,6 +798,8 @@ class _Flight:
             self.abort(exc.cause, str(exc))
         cause = self._cause or Cause.DONE
         problem = await self.shutdown(cause)
+        if cause is Cause.DONE and self._cause is not None:
+            cause = self._cause                       # lost during the landing: that is the cause
         self.phase = Phase.DONE
         self._gate.set()
         self.hook.flush()
@@ -706,6 +811,8 @@ class _Flight:
                 self._reason = f"{self._reason}; {problem}"
         elif cause is Cause.INTERRUPTED and self._interrupts == 1:
             self._reason = "interrupted (Ctrl-C): landed and disarmed"
+        elif cause is Cause.DIVERGED or self._taken_over:
+            self._reason = f"{self._reason}; landed and disarmed"
 
     def finish_summary(self, wall_s: float) -> FlightSummary:
         s, plan, ls = self.summary, self.plan, self.conn.link.stats
@@ -719,6 +826,10 @@ class _Flight:
         s.deadline_misses, s.stale_steps = self.loop_stats.deadline_misses, self.loop_stats.stale_steps
         s.messages_received, s.messages_sent, s.messages_lost = ls.messages_received, ls.messages_sent, ls.lost
         s.link_errors, s.wall_s = ls.errors, wall_s
+        s.datagrams_received = ls.datagrams_in
+        st = self.estimator.stats
+        s.refused = {"non-finite": st.non_finite, "frozen": st.frozen, "out of range": st.out_of_range,
+                     "unknown frame": st.bad_frame}
         return s
 
 

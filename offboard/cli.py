@@ -13,8 +13,10 @@ Every user error (bad file, field or value) ends as one line `offboard: error: .
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from offboard.app import EXIT_INTERRUPTED
 from offboard.controllers import CONTROLLERS, UnknownControllerError, make_controller
@@ -175,5 +177,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_INTERRUPTED
 
 
+def run() -> NoReturn:
+    """`main()` as a process: exit without the interpreter's teardown. Once main() returns the flight's files are
+    closed and merged and its output is written; tearing down numba, rerun and numpy then still takes 0.5 s
+    (measured), which a user (or a supervisor waiting for the app to stop after losing the vehicle) would wait for."""
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

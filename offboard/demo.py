@@ -30,7 +30,8 @@ from pathlib import Path
 
 from mavlink_bridge.px4 import GCS_LOCAL_PORT, GCS_REMOTE_PORT, OFFBOARD_LOCAL_PORT, OFFBOARD_REMOTE_PORT
 from offboard.app import EXIT_NO_VEHICLE, FlightOutcome, FlightSetup, LoopStats, fly, open_connection
-from offboard.flight_cli import Console, flight_setup, make_recorder, recording_plan, report_outcome
+from offboard.flight_cli import (Console, check_recording_space, flight_setup, make_recorder, recording_plan,
+                                 report_outcome)
 from offboard.summary import FlightSummary
 
 DEMO_LOG = "flight.rrd"            # the recording the demo writes unless --log says otherwise or --no-log
@@ -183,6 +184,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     gcs_port = args.gcs_port or free_udp_port()
     plan = recording_plan(args)
     setup = flight_setup(args, f"udpin:127.0.0.1:{app_port}", lockstep, connect_timeout_s=PLANT_START_TIMEOUT_S)
+    check_recording_space(plan, setup)
     # --spawn: the viewer first, the plant streams to it; else the recorder (rerun's import) while the plant boots
     spawned = make_recorder(plan, True, setup) if args.spawn else None
     plan = spawned.plan if spawned is not None else plan

@@ -19,6 +19,7 @@ from mavlink_bridge import EndpointError, SigningKeyError, load_key, parse_endpo
 from mavlink_bridge.px4 import OFFBOARD_REMOTE_PORT
 from offboard.app import FlightOutcome, FlightSetup, fly
 from offboard.controllers import CONTROLLERS, make_controller
+from offboard.guard import GuardError, GuardLimits
 from offboard.setpoints import SetpointMode
 from offboard.trajectories import TrajectoryError, WithTakeoff, from_spec
 from sitl_plant.params import DEFAULT_VEHICLE, load_vehicle
@@ -29,7 +30,7 @@ MAX_RATE_HZ = 1000.0                 # the plant's physics step is 1 ms
 
 
 # Errors a user can cause with flight options or files, beyond offboard.cli.USER_ERRORS; each is one line.
-FLIGHT_USER_ERRORS = (SigningKeyError, EndpointError, RecordingError)
+FLIGHT_USER_ERRORS = (SigningKeyError, EndpointError, RecordingError, GuardError)
 
 
 def _number(low: float, high: float = math.inf):
@@ -42,6 +43,17 @@ def _number(low: float, high: float = math.inf):
             raise argparse.ArgumentTypeError(f"must be in ({low:g}, {high:g}], got {text!r}")
         return value
     return parse
+
+
+def _limit(text: str) -> float:
+    """A guard limit: a number > 0, or inf (off)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or inf, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0 (inf: off), got {text!r}")
+    return value
 
 
 def _bind(text: str) -> str:
@@ -88,6 +100,15 @@ def add_flight_options(p: argparse.ArgumentParser, *, duration: float | None = N
                    help="the recording id (default: a new one); give the plant the same (docs/recording.md)")
     p.add_argument("--log-rate", type=_number(0.0), default=None, metavar="HZ",
                    help="log one row per 1/HZ of simulated time instead of every control step")
+    g = GuardLimits()
+    p.add_argument("--guard-tilt-max", type=_limit, default=g.tilt_max_deg, metavar="DEG",
+                   help=f"divergence guard: land once the vehicle tilts beyond this [deg], default "
+                        f"{g.tilt_max_deg:g} (inf: off)")
+    p.add_argument("--guard-position-error-max", type=_limit, default=g.position_error_max_m, metavar="M",
+                   help=f"divergence guard: land once |p - p_d| exceeds this [m], default {g.position_error_max_m:g}")
+    p.add_argument("--guard-lambda-growth-max", type=_limit, default=g.lambda_growth_max, metavar="X",
+                   help=f"divergence guard (adaptive MRISE): land once a lambda-hat exceeds X times its start "
+                        f"value, default {g.lambda_growth_max:g}")
 
 
 def add_fly_parser(sub) -> None:
@@ -95,7 +116,8 @@ def add_fly_parser(sub) -> None:
     link = fly_p.add_mutually_exclusive_group()
     link.add_argument("--udp", type=_bind, default=None, metavar="[HOST:]PORT",
                       help=f"bind this UDP port and wait for the vehicle, as MAVSDK's udpin (default "
-                           f"127.0.0.1:{OFFBOARD_REMOTE_PORT})")
+                           f"127.0.0.1:{OFFBOARD_REMOTE_PORT}: loopback only; 0.0.0.0:PORT listens on every "
+                           f"interface)")
     link.add_argument("--connect", type=_connect, default=None, metavar="udpout:HOST:PORT",
                       help="talk first to a vehicle listening at HOST:PORT")
     fly_p.add_argument("--lockstep", action="store_true",
@@ -121,9 +143,11 @@ def flight_setup(args: argparse.Namespace, endpoint: str, lockstep: bool,
         finite = trajectory.duration_s is not None and math.isfinite(trajectory.duration_s)
         duration = trajectory.duration_s if finite else 30.0
     key = load_key(args.signing_key) if args.signing_key else None
+    guard = GuardLimits(tilt_max_deg=args.guard_tilt_max, position_error_max_m=args.guard_position_error_max,
+                        lambda_growth_max=args.guard_lambda_growth_max)
     return FlightSetup(endpoint=endpoint, nominal=nominal, controller=controller, trajectory=trajectory,
                        duration_s=duration, rate_hz=args.rate, mode=SetpointMode(args.mode), lockstep=lockstep,
-                       signing_key=key, connect_timeout_s=connect_timeout_s)
+                       signing_key=key, connect_timeout_s=connect_timeout_s, guard=guard)
 
 
 def recording_plan(args: argparse.Namespace) -> RecordingPlan | None:
@@ -131,6 +155,13 @@ def recording_plan(args: argparse.Namespace) -> RecordingPlan | None:
     if args.log is None and not args.spawn:
         return None
     return RecordingPlan.make(args.log, recording_id=args.recording_id, rate_hz=args.log_rate)
+
+
+def check_recording_space(plan: RecordingPlan | None, setup: FlightSetup) -> None:
+    """RecordingError now, before any socket opens, if the recording of this flight will not fit on its disk."""
+    if plan is not None and plan.log_path is not None:
+        takeoff = WithTakeoff(setup.trajectory).takeoff_duration_s
+        plan.check_space(setup.prestream_s + takeoff + setup.duration_s)
 
 
 def make_recorder(plan: RecordingPlan | None, spawn: bool, setup: FlightSetup):
@@ -174,6 +205,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     endpoint = args.connect or args.udp or str(parse_endpoint(f"udpin:127.0.0.1:{OFFBOARD_REMOTE_PORT}"))
     plan = recording_plan(args)
     setup = flight_setup(args, endpoint, args.lockstep, args.connect_timeout)
+    check_recording_space(plan, setup)
     recorder = make_recorder(plan, args.spawn, setup)
     outcome = asyncio.run(fly(setup, recorder, Console()))
     return report_outcome(outcome, recorder)

@@ -300,7 +300,12 @@ class FlightRecorder:
         rows = 0 if self._buf is None else self._buf.taken
         if rows:   # the app logs its landing (HOLD) steps too: the last position is where the vehicle came down
             log_marker(self.rec, LANDING, self._last_t, self._last_p, "landing")
-        self.rec.flush()
+        try:
+            self.rec.flush()
+        except RuntimeError as exc:        # rerun's file writer has stopped: the disk filled up, or the file went
+            self.rec.disconnect()
+            raise RecordingError(f"--log {self.log_path}: the app's part could not be written: {exc} (disk full?); "
+                                 f"the flight itself was not affected") from None
         self.rec.disconnect()
         plant = "not requested" if self.log_path is None else self._finish_file(rows)
         self._summary = RecordingSummary(self.log_path, self.recording_id, rows, plant)

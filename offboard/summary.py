@@ -69,6 +69,9 @@ class FlightSummary:
     messages_sent: int = 0
     messages_lost: int = 0                # sequence gaps (Link stats)
     link_errors: int = 0                  # dropped frames: CRC, junk, signing refusals ... (Link stats)
+    datagrams_received: int = 0           # every datagram that reached the app's MAVLink parser (Link stats)
+    refused: dict[str, int] = field(default_factory=dict)   # telemetry samples refused, by reason (estimator)
+    texts_repeated: int = 0               # vehicle STATUSTEXTs not shown: the same text within a second
     wall_s: float = 0.0                   # wall time from connection to the end [s]
 
     @property
@@ -92,6 +95,10 @@ class FlightSummary:
                        f"{DIVERGENCE_M:g} m or tilt > 90 deg)")
         out.append(f"timing: {self.control_steps} control steps, {self.deadline_misses} deadline misses, "
                    f"{self.stale_steps} held on stale telemetry")
+        refused = sum(self.refused.values())
+        detail = ", ".join(f"{n} {why}" for why, n in self.refused.items() if n)
+        out.append(f"input: {self.datagrams_received} datagrams; {refused} telemetry samples refused"
+                   f"{f' ({detail})' if detail else ''}; {self.texts_repeated} repeated vehicle messages not shown")
         out.append(f"link: {self.messages_received} received, {self.messages_sent} sent, {self.messages_lost} lost "
                    f"({self.loss_pct:.2f} %), {self.link_errors} dropped as invalid, {self.heartbeat_gaps} heartbeat "
                    f"gaps")

@@ -10,9 +10,20 @@ from __future__ import annotations
 
 import math
 import os
+import shutil
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
+
+
+# Disk use of a recording [bytes per second of simulated flight], measured on a 25 s lockstep hover at 250 Hz
+# (December 2026): the app's part 0.40 MB/s, the plant's 0.14 MB/s, and the merged file their sum, written while
+# both parts still exist. `--log-rate` scales the rows, and so roughly the size.
+BYTES_PER_S = 2 * 0.55e6
+FULL_RATE_HZ = 250.0
+# The landing that follows the flight, whose length depends on the height: from the lifted helix' top (32 m) PX4's
+# descent speeds need about 27 s.
+LANDING_ALLOWANCE_S = 30.0
 
 
 class RecordingError(ValueError):
@@ -59,6 +70,20 @@ class RecordingPlan:
         return cls(None if log_path is None else check_log_path(log_path),
                    uuid.uuid4().hex if recording_id is None else check_recording_id(recording_id),
                    check_rate(rate_hz), connect_url)
+
+    def check_space(self, flight_s: float) -> None:
+        """RecordingError if the file system of --log has less room than a flight of `flight_s` seconds (before its
+        landing) will record: a disk that fills up mid-flight loses the recording, and rerun may hang on a file
+        it cannot start."""
+        if self.log_path is None:
+            return
+        scale = 1.0 if self.rate_hz is None else min(1.0, self.rate_hz / FULL_RATE_HZ)
+        need = BYTES_PER_S * scale * (flight_s + LANDING_ALLOWANCE_S)
+        folder = self.log_path.resolve().parent
+        free = shutil.disk_usage(folder).free
+        if free < need:
+            raise RecordingError(f"--log {self.log_path}: {free / 1e6:.1f} MB free in {folder}, the recording of "
+                                 f"this flight needs about {need / 1e6:.0f} MB (lower it with --log-rate)")
 
     def part(self, side: str) -> Path | None:
         """The file of one side's part ("app" or "plant"), next to the merged file."""

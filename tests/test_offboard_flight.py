@@ -26,10 +26,11 @@ REPO = Path(__file__).resolve().parents[1]
 HANG_S = 120.0          # bounds a wait for a process that hangs; never a timing assertion
 # Over MAVLink the loop has one lockstep period of transport delay and an estimate from telemetry (filtered gyro
 # derivative instead of the in-process sensor model). Actuator mode flies the in-process bound as it is; rates mode
-# hands the attitude loop to the plant's PX4 rate controller, whose tracking the MRISE bound does not cover: 3x.
-# Measured: 3.4 cm with the 350 rad/s motor limit, 6.5-7.1 cm since set A's limit became 300 rad/s (T/W 1.77, PX4
-# SITL output semantics, docs/plant-model.md); the PX4 rate loop has less torque headroom there.
-RMS_BOUND_M = {"actuator": HELIX_RMS_BOUND_M, "rates": 3.0 * HELIX_RMS_BOUND_M}
+# hands the attitude loop to the plant's PX4 rate controller, whose tracking the MRISE bound does not cover: 2x.
+# Measured (lockstep, December 2026): 3.1 cm; 6.5-7.1 cm before the app told the adaptive MRISE that the vehicle
+# makes the torque on this path (set_torque_applied(False): its nominal mixer had lowered thrust for a torque nobody
+# applied).
+RMS_BOUND_M = {"actuator": HELIX_RMS_BOUND_M, "rates": 2.0 * HELIX_RMS_BOUND_M}
 RMS = re.compile(r"position RMS ([\d.]+) m")
 
 

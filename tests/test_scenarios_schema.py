@@ -47,7 +47,7 @@ def test_paper_case_reads_as_the_paper():
     assert all(abs(d) <= 0.10 for d in deltas.values())
     assert deltas == s.true_deltas()                       # seeded: the same vehicle every time
     paper = load_scenario(REPO / "scenarios" / "paper_gains_as_published.toml")
-    assert paper.gains == "amrise_paper" and paper.criteria.diverged is True
+    assert paper.gains == "amrise_paper" and paper.criteria.app_exit == ("diverged",)   # the divergence guard
 
 
 def test_resolved_scenario_round_trips_through_json(tmp_path):

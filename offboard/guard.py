@@ -1,0 +1,115 @@
+"""The divergence guard of the offboard app: stop the flight (Land) once the controller has lost the vehicle.
+
+Checked at every control step on what the app knows (the telemetry estimate, the reference, the controller's
+signals), so a divergence ends in a landing that is logged and reported instead of a flight that goes on
+"tracking" a vehicle on its back (issue 9). Three limits, each a named option of `offboard fly` / `demo`
+(`--guard-tilt-max`, `--guard-position-error-max`, `--guard-lambda-growth-max`; inf switches one off):
+
+- tilt: the angle between the body z axis and the world's vertical. Normal flights stay within the controllers'
+  own tilt limit (45 deg, MPC_TILTMAX_AIR's default in PX4); the paper's published gains tip over through 90 deg
+  within 2.3 s of the take-off. 60 deg catches that in its first half.
+- position error |p - p_d|: a flight of the shipped scenarios stays within 0.3 m (figure eight over a lossy link,
+  docs/scenarios.md); 1 m is what the reliability suite calls diverged (tests/test_reliability_link.py).
+- lambda-hat growth (adaptive MRISE only, the controllers whose signals carry `lambda_hat_1` / `lambda_hat_2`): the
+  largest lambda-hat over its start value. Measured (+-10 % uncertainty, 30 s): in-process below 1.3x on the
+  paper's helix and 2.2x on the 0.5 g figure eight; over MAVLink below 2.3x (real time, figure eight, sensor noise)
+  but once 5.0x on the yaw axis in a real-time flight of 6 mm RMS on a loaded machine, so 10x; a run-away
+  adaptation grows past it within seconds (the published gains: 8x at the tip-over, which the tilt limit catches
+  first; a wound-up take-off on the ground, seed 1 of paper_helix_10pct before the ground-hold fix: 12x).
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from offboard.controllers.base import Estimate, Reference
+
+LAMBDA_SIGNALS = ("lambda_hat_1", "lambda_hat_2")
+LAMBDA_EVERY = 10            # steps between two lambda-hat checks: signals() copies ~20 arrays (15 us per call)
+
+
+class GuardError(ValueError):
+    """A guard limit is not a positive number (one line naming it)."""
+
+
+@dataclass(frozen=True)
+class GuardLimits:
+    tilt_max_deg: float = 60.0               # [deg] body z from the vertical
+    position_error_max_m: float = 1.0        # [m] |p - p_d|, world ENU
+    lambda_growth_max: float = 10.0          # [1] max_i lambda_hat_i / lambda_hat_i(0)
+
+    def __post_init__(self) -> None:
+        for name in ("tilt_max_deg", "position_error_max_m", "lambda_growth_max"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value) or value <= 0:
+                raise GuardError(f"guard: {name}: must be a number > 0 (inf: off), got {value!r}")
+        if self.lambda_growth_max <= 1.0:
+            raise GuardError(f"guard: lambda_growth_max: must be > 1 (lambda-hat starts at 1x), "
+                             f"got {self.lambda_growth_max!r}")
+
+
+class DivergenceGuard:
+    """`check(t, est, ref, signals)` once per control step: None, or the one-line reason to land (then latched)."""
+
+    def __init__(self, limits: GuardLimits = GuardLimits(), lambda_signals: tuple[str, ...] = LAMBDA_SIGNALS) -> None:
+        """`lambda_signals`: the lambda-hats whose growth is watched. On the body-rate path (rates mode) the
+        vehicle's rate loop makes the torque, so lambda_hat_2 (which scales only tau_Omega) adapts on attitude
+        errors its torque never acts on and grows without harm (10x in 30 s of the lockstep helix, measured):
+        the app watches lambda_hat_1 alone there."""
+        self.limits = limits
+        self._watched = lambda_signals
+        self._cos_tilt_min = math.cos(math.radians(limits.tilt_max_deg)) if limits.tilt_max_deg < 180 else -math.inf
+        self._lambda0: dict[str, np.ndarray] | None = None
+        self._lambda_off = not math.isfinite(limits.lambda_growth_max)
+        self._k = 0
+        self.tripped: str | None = None
+
+    def reset(self) -> None:
+        """A new flight: forget lambda-hat's start values (taken from the first check after the controller reset)."""
+        self._lambda0, self._k, self.tripped = None, 0, None
+        self._lambda_off = not math.isfinite(self.limits.lambda_growth_max)
+
+    def check(self, t: float, est: Estimate, ref: Reference,
+              signals: Callable[[], Mapping[str, np.ndarray]]) -> str | None:
+        """t [s] controller time; `signals` is the controller's signals method (called only for lambda-hat)."""
+        if self.tripped is not None:
+            return self.tripped
+        q = est.q_enu_flu[0]
+        cos_tilt = 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2])        # R[2, 2]: body z . world z
+        if not cos_tilt >= self._cos_tilt_min:
+            tilt = math.degrees(math.acos(max(-1.0, min(1.0, cos_tilt)))) if math.isfinite(cos_tilt) else math.nan
+            return self._trip(f"tilt {tilt:.0f} deg > {self.limits.tilt_max_deg:g} deg", t)
+        p, pd = est.p_enu[0], ref.p_enu
+        err = math.sqrt((p[0] - pd[0]) ** 2 + (p[1] - pd[1]) ** 2 + (p[2] - pd[2]) ** 2)
+        if not err <= self.limits.position_error_max_m:
+            return self._trip(f"position error {err:.2f} m > {self.limits.position_error_max_m:g} m", t)
+        if not self._lambda_off and self._k % LAMBDA_EVERY == 0:
+            reason = self._lambda_check(signals())
+            if reason:
+                return self._trip(reason, t)
+        self._k += 1
+        return None
+
+    def _lambda_check(self, sig: Mapping[str, np.ndarray]) -> str | None:
+        if self._lambda0 is None:
+            present = [name for name in self._watched if name in sig]
+            if not present:
+                self._lambda_off = True              # not an adaptive controller: nothing to watch
+                return None
+            self._lambda0 = {name: np.maximum(np.abs(np.asarray(sig[name], dtype=float).ravel()), 1e-9)
+                             for name in present}
+            return None
+        for name, start in self._lambda0.items():
+            growth = np.abs(np.asarray(sig[name], dtype=float).ravel()) / start
+            worst = int(np.argmax(growth))
+            if not growth[worst] <= self.limits.lambda_growth_max:
+                return (f"{name}[{worst}] grew {growth[worst]:.1f}x its start value "
+                        f"(> {self.limits.lambda_growth_max:g}x): the adaptation runs away")
+        return None
+
+    def _trip(self, what: str, t: float) -> str:
+        self.tripped = f"divergence guard: {what} at t = {t:.2f} s"
+        return self.tripped
