@@ -185,6 +185,7 @@ def sweep_png(grid, cells: list[dict], path: Path) -> None:
     for i, d in enumerate(grid.disturbance):
         for j, (q, _, unit) in enumerate(QUANTITIES):
             ax = axes[i][j]
+            shown = False                    # a finite bar in this panel (else every vehicle diverged)
             for k, c in enumerate(grid.controllers):
                 rec = [next(r for r in cells if r["controller"] == c and r["level"] == lv and r["disturbance"] == d
                             and r["window_s"] == w) for lv in grid.levels]
@@ -193,6 +194,7 @@ def sweep_png(grid, cells: list[dict], path: Path) -> None:
                 stds = [r[f"{q}_std"] if math.isfinite(r[f"{q}_std"]) else 0.0 for r in rec]
                 # log axis: the lower error bar stops at the smallest seed's value, not at mean - std < 0
                 low = [max(0.0, m - r[f"{q}_min"]) if math.isfinite(m) else 0.0 for m, r in zip(means, rec)]
+                shown = shown or any(m > 0 for m in means if math.isfinite(m))
                 ax.bar(xs, means, width, yerr=[low, stds], capsize=2, color=colours[k % 10],
                        label=CONTROLLER_LABELS.get(c, c))
                 for xi, r in zip(xs, rec):
@@ -202,7 +204,11 @@ def sweep_png(grid, cells: list[dict], path: Path) -> None:
             ax.set_xticks(x, [f"{100 * lv:g} %" for lv in grid.levels])
             symbol = {"P": "P", "V": "V", "omega": r"$\omega$", "Omega": r"$\Omega$"}[q]
             ax.set_title(f"{symbol} [{unit}], disturbance {d}", fontsize=9)
-            ax.set_yscale("log")             # the cascade's errors are 30x the others': linear hides them
+            if shown:                        # the cascade's errors are 30x the others': linear hides them
+                ax.set_yscale("log")
+            else:
+                ax.set_yticks([])
+                ax.text(0.5, 0.5, "every vehicle diverged", transform=ax.transAxes, ha="center", fontsize=8)
             ax.tick_params(labelsize=8)
             ax.grid(axis="y", alpha=0.3, which="both")
     handles, labels = axes[0][0].get_legend_handles_labels()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import math
 import dataclasses
 import sys
 from pathlib import Path
@@ -83,6 +84,17 @@ def test_png_is_skipped_without_matplotlib(tiny, tmp_path, monkeypatch):
     lines = report.write_sweep_outputs(grid, rows, cells, tmp_path, wall_s=wall, command="x")
     assert any(line.startswith("PNG skipped: matplotlib is not installed") for line in lines)
     assert (tmp_path / "sweep.csv").exists() and not (tmp_path / "sweep.png").exists()
+
+
+def test_png_of_a_row_where_every_vehicle_diverged(tiny, tmp_path):
+    """The literal 5 N sweep diverges every vehicle with the disturbance on: no finite bar for a log axis (it
+    raised in matplotlib); the panel says so instead."""
+    pytest.importorskip("matplotlib")
+    grid, _, cells, _ = tiny
+    diverged = [{**c, **{k: math.nan for k in c if k.endswith(("_mean", "_std", "_min", "_max"))},
+                 "diverged": c["n"]} if c["disturbance"] == "on" else c for c in cells]
+    report.sweep_png(grid, diverged, tmp_path / "sweep.png")
+    assert (tmp_path / "sweep.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def _has_matplotlib() -> bool:
