@@ -8,14 +8,19 @@ signals), so a divergence ends in a landing that is logged and reported instead 
 - tilt: the angle between the body z axis and the world's vertical. Normal flights stay within the controllers'
   own tilt limit (45 deg, MPC_TILTMAX_AIR's default in PX4); the paper's published gains tip over through 90 deg
   within 2.3 s of the take-off. 60 deg catches that in its first half.
-- position error |p - p_d|: a flight of the shipped scenarios stays within 0.3 m (figure eight over a lossy link,
-  docs/scenarios.md); 1 m is what the reliability suite calls diverged (tests/test_reliability_link.py).
+- position error |p - p_d|, from the lift-off on (0.2 m above the first checked position): a vehicle short of
+  thrust sits while the take-off reference climbs away from it. Measured on flights that recover: seed 1 of
+  paper_helix_10pct (true K_T -7 %, T/W 1.65) is 1.75 m behind its reference at the lift-off and tracks at 1.7 cm
+  from 5 s on; the shipped scenarios otherwise stay within 0.3 m. Default 3 m. The reliability suite flies its
+  link cases with 1 m (tests/test_reliability_link.py: beyond it a flight has diverged).
 - lambda-hat growth (adaptive MRISE only, the controllers whose signals carry `lambda_hat_1` / `lambda_hat_2`): the
-  largest lambda-hat over its start value. Measured (+-10 % uncertainty, 30 s): in-process below 1.3x on the
-  paper's helix and 2.2x on the 0.5 g figure eight; over MAVLink below 2.3x (real time, figure eight, sensor noise)
-  but once 5.0x on the yaw axis in a real-time flight of 6 mm RMS on a loaded machine, so 10x; a run-away
-  adaptation grows past it within seconds (the published gains: 8x at the tip-over, which the tilt limit catches
-  first; a wound-up take-off on the ground, seed 1 of paper_helix_10pct before the ground-hold fix: 12x).
+  largest lambda-hat over its start value. lambda-hat only grows while errors persist (eq. (lambda_hat), bounded by
+  its leakage), so it measures how long the errors lasted more than how large they were. Measured (+-10 %
+  uncertainty, 30 s): in-process below 1.3x on the paper's helix and 2.2x on the 0.5 g figure eight; over MAVLink
+  below 2.3x in real time with sensor noise, but 8x (lambda_hat_1) and 14x (lambda_hat_2) on seed 1 of
+  paper_helix_10pct, whose take-off saturates the motors for seconds and which then tracks at 1.7 cm. Default
+  50x: a limit for adaptation that runs away, not for a hard take-off (the published gains reach 8x at their
+  tip-over, which the tilt limit catches first).
 """
 from __future__ import annotations
 
@@ -28,6 +33,7 @@ import numpy as np
 from offboard.controllers.base import Estimate, Reference
 
 LAMBDA_SIGNALS = ("lambda_hat_1", "lambda_hat_2")
+LIFTOFF_M = 0.2             # [m] above the first checked position: lifted off, the position error counts
 LAMBDA_EVERY = 10            # steps between two lambda-hat checks: signals() copies ~20 arrays (15 us per call)
 
 
@@ -38,8 +44,8 @@ class GuardError(ValueError):
 @dataclass(frozen=True)
 class GuardLimits:
     tilt_max_deg: float = 60.0               # [deg] body z from the vertical
-    position_error_max_m: float = 1.0        # [m] |p - p_d|, world ENU
-    lambda_growth_max: float = 10.0          # [1] max_i lambda_hat_i / lambda_hat_i(0)
+    position_error_max_m: float = 3.0        # [m] |p - p_d|, world ENU
+    lambda_growth_max: float = 50.0          # [1] max_i lambda_hat_i / lambda_hat_i(0)
 
     def __post_init__(self) -> None:
         for name in ("tilt_max_deg", "position_error_max_m", "lambda_growth_max"):
@@ -66,10 +72,13 @@ class DivergenceGuard:
         self._lambda_off = not math.isfinite(limits.lambda_growth_max)
         self._k = 0
         self.tripped: str | None = None
+        self._z0: float | None = None       # [m] ENU height of the first check (the vehicle at rest)
+        self._lifted = False                # it has since climbed LIFTOFF_M above it
 
     def reset(self) -> None:
         """A new flight: forget lambda-hat's start values (taken from the first check after the controller reset)."""
         self._lambda0, self._k, self.tripped = None, 0, None
+        self._z0, self._lifted = None, False
         self._lambda_off = not math.isfinite(self.limits.lambda_growth_max)
 
     def check(self, t: float, est: Estimate, ref: Reference,
@@ -84,7 +93,15 @@ class DivergenceGuard:
             return self._trip(f"tilt {tilt:.0f} deg > {self.limits.tilt_max_deg:g} deg", t)
         p, pd = est.p_enu[0], ref.p_enu
         err = math.sqrt((p[0] - pd[0]) ** 2 + (p[1] - pd[1]) ** 2 + (p[2] - pd[2]) ** 2)
-        if not err <= self.limits.position_error_max_m:
+        if not math.isfinite(err):
+            return self._trip(f"position error {err} (not finite)", t)
+        if not self._lifted:
+            # Before the lift-off the position error is not checked: a vehicle short of thrust sits while the
+            # take-off reference climbs away from it (seed 1 of paper_helix_10pct, true K_T -7 %: 1 m of error
+            # 2 s into the take-off, then it lifts off and tracks at 1.7 cm). A tip-over there shows as tilt.
+            self._z0 = p[2] if self._z0 is None else self._z0
+            self._lifted = p[2] - self._z0 > LIFTOFF_M
+        if err > self.limits.position_error_max_m and self._lifted:
             return self._trip(f"position error {err:.2f} m > {self.limits.position_error_max_m:g} m", t)
         if not self._lambda_off and self._k % LAMBDA_EVERY == 0:
             reason = self._lambda_check(signals())

@@ -31,10 +31,11 @@ TMP_PATH = re.compile(r"/tmp/pytest-of-[^/\s]+/pytest-\d+/[^/\s]+")   # a test's
 # What each family exercises and how: fixed prose, the figures come from the results.
 FAMILIES = {
     "link": "Real time, real UDP: the plant's `[link]` impairments on the offboard link (both directions), a figure "
-            "eight of 8 s. A flight passes when it completes (lands and disarms, tracking error below 1 m) or fails "
-            "safe (the app's divergence guard or a loss of the link lands it, and the vehicle ends down and "
-            "disarmed), never when it diverges silently. The figure is the position RMS error over the trajectory "
-            "phase, from the app's summary (blank: the trajectory phase was never reached).",
+            "eight of 6 s, the guard's position limit at 1 m. A flight passes when it completes (lands and disarms, "
+            "tracking error below 1 m) or fails safe (the app's divergence guard or a loss of the link lands it, "
+            "and the vehicle ends down and disarmed), never when it diverges silently. The figure is the position "
+            "RMS error over the trajectory phase, from the app's summary (blank: the trajectory phase was never "
+            "reached).",
     "process kills": "SIGKILL at seeded moments spread over the connection, the pre-stream, the take-off, the "
                      "trajectory and the landing (lockstep hover flights, two at a time).",
     "sensor faults": "The plant's `[[faults.sensor]]` corrupts ODOMETRY or HIGHRES_IMU on the offboard link from t0 "

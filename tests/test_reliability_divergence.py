@@ -47,7 +47,9 @@ def test_the_guard_trips_on_tilt_position_error_and_lambda_hat_and_latches():
     assert reason == "divergence guard: tilt 61 deg > 60 deg at t = 0.20 s"
     assert guard.check(0.3, _est(), _ref(), lambda: lam) == reason           # latched
     guard.reset()
-    assert "position error 1.50 m > 1 m" in guard.check(0.0, _est(p=(1.5, 0, 1)), _ref(), lambda: lam)
+    assert guard.check(0.0, _est(p=(0, 0, 0)), _ref(), lambda: lam) is None      # at rest: the take-off point
+    assert guard.check(0.1, _est(p=(1.5, 0, 0.1)), _ref(), lambda: lam) is None  # not lifted off: not checked
+    assert "position error 1.50 m > 1 m" in guard.check(0.2, _est(p=(1.5, 0, 1)), _ref(), lambda: lam)
     guard.reset()
     assert guard.check(0.0, _est(), _ref(), lambda: lam) is None             # lambda-hat's start values
     grown = {"lambda_hat_1": np.array([[1.0, 1.0, 1.0]]), "lambda_hat_2": np.array([[2.0, 10.2, 2.0]])}
@@ -62,7 +64,7 @@ def test_the_guard_ignores_lambda_for_controllers_without_it_and_nan_trips():
     for k in range(30):
         assert guard.check(0.01 * k, _est(), _ref(), lambda: calls.append(k) or {"thrust": np.ones(1)}) is None
     assert calls == [0]                                  # asked once, then never again
-    assert "position error nan" in DivergenceGuard().check(0.0, _est(p=(math.nan, 0, 0)), _ref(), dict)
+    assert "position error nan (not finite)" in DivergenceGuard().check(0.0, _est(p=(math.nan, 0, 0)), _ref(), dict)
 
 
 @pytest.mark.parametrize("kw", [dict(tilt_max_deg=0), dict(position_error_max_m=-1), dict(lambda_growth_max=1.0),

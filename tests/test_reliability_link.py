@@ -30,7 +30,8 @@ CONTROLLERS = {"px4-rates": ["--controller", "px4", "--mode", "rates"],
                "se3-actuator": ["--controller", "se3", "--mode", "actuator"]}
 CASES = [(imp, ctrl) for ctrl in ("px4-rates", "amrise-actuator") for imp in IMPAIRMENTS] + [
     ("delay-20ms", "mrise-actuator"), ("delay-20ms", "se3-actuator")]
-FLIGHT = ["--trajectory", "figure8", "--duration", "6"]
+# The guard's position limit at the suite's own bound (default 3 m): a flight beyond DIVERGED_M is landed.
+FLIGHT = ["--trajectory", "figure8", "--duration", "6", "--guard-position-error-max", str(DIVERGED_M)]
 WORKERS = 4                   # real-time flights mostly wait: four at a time on two CPUs
 
 
