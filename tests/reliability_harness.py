@@ -299,6 +299,16 @@ class Flight:
     app: App
     gcs: GroundStation
 
+    def fly_to_end(self) -> tuple[int, bool, int, dict]:
+        """Wait for the app to end and the vehicle to be down and disarmed (as the ground station sees it), then
+        close: (app exit status, down and disarmed, plant exit status, plant --stats)."""
+        try:
+            rc = self.app.wait(timeout=HANG_S)
+            down = self.gcs.wait(lambda s: s.down_and_disarmed, timeout=HANG_S)
+        finally:
+            prc, stats = self.close()
+        return rc, down, prc, stats
+
     def close(self) -> tuple[int, dict]:
         if self.app.proc is not None and self.app.proc.poll() is None:
             self.app.kill()

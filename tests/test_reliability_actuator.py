@@ -16,7 +16,7 @@ import pytest
 from offboard.controllers import make_controller
 from offboard.simulate import simulate
 from offboard.trajectories import from_spec
-from reliability_harness import FAST_LAND, HANG_S, start_flight
+from reliability_harness import FAST_LAND, start_flight
 from sitl_plant import disturbances
 from sitl_plant.params import load_vehicle
 from sitl_plant.uncertainty import sample_uncertainty
@@ -58,11 +58,7 @@ def test_one_motor_at_70_percent_over_mavlink(tmp_path, reliability):
               "faults": {"motor_effectiveness": list(EFFECTIVENESS), "motor_fault_t0_s": 10.0}}
     flight = start_flight(tmp_path, config, ["--trajectory", "helix:z=2", "--duration", str(DURATION_S)],
                           lockstep=True)
-    try:
-        rc = flight.app.wait(timeout=HANG_S)
-        down = flight.gcs.wait(lambda s: s.down_and_disarmed, timeout=HANG_S)
-    finally:
-        prc, stats = flight.close()
+    rc, down, prc, stats = flight.fly_to_end()
     rms, worst = flight.app.tracking()
     applied = stats.get("faults", {}).get("motor_effectiveness") == list(EFFECTIVENESS)
     ok = rc == 0 and down and prc == 0 and worst < 1.0 and applied and stats["sim_time_s"] > 10.0

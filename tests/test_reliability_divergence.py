@@ -19,7 +19,7 @@ import pytest
 
 from offboard.controllers.base import Estimate, Reference
 from offboard.guard import DivergenceGuard, GuardError, GuardLimits
-from reliability_harness import FAST_LAND, HANG_S, REPO, start_flight
+from reliability_harness import FAST_LAND, REPO, start_flight
 
 EXIT_DIVERGED = 6
 
@@ -91,11 +91,7 @@ def test_published_gains_tip_over_and_the_guard_lands_and_reports(tmp_path, reli
     flight = start_flight(tmp_path, _scenario_plant_config(),
                           ["--gains", "amrise_paper", "--trajectory", "helix:z=2", "--duration", "30"],
                           lockstep=True)
-    try:
-        rc = flight.app.wait(timeout=HANG_S)
-        down = flight.gcs.wait(lambda s: s.down_and_disarmed, timeout=HANG_S)
-    finally:
-        prc, _ = flight.close()
+    rc, down, prc, _ = flight.fly_to_end()
     err = flight.app.err.text
     trip = re.search(r"divergence guard: (.+?) at t = ([\d.]+) s", flight.app.out.text)
     ok = (rc == EXIT_DIVERGED and down and prc == 0 and trip is not None and err.count("\n") == 1

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 
-from reliability_harness import FAST_LAND, HANG_S, in_pairs, start_flight
+from reliability_harness import FAST_LAND, in_pairs, start_flight
 
 DIVERGED_M = 1.0              # a completed flight with a larger position error diverged without saying so
 IMPAIRMENTS = {
@@ -39,11 +39,7 @@ def fly_impaired(workdir, impairment: dict, controller_args: list[str], seed: in
     config = {"seed": seed, "uncertainty": {"level": 0.1}, "link": {**impairment, "directions": "both"},
               "params": FAST_LAND}
     flight = start_flight(workdir, config, [*controller_args, *FLIGHT], lockstep=False)
-    try:
-        rc = flight.app.wait(timeout=HANG_S)
-        down = flight.gcs.wait(lambda s: s.down_and_disarmed, timeout=HANG_S)
-    finally:
-        prc, stats = flight.close()
+    rc, down, prc, stats = flight.fly_to_end()
     rms, worst = flight.app.tracking()
     err = flight.app.err.text.strip()
     silent = rc == 0 and not (worst < DIVERGED_M)

@@ -25,7 +25,7 @@ from mavlink_bridge import px4, write_key
 from mavlink_bridge.codec import mavlink as C
 from mavlink_bridge.link import Link
 from mavlink_bridge.signing import Signer
-from reliability_harness import (FAST_LAND, HANG_S, LAND_MODE, App, GroundStation, Plant, start_flight)
+from reliability_harness import FAST_LAND, HANG_S, App, Plant, start_flight
 
 REPO = Path(__file__).resolve().parents[1]
 KEY, WRONG_KEY = bytes(range(32)), bytes(range(100, 132))

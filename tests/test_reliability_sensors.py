@@ -18,7 +18,7 @@ import pytest
 
 from mavlink_bridge import messages as mm
 from offboard.estimator import ACCEL_RANGE_M_S2, Estimator
-from reliability_harness import FAST_LAND, HANG_S, in_pairs, start_flight
+from reliability_harness import FAST_LAND, in_pairs, start_flight
 
 NAN, INF = math.nan, math.inf
 FAULT_T0_S = 8.0               # plant time [s]: the hover's trajectory phase starts at about 5-6 s
@@ -126,11 +126,7 @@ CASES = {   # name: (fault table, expected app outcome: "done" | "lost")
 def _fly(workdir, fault: dict) -> dict:
     config = {"params": FAST_LAND, "faults": {"sensor": [{**fault, "t0_s": FAULT_T0_S}]}}
     flight = start_flight(workdir, config, FLIGHT, lockstep=False)
-    try:
-        rc = flight.app.wait(timeout=HANG_S)
-        down = flight.gcs.wait(lambda s: s.down_and_disarmed, timeout=HANG_S)
-    finally:
-        prc, stats = flight.close()
+    rc, down, prc, stats = flight.fly_to_end()
     return {"rc": rc, "down": down, "prc": prc, "stats": stats, "out": flight.app.out.text,
             "err": flight.app.err.text, "tracking": flight.app.tracking()}
 
