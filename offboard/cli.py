@@ -126,7 +126,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="offboard", description="Offboard control of the adaptive MRISE quadrotor law.")
+    parser = _Parser(prog="offboard", description="Offboard control of the adaptive MRISE quadrotor law. "
+                     "`offboard --udp 14540` (fly) listens on loopback (127.0.0.1) only, unless given HOST:PORT "
+                     "(0.0.0.0:14540: every interface); see `offboard fly --help`.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     sim = sub.add_parser("simulate", help="in-process closed loop with metrics (no MAVLink)")
     sim.add_argument("--controller", choices=list(CONTROLLERS), default="amrise")
