@@ -55,6 +55,7 @@ def _loop(ticks: int, folder: Path | None) -> dict[str, float]:
     cost = dict.fromkeys(("app", "signals", "plant", "worst_tick"), 0.0)
     link = {"messages_received": 0.0, "messages_sent": 0.0, "lost": 0.0, "signature_failures": 0.0,
             "latency_s": 2e-4, "loop_compute_s": 1e-4, "deadline_misses": 0.0}
+    stats = lambda: link  # noqa: E731  (the app passes its link_stats method)
     clock = time.thread_time
     start, cpu0 = time.perf_counter(), time.process_time()
     for k in range(ticks):
@@ -65,11 +66,11 @@ def _loop(ticks: int, folder: Path | None) -> dict[str, float]:
         plant.step(cmd.motor_speed_cmd_rad_s, PHYSICS_STEPS)
         if app is not None:
             t0 = clock()
-            signals = ctl.signals()
+            ctl.signals()                 # what the slow path (a controller without signal_row) pays on top
             t1 = clock()
             link["messages_received"] += 2.0
             link["messages_sent"] += 1.0
-            app.on_tick(t, est, ref, cmd, signals, link)
+            app.on_tick(t, est, ref, cmd, ctl.signals, stats)   # as the app calls it
             t2 = clock()
             plant_rec.on_step(plant.t, plant)
             t3 = clock()
@@ -78,6 +79,9 @@ def _loop(ticks: int, folder: Path | None) -> dict[str, float]:
             cost["plant"] += t3 - t2
             cost["worst_tick"] = max(cost["worst_tick"], t3 - t0)
     cost["loop"], cost["loop_cpu"] = time.perf_counter() - start, time.process_time() - cpu0
+    if app is not None:   # the signals() calls are the bench's own, not the loop's
+        cost["loop"] -= cost["signals"]
+        cost["loop_cpu"] -= cost["signals"]
     if app is not None:
         t0 = time.perf_counter()
         plant_rec.close()
@@ -99,7 +103,8 @@ def in_process(ticks: int, repeats: int) -> None:
     us = lambda rows, key: med(rows, key) / ticks * 1e6  # noqa: E731
     print(f"{ticks} ticks at {1 / CONTROL_DT:.0f} Hz ({ticks * CONTROL_DT:.0f} s simulated), median of {repeats}:")
     print(f"  app   FlightRecorder.on_tick        {us(logged, 'app'):7.2f} us/tick CPU (sends included)")
-    print(f"  app   controller.signals()          {us(logged, 'signals'):7.2f} us/tick CPU")
+    print(f"  app   (controller.signals(), not called: the recorder copies its signal_row)  "
+          f"{us(logged, 'signals'):5.2f} us/tick CPU")
     print(f"  plant PlantRecorder.on_step         {us(logged, 'plant'):7.2f} us/tick CPU (sends included)")
     print(f"  worst single tick, both hooks       {med(logged, 'worst_tick') * 1e3:7.2f} ms CPU")
     print(f"  close: footers + rerun rrd merge    {med(logged, 'close') * 1e3:7.1f} ms, merged file "

@@ -34,7 +34,7 @@ from offboard.controllers.base import Estimate, Reference
 
 LAMBDA_SIGNALS = ("lambda_hat_1", "lambda_hat_2")
 LIFTOFF_M = 0.2             # [m] above the first checked position: lifted off, the position error counts
-LAMBDA_EVERY = 10            # steps between two lambda-hat checks: signals() copies ~20 arrays (15 us per call)
+LAMBDA_EVERY = 10            # steps between two lambda-hat checks: signals() builds 20 arrays (7-9 us per call)
 
 
 class GuardError(ValueError):

@@ -41,13 +41,14 @@ from sitl_plant.recording import (APP_CHANNELS, APP_EVENTS, COMMAND_CHANNELS, DE
                                   STATUSTEXT, TAKEOFF, Decimator, RecordingError, RowBuffer, Send, columns_send,
                                   controller_channels, euler_zyx, fill_plant_row, layout, link_channels, log_event,
                                   log_plant_statics, log_series_names, open_stream, plant_sends, pose_send,
-                                  scalar_sends, send_scalar, time_columns)
+                                  scalar_sends, send_scalar, signal_channels, time_columns)
 from sitl_plant.recording_plan import RecordingPlan
 
 
 # --- sends per group (shared by the live hook and SimResult logging) --------------------------------------------
 _EST_SLICES, _REF_SLICES, _CMD_SLICES = layout(ESTIMATE_CHANNELS), layout(REFERENCE_CHANNELS), layout(COMMAND_CHANNELS)
 REF_WIDTH = 18
+_SIG = 53   # the app's row: estimate 0:19, reference 19:37, command 37:53, controller signals, link statistics
 
 
 def estimate_sends(rec: rr.RecordingStream, index: list, v: np.ndarray) -> list[Send]:
@@ -119,10 +120,24 @@ def verify(path: str | os.PathLike, *, footers: bool = True) -> str | None:
 
 
 def merge_parts(parts: list[Path], out: Path) -> None:
-    """`rerun rrd merge` of the parts into `out` (complete, with footer); partial parts contribute what they hold."""
+    """`rerun rrd merge` of the parts into `out` (complete, with footer); partial parts contribute what they hold.
+    (`rerun rrd route`, which copies messages without decoding them at a fifth of the CPU, panics in rerun 0.41 on
+    an app part of a MAVLink flight while building the footer: "assertion `left == right` failed", route.rs:257.)"""
     res = _rerun("rrd", "merge", "--continue-on-error", *parts, "-o", out)
     if res.returncode != 0:
         raise RecordingError(f"--log {out}: rerun rrd merge failed: {_last_line(res.stderr)}")
+
+
+def has_footer(path: str | os.PathLike) -> bool:
+    """Whether the .rrd ends with its footer, i.e. its writer closed it: one read of the manifest (10 ms for a
+    30 s flight) where `verify` decodes every message (0.1-0.2 s)."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RerunWarning)
+            RrdReader(path).store()
+    except (RuntimeError, OSError):   # rerun: "Legacy RRD without footer", or a frame cut short
+        return False
+    return True
 
 
 def timed_rows(path: str | os.PathLike) -> dict[str, int]:
@@ -141,9 +156,9 @@ def part_state(path: Path, expected_rows: int) -> str:
     """'complete', 'missing' or 'partial (<why>): n of m rows' for the plant's part of a flight of m steps."""
     if not path.exists():
         return "missing"
-    problem = verify(path)
-    if problem is None:
+    if has_footer(path):
         return "complete"
+    problem = verify(path) or "no footer"
     rows = timed_rows(path).get("/" + PLANT_CHANNELS[0].path, 0)
     return f"partial ({problem}): {rows} plant rows for {expected_rows} control steps"
 
@@ -185,6 +200,24 @@ def _spawn_viewer(port: int) -> str:
     return f"rerun+http://127.0.0.1:{port}/proxy"
 
 
+def _signal_source(signals: Signals) -> tuple[Callable[[np.ndarray], None] | None, int,
+                                             dict[str, tuple[int, int, bool]], Mapping[str, np.ndarray] | None]:
+    """Where the hook's controller signals come from: (the controller's `signal_row` or None, the row width, key
+    -> (start, stop, 0/1 flag) in that row, the signals() called to find out or None). The raw row (see
+    `Controller`) when the controller has one: one copy per step instead of signals()'s 20 arrays and their
+    20 copies (15-25 us per step); else signals()'s arrays one after the other."""
+    controller = getattr(signals, "__self__", None)
+    if hasattr(controller, "signal_row") and hasattr(controller, "signal_layout"):
+        width, cols = controller.signal_layout()
+        return controller.signal_row, width, cols, None
+    sig = signals() if callable(signals) else signals
+    start, cols = 0, {}
+    for key, value in sig.items():
+        n = int(np.prod(np.shape(value)[1:], dtype=int))
+        cols[key], start = (start, start + n, np.asarray(value).dtype == np.bool_), start + n
+    return None, start, cols, sig
+
+
 class FlightRecorder:
     """The offboard app's logging hook: one recording per flight, the app's half of it.
 
@@ -219,45 +252,51 @@ class FlightRecorder:
         """The `sitl-plant` arguments that make the plant write (or stream) its part of this recording."""
         return self.plan.plant_args()
 
-    def _start(self, t: float, est: Estimate, signals: Mapping[str, np.ndarray],
-               link_stats: Mapping[str, float] | None) -> None:
+    def _start(self, t: float, est: Estimate, signals: Signals,
+               link_stats: Mapping[str, float] | None) -> Mapping[str, np.ndarray] | None:
+        """Lay out the row at the first logged step; the signals() it called for that (None: the raw row)."""
         if est.n != 1:
             raise RecordingError(f"recording: a flight has one vehicle, got batch-first arrays of {est.n}")
-        self._sig = controller_channels(signals)
-        self._sig_slots = [(slice(s.start + 53, s.stop + 53), ch.path.removeprefix("controller/"))
-                           for ch, s in zip(self._sig, layout(self._sig).values())]
-        self._sig_cols = {ch.path: s for (s, _), ch in zip(self._sig_slots, self._sig)}
-        self._sig_end = 53 + sum(ch.width for ch in self._sig)
+        self._signal_row, width, cols, sig = _signal_source(signals)
+        self._sig_slots = [(slice(_SIG + a, _SIG + b), key) for key, (a, b, _) in cols.items()]
+        self._sig = signal_channels({key: b - a for key, (a, b, _) in cols.items()})
+        self._sig_cols = {f"controller/{key}": slice(_SIG + a, _SIG + b) for key, (a, b, _) in cols.items()}
+        self._sig_flags = [slice(_SIG + a, _SIG + b) for a, b, flag in cols.values() if flag]
+        self._sig_end = _SIG + width
+        self._link_keys = list(link_stats or {})
         self._link = link_channels(link_stats or {})
-        self._link_keys = [(self._sig_end + i, key) for i, key in enumerate(link_stats or {})]
         rates = tuple(ch for ch, key in LINK_RATES if key in (link_stats or {}))
         log_series_names(self.rec, self._sig + self._link + rates)
         self._buf = RowBuffer(self._sig_end + len(self._link))
         log_marker(self.rec, TAKEOFF, t, est.p_enu[0], "take-off")
+        return sig
 
     def on_tick(self, t: float, est: Estimate, ref: Reference, cmd: Command, signals: Signals,
                 link_stats: LinkStats | None = None) -> None:
         """One control step. `signals` and `link_stats` may be zero-argument callables (the controller's
-        `signals` method, the app's `link_stats`): they are called only for the steps that are logged."""
+        `signals` method, the app's `link_stats`): they are called only for the steps that are logged, and a
+        controller with `signal_row` (see `Controller`) gets that called instead of `signals`."""
         if not self._decimator.due(t):
             return
-        signals = signals() if callable(signals) else signals
         link_stats = link_stats() if callable(link_stats) else link_stats
-        if self._buf is None:
-            self._start(t, est, signals, link_stats)
+        sig = self._start(t, est, signals, link_stats) if self._buf is None else None
         r = self._buf.row(t)
-        # Row layout: ESTIMATE_CHANNELS 0:19, REFERENCE_CHANNELS 19:37, COMMAND_CHANNELS 37:53, signals, link.
-        r[0:3], r[3:6], r[6:9] = est.p_enu, est.v_enu, est.a_enu
-        r[9:13], r[13:16], r[16:19] = est.q_enu_flu, est.omega_flu, est.omega_dot_flu
-        r[19:22], r[22:25], r[25:28], r[28:31], r[31:34] = ref.p_enu, ref.v_enu, ref.a_enu, ref.jerk_enu, ref.snap_enu
-        r[34], r[35], r[36] = ref.yaw, ref.yaw_rate, ref.yaw_acc
-        r[37:38], r[38:41], r[41:45] = cmd.thrust_n, cmd.torque_flu_nm, cmd.motor_speed_cmd_rad_s
-        r[45:46], r[46:50], r[50:53] = cmd.saturated, cmd.q_sp_enu_flu, cmd.rates_sp_flu
-        for s, key in self._sig_slots:
-            r[s] = signals[key]
+        e, f, c = est, ref, cmd
+        # Columns 0:53: ESTIMATE_CHANNELS 0:19, REFERENCE_CHANNELS 19:37, COMMAND_CHANNELS 37:53, in one call
+        # (23 slice assignments cost 50 % more).
+        np.concatenate((e.p_enu[0], e.v_enu[0], e.a_enu[0], e.q_enu_flu[0], e.omega_flu[0], e.omega_dot_flu[0],
+                        f.p_enu, f.v_enu, f.a_enu, f.jerk_enu, f.snap_enu, (f.yaw, f.yaw_rate, f.yaw_acc),
+                        c.thrust_n, c.torque_flu_nm[0], c.motor_speed_cmd_rad_s[0], c.saturated, c.q_sp_enu_flu[0],
+                        c.rates_sp_flu[0]), out=r[0:_SIG])
+        if self._signal_row is not None:
+            self._signal_row(r[_SIG:self._sig_end])
+        else:
+            if sig is None:
+                sig = signals() if callable(signals) else signals
+            for s, key in self._sig_slots:
+                r[s] = sig[key]
         if link_stats is not None:
-            for i, key in self._link_keys:
-                r[i] = link_stats.get(key, math.nan)
+            r[self._sig_end:] = [link_stats.get(key, math.nan) for key in self._link_keys]
         self._last_t = t
         self._buf.step(self._sends)
 
@@ -271,13 +310,15 @@ class FlightRecorder:
 
     def _sends(self, sim_s: np.ndarray, wall_s: np.ndarray, v: np.ndarray) -> list[Send]:
         self._last_p = v[-1, 0:3].copy()   # the landing marker's position, once the last block is taken
+        for s in self._sig_flags:          # 0/1 as signals() has them (bool there), whatever the raw row held
+            v[:, s] = v[:, s] != 0.0
         index = time_columns(sim_s, wall_s)
         return (estimate_sends(self.rec, index, v[:, 0:19]) + reference_sends(self.rec, index, v[:, 19:37])
                 + command_sends(self.rec, index, v[:, 37:53])
                 + scalar_sends(self.rec, self._sig, self._sig_cols, index, v) + self._link_sends(index, sim_s, v))
 
     def _link_sends(self, index: list, sim_s: np.ndarray, v: np.ndarray) -> list[Send]:
-        cols = {ch.path: slice(i, i + 1) for (i, _), ch in zip(self._link_keys, self._link)}
+        cols = {ch.path: slice(self._sig_end + i, self._sig_end + i + 1) for i, ch in enumerate(self._link)}
         sends = scalar_sends(self.rec, self._link, cols, index, v)
         for ch, key in LINK_RATES:
             if f"link/{key}" in cols:
@@ -315,17 +356,17 @@ class FlightRecorder:
         """Merge the parts into --log; a failed merge keeps both parts and says so (the flight is over anyway)."""
         app, plant = self.plan.part("app"), self.plan.part("plant")
         state = part_state(plant, rows)
+        if state == "missing":    # the app's part alone is the whole recording, footer included
+            app.replace(self.log_path)
+            return state
         try:
-            merge_parts([app] + ([plant] if state != "missing" else []), self.log_path)
+            merge_parts([app, plant], self.log_path)
         except RecordingError as exc:
             return f"{state}; {exc}; the parts {app.name} and {plant.name} are kept"
         if state == "complete":
             app.unlink()
             plant.unlink()
             return "complete (merged)"
-        if state == "missing":
-            app.unlink()
-            return state
         # A plant still running (or killed): keep both parts, so that they can be merged again once it exits.
         return f"{state}; merge again when it has exited: rerun rrd merge {app} {plant} -o {self.log_path}"
 

@@ -170,9 +170,13 @@ LINK_RATES: tuple[tuple[Channel, str], ...] = (
 
 def controller_channels(signals: Mapping[str, np.ndarray]) -> tuple[Channel, ...]:
     """The channels of one controller's signals() (vehicle 0), in its key order."""
+    return signal_channels({key: int(np.prod(np.shape(value)[1:], dtype=int)) for key, value in signals.items()})
+
+
+def signal_channels(widths: Mapping[str, int]) -> tuple[Channel, ...]:
+    """The channels of controller signals given as key -> values per vehicle, in key order."""
     out = []
-    for key, value in signals.items():
-        width = int(np.prod(np.shape(value)[1:], dtype=int))
+    for key, width in widths.items():
         series, unit, frame = CONTROLLER_SIGNALS.get(key, (tuple(str(i) for i in range(width)), "", ""))
         if len(series) != width:
             raise RecordingError(f"controller signal {key}: expected {len(series)} values per vehicle, got {width}")

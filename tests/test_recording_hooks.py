@@ -20,9 +20,10 @@ TICKS = FLUSH_ROWS + 60        # one block sent entity by entity during the flig
 DT = 0.004
 
 
-def fly(folder, ticks=TICKS, plant_log=True, rate_hz=None):
-    """A 250 Hz in-process flight with both hooks, as the app and the plant server call them (with `rate_hz`,
-    both log at that rate and the app passes its signals and link statistics as callables)."""
+def fly(folder, ticks=TICKS, plant_log=True, rate_hz=None, signals_dict=False):
+    """A 250 Hz in-process flight with both hooks, as the app and the plant server call them: the controller's
+    signals method and a link statistics callable (with `signals_dict`, the signals() dict and the link dict of
+    each step instead); with `rate_hz` both log at that rate. The log has (position, thrust, signals()) per step."""
     params = load_vehicle("os4")
     traj = Helix(centre_enu=(0.0, 0.0, 2.0))
     ctl = AdaptiveMrise(params.scaled(mass=0.1), load_gains("amrise"))
@@ -44,11 +45,11 @@ def fly(folder, ticks=TICKS, plant_log=True, rate_hz=None):
         cmd = ctl.update(t, est, ref)
         link["messages_received"] += 3.0
         link["messages_sent"] += 1.0
-        if rate_hz:
-            app.on_tick(t, est, ref, cmd, ctl.signals, lambda: link)
-        else:
+        if signals_dict:
             app.on_tick(t, est, ref, cmd, ctl.signals(), link)
-        log.append((est.p_enu[0].copy(), cmd.thrust_n[0]))
+        else:
+            app.on_tick(t, est, ref, cmd, ctl.signals, lambda: link)
+        log.append((est.p_enu[0].copy(), cmd.thrust_n[0], ctl.signals()))
         if k == 10:
             app.on_event("offboard engaged")
             app.on_statustext("Takeoff detected", "INFO")
@@ -100,28 +101,38 @@ def test_every_documented_entity_has_one_row_per_step(flight):
     assert set(rows) - {"/" + e for e, *_ in entity_table()} == set(), "every logged entity is in the docs table"
 
 
+def _assert_signals_logged(path, log):
+    """Every controller/<key> row holds that step's signals()[key] (flags as 0/1)."""
+    for key in log[0][2]:
+        expected = np.array([np.reshape(sig[key][0], -1) for _, _, sig in log], dtype=float)
+        np.testing.assert_array_equal(_scalars(path, f"controller/{key}"), expected, err_msg=key)
+
+
 def test_rows_hold_the_values_of_each_tick(flight):
     folder, _, log = flight
     path = folder / "flight.rrd"
-    np.testing.assert_array_equal(_scalars(path, "estimate/position"), np.array([p for p, _ in log]))
-    np.testing.assert_array_equal(_scalars(path, "command/thrust")[:, 0], np.array([f for _, f in log]))
+    np.testing.assert_array_equal(_scalars(path, "estimate/position"), np.array([p for p, _, _ in log]))
+    np.testing.assert_array_equal(_scalars(path, "command/thrust")[:, 0], np.array([f for _, f, _ in log]))
+    _assert_signals_logged(path, log)
     rx = _scalars(path, "link/rx_per_s")[:, 0]
     assert np.isnan(rx[0]) and np.allclose(rx[1:], 3.0 / DT)   # 3 messages per 4 ms step, across the flush
     truth = _scalars(path, "plant/position")
-    assert truth.shape == (TICKS, 3) and np.all(np.abs(truth - np.array([p for p, _ in log])) < 0.05)
+    assert truth.shape == (TICKS, 3) and np.all(np.abs(truth - np.array([p for p, _, _ in log])) < 0.05)
 
 
 def test_without_a_plant_part_the_app_side_is_complete_and_says_so(tmp_path):
-    summary, _ = fly(tmp_path, ticks=30, plant_log=False)
+    summary, log = fly(tmp_path, ticks=30, plant_log=False, signals_dict=True)
     assert summary.plant_part == "missing" and summary.app_rows == 30
     assert verify(tmp_path / "flight.rrd") is None
     assert "/plant/position" not in timed_rows(tmp_path / "flight.rrd")
+    _assert_signals_logged(tmp_path / "flight.rrd", log)          # signals() dicts: the same rows as the raw row
+    assert _scalars(tmp_path / "flight.rrd", "link/latency_s")[0, 0] == 1e-4
 
 
 def test_at_a_lower_rate_both_sides_log_the_same_steps_and_call_the_callables_only_then(tmp_path, monkeypatch):
     calls = []
-    monkeypatch.setattr(AdaptiveMrise, "signals", lambda self, orig=AdaptiveMrise.signals: calls.append(1)
-                        or orig(self))
+    monkeypatch.setattr(AdaptiveMrise, "signal_row", lambda self, row, orig=AdaptiveMrise.signal_row: calls.append(1)
+                        or orig(self, row))
     summary, _ = fly(tmp_path, ticks=100, rate_hz=125.0)
     rows = timed_rows(tmp_path / "flight.rrd")
     assert summary.app_rows == rows["/controller/xi1"] == rows["/link/latency_s"] == len(calls) == 50

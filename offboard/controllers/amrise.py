@@ -64,6 +64,20 @@ O_OMD, O_OMD_DOT, O_OMD_DDOT = 22, 25, 28  # omega_d = (phi_d, theta_d, psi_d) f
 O_TORQUE, O_U, O_SAT, O_QSP, O_RSP = 31, 34, 38, 39, 43
 O_DIM = 46
 
+# --- logged signals, in signals() order: (name, "out" | "state", first column, width, 0/1 flag); width 1 is (N,)
+SIGNALS: tuple[tuple[str, str, int, int, bool], ...] = (
+    ("xi1", "out", O_XI1, 3, False), ("xi2", "out", O_XI2, 3, False), ("eta1", "out", O_ETA1, 3, False),
+    ("xi3", "out", O_XI3, 3, False), ("xi4", "out", O_XI4, 3, False), ("eta2", "out", O_ETA2, 3, False),
+    ("omega_d", "out", O_OMD, 3, False), ("omega_d_dot", "out", O_OMD_DOT, 3, False),
+    ("omega_d_ddot", "out", O_OMD_DDOT, 3, False),
+    ("F_V", "state", S_FV, 3, False), ("tau_Omega", "state", S_TAU, 3, False),
+    ("lambda_hat_1", "state", S_LAM1, 3, False), ("lambda_hat_2", "state", S_LAM2, 3, False),
+    ("thrust", "out", O_THRUST, 1, False), ("phi_d_raw", "out", O_PHI_RAW, 1, False),
+    ("theta_d_raw", "out", O_THETA_RAW, 1, False), ("phi_d", "out", O_OMD, 1, False),
+    ("theta_d", "out", O_OMD + 1, 1, False), ("tilt_limited", "out", O_TILT, 1, True),
+    ("saturated", "out", O_SAT, 1, True),
+)
+
 
 @njit(cache=True)
 def thrust_attitude(fx: float, fy: float, fz: float, yaw: float, tan_tilt: float, fz_min: float):
@@ -348,17 +362,25 @@ class AdaptiveMrise:
         return check_gains(self.gains, self.nominal)
 
     def signals(self) -> dict[str, np.ndarray]:
-        o, s = self._out.copy(), self.state.copy()   # two copies; the entries are views into them
-        out = {name: o[:, c:c + 3] for name, c in (("xi1", O_XI1), ("xi2", O_XI2), ("eta1", O_ETA1),
-                                                   ("xi3", O_XI3), ("xi4", O_XI4), ("eta2", O_ETA2),
-                                                   ("omega_d", O_OMD), ("omega_d_dot", O_OMD_DOT),
-                                                   ("omega_d_ddot", O_OMD_DDOT))}
-        out |= {name: s[:, c:c + 3] for name, c in (("F_V", S_FV), ("tau_Omega", S_TAU),
-                                                    ("lambda_hat_1", S_LAM1), ("lambda_hat_2", S_LAM2))}
-        out |= {"thrust": o[:, O_THRUST], "phi_d_raw": o[:, O_PHI_RAW], "theta_d_raw": o[:, O_THETA_RAW],
-                "phi_d": o[:, O_OMD], "theta_d": o[:, O_OMD + 1], "tilt_limited": o[:, O_TILT] != 0.0,
-                "saturated": o[:, O_SAT] != 0.0}
+        src = {"out": self._out.copy(), "state": self.state.copy()}   # two copies; the entries are views into them
+        out = {}
+        for name, array, c, width, flag in SIGNALS:
+            x = src[array][:, c] if width == 1 else src[array][:, c:c + width]
+            out[name] = x != 0.0 if flag else x
         return out
+
+    def signal_layout(self) -> tuple[int, dict[str, tuple[int, int, bool]]]:
+        """For a recorder (`Controller` docstring): the width of the row `signal_row` fills, and signals()'s keys
+        in order -> (start, stop, 0/1 flag), their columns in that row."""
+        base = {"out": 0, "state": O_DIM}
+        return O_DIM + S_DIM, {name: (base[array] + c, base[array] + c + width, flag)
+                               for name, array, c, width, flag in SIGNALS}
+
+    def signal_row(self, row: np.ndarray) -> None:
+        """Vehicle 0's outputs and states into `row` (O_DIM + S_DIM values): what signals() holds, in two copies
+        instead of its 20 arrays (0.5 us against 7-15 us: a recorder logging every step slices the columns later)."""
+        row[:O_DIM] = self._out[0]
+        row[O_DIM:] = self.state[0]
 
 
 class Mrise(AdaptiveMrise):

@@ -62,7 +62,15 @@ class Command:
 
 
 class Controller(Protocol):
-    """One class per control law; gains are a frozen dataclass, internal states are attributes."""
+    """One class per control law; gains are a frozen dataclass, internal states are attributes.
+
+    Optional, for a recorder that logs every step (`offboard.recording.FlightRecorder` uses them when the
+    controller has both, else it calls `signals()`): `signal_layout() -> (width, {key: (start, stop, is_flag)})`,
+    signals()'s keys in order with their columns in a raw row of `width` values (is_flag: a 0/1 signal, bool in
+    signals()), and `signal_row(row)`, which copies vehicle 0's raw row into `row`. Column start:stop of that row
+    holds exactly `signals()[key][0]` (flattened; flags as 0.0 / 1.0), so a recorder copies one row per step and
+    slices the columns once per block. See `AdaptiveMrise`.
+    """
 
     name: str
 
