@@ -52,8 +52,8 @@ from sitl_plant.params import VehicleParams
 # --- exit codes (docs/offboard-app.md) ---------------------------------------------------------------------------
 EXIT_OK = 0               # flown, landed and disarmed
 EXIT_ERROR = 1            # internal error, or the controller produced a non-finite command
-EXIT_USAGE = 2            # bad command line, file or value (nothing was sent)
-EXIT_NO_VEHICLE = 3       # port in use, no autopilot heartbeat, no telemetry, or not a multicopter
+EXIT_USAGE = 2            # bad command line, file or value, or the port in use (nothing was sent)
+EXIT_NO_VEHICLE = 3       # no autopilot heartbeat, no telemetry, or not a multicopter
 EXIT_REFUSED = 4          # the vehicle refused or did not answer a step, or did not land / disarm in time
 EXIT_LOST = 5             # vehicle lost (no HEARTBEAT for 1.5 s, nothing at all for 0.5 s), or no ODOMETRY for 0.5 s
 EXIT_DIVERGED = 6         # the divergence guard (offboard.guard) stopped the flight: landed and disarmed
@@ -98,6 +98,7 @@ class Cause(enum.Enum):
 
     DONE = EXIT_OK
     ERROR = EXIT_ERROR
+    USAGE = EXIT_USAGE             # the app's port could not be bound (in use): nothing was sent
     NO_VEHICLE = EXIT_NO_VEHICLE
     REFUSED = EXIT_REFUSED
     LOST = EXIT_LOST
@@ -896,7 +897,7 @@ async def fly(setup: FlightSetup, hook: FlightHook | None = None, report: Callab
         try:
             conn = await open_connection(setup)
         except OSError as exc:
-            return FlightOutcome(EXIT_NO_VEHICLE, str(exc.strerror or exc), FlightSummary(), LoopStats())
+            return FlightOutcome(EXIT_USAGE, str(exc.strerror or exc), FlightSummary(), LoopStats())
     flight = _Flight(setup, conn, hook, report)
     loop = asyncio.get_running_loop()
     loop.add_signal_handler(signal.SIGINT, flight.on_sigint)

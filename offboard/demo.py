@@ -29,7 +29,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from mavlink_bridge.px4 import GCS_LOCAL_PORT, GCS_REMOTE_PORT, OFFBOARD_LOCAL_PORT, OFFBOARD_REMOTE_PORT
-from offboard.app import EXIT_NO_VEHICLE, FlightOutcome, FlightSetup, LoopStats, fly, open_connection
+from offboard.app import EXIT_NO_VEHICLE, EXIT_USAGE, FlightOutcome, FlightSetup, LoopStats, fly, open_connection
 from offboard.flight_cli import (Console, check_recording_space, flight_setup, make_recorder, recording_plan,
                                  report_outcome)
 from offboard.summary import FlightSummary
@@ -140,7 +140,7 @@ async def run_demo(setup: FlightSetup, plant_cmd: list[str], cpu: int | None, co
     try:
         conn = await open_connection(setup)
     except OSError as exc:
-        return FlightOutcome(EXIT_NO_VEHICLE, f"{exc.strerror or exc}; --app-port 0 picks a free port",
+        return FlightOutcome(EXIT_USAGE, f"{exc.strerror or exc}; --app-port 0 picks a free port",
                              FlightSummary(), LoopStats()), None
     if cpu is not None:
         plant_cmd = plant_cmd + ["--cpu", str(cpu)]

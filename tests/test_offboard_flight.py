@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from offboard.app import EXIT_INTERRUPTED, EXIT_LOST, EXIT_NO_VEHICLE, EXIT_OK, EXIT_REFUSED
+from offboard.app import EXIT_INTERRUPTED, EXIT_LOST, EXIT_NO_VEHICLE, EXIT_OK, EXIT_REFUSED, EXIT_USAGE
 from plant_harness import LAND, M, PlantProcess, free_udp_ports, heartbeat
 from test_simulate import HELIX_RMS_BOUND_M
 
@@ -193,7 +193,7 @@ def test_a_port_in_use_is_named():
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
         rc, out, err = finish(offboard("--udp", str(port)))
-    assert rc == EXIT_NO_VEHICLE and f"udp 127.0.0.1:{port} is already in use" in err and "Traceback" not in err
+    assert rc == EXIT_USAGE and f"udp 127.0.0.1:{port} is already in use" in err and "Traceback" not in err
 
 
 class FakeVehicle(threading.Thread):

@@ -1,7 +1,7 @@
 """Bad command lines (issue 9): wrong types, missing and unusable files, ports in use, for `sitl-plant`, `offboard`
 and `scenarios`, each as a real process. Every one must end with one line `<prog>: error: ...` on stderr, no
-traceback, and the documented exit status: 2 for bad usage; `offboard` exits 3 when its port is taken, as its
-docs say (docs/offboard-app.md: 3 = no vehicle, port in use), the plant 2 (docs/sitl-plant.md)."""
+traceback, and exit status 2 (bad usage, a port in use included: nothing was sent; docs/offboard-app.md,
+docs/sitl-plant.md)."""
 from __future__ import annotations
 
 import os
@@ -62,10 +62,10 @@ def cases(tmp: Path, busy: int) -> list[tuple[str, list[str], int, str]]:
         ("offboard", ["--signing-key", str(loose)], 2, "permissions 0644 are too open"),
         ("offboard", ["--log", str(tmp / "no" / "dir" / "f.rrd")], 2, "does not exist"),
         ("offboard", ["--log", str(a_file / "f.rrd")], 2, "f.rrd"),
-        ("offboard", ["--udp", str(busy), "--connect-timeout", "1"], 3, f"127.0.0.1:{busy} is already in use"),
+        ("offboard", ["--udp", str(busy), "--connect-timeout", "1"], 2, f"127.0.0.1:{busy} is already in use"),
         ("offboard", ["simulate", "--duration", "abc"], 2, "--duration"),
         ("offboard", ["simulate", "--vehicle", str(not_toml)], 2, "bad.toml"),
-        ("offboard", ["demo", "--app-port", str(busy), "--no-log"], 3, f"127.0.0.1:{busy} is already in use"),
+        ("offboard", ["demo", "--app-port", str(busy), "--no-log"], 2, f"127.0.0.1:{busy} is already in use"),
         ("scenarios", ["frobnicate"], 2, "invalid choice"),
         ("scenarios", ["run", str(tmp / "missing.toml")], 2, "missing.toml"),
         ("scenarios", ["check", str(not_toml)], 2, "bad.toml: not valid TOML"),
