@@ -1,7 +1,8 @@
 """pytest plugin of the reliability suite (tests/test_reliability_*.py, issue 9; docs/reliability.md).
 
-- The suite flies a few hundred real processes (about 4 minutes on the 2-core machine), so a plain `pytest` skips
-  it; it runs with `--reliability`, with `--reliability-results DIR`, or when its files are named on the command
+- The suite flies a few hundred real processes (about 5 minutes on the 2-core machine), so a plain `pytest` skips
+  its cases (the tests that take the `reliability` fixture; the unit checks in the same files always run); they run
+  with `--reliability`, with `--reliability-results DIR`, or when its files are named on the command
   line (`pytest tests/test_reliability_kill.py`).
 - The `reliability` fixture collects one record per run of each case (passed, the case's figure, a note); with
   `--reliability-results DIR` they are written to DIR/reliability-results.json at the end of the session, and
@@ -41,8 +42,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     if _suite_requested(config):
         return
     skip = pytest.mark.skip(reason="reliability suite: run with --reliability or --reliability-results DIR")
-    for item in items:
-        if item.path.name.startswith(SUITE_PREFIX):
+    for item in items:   # the cases that fly processes record their runs; the unit checks beside them always run
+        if item.path.name.startswith(SUITE_PREFIX) and "reliability" in getattr(item, "fixturenames", ()):
             item.add_marker(skip)
 
 
