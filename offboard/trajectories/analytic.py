@@ -55,17 +55,19 @@ class Helix:
         object.__setattr__(self, "centre_enu", tuple(vec3("helix: centre_enu", self.centre_enu).tolist()))
 
     def sample(self, t: float) -> Reference:
-        r, w = self.radius_m, self.omega_rad_s
+        r, w, vz = self.radius_m, self.omega_rad_s, self.climb_rate_m_s
         s, c = math.sin(w * t), math.cos(w * t)
-        # d^k/dt^k of (R sin wt, R cos wt): R w^k times (s, c) rotated by k quarter turns.
-        d = np.array([[r * s, r * c, self.climb_rate_m_s * t],
-                      [r * w * c, -r * w * s, self.climb_rate_m_s],
-                      [-r * w**2 * s, -r * w**2 * c, 0.0],
-                      [-r * w**3 * c, r * w**3 * s, 0.0],
-                      [r * w**4 * s, r * w**4 * c, 0.0]])
-        d[0] += self.centre_enu
+        cx, cy, cz = self.centre_enu
+        # d^k/dt^k of (R sin wt, R cos wt): R w^k times (s, c) rotated by k quarter turns. One flat array whose
+        # rows the Reference views (fresh per call, so nothing aliases): 1.9 us per sample against 5.9 us for a
+        # nested list copied into make_reference, a quarter of the in-process closed loop's step (bench).
+        r1, r2, r3, r4 = r * w, r * w**2, r * w**3, r * w**4
+        d = np.array((r * s + cx, r * c + cy, vz * t + cz, r1 * c, -r1 * s, vz, -r2 * s, -r2 * c, 0.0,
+                      -r3 * c, r3 * s, 0.0, r4 * s, r4 * c, 0.0))
         a, wy = self.yaw_amplitude_rad, self.yaw_omega_rad_s
-        return make_reference(d, a * math.sin(wy * t), a * wy * math.cos(wy * t), -a * wy**2 * math.sin(wy * t))
+        sy = math.sin(wy * t)
+        return Reference(d[0:3], d[3:6], d[6:9], d[9:12], d[12:15], a * sy, a * wy * math.cos(wy * t),
+                         -a * wy**2 * sy)
 
 
 @dataclass(frozen=True)
