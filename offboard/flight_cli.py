@@ -33,27 +33,24 @@ MAX_RATE_HZ = 1000.0                 # the plant's physics step is 1 ms
 FLIGHT_USER_ERRORS = (SigningKeyError, EndpointError, RecordingError, GuardError)
 
 
-def _number(low: float, high: float = math.inf):
+def number_arg(low: float, high: float = math.inf, *, inf_off: bool = False):
+    """An argparse type: a number in (low, high], finite unless `inf_off` (then inf means "off")."""
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"expected a number{' or inf' if inf_off else ''}, "
+                                             f"got {text!r}") from None
+        if inf_off and value == math.inf:
+            return value
         if not (math.isfinite(value) and low < value <= high):
-            raise argparse.ArgumentTypeError(f"must be in ({low:g}, {high:g}], got {text!r}")
+            where = f"> {low:g}" if high == math.inf else f"in ({low:g}, {high:g}]"
+            raise argparse.ArgumentTypeError(f"must be {where}{' (inf: off)' if inf_off else ''}, got {text!r}")
         return value
     return parse
 
 
-def _limit(text: str) -> float:
-    """A guard limit: a number > 0, or inf (off)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number or inf, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0 (inf: off), got {text!r}")
-    return value
+GUARD_LIMIT = number_arg(0.0, inf_off=True)    # a guard limit: a number > 0, or inf (off)
 
 
 def _bind(text: str) -> str:
@@ -85,9 +82,9 @@ def add_flight_options(p: argparse.ArgumentParser, *, duration: float | None = N
     p.add_argument("--gains", default=None, metavar="FILE", help="gain file (default: the controller's own)")
     p.add_argument("--vehicle", default=DEFAULT_VEHICLE, metavar="FILE|NAME",
                    help="the controller's nominal parameters (shipped name or .toml)")
-    p.add_argument("--duration", type=_number(0.0), default=duration, metavar="S",
+    p.add_argument("--duration", type=number_arg(0.0), default=duration, metavar="S",
                    help="trajectory phase [s] after the take-off (default 30, or the trajectory's length)")
-    p.add_argument("--rate", type=_number(0.0, MAX_RATE_HZ), default=250.0, metavar="HZ",
+    p.add_argument("--rate", type=number_arg(0.0, MAX_RATE_HZ), default=250.0, metavar="HZ",
                    help="control rate and requested telemetry rate [Hz], default 250 (lockstep: match the "
                         "plant's --lockstep-period)")
     p.add_argument("--mode", choices=[m.value for m in SetpointMode], default=SetpointMode.ACTUATOR.value,
@@ -98,15 +95,15 @@ def add_flight_options(p: argparse.ArgumentParser, *, duration: float | None = N
     p.add_argument("--spawn", action="store_true", help="stream the recording to a live rerun viewer")
     p.add_argument("--recording-id", default=None, metavar="ID",
                    help="the recording id (default: a new one); give the plant the same (docs/recording.md)")
-    p.add_argument("--log-rate", type=_number(0.0), default=None, metavar="HZ",
+    p.add_argument("--log-rate", type=number_arg(0.0), default=None, metavar="HZ",
                    help="log one row per 1/HZ of simulated time instead of every control step")
     g = GuardLimits()
-    p.add_argument("--guard-tilt-max", type=_limit, default=g.tilt_max_deg, metavar="DEG",
+    p.add_argument("--guard-tilt-max", type=GUARD_LIMIT, default=g.tilt_max_deg, metavar="DEG",
                    help=f"divergence guard: land once the vehicle tilts beyond this [deg], default "
                         f"{g.tilt_max_deg:g} (inf: off)")
-    p.add_argument("--guard-position-error-max", type=_limit, default=g.position_error_max_m, metavar="M",
+    p.add_argument("--guard-position-error-max", type=GUARD_LIMIT, default=g.position_error_max_m, metavar="M",
                    help=f"divergence guard: land once |p - p_d| exceeds this [m], default {g.position_error_max_m:g}")
-    p.add_argument("--guard-lambda-growth-max", type=_limit, default=g.lambda_growth_max, metavar="X",
+    p.add_argument("--guard-lambda-growth-max", type=GUARD_LIMIT, default=g.lambda_growth_max, metavar="X",
                    help=f"divergence guard (adaptive MRISE): land once a lambda-hat exceeds X times its start "
                         f"value, default {g.lambda_growth_max:g}")
 
@@ -122,7 +119,7 @@ def add_fly_parser(sub) -> None:
                       help="talk first to a vehicle listening at HOST:PORT")
     fly_p.add_argument("--lockstep", action="store_true",
                        help="one control step per telemetry sample (docs/lockstep.md) instead of a fixed rate")
-    fly_p.add_argument("--connect-timeout", type=_number(0.0), default=10.0, metavar="S",
+    fly_p.add_argument("--connect-timeout", type=number_arg(0.0), default=10.0, metavar="S",
                        help="wait this long for the vehicle's HEARTBEAT [s]")
     add_flight_options(fly_p)
     fly_p.set_defaults(func=cmd_fly)

@@ -18,7 +18,9 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from scenarios.schema import Scenario, ScenarioError, find_scenario, load_scenario, shipped_scenarios
+from offboard.flight_cli import number_arg
+from scenarios.schema import (MAX_DURATION_S, Scenario, ScenarioError, find_scenario, load_scenario,
+                              shipped_scenarios)
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 DEFAULT_SWEEP = "paper_sweep"
@@ -46,16 +48,6 @@ def _positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
-    return value
-
-
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
     return value
 
 
@@ -187,7 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--levels", type=_list(float), default=None, help="uncertainty fractions, e.g. 0,0.05,0.1,0.15")
     sw.add_argument("--disturbance", type=_list(str), default=None, help="off,on")
     sw.add_argument("--seeds", type=_positive_int, default=None, help="seeds per cell")
-    sw.add_argument("--duration", type=_positive, default=None, help="flight length [s]")
+    sw.add_argument("--duration", type=number_arg(0.0, MAX_DURATION_S), default=None, help="flight length [s]")
     sw.add_argument("--out", type=Path, default=None, help="output folder (default runs/<timestamp>/<name>)")
     sw.add_argument("--jobs", type=_positive_int, default=2, help="processes")
     sw.add_argument("--mavlink", action="store_true", help="fly every case over MAVLink through the runner")

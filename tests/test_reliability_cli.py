@@ -52,7 +52,7 @@ def cases(tmp: Path, busy: int) -> list[tuple[str, list[str], int, str]]:
         ("sitl-plant", ["--bind", "no.such.host.invalid"], 2, "sitl-plant: error"),
         ("offboard", ["--udp", "abc"], 2, "--udp"),
         ("offboard", ["--rate", "fast"], 2, "--rate: expected a number"),
-        ("offboard", ["--duration", "-1"], 2, "--duration: must be in"),
+        ("offboard", ["--duration", "-1"], 2, "--duration: must be > 0"),
         ("offboard", ["--connect-timeout", "nan"], 2, "--connect-timeout"),
         ("offboard", ["--gains", str(tmp / "missing.toml")], 2, "missing.toml: cannot read"),
         ("offboard", ["--gains", str(not_toml)], 2, "bad.toml: not valid TOML"),
@@ -74,6 +74,8 @@ def cases(tmp: Path, busy: int) -> list[tuple[str, list[str], int, str]]:
         ("scenarios", ["run", "hover_gust", "--out", str(a_file)], 2, "a_file"),
         ("scenarios", ["sweep", "--seeds", "many"], 2, "--seeds"),
         ("scenarios", ["sweep", "--levels", "a,b"], 2, "--levels"),
+        ("scenarios", ["sweep", "--duration", "inf"], 2, "--duration: must be in (0, 600]"),
+        ("offboard", ["--guard-tilt-max", "-1"], 2, "--guard-tilt-max: must be > 0 (inf: off)"),
         ("scenarios", ["sweep", "--out", str(a_file / "sub")], 2, "a_file"),
     ]
 
