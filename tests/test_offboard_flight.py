@@ -226,31 +226,28 @@ class FakeVehicle(threading.Thread):
                     mav.command_ack_send(m.command, M.MAV_RESULT_ACCEPTED, 0, 0, 245, 190)
 
 
-def test_a_refused_mode_switch_quotes_the_vehicle_and_the_result():
+def fly_against_fake_vehicle(mav_type: int = M.MAV_TYPE_QUADROTOR) -> tuple[int, str, str]:
+    """`offboard --udp PORT` against a FakeVehicle of `mav_type`: (exit status, stdout, stderr)."""
     (port,) = free_udp_ports(1)
     app = offboard("--udp", str(port))
-    vehicle = FakeVehicle(port)
+    vehicle = FakeVehicle(port, mav_type)
     vehicle.start()
     try:
-        rc, out, err = finish(app)
+        return finish(app)
     finally:
         vehicle.stop.set()
         vehicle.join()
+
+
+def test_a_refused_mode_switch_quotes_the_vehicle_and_the_result():
+    rc, out, err = fly_against_fake_vehicle()
     assert rc == EXIT_REFUSED, out + err
     assert "MAV_RESULT_TEMPORARILY_REJECTED" in err and "Switching to Offboard is currently not available" in err
     assert err.count("\n") == 1 and "Traceback" not in err
 
 
 def test_a_vehicle_that_is_not_a_multicopter_is_refused():
-    (port,) = free_udp_ports(1)
-    app = offboard("--udp", str(port))
-    vehicle = FakeVehicle(port, mav_type=M.MAV_TYPE_FIXED_WING)
-    vehicle.start()
-    try:
-        rc, out, err = finish(app)
-    finally:
-        vehicle.stop.set()
-        vehicle.join()
+    rc, out, err = fly_against_fake_vehicle(M.MAV_TYPE_FIXED_WING)
     assert rc == EXIT_NO_VEHICLE
     assert err == "offboard: error: vehicle 1/1 is MAV_TYPE_FIXED_WING, not a multicopter: refusing to fly it (exit 3)\n"
 
