@@ -68,18 +68,17 @@ class DivergenceGuard:
         self.limits = limits
         self._watched = lambda_signals
         self._cos_tilt_min = math.cos(math.radians(limits.tilt_max_deg)) if limits.tilt_max_deg < 180 else -math.inf
+        self.reset()
+
+    def reset(self) -> None:
+        """A new flight: forget lambda-hat's start values (taken from the first check after the controller reset)
+        and the take-off point."""
         self._lambda0: dict[str, np.ndarray] | None = None
-        self._lambda_off = not math.isfinite(limits.lambda_growth_max)
+        self._lambda_off = not math.isfinite(self.limits.lambda_growth_max)   # also set once no lambda-hat is seen
         self._k = 0
         self.tripped: str | None = None
         self._z0: float | None = None       # [m] ENU height of the first check (the vehicle at rest)
         self._lifted = False                # it has since climbed LIFTOFF_M above it
-
-    def reset(self) -> None:
-        """A new flight: forget lambda-hat's start values (taken from the first check after the controller reset)."""
-        self._lambda0, self._k, self.tripped = None, 0, None
-        self._z0, self._lifted = None, False
-        self._lambda_off = not math.isfinite(self.limits.lambda_growth_max)
 
     def check(self, t: float, est: Estimate, ref: Reference,
               signals: Callable[[], Mapping[str, np.ndarray]]) -> str | None:
