@@ -41,7 +41,7 @@ from sitl_plant.recording import (APP_CHANNELS, APP_EVENTS, COMMAND_CHANNELS, DE
                                   STATUSTEXT, TAKEOFF, Decimator, RecordingError, RowBuffer, Send, columns_send,
                                   controller_channels, euler_zyx, fill_plant_row, layout, link_channels, log_event,
                                   log_plant_statics, log_series_names, open_stream, plant_sends, pose_send,
-                                  scalar_sends, send_scalar, signal_channels, time_columns)
+                                  scalar_sends, send_scalar, signal_channels, signal_widths, time_columns)
 from sitl_plant.recording_plan import RecordingPlan
 
 
@@ -212,9 +212,8 @@ def _signal_source(signals: Signals) -> tuple[Callable[[np.ndarray], None] | Non
         return controller.signal_row, width, cols, None
     sig = signals() if callable(signals) else signals
     start, cols = 0, {}
-    for key, value in sig.items():
-        n = int(np.prod(np.shape(value)[1:], dtype=int))
-        cols[key], start = (start, start + n, np.asarray(value).dtype == np.bool_), start + n
+    for key, n in signal_widths(sig).items():
+        cols[key], start = (start, start + n, np.asarray(sig[key]).dtype == np.bool_), start + n
     return None, start, cols, sig
 
 

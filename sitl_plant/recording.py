@@ -168,9 +168,14 @@ LINK_RATES: tuple[tuple[Channel, str], ...] = (
 )
 
 
+def signal_widths(signals: Mapping[str, np.ndarray]) -> dict[str, int]:
+    """Values per vehicle of each of a controller's signals() (batch-first arrays), in its key order."""
+    return {key: int(np.prod(np.shape(value)[1:], dtype=int)) for key, value in signals.items()}
+
+
 def controller_channels(signals: Mapping[str, np.ndarray]) -> tuple[Channel, ...]:
     """The channels of one controller's signals() (vehicle 0), in its key order."""
-    return signal_channels({key: int(np.prod(np.shape(value)[1:], dtype=int)) for key, value in signals.items()})
+    return signal_channels(signal_widths(signals))
 
 
 def signal_channels(widths: Mapping[str, int]) -> tuple[Channel, ...]:
