@@ -39,7 +39,7 @@ from sitl_plant.disturbances import Disturbance, disturbance_from_dict
 from sitl_plant.impairments import LinkImpairments
 from sitl_plant.params import ParamsError, VehicleParams, load_vehicle
 from sitl_plant.sensors import ImuNoise
-from sitl_plant.tomlfile import read_toml
+from sitl_plant.tomlfile import number_in, read_toml
 from sitl_plant.uncertainty import UNCERTAIN_NAMES, apply_uncertainty, sample_uncertainty
 
 KINDS = ("flight", "sweep")
@@ -247,25 +247,13 @@ class _Reader:
                strict_lo: bool = False) -> float | None:
         if key not in self.data:
             return default
-        return _number(self.data[key], lo, hi, strict_lo, lambda p: self.error(key, p))
+        return number_in(self.data[key], lo, hi, strict_lo, lambda p: self.error(key, p))
 
     def table(self, key: str) -> dict:
         value = self.data.get(key, {})
         if not isinstance(value, dict):
             raise self.error(key, f"expected a table, got {value!r}")
         return value
-
-
-def _number(value: object, lo: float, hi: float, strict_lo: bool, error) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise error(f"expected a number, got {value!r}")
-    x = float(value)
-    if not math.isfinite(x):
-        raise error(f"expected a finite number, got {value!r}")
-    if x < lo or (strict_lo and x == lo) or x > hi:
-        left = "(" if strict_lo else "["
-        raise error(f"must be in {left}{lo:g}, {hi:g}], got {value!r}")
-    return x
 
 
 def _numbers(r: _Reader, key: str, count: int | None, lo: float, hi: float) -> tuple[float, ...] | None:
@@ -275,7 +263,7 @@ def _numbers(r: _Reader, key: str, count: int | None, lo: float, hi: float) -> t
     if not isinstance(value, list) or (count is not None and len(value) != count) or not value:
         what = f"a list of {count} numbers" if count is not None else "a non-empty list of numbers"
         raise r.error(key, f"expected {what}, got {value!r}")
-    return tuple(_number(v, lo, hi, False, lambda p, i=i: r.error(f"{key}[{i}]", p)) for i, v in enumerate(value))
+    return tuple(number_in(v, lo, hi, False, lambda p, i=i: r.error(f"{key}[{i}]", p)) for i, v in enumerate(value))
 
 
 def _strings(r: _Reader, key: str, choices: tuple[str, ...]) -> tuple[str, ...] | None:

@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl_plant.tomlfile import number_in
+
 MESSAGES = {"odometry": mavlink.MAVLINK_MSG_ID_ODOMETRY, "highres_imu": mavlink.MAVLINK_MSG_ID_HIGHRES_IMU}
 KINDS = ("nan", "inf", "frozen", "spike")
 # The fields the offboard app's estimator uses (offboard/estimator.py), per message.
@@ -115,11 +117,7 @@ class FaultInjector:
 
 # --- the [faults] table --------------------------------------------------------------------------------------
 def _number(value: object, where: str, lo: float, hi: float, *, strict_lo: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise FaultError(f"{where}: expected a finite number, got {value!r}")
-    if value < lo or (strict_lo and value == lo) or value > hi:
-        raise FaultError(f"{where}: must be in {'(' if strict_lo else '['}{lo:g}, {hi:g}], got {value!r}")
-    return float(value)
+    return number_in(value, lo, hi, strict_lo, lambda problem: FaultError(f"{where}: {problem}"))
 
 
 def _choice(value: object, where: str, choices) -> str:

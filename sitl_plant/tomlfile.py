@@ -4,10 +4,13 @@ Every loader turns a file into a dict and reports any problem as one line `file:
 exception type, so a user never sees a traceback for a bad file: unreadable, not UTF-8, or not valid TOML.
 A bare name without ".toml" can refer to a data file shipped inside a package
 (`shipped=("offboard", "gains", "gain set")`: package, folder, and what one file is called in messages).
+`number_in` is the range check of a number the loaders share, raising each loader's own error.
 """
 from __future__ import annotations
 
+import math
 import tomllib
+from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
 
@@ -59,3 +62,16 @@ def _unprintable_key(node) -> str | None:
         if found is not None:
             return found
     return None
+
+
+def number_in(value: object, lo: float, hi: float, strict_lo: bool, error: Callable[[str], Exception]) -> float:
+    """`value` as a float in [lo, hi] ((lo, hi] with `strict_lo`); else raise `error(problem)`, the loader's own
+    one-line error for the key it reads."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise error(f"expected a number, got {value!r}")
+    x = float(value)
+    if not math.isfinite(x):
+        raise error(f"expected a finite number, got {value!r}")
+    if x < lo or (strict_lo and x == lo) or x > hi:
+        raise error(f"must be in {'(' if strict_lo else '['}{lo:g}, {hi:g}], got {value!r}")
+    return x
