@@ -828,9 +828,7 @@ class _Flight:
         s.messages_received, s.messages_sent, s.messages_lost = ls.messages_received, ls.messages_sent, ls.lost
         s.link_errors, s.wall_s = ls.errors, wall_s
         s.datagrams_received = ls.datagrams_in
-        st = self.estimator.stats
-        s.refused = {"non-finite": st.non_finite, "frozen": st.frozen, "out of range": st.out_of_range,
-                     "unknown frame": st.bad_frame}
+        s.refused = self.estimator.stats.faults_by_reason()
         return s
 
 

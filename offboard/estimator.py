@@ -67,8 +67,13 @@ class EstimatorStats:
 
     @property
     def faults(self) -> int:
-        """Samples refused for what they said (not for their time stamp)."""
+        """Samples refused for what they said (not for their time stamp); read per sample by the app, so no dict."""
         return self.non_finite + self.bad_frame + self.out_of_range + self.frozen
+
+    def faults_by_reason(self) -> dict[str, int]:
+        """Those refusals per reason, in words (the flight summary's)."""
+        return {"non-finite": self.non_finite, "frozen": self.frozen, "out of range": self.out_of_range,
+                "unknown frame": self.bad_frame}
 
 
 class Estimator:
