@@ -25,7 +25,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-from offboard.demo import free_udp_port  # noqa: E402
+from mavlink_bridge.transport import free_udp_ports  # noqa: E402
 from sitl_plant.params import load_vehicle  # noqa: E402
 from sitl_plant.px4_control import hover_thrust_normalised  # noqa: E402
 
@@ -79,7 +79,7 @@ def cpu_seconds(pid: int) -> float:
 
 def one_run(seconds: float, pin: int | None) -> tuple[float, float, float, float]:
     """(real-time factor, CPU us per step of the plant, of the client, final altitude error [m]) of one flight."""
-    plant_port, client_port = free_udp_port(), free_udp_port()
+    plant_port, client_port = free_udp_ports(2)
     cmd = [sys.executable, "-m", "sitl_plant", "--lockstep", "--no-gcs", "--port", str(plant_port),
            "--remote-port", str(client_port)]
     if pin is not None:

@@ -86,7 +86,7 @@ def run_once(duration: float, cpu: str, tmp: Path) -> dict[str, float]:
     sent.clear()
     args = build_parser().parse_args(["demo", "--realtime", "--trajectory", "hover:z=1.5", "--duration",
                                       str(duration)])
-    app_port, plant_port, gcs_port = demo.free_udp_port(), demo.free_udp_port(), demo.free_udp_port()
+    app_port, plant_port, gcs_port = transport.free_udp_ports(3)
     setup = flight_setup(args, f"udpin:127.0.0.1:{app_port}", lockstep=False)
     stamps = tmp / f"plant-{plant_port}.json"
     plant_args = demo.plant_command(app_port, plant_port, gcs_port, False, [])[3:]

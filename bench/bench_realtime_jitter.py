@@ -22,7 +22,7 @@ import numpy as np
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from offboard.demo import free_udp_port  # noqa: E402
+from mavlink_bridge.transport import free_udp_ports  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 PERIOD_US = 4000
@@ -30,7 +30,7 @@ PERIOD_US = 4000
 
 def one_run(seconds: float, rt_priority: int | None) -> tuple[float, float, float, int]:
     """(p50, p99, max) of |arrival period - 4 ms| [ms] and the number of stamp periods that were not 4 ms."""
-    plant_port, client_port = free_udp_port(), free_udp_port()
+    plant_port, client_port = free_udp_ports(2)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", client_port))
     sock.settimeout(5.0)

@@ -29,7 +29,11 @@ import asyncio
 import enum
 import errno
 import ipaddress
+import itertools
+import random
 import re
+import socket
+import threading
 from collections import deque
 from dataclasses import dataclass, fields
 
@@ -39,6 +43,54 @@ DEFAULT_HOST = "127.0.0.1"
 RX_QUEUE_LEN = 4096         # datagrams held for a slow reader before the oldest are dropped (`rx_overflow`)
 
 Address = tuple[str, int]
+
+
+# Ports handed out by free_udp_ports(): below the kernel's ephemeral range, so no socket the kernel auto-binds
+# (bind to port 0, an unbound sendto, a connected client) can take one between our choosing it and its owner
+# process binding it. A per-process random start keeps two test or scenario processes on different ports.
+_FREE_PORTS_LOW = 20000
+_EPHEMERAL_FALLBACK = 32768
+
+
+def _ephemeral_low() -> int:
+    try:
+        with open("/proc/sys/net/ipv4/ip_local_port_range") as f:
+            return int(f.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return _EPHEMERAL_FALLBACK
+
+
+_free_lock = threading.Lock()
+_free_next: itertools.cycle | None = None
+
+
+def free_udp_ports(n: int, host: str = DEFAULT_HOST) -> list[int]:
+    """n distinct UDP ports on `host` that nobody holds right now, for processes that will bind them.
+
+    Unlike binding port 0 and releasing it (the kernel's choice), these come from below the ephemeral range, in
+    turn from one process-wide counter: a flight started in another thread, or a client socket the kernel binds
+    meanwhile, cannot be given the same port before its owner binds it."""
+    global _free_next
+    high = min(_ephemeral_low(), 65536)
+    low = _FREE_PORTS_LOW if high - _FREE_PORTS_LOW >= 1000 else 1024
+    out: list[int] = []
+    with _free_lock:
+        if _free_next is None:
+            start = random.randrange(low, high)
+            _free_next = itertools.cycle(itertools.chain(range(start, high), range(low, start)))
+        for _ in range(high - low):
+            if len(out) == n:
+                break
+            port = next(_free_next)
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                try:
+                    s.bind((host, port))
+                except OSError:
+                    continue
+            out.append(port)
+    if len(out) < n:
+        raise AddressInUseError(errno.EADDRINUSE, f"no {n} free UDP ports on {host} in {low}-{high - 1}")
+    return out
 
 
 class EndpointError(ValueError):

@@ -23,12 +23,12 @@ import asyncio
 import contextlib
 import os
 import signal
-import socket
 import sys
 from collections.abc import Callable
 from pathlib import Path
 
 from mavlink_bridge.px4 import GCS_LOCAL_PORT, GCS_REMOTE_PORT, OFFBOARD_LOCAL_PORT, OFFBOARD_REMOTE_PORT
+from mavlink_bridge.transport import free_udp_ports
 from offboard.app import EXIT_NO_VEHICLE, EXIT_USAGE, FlightOutcome, FlightSetup, LoopStats, fly, open_connection
 from offboard.flight_cli import (Console, check_recording_space, flight_setup, make_recorder, recording_plan,
                                  report_outcome)
@@ -73,13 +73,6 @@ def add_demo_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-log", action="store_true", help=f"do not write the recording ({DEMO_LOG} by default)")
     p.add_argument("--plant-arg", action="append", default=[], metavar="ARG",
                    help="extra sitl-plant argument (repeatable), e.g. --plant-arg=--uncertainty=0.1")
-
-
-def free_udp_port() -> int:
-    """A UDP port on loopback that nobody holds right now (the kernel's choice)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def plant_command(app_port: int, plant_port: int, gcs_port: int, lockstep: bool, extra: list[str]) -> list[str]:
@@ -179,9 +172,8 @@ async def run_demo(setup: FlightSetup, plant_cmd: list[str], cpu: int | None, co
 def cmd_demo(args: argparse.Namespace) -> int:
     lockstep = not args.realtime
     args.log = None if args.no_log else (args.log or DEMO_LOG)
-    app_port = args.app_port or free_udp_port()
-    plant_port = args.plant_port or free_udp_port()
-    gcs_port = args.gcs_port or free_udp_port()
+    free = iter(free_udp_ports([args.app_port, args.plant_port, args.gcs_port].count(0)))
+    app_port, plant_port, gcs_port = (port or next(free) for port in (args.app_port, args.plant_port, args.gcs_port))
     plan = recording_plan(args)
     setup = flight_setup(args, f"udpin:127.0.0.1:{app_port}", lockstep, connect_timeout_s=PLANT_START_TIMEOUT_S)
     check_recording_space(plan, setup)

@@ -27,7 +27,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from offboard.demo import free_udp_port
+from mavlink_bridge.transport import free_udp_ports
 from scenarios.criteria import evaluate
 from scenarios.flight import FlightPlan, flight_plan
 from scenarios.ground_station import GroundStation, VehicleWatch
@@ -82,7 +82,7 @@ class Ports:
 
     @classmethod
     def free(cls) -> "Ports":
-        return cls(free_udp_port(), free_udp_port(), free_udp_port(), free_udp_port())
+        return cls(*free_udp_ports(4))
 
 
 def plant_config(s: Scenario, plan: FlightPlan, ports: Ports, cpu: int | None) -> dict:

@@ -10,7 +10,6 @@ import json
 import os
 import select
 import signal
-import socket
 import struct
 import subprocess
 import sys
@@ -20,6 +19,8 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
+from mavlink_bridge.transport import free_udp_ports  # noqa: E402,F401  (the tests import it from here)
+
 M = mavutil.mavlink
 REPO = Path(__file__).resolve().parents[1]
 OFFBOARD = 6 << 16
@@ -28,18 +29,6 @@ LAND = (6 << 24) | (4 << 16)
 # Upper bound on the wait for the banner: the plant loads every numba kernel before it (warm cache: under 1 s) or
 # compiles them (fresh checkout: about 27 s on this 2-CPU VM, longer under load).
 STARTUP_TIMEOUT_S = 120.0
-
-
-def free_udp_ports(n: int) -> list[int]:
-    """n distinct UDP ports that were free a moment ago (bound to port 0 and released)."""
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
-    try:
-        for s in socks:
-            s.bind(("127.0.0.1", 0))
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 class PlantProcess:

@@ -1,7 +1,7 @@
 """UdpEndpoint on real loopback sockets: partner latching, reply-to-sender, udpout, port in use, dead peers.
 
-Plain asyncio: each test runs its coroutine with asyncio.run. Ports are ephemeral (bind port 0) so tests do not
-collide with each other or with a running plant. Waits are bounded by asyncio.timeout, never sleeps.
+Plain asyncio: each test runs its coroutine with asyncio.run. Ports are ephemeral (bind port 0) or from
+free_udp_ports, so tests do not collide with each other or with a running plant. Waits are bounded by asyncio.timeout, never sleeps.
 """
 import asyncio
 import socket
@@ -204,3 +204,28 @@ def test_a_slow_reader_loses_the_oldest_datagrams_counted():
             assert ep.stats.rx_overflow == 3
             assert [ep.recv_nowait(), ep.recv_nowait(), ep.recv_nowait()] == [b"\x03", b"\x04", None]
     run(main())
+
+
+def test_free_udp_ports_are_distinct_bindable_and_outside_the_kernels_ephemeral_range():
+    """The allocator the harnesses, scenarios and demo share: threads asking at once get disjoint ports, none of
+    which the kernel could hand to an auto-bound socket meanwhile, and a port someone holds is skipped."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from mavlink_bridge.transport import _ephemeral_low, free_udp_ports
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        batches = list(pool.map(lambda _: free_udp_ports(4), range(40)))
+    ports = [p for batch in batches for p in batch]
+    assert len(set(ports)) == len(ports) == 160
+    assert all(1024 <= p < _ephemeral_low() for p in ports)
+    # The allocator counts up from where it is: hold the next two ports in turn, and it steps over them
+    (last,) = free_udp_ports(1)
+    while last + 3 >= _ephemeral_low():     # at the top of the range: let the counter wrap to the bottom
+        (last,) = free_udp_ports(1)
+    held = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
+    try:
+        for k, s in enumerate(held, start=1):
+            s.bind(("127.0.0.1", last + k))
+        assert free_udp_ports(1) == [last + 3]
+    finally:
+        for s in held:
+            s.close()
