@@ -6,21 +6,22 @@ signals), so a divergence ends in a landing that is logged and reported instead 
 (`--guard-tilt-max`, `--guard-position-error-max`, `--guard-lambda-growth-max`; inf switches one off):
 
 - tilt: the angle between the body z axis and the world's vertical. Normal flights stay within the controllers'
-  own tilt limit (45 deg, MPC_TILTMAX_AIR's default in PX4); the paper's published gains tip over through 90 deg
-  within 2.3 s of the take-off. 60 deg catches that in its first half.
+  own tilt limit (45 deg, MPC_TILTMAX_AIR's default in PX4); the paper's published gains climb the take-off's first
+  metre, lose height once it turns sideways and tip over through 90 deg (over MAVLink, seed 1: 61 deg 4.06 s
+  after the arming, 1.3 s into the sideways join). 60 deg catches that early.
 - position error |p - p_d|, from the lift-off on (0.2 m above the first checked position): a vehicle short of
-  thrust sits while the take-off reference climbs away from it. Measured on flights that recover: seed 1 of
-  paper_helix_10pct (true K_T -7 %, T/W 1.65) is 1.75 m behind its reference at the lift-off and tracks at 1.7 cm
-  from 5 s on; the shipped scenarios otherwise stay within 0.3 m. Default 3 m. The reliability suite flies its
+  thrust sits while the take-off reference climbs away from it. Measured before the take-off climbed straight up
+  (WithTakeoff): seed 1 of paper_helix_10pct (true K_T -7 %, T/W 1.65) was 1.75 m behind its reference at the
+  lift-off and then tracked at 1.7 cm; the shipped scenarios now stay within 0.3 m. Default 3 m. The reliability suite flies its
   link cases with 1 m (tests/test_reliability_link.py: beyond it a flight has diverged).
 - lambda-hat growth (adaptive MRISE only, the controllers whose signals carry `lambda_hat_1` / `lambda_hat_2`): the
   largest lambda-hat over its start value. lambda-hat only grows while errors persist (eq. (lambda_hat), bounded by
   its leakage), so it measures how long the errors lasted more than how large they were. Measured (+-10 %
   uncertainty, 30 s): in-process below 1.3x on the paper's helix and 2.2x on the 0.5 g figure eight; over MAVLink
-  below 2.3x in real time with sensor noise, but 8x (lambda_hat_1) and 14x (lambda_hat_2) on seed 1 of
-  paper_helix_10pct, whose take-off saturates the motors for seconds and which then tracks at 1.7 cm. Default
-  50x: a limit for adaptation that runs away, not for a hard take-off (the published gains reach 8x at their
-  tip-over, which the tilt limit catches first).
+  below 2.3x in real time with sensor noise; 8x (lambda_hat_1) and 14x (lambda_hat_2) on seed 1 of
+  paper_helix_10pct while its take-off still moved sideways on the ground (now 1.2x). Default 50x: a limit for
+  adaptation that runs away, not for a hard take-off (the published gains reach 8x at their tip-over, which the
+  tilt limit catches first).
 """
 from __future__ import annotations
 
@@ -96,8 +97,8 @@ class DivergenceGuard:
             return self._trip(f"position error {err} (not finite)", t)
         if not self._lifted:
             # Before the lift-off the position error is not checked: a vehicle short of thrust sits while the
-            # take-off reference climbs away from it (seed 1 of paper_helix_10pct, true K_T -7 %: 1 m of error
-            # 2 s into the take-off, then it lifts off and tracks at 1.7 cm). A tip-over there shows as tilt.
+            # take-off reference climbs away from it (a heavy vehicle, or a take-off given as one segment that
+            # moves sideways). A tip-over there shows as tilt.
             self._z0 = p[2] if self._z0 is None else self._z0
             self._lifted = p[2] - self._z0 > LIFTOFF_M
         if err > self.limits.position_error_max_m and self._lifted:

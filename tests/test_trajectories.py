@@ -25,16 +25,16 @@ def stack_with_yaw(traj, t: float) -> tuple[np.ndarray, np.ndarray]:
     return reference_stack(ref), np.array([ref.yaw, ref.yaw_rate, ref.yaw_acc])
 
 
-def assert_derivatives_consistent(traj, times) -> None:
+def assert_derivatives_consistent(traj, times, h: float = H) -> None:
     """Each derivative (v, a, jerk, snap, yaw rate, yaw acc) equals the central difference of the lower one."""
     for t in times:
-        lo, lo_yaw = stack_with_yaw(traj, t - H)
-        hi, hi_yaw = stack_with_yaw(traj, t + H)
+        lo, lo_yaw = stack_with_yaw(traj, t - h)
+        hi, hi_yaw = stack_with_yaw(traj, t + h)
         mid, mid_yaw = stack_with_yaw(traj, t)
         scale = 1.0 + np.abs(mid).max()
-        np.testing.assert_allclose((hi[:-1] - lo[:-1]) / (2 * H), mid[1:], rtol=0, atol=FD_TOL * scale,
+        np.testing.assert_allclose((hi[:-1] - lo[:-1]) / (2 * h), mid[1:], rtol=0, atol=FD_TOL * scale,
                                    err_msg=f"{traj.name} at t={t}")
-        np.testing.assert_allclose((hi_yaw[:-1] - lo_yaw[:-1]) / (2 * H), mid_yaw[1:], rtol=0,
+        np.testing.assert_allclose((hi_yaw[:-1] - lo_yaw[:-1]) / (2 * h), mid_yaw[1:], rtol=0,
                                    atol=FD_TOL * (1.0 + np.abs(mid_yaw).max()), err_msg=f"{traj.name} yaw at t={t}")
 
 
@@ -212,7 +212,7 @@ TAKEOFF_CASES = [Helix(centre_enu=(0.0, 0.0, 2.0)), FigureEight(), FigureEight.a
 
 
 @pytest.mark.parametrize("traj", TAKEOFF_CASES, ids=["helix", "figure8", "figure8-aggressive", "hover", "minsnap"])
-def test_takeoff_starts_at_rest_and_joins_the_trajectory(traj):
+def test_takeoff_starts_at_rest_climbs_straight_up_and_joins_the_trajectory(traj):
     start = (0.5, -0.5, 0.0)
     flight = WithTakeoff(traj, start_position_enu=start, start_yaw=0.3, hover_s=0.5)
     for t in (0.0, 0.25, 0.5):
@@ -220,30 +220,56 @@ def test_takeoff_starts_at_rest_and_joins_the_trajectory(traj):
         np.testing.assert_allclose(r.p_enu, start, atol=1e-12)
         np.testing.assert_allclose(reference_stack(r)[1:], 0.0, atol=1e-12)
         assert r.yaw == pytest.approx(0.3) and r.yaw_rate == pytest.approx(0.0, abs=1e-12)
-    end, target = flight.segment.sample(flight.segment.duration_s), traj.sample(0.0)
+    climb, join = flight.segments          # every case starts away from the start's vertical
+    for t in np.linspace(0.0, climb.duration_s, 23):   # no sideways motion, no turn, until 1 m up, at rest
+        r = climb.sample(t)
+        np.testing.assert_allclose(reference_stack(r)[:, 0:2], [start[0:2]] + [[0.0, 0.0]] * 4, atol=1e-12)
+        assert r.yaw == pytest.approx(0.3) and 0.0 <= r.p_enu[2] <= 1.0 + 1e-9
+    top = climb.sample(climb.duration_s)
+    np.testing.assert_allclose(top.p_enu, [0.5, -0.5, 1.0], atol=1e-12)
+    np.testing.assert_allclose(reference_stack(top)[1:], 0.0, atol=1e-9)
+    end, target = join.sample(join.duration_s), traj.sample(0.0)
     np.testing.assert_allclose(reference_stack(end), reference_stack(target), rtol=0, atol=1e-9)
     assert (end.yaw, end.yaw_rate, end.yaw_acc) == pytest.approx((target.yaw, target.yaw_rate, target.yaw_acc),
                                                                  abs=1e-9)
-    assert flight.takeoff_duration_s == pytest.approx(0.5 + flight.segment.duration_s)
+    assert flight.takeoff_duration_s == pytest.approx(0.5 + climb.duration_s + join.duration_s)
     for t in (0.0, 1.3, 4.0):
         np.testing.assert_allclose(flight.sample(flight.takeoff_duration_s + t).p_enu, traj.sample(t).p_enu,
                                    atol=1e-12)  # (T + t) - T differs from t by rounding only
-    assert flight.segment.peaks()[3] >= -1e-6  # never below the ground
-    times = np.linspace(0.0, flight.takeoff_duration_s + 2.0, 47)
-    junctions = np.array([0.5, flight.takeoff_duration_s])
-    assert_derivatives_consistent(flight, times[np.min(np.abs(times[:, None] - junctions), axis=1) > 2 * H])
+    assert join.peaks()[3] >= 0.5 - 1e-6  # the join stays above half the climb
+    times = np.linspace(0.0, flight.takeoff_duration_s + 2.0, 61)
+    junctions = np.array([0.5, 0.5 + climb.duration_s, flight.takeoff_duration_s])
+    # The 2.3 s climb's degree-9 polynomial has a 7th derivative of ~600 m/s^7 (9!/2! / T^7 for 1 m): with H its
+    # snap's central difference is off by H^2/6 x 600 = 1e-6; H / 4 cuts that 16-fold, rounding stays ~1e-10.
+    h = H / 4
+    assert_derivatives_consistent(flight, times[np.min(np.abs(times[:, None] - junctions), axis=1) > 2 * h], h)
+
+
+def test_takeoff_straight_onto_a_state_at_rest_above_the_start_or_when_asked_is_one_segment():
+    hover = WithTakeoff(Hover((1.0, 2.0, 1.5)), start_position_enu=(1.0, 2.0, 0.0))
+    (direct,) = hover.segments
+    assert hover.takeoff_duration_s == pytest.approx(0.5 + direct.duration_s)
+    np.testing.assert_allclose(reference_stack(direct.sample(direct.duration_s))[0], [1.0, 2.0, 1.5], atol=1e-9)
+    helix = Helix(centre_enu=(0.0, 0.0, 2.0))
+    (one,) = WithTakeoff(helix, climb_first=False).segments
+    np.testing.assert_allclose(reference_stack(one.sample(one.duration_s)), reference_stack(helix.sample(0.0)),
+                               atol=1e-9)
+    assert len(WithTakeoff(Hover((1.0, 0.0, 0.05))).segments) == 1     # less than MIN_CLIMB_M up: no climb
 
 
 def test_takeoff_duration_heuristic_and_overrides():
     helix = Helix(centre_enu=(0.0, 0.0, 2.0))
-    auto = WithTakeoff(helix)
-    speed, acc, yaw_rate, _ = auto.segment.peaks()
+    auto = WithTakeoff(helix, climb_first=False)
+    speed, acc, yaw_rate, _ = auto.segments[0].peaks()
     # limits: max(1.5 m/s, 1.5 |v(0)|), max(2 m/s^2, 1.5 |a(0)|), max(1 rad/s, 1.5 |yaw rate(0)|)
     assert speed <= 1.5 * math.sqrt(10.0) and acc <= 1.5 * 3.0 and yaw_rate <= 1.5
-    shorter = WithTakeoff(helix, duration_s=0.95 * auto.segment.duration_s, hover_s=0.0)
-    assert max(np.array(shorter.segment.peaks()[:3]) / [1.5 * math.sqrt(10.0), 4.5, 1.5]) > 1.0
-    assert shorter.takeoff_duration_s == pytest.approx(0.95 * auto.segment.duration_s)
-    np.testing.assert_allclose(auto.sample(0.0).p_enu, [0.0, 3.0, 0.0])  # default: below the start
+    t_auto = auto.segments[0].duration_s
+    shorter = WithTakeoff(helix, duration_s=0.95 * t_auto, hover_s=0.0, climb_first=False)
+    assert max(np.array(shorter.segments[0].peaks()[:3]) / [1.5 * math.sqrt(10.0), 4.5, 1.5]) > 1.0
+    assert shorter.takeoff_duration_s == pytest.approx(0.95 * t_auto)
+    with pytest.raises(TrajectoryError, match="duration_s fixes the one direct segment"):
+        WithTakeoff(helix, duration_s=3.0)
+    np.testing.assert_allclose(WithTakeoff(helix).sample(0.0).p_enu, [0.0, 3.0, 0.0])  # default: below the start
     assert auto.duration_s is None and auto.name == "takeoff+helix"
     timed = WithTakeoff(MinimumSnap(WAYPOINTS, TIMES), hover_s=1.0)
     assert timed.duration_s == pytest.approx(timed.takeoff_duration_s + 9.0)
@@ -252,7 +278,7 @@ def test_takeoff_duration_heuristic_and_overrides():
 def test_takeoff_turns_the_short_way():
     flight = WithTakeoff(Hover((0.0, 0.0, 2.0), yaw=0.0), start_yaw=2 * math.pi - 0.1)
     assert flight.sample(0.0).yaw == pytest.approx(-0.1)
-    assert flight.segment.peaks()[2] < 0.2
+    assert flight.segments[0].peaks()[2] < 0.2
 
 
 def test_takeoff_refuses_a_trajectory_starting_on_the_ground_while_climbing():

@@ -99,17 +99,31 @@ def _at_rest(position_enu: np.ndarray, yaw: float) -> Reference:
 
 
 class WithTakeoff:
-    """Rest on the ground at `start_position_enu` for `hover_s`, climb smoothly onto `trajectory`'s state at its
-    t = 0 (p, v, a, jerk, snap, yaw, yaw rate, yaw acceleration all matched), then fly `trajectory` time-shifted.
+    """Rest on the ground at `start_position_enu` for `hover_s`, climb straight up, then join `trajectory`'s state
+    at its t = 0 (p, v, a, jerk, snap, yaw, yaw rate, yaw acceleration all matched) and fly `trajectory`
+    time-shifted.
+
+    Vertical first, as PX4's take-off: a segment that also moves sideways asks a vehicle still on the ground to
+    tilt, which it cannot do while its thrust is below its weight; the reference then runs away from it (with the
+    paper's helix, 3 m sideways before lift-off) and the controller winds up. The climb ends at rest, so the two
+    segments meet C^4. The climb goes CLEARANCE_M up (or to the trajectory's altitude if that is lower), and the
+    join stays above JOIN_FLOOR of it. One segment straight onto the trajectory when it needs no sideways motion
+    (a state at rest directly above the start), when it starts less than MIN_CLIMB_M above the start, or with
+    `climb_first=False`.
 
     start_position_enu: default directly below the trajectory's start at z = 0. The start yaw is moved by a whole
-    number of turns to the one nearest the trajectory's initial yaw, so the segment turns the short way.
-    `takeoff_duration_s` = hover_s + climb: skip it in tracking-error metrics.
+    number of turns to the one nearest the trajectory's initial yaw, so the join turns the short way; the climb
+    keeps the start yaw. `duration_s` fixes the one direct segment (with `climb_first=False` only).
+    `takeoff_duration_s` = hover_s + the segments: skip it in tracking-error metrics.
     """
+
+    MIN_CLIMB_M = 0.1       # [m] a trajectory starting lower than this above the start: one direct segment
+    CLEARANCE_M = 1.0       # [m] the straight climb: this high above the start, or to the trajectory's altitude
+    JOIN_FLOOR = 0.5        # the join stays above this fraction of the climb
 
     def __init__(self, trajectory: Trajectory, start_position_enu=None, start_yaw: float = 0.0,
                  duration_s: float | None = None, hover_s: float = 0.5, max_speed_m_s: float = 1.5,
-                 max_acc_m_s2: float = 2.0, max_yaw_rate_rad_s: float = 1.0) -> None:
+                 max_acc_m_s2: float = 2.0, max_yaw_rate_rad_s: float = 1.0, climb_first: bool = True) -> None:
         self.trajectory = trajectory
         self.name = f"takeoff+{trajectory.name}"
         target = trajectory.sample(0.0)
@@ -122,19 +136,34 @@ class WithTakeoff:
         self.hover_s = finite("takeoff: hover_s", hover_s)
         if self.hover_s < 0:
             raise TrajectoryError(f"takeoff: hover_s: must be >= 0, got {hover_s!r}")
-        if duration_s is None:
-            self.segment = shortest_segment(start, target, start_p[2], max_speed_m_s, max_acc_m_s2,
-                                            max_yaw_rate_rad_s, "takeoff")
+        limits = (max_speed_m_s, max_acc_m_s2, max_yaw_rate_rad_s)
+        if duration_s is not None:
+            if climb_first:
+                raise TrajectoryError("takeoff: duration_s fixes the one direct segment; give climb_first=False")
+            segments = [PolynomialSegment(start, target, duration_s, "takeoff")]
+        elif climb_first and target.p_enu[2] - start_p[2] >= self.MIN_CLIMB_M and \
+                np.max(np.abs((reference_stack(target) - reference_stack(start))[:, 0:2])) > 1e-9:
+            climb_z = start_p[2] + min(self.CLEARANCE_M, target.p_enu[2] - start_p[2])
+            top = _at_rest(np.array([start_p[0], start_p[1], climb_z]), start.yaw)
+            segments = [shortest_segment(start, top, start_p[2], *limits, "takeoff: climb")]
+            if np.max(np.abs(reference_stack(target) - reference_stack(top))) > 1e-9 or \
+                    max(abs(target.yaw - top.yaw), abs(target.yaw_rate), abs(target.yaw_acc)) > 1e-9:
+                floor = start_p[2] + self.JOIN_FLOOR * (climb_z - start_p[2])
+                segments.append(shortest_segment(top, target, floor, *limits, "takeoff: join"))
         else:
-            self.segment = PolynomialSegment(start, target, duration_s, "takeoff")
-        self.takeoff_duration_s = self.hover_s + self.segment.duration_s
+            segments = [shortest_segment(start, target, start_p[2], *limits, "takeoff")]
+        self.segments = tuple(segments)
+        self._starts = np.cumsum([self.hover_s] + [seg.duration_s for seg in segments])
+        self.takeoff_duration_s = float(self._starts[-1])
         inner = trajectory.duration_s
         self.duration_s = None if inner is None else self.takeoff_duration_s + inner
 
     def sample(self, t: float) -> Reference:
         if t >= self.takeoff_duration_s:
             return self.trajectory.sample(t - self.takeoff_duration_s)
-        return self.segment.sample(t - self.hover_s)  # holds the rest state for t < hover_s
+        if len(self.segments) == 1 or t < self._starts[1]:
+            return self.segments[0].sample(t - self.hover_s)  # holds the rest state for t < hover_s
+        return self.segments[1].sample(t - self._starts[1])
 
 
 def landing_segment(from_reference: Reference, touchdown_position_enu=None, duration_s: float | None = None,
