@@ -246,7 +246,7 @@ def test_takeoff_starts_at_rest_climbs_straight_up_and_joins_the_trajectory(traj
 
 
 def test_takeoff_straight_onto_a_state_at_rest_above_the_start_or_when_asked_is_one_segment():
-    hover = WithTakeoff(Hover((1.0, 2.0, 1.5)), start_position_enu=(1.0, 2.0, 0.0))
+    hover = WithTakeoff(Hover((1.0, 2.0, 1.5)), start_position_enu=(1.03, 1.98, 0.0))   # 3.6 cm off: estimate noise
     (direct,) = hover.segments
     assert hover.takeoff_duration_s == pytest.approx(0.5 + direct.duration_s)
     np.testing.assert_allclose(reference_stack(direct.sample(direct.duration_s))[0], [1.0, 2.0, 1.5], atol=1e-9)

@@ -108,8 +108,8 @@ class WithTakeoff:
     paper's helix, 3 m sideways before lift-off) and the controller winds up. The climb ends at rest, so the two
     segments meet C^4. The climb goes CLEARANCE_M up (or to the trajectory's altitude if that is lower), and the
     join stays above JOIN_FLOOR of it. One segment straight onto the trajectory when it needs no sideways motion
-    (a state at rest directly above the start), when it starts less than MIN_CLIMB_M above the start, or with
-    `climb_first=False`.
+    (a state at rest within SIDEWAYS_M of the start's vertical, as a vehicle set down below it estimates it), when
+    it starts less than MIN_CLIMB_M above the start, or with `climb_first=False`.
 
     start_position_enu: default directly below the trajectory's start at z = 0. The start yaw is moved by a whole
     number of turns to the one nearest the trajectory's initial yaw, so the join turns the short way; the climb
@@ -118,6 +118,7 @@ class WithTakeoff:
     """
 
     MIN_CLIMB_M = 0.1       # [m] a trajectory starting lower than this above the start: one direct segment
+    SIDEWAYS_M = 0.05       # [m] a trajectory starting at rest within this of the start's vertical: one segment
     CLEARANCE_M = 1.0       # [m] the straight climb: this high above the start, or to the trajectory's altitude
     JOIN_FLOOR = 0.5        # the join stays above this fraction of the climb
 
@@ -141,8 +142,9 @@ class WithTakeoff:
             if climb_first:
                 raise TrajectoryError("takeoff: duration_s fixes the one direct segment; give climb_first=False")
             segments = [PolynomialSegment(start, target, duration_s, "takeoff")]
-        elif climb_first and target.p_enu[2] - start_p[2] >= self.MIN_CLIMB_M and \
-                np.max(np.abs((reference_stack(target) - reference_stack(start))[:, 0:2])) > 1e-9:
+        elif climb_first and target.p_enu[2] - start_p[2] >= self.MIN_CLIMB_M and (
+                np.hypot(*(target.p_enu[0:2] - start_p[0:2])) > self.SIDEWAYS_M
+                or np.max(np.abs(reference_stack(target)[1:, 0:2])) > 1e-9):
             climb_z = start_p[2] + min(self.CLEARANCE_M, target.p_enu[2] - start_p[2])
             top = _at_rest(np.array([start_p[0], start_p[1], climb_z]), start.yaw)
             segments = [shortest_segment(start, top, start_p[2], *limits, "takeoff: climb")]
