@@ -122,7 +122,7 @@ _STAMP = re.compile(r"^offboard: \[\s*([\d.]+) s\] (.*)$")
 def _demo(seconds: float, log: Path | None) -> tuple[float, float, int]:
     """One `offboard demo` in lockstep: (controlled sim seconds / wall seconds, CPU s of both processes, steps)."""
     cmd = [sys.executable, "-m", "offboard.cli", "demo", "--duration", str(seconds), "--app-port", "0",
-           "--plant-port", "0", "--gcs-port", "0"] + (["--log", str(log)] if log else [])
+           "--plant-port", "0", "--gcs-port", "0"] + (["--log", str(log)] if log else ["--no-log"])
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
