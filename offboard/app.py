@@ -6,7 +6,8 @@ One asyncio `TaskGroup` holds the concurrent loops, each with one job:
 - control: one controller step and one setpoint per step, either at a fixed rate on a monotonic schedule
   (deadline misses counted, no sleep drift) or, in lockstep, once per new telemetry sample (docs/lockstep.md);
 - supervisor: vehicle heartbeat (lost after 1.5 s without one and 0.5 s without any message), telemetry
-  staleness (hold at 100 ms, stop at 500 ms; refused samples, e.g. a sensor fault, do not count as telemetry),
+  staleness (hold at 100 ms without ODOMETRY, stop at 500 ms without ODOMETRY or HIGHRES_IMU; refused samples,
+  e.g. a sensor fault, do not count as telemetry; without HIGHRES_IMU the estimator flies on ODOMETRY alone),
   Ctrl-C;
 - mission: the flight sequence of `offboard.sequencer`, then the shutdown.
 Before anything is sent, `warm_up` runs every numba kernel of the flight once (their first call loads or compiles
@@ -66,7 +67,9 @@ HEARTBEAT_LOST_S = 1.5          # 1.5 missed PX4 heartbeats (1 Hz, HEARTBEAT.hpp
 # with live telemetry is a warning, counted in the summary.
 SILENCE_LOST_S = 0.5
 TELEMETRY_STALE_S = 0.1         # hold the last command after this long without ODOMETRY ...
-TELEMETRY_LOST_S = 0.5          # ... and stop (Land) after this long, well inside PX4's COM_OF_LOSS_T = 1 s
+TELEMETRY_LOST_S = 0.5          # ... and stop (Land) after this long without ODOMETRY or HIGHRES_IMU, well inside
+                                # PX4's COM_OF_LOSS_T = 1 s (without HIGHRES_IMU alone the estimator's ODOMETRY
+                                # fallback flies it until then: no hold)
 SUPERVISOR_PERIOD_S = 0.02      # how often those ages are checked
 CONNECT_TIMEOUT_S = 10.0        # for the first autopilot HEARTBEAT
 # A disarmed vehicle that has sent no telemetry yet may pause much longer without harm: an sitl-plant compiles its
@@ -242,6 +245,7 @@ class _Flight:
         self._in_offboard = False               # the vehicle reported OFFBOARD and armed since the take-off began
         self._taken_over = False                # ... and then something else: its failsafe or another client
         self._refusing: dict[str, bool] = {}    # message kind -> samples of it are being refused (logged once)
+        self._imu_fallback = False              # the estimator flies on ODOMETRY alone (logged on each change)
         self._texts_seen: dict[str, float] = {} # STATUSTEXT -> when it was last shown
         self._held_s = 0.0                      # controller time not integrated: steps held on stale telemetry
         self._tc_updated = 0.0                  # controller time of the last update
@@ -342,6 +346,10 @@ class _Flight:
             self._refusal("ODOMETRY", est.stats.faults > faults)
             return
         self._refusal("ODOMETRY", False)
+        if est.imu_fallback is not self._imu_fallback:
+            self._imu_fallback = est.imu_fallback
+            self.event("no usable HIGHRES_IMU: angular acceleration and acceleration from ODOMETRY"
+                       if est.imu_fallback else "HIGHRES_IMU in use again", "WARN" if est.imu_fallback else "INFO")
         if self._last_tx_s > -math.inf and self.setup.lockstep:
             self.loop_stats.rtt_s.append(now - self._last_tx_s)
         if self._pending_usec >= 0 or est.imu_time_usec >= msg.time_usec:
@@ -363,7 +371,8 @@ class _Flight:
         telemetry, so a long run of them is a telemetry loss (the supervisor)."""
         if refused and not self._refusing.get(kind):
             self._refusing[kind] = True
-            self.event(f"telemetry refused: {self.estimator.last_refusal}; flying on the last valid sample", "WARN")
+            then = "flying on ODOMETRY" if kind == "HIGHRES_IMU" else "flying on the last valid sample"
+            self.event(f"telemetry refused: {self.estimator.last_refusal}; {then}", "WARN")
         elif not refused and self._refusing.get(kind):
             self._refusing[kind] = False
             self.event(f"{kind} valid again ({self.estimator.stats.faults} samples refused so far)")
@@ -413,10 +422,18 @@ class _Flight:
             return now - self._last_tx_s if self._last_tx_s > est.odometry_rx_s else 0.0
         return now - min(est.odometry_rx_s, est.imu_rx_s)
 
-    def _missing(self) -> str:
-        """What the telemetry age is about: "ODOMETRY", "HIGHRES_IMU", with the refusals if there are any."""
+    def hold_age_s(self, now: float) -> float:
+        """The telemetry age after which the last command is held: ODOMETRY's alone in real time (the estimator
+        flies on ODOMETRY without HIGHRES_IMU), `telemetry_age_s` in lockstep."""
+        if self.setup.lockstep:
+            return self.telemetry_age_s(now)
+        return now - self.estimator.odometry_rx_s
+
+    def _missing(self, hold: bool = False) -> str:
+        """What the telemetry age (`hold`: the hold age) is about: "ODOMETRY", "HIGHRES_IMU", with the refusals
+        if there are any."""
         est = self.estimator
-        kind = "ODOMETRY" if self.setup.lockstep or est.odometry_rx_s <= est.imu_rx_s else "HIGHRES_IMU"
+        kind = "ODOMETRY" if self.setup.lockstep or hold or est.odometry_rx_s <= est.imu_rx_s else "HIGHRES_IMU"
         return kind if not self._refusing.get(kind) else f"valid {kind} ({est.last_refusal})"
 
     def patient(self, armed: bool) -> bool:
@@ -464,9 +481,12 @@ class _Flight:
             age = self.telemetry_age_s(now)
             if age > (GROUND_SILENCE_S if self.patient(armed) else TELEMETRY_LOST_S):
                 self.abort(Cause.LOST, f"telemetry lost: no {self._missing()} for {age:.2f} s")
+            age = self.hold_age_s(now)
             if age > TELEMETRY_STALE_S and not self._stale:
                 self._stale = True
-                self.event(f"telemetry stale: no {self._missing()} for {age * 1e3:.0f} ms, holding the last command"
+                held = ("the last thrust, zero torques" if self.setup.mode is SetpointMode.ACTUATOR
+                        else "the last setpoint")
+                self.event(f"telemetry stale: no {self._missing(hold=True)} for {age * 1e3:.0f} ms, holding {held}"
                            if armed else f"no ODOMETRY for {age * 1e3:.0f} ms: waiting for the vehicle (disarmed)",
                            "WARN")
             elif age <= TELEMETRY_STALE_S and self._stale:
@@ -544,7 +564,7 @@ class _Flight:
         if self._stale and not self.setup.lockstep:
             self.loop_stats.stale_steps += 1
             self._hold_gap = True
-            self._hold(time_usec)
+            self._send(self.encoder.hold(time_usec))
             return
         ref = self.reference.sample(tc)
         diverged = self.guard.check(tc, est, ref, self.controller.signals)

@@ -8,6 +8,14 @@
   gyro, whose dirty derivative s / (tau s + 1) is the angular acceleration (section 3 (c); no MAVLink message
   carries it). The derivative steps on the IMU's own time stamps, so it is independent of the control rate.
 
+Without a usable HIGHRES_IMU (its last sample refused, or none for IMU_FALLBACK_S of vehicle time before the
+ODOMETRY) the estimate falls back on ODOMETRY alone: the angular acceleration is the dirty derivative of
+ODOMETRY's body rates and the acceleration that of its velocity, on ODOMETRY's time stamps (`imu_fallback`,
+counted in `stats.imu_fallback`). A controller then keeps flying on a state it can trust instead of holding an
+open-loop command: holding the last torque for the 100-300 ms of an IMU fault tilted a hovering vehicle 2-12 deg
+(once 61 deg, which the divergence guard landed) before this fallback. When the IMU comes back, its derivative
+restarts from the ODOMETRY one, bumplessly.
+
 Every NED/FRD -> ENU/FLU conversion goes through `mavlink_bridge.frames`. A sample with a non-finite field, a
 degenerate quaternion or an unknown frame is refused and counted; so is one not newer than the last accepted
 (time_usec), so a repeated datagram never counts as fresh telemetry. The caller passes its clock (`now_s`) in;
@@ -37,6 +45,8 @@ from offboard.filters import DirtyDerivative
 DEFAULT_OMEGA_DOT_TAU_S = 0.005     # dirty-derivative time constant: control-law.md section 3 (c), 5-10 ms
 _VELOCITY_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD)
 _QUAT_NORM_TOL = 0.1                # |q| outside 1 +- this is a broken sample, not rounding
+IMU_FALLBACK_S = 0.05               # [s] of vehicle time without an accepted HIGHRES_IMU: ODOMETRY alone (2.5
+                                    # periods of PX4's 50 Hz onboard default; the app asks for its control rate)
 ACCEL_RANGE_M_S2 = 16.0 * 9.80665   # PX4's IMU full scale: +-16 g ...
 GYRO_RANGE_RAD_S = math.radians(2000.0)   # ... and +-2000 deg/s
 
@@ -64,6 +74,7 @@ class EstimatorStats:
     bad_frame: int = 0             # refused: an ODOMETRY frame the estimator does not handle
     out_of_range: int = 0          # refused: HIGHRES_IMU beyond the sensors' full scale
     frozen: int = 0                # refused: the same values again while the vehicle moves
+    imu_fallback: int = 0          # ODOMETRY samples taken without a usable HIGHRES_IMU (derivatives from ODOMETRY)
 
     @property
     def faults(self) -> int:
@@ -92,6 +103,10 @@ class Estimator:
         self.imu_rx_s = -math.inf
         self._f_flu = np.array([0.0, 0.0, self.gravity])    # specific force; level hover until the first IMU
         self._gyro = DirtyDerivative(1, 3, omega_dot_tau_s)
+        self._odo_rates = DirtyDerivative(1, 3, omega_dot_tau_s)   # the IMU fallback's omega_dot ...
+        self._odo_velocity = DirtyDerivative(1, 3, omega_dot_tau_s)  # ... and acceleration, from ODOMETRY
+        self.imu_fallback = False             # the last ODOMETRY was taken without a usable HIGHRES_IMU
+        self._imu_refused = False             # a HIGHRES_IMU was refused for its content since the last accepted
         self._last_odometry: tuple | None = None             # the fields of the last sample seen (frozen check)
         self._last_imu: tuple | None = None
         self.last_refusal = ""                                # "ODOMETRY: non-finite field" etc., for the app
@@ -133,9 +148,23 @@ class Estimator:
             est.p_enu[0] = frames.vec_ned_to_enu((msg.x, msg.y, msg.z))
             v_flu = frames.vec_frd_to_flu((msg.vx, msg.vy, msg.vz))
             _acceleration(est.q_enu_flu[0], v_flu, 0.0, est.v_enu[0])    # R(q) v_flu: a rotation, no gravity
+        if self.odometry_time_usec < 0:
+            self._odo_rates.reset(est.omega_flu)
+            self._odo_velocity.reset(est.v_enu)
+        else:
+            dt = (msg.time_usec - self.odometry_time_usec) * 1e-6
+            self._odo_rates.step(est.omega_flu, dt)
+            self._odo_velocity.step(est.v_enu, dt)
         self.odometry_time_usec, self.odometry_rx_s = msg.time_usec, now_s
         self.stats.odometry += 1
-        self._update_acceleration()
+        self.imu_fallback = self.imu_time_usec >= 0 and (
+            self._imu_refused or (msg.time_usec - self.imu_time_usec) * 1e-6 > IMU_FALLBACK_S)
+        if self.imu_fallback:
+            self.stats.imu_fallback += 1
+            est.omega_dot_flu[:] = self._odo_rates.y
+            est.a_enu[:] = self._odo_velocity.y
+        else:
+            self._update_acceleration()
         return True
 
     def on_highres_imu(self, msg, now_s: float) -> bool:
@@ -144,29 +173,37 @@ class Estimator:
             self.stats.not_newer += 1
             return False
         if not _finite(msg.xacc, msg.yacc, msg.zacc, msg.xgyro, msg.ygyro, msg.zgyro):
-            return self._refuse("non_finite", "HIGHRES_IMU: non-finite field")
+            return self._refuse_imu("non_finite", "HIGHRES_IMU: non-finite field")
         if (max(abs(msg.xacc), abs(msg.yacc), abs(msg.zacc)) > ACCEL_RANGE_M_S2
                 or max(abs(msg.xgyro), abs(msg.ygyro), abs(msg.zgyro)) > GYRO_RANGE_RAD_S):
-            return self._refuse("out_of_range", "HIGHRES_IMU: beyond the sensors' full scale (16 g, 2000 deg/s)")
+            return self._refuse_imu("out_of_range", "HIGHRES_IMU: beyond the sensors' full scale (16 g, 2000 deg/s)")
         values = (msg.xacc, msg.yacc, msg.zacc, msg.xgyro, msg.ygyro, msg.zgyro)
         frozen = values == self._last_imu and values[3:] != (0.0, 0.0, 0.0)
         self._last_imu = values
         if frozen:
-            return self._refuse("frozen", "HIGHRES_IMU: frozen (the same reading again while rotating)")
+            return self._refuse_imu("frozen", "HIGHRES_IMU: frozen (the same reading again while rotating)")
         # Specific force and gyro in one conversion (vec_frd_to_flu is rates_frd_to_flu: the same axis flip).
         both = frames.vec_frd_to_flu(((msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro)))
         self._f_flu[:] = both[0]
         gyro_flu = both[1:2]
         if self.imu_time_usec < 0:
             self._gyro.reset(gyro_flu)            # first sample: no slope yet, start at zero
+        elif self.imu_fallback:
+            self._gyro.reset(gyro_flu, self._odo_rates.y)     # back from the fallback: continue its derivative
+            self.estimate.omega_dot_flu[:] = self._odo_rates.y
         else:
             dt = (msg.time_usec - self.imu_time_usec) * 1e-6
             self.estimate.omega_dot_flu[:] = self._gyro.step(gyro_flu, dt)
         self.imu_time_usec, self.imu_rx_s = msg.time_usec, now_s
+        self._imu_refused = False
         self.stats.imu += 1
         if msg.time_usec <= self.odometry_time_usec:
             self._update_acceleration()           # else the coming ODOMETRY updates it, with its attitude
         return True
+
+    def _refuse_imu(self, counter: str, reason: str) -> bool:
+        self._imu_refused = True
+        return self._refuse(counter, reason)
 
     def _refuse(self, counter: str, reason: str) -> bool:
         setattr(self.stats, counter, getattr(self.stats, counter) + 1)

@@ -12,8 +12,8 @@ signals), so a divergence ends in a landing that is logged and reported instead 
 - position error |p - p_d|, from the lift-off on (0.2 m above the first checked position): a vehicle short of
   thrust sits while the take-off reference climbs away from it. Measured before the take-off climbed straight up
   (WithTakeoff): seed 1 of paper_helix_10pct (true K_T -7 %, T/W 1.65) was 1.75 m behind its reference at the
-  lift-off and then tracked at 1.7 cm; the shipped scenarios now stay within 0.3 m. Default 3 m. The reliability suite flies its
-  link cases with 1 m (tests/test_reliability_link.py: beyond it a flight has diverged).
+  lift-off and then tracked at 1.7 cm; the shipped scenarios now stay within 0.3 m. Default 3 m. The reliability
+  suite flies its link cases with 1 m (tests/test_reliability_link.py: beyond it a flight has diverged).
 - lambda-hat growth (adaptive MRISE only, the controllers whose signals carry `lambda_hat_1` / `lambda_hat_2`): the
   largest lambda-hat over its start value. lambda-hat only grows while errors persist (eq. (lambda_hat), bounded by
   its leakage), so it measures how long the errors lasted more than how large they were. Measured (+-10 %

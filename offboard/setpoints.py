@@ -97,6 +97,16 @@ class SetpointEncoder:
         return messages.set_attitude_target(type_mask=messages.ATTITUDE_MASK_RATES_THRUST,
                                             time_boot_ms=time_usec // 1000, **self._last, **self.target)
 
+    def hold(self, time_usec: int) -> MAVLinkMessage:
+        """What to send while the telemetry is stale: in rates mode the last setpoint again (the vehicle's rate
+        loop holds it); in actuator mode the last thrust with zero torques. A torque held open loop keeps
+        accelerating the vehicle's rotation for the whole hold (measured, 300 ms ODOMETRY faults at hover: up to
+        20 deg of tilt); zero torque leaves the rotation rates it had."""
+        if self.mode is not SetpointMode.ACTUATOR or self._last is None:
+            return self.repeat(time_usec)
+        controls = [0.0, 0.0, 0.0, *self._last["controls"][3:]]
+        return messages.set_actuator_control_target(time_usec=time_usec, controls=controls, **self.target)
+
     def idle(self, time_usec: int) -> MAVLinkMessage:
         """Zero thrust, zero torque / rates: the proof-of-life stream on the ground before arming."""
         if self.mode is SetpointMode.ACTUATOR:

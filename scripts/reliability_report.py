@@ -7,10 +7,10 @@
 
 The results file is written by the suite's pytest plugin (tests/conftest.py): per case its family, title,
 expectation, the figure each run reports (tracking error, recovery time, count) and one record per run (passed,
-value, note). Per case the document lists the runs, the passes, the worst figure and the notes of the worst and
-of the failed runs. `--check` compares the case list of the committed document with the results' and exits 1 on a
-difference (a case added, renamed or dropped without regenerating the document), or when the file is not one this
-script wrote.
+value, note). Per case the document lists the runs, the passes, the worst figure (with every figure for up to 5
+runs, else the median), and the notes of the worst run, of runs without a figure, and of the failed runs.
+`--check` compares the case list of the committed document with the results' and exits 1 on a difference (a case
+added, renamed or dropped without regenerating the document), or when the file is not one this script wrote.
 """
 from __future__ import annotations
 
@@ -18,6 +18,7 @@ import argparse
 import json
 import math
 import re
+import statistics
 import sys
 from pathlib import Path
 
@@ -31,17 +32,18 @@ TMP_PATH = re.compile(r"/tmp/pytest-of-[^/\s]+/pytest-\d+/[^/\s]+")   # a test's
 # What each family exercises and how: fixed prose, the figures come from the results.
 FAMILIES = {
     "link": "Real time, real UDP: the plant's `[link]` impairments on the offboard link (both directions), a figure "
-            "eight of 6 s, the guard's position limit at 1 m. A flight passes when it completes (lands and disarms, "
-            "tracking error below 1 m) or fails safe (the app's divergence guard or a loss of the link lands it, "
+            "eight of 6 s, the guard's position limit at 1 m, three runs per case (each its own seed). A flight "
+            "passes when it completes (lands and disarms, tracking error below 1 m) or fails safe (the app's divergence guard or a loss of the link lands it, "
             "and the vehicle ends down and disarmed), never when it diverges silently. The figure is the position "
             "RMS error over the trajectory phase, from the app's summary (blank: the trajectory phase was never "
             "reached).",
     "process kills": "SIGKILL at seeded moments spread over the connection, the pre-stream, the take-off, the "
                      "trajectory and the landing (lockstep hover flights, two at a time).",
     "sensor faults": "The plant's `[[faults.sensor]]` corrupts ODOMETRY or HIGHRES_IMU on the offboard link from t0 "
-                     "for a duration (real time, hover then a figure eight). The app's estimator refuses non-finite, "
-                     "out-of-range and frozen samples, holds the last command while the telemetry is stale and "
-                     "lands when it stays bad; the figure is the position RMS error of the flight.",
+                     "for a duration (real time, hover at 1.5 m, three runs per case). The app's estimator refuses "
+                     "non-finite, out-of-range and frozen samples; without a usable HIGHRES_IMU it flies on "
+                     "ODOMETRY alone, without ODOMETRY it holds (the last thrust, zero torques) and it lands when "
+                     "the telemetry stays bad; the figure is the position RMS error of the trajectory phase.",
     "divergence": "The app's divergence guard (`--guard-*` options) switches to Land when the attitude, the "
                   "position error or the adaptive gains (lambda-hat) leave their bounds.",
     "actuator fault": "One motor at 70 % effectiveness from t0 (the plant's `motor_effectiveness`, "
@@ -79,6 +81,16 @@ def _worst(case: dict) -> dict | None:
     return pick(runs, key=lambda r: r["value"])
 
 
+def _spread(case: dict) -> str:
+    """The other runs' figures beside the worst: all of them sorted for up to 5 runs, else the median."""
+    values = sorted(r["value"] for r in case["runs"] if r["value"] is not None)
+    if len(values) < 2:
+        return ""
+    if len(values) <= 5:
+        return f" (all: {', '.join(_fmt(v, case['unit']) for v in values)})"
+    return f" (median {_fmt(statistics.median(values), case['unit'])} of {len(values)})"
+
+
 def _clip(text: str) -> str:
     text = TMP_PATH.sub("<tmp>", text.replace("|", "/").replace("\n", " ").strip())
     return text if len(text) <= NOTE_LEN else text[:NOTE_LEN - 3] + "..."
@@ -90,6 +102,9 @@ def _notes(case: dict, worst: dict | None) -> str:
         parts.append(f"worst: {_clip(worst['note'])}")
     elif worst is None and case["runs"] and case["runs"][0]["note"]:
         parts.append(_clip(case["runs"][0]["note"]))   # no run has a figure (e.g. failed safe): say what happened
+    bare = [r for r in case["runs"] if r["value"] is None and r["passed"]]
+    if worst is not None and bare:     # e.g. some runs of a link case completed and others failed safe
+        parts.append(f"{len(bare)} of {len(case['runs'])} without a figure: {_clip(bare[0]['note'])}")
     failed = [r for r in case["runs"] if not r["passed"]]
     if failed:
         parts.append(f"FAILED {len(failed)}: {_clip(failed[0]['note'])}")
@@ -120,7 +135,7 @@ def render(results: dict) -> str:
             if case["family"] != family:
                 continue
             worst = _worst(case)
-            figure = f"{case['figure']}: {_fmt(worst['value'] if worst else None, case['unit'])}"
+            figure = f"{case['figure']}: {_fmt(worst['value'] if worst else None, case['unit'])}{_spread(case)}"
             n_pass = sum(r["passed"] for r in case["runs"])
             lines.append(f"| `{case_id}` | {_clip(case['title'])} | {_clip(case['expectation'])} | "
                          f"{len(case['runs'])} | {n_pass} | {figure} | {_notes(case, worst)} |")

@@ -94,3 +94,41 @@ def test_a_sample_not_newer_than_the_last_is_not_fresh_telemetry():
     assert not est.on_highres_imu(imu(10), 2.0)
     assert est.stats.not_newer == 3 and est.odometry_age_s(2.0) == pytest.approx(1.0)
     assert est.ready
+
+
+def _ramp(est, n, t0_us=0, dt_us=4000, imu_ok=True, rate_slope=2.0, acc=1.5):
+    """n sample pairs of a vehicle whose roll rate grows at `rate_slope` [rad/s^2] and north velocity at `acc`
+    [m/s^2]; the HIGHRES_IMU of each pair is the true one, or (imu_ok False) the first one again (frozen)."""
+    for k in range(n):
+        t = t0_us + k * dt_us
+        gyro = rate_slope * t * 1e-6
+        frozen = not imu_ok and est.stats.imu > 0
+        est.on_highres_imu(imu(t, acc_frd=(acc, 0.0, -G), gyro_frd=(est._last_imu[3] if frozen else gyro, 0.0, 0.0)),
+                           now_s=t * 1e-6)
+        est.on_odometry(odometry(t, v=(acc * t * 1e-6, 0.0, 0.0), rates=(gyro, 0.0, 0.0)), now_s=t * 1e-6)
+
+
+def test_without_a_usable_imu_the_derivatives_come_from_odometry_and_come_back_bumplessly():
+    est = Estimator(G)
+    _ramp(est, 50)
+    assert not est.imu_fallback and est.stats.imu_fallback == 0
+    imu_omega_dot = est.estimate.omega_dot_flu[0].copy()
+    np.testing.assert_allclose(imu_omega_dot, [2.0, 0.0, 0.0], atol=1e-6)        # the gyro's slope, FLU
+    _ramp(est, 20, t0_us=50 * 4000, imu_ok=False)                                 # the IMU freezes: refused
+    assert est.imu_fallback and est.stats.frozen > 0 and est.stats.imu_fallback == 20
+    np.testing.assert_allclose(est.estimate.omega_dot_flu[0], [2.0, 0.0, 0.0], atol=1e-6)  # ODOMETRY's rates' slope
+    np.testing.assert_allclose(est.estimate.a_enu[0], [0.0, 1.5, 0.0], atol=1e-6)  # its velocity's slope, ENU
+    _ramp(est, 3, t0_us=70 * 4000)                                                # the IMU is back
+    assert not est.imu_fallback
+    np.testing.assert_allclose(est.estimate.omega_dot_flu[0], [2.0, 0.0, 0.0], atol=1e-6)   # no jump either way
+
+
+def test_an_imu_that_stops_arriving_is_replaced_after_imu_fallback_s():
+    from offboard.estimator import IMU_FALLBACK_S
+    est = Estimator(G)
+    _ramp(est, 10)
+    last = 9 * 4000
+    for k in range(1, 30):                                  # ODOMETRY only from here
+        t = last + k * 4000
+        est.on_odometry(odometry(t, v=(1.5 * t * 1e-6, 0.0, 0.0), rates=(2.0 * t * 1e-6, 0.0, 0.0)), now_s=t * 1e-6)
+        assert est.imu_fallback == (k * 4000 * 1e-6 > IMU_FALLBACK_S)

@@ -111,3 +111,15 @@ def test_repeat_resends_the_last_command_with_a_new_stamp_and_idle_before_any(mo
     with pytest.raises(NonFiniteCommand):
         enc.command(command(thrust=math.nan), 12000)
     assert on_the_wire(enc.repeat(12000)).to_dict() | {stamp: 0} == first | {stamp: 0}, "a refused command is not kept"
+
+
+def test_a_stale_telemetry_hold_keeps_the_thrust_with_zero_torques_or_the_last_rates_setpoint():
+    enc = SetpointEncoder(SetpointMode.ACTUATOR, NOMINAL)
+    assert on_the_wire(enc.hold(4000)).to_dict() == on_the_wire(enc.idle(4000)).to_dict()   # nothing sent yet
+    sent = on_the_wire(enc.command(command(), 4000)).controls
+    held = on_the_wire(enc.hold(8000))
+    assert held.time_usec == 8000 and list(held.controls[:3]) == [0.0, 0.0, 0.0]
+    assert list(held.controls[3:]) == list(sent[3:]) and sent[0] != 0.0     # the thrust (and the unused rest) kept
+    rates = SetpointEncoder(SetpointMode.RATES, NOMINAL)
+    first = on_the_wire(rates.command(command(), 4000)).to_dict()
+    assert on_the_wire(rates.hold(4000)).to_dict() == first                  # the vehicle's rate loop holds it

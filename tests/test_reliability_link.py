@@ -33,6 +33,7 @@ CASES = [(imp, ctrl) for ctrl in ("px4-rates", "amrise-actuator") for imp in IMP
 # The guard's position limit at the suite's own bound (default 3 m): a flight beyond DIVERGED_M is landed.
 FLIGHT = ["--trajectory", "figure8", "--duration", "6", "--guard-position-error-max", str(DIVERGED_M)]
 WORKERS = 4                   # real-time flights mostly wait: four at a time on two CPUs
+RUNS = 3                      # per case, each its own seed (uncertain vehicle, loss pattern)
 
 
 def fly_impaired(workdir, impairment: dict, controller_args: list[str], seed: int) -> dict:
@@ -54,17 +55,22 @@ def fly_impaired(workdir, impairment: dict, controller_args: list[str], seed: in
 
 
 def test_impaired_link_completes_or_fails_safe(tmp_path, reliability):
-    def one(i: int, cpu):
-        imp, ctrl = CASES[i]
-        return fly_impaired(tmp_path / f"{imp}-{ctrl}", IMPAIRMENTS[imp], CONTROLLERS[ctrl], seed=5 + i)
+    runs = [(c, k) for k in range(RUNS) for c in range(len(CASES))]
 
-    results = in_pairs(one, len(CASES), WORKERS)
-    for (imp, ctrl), r in zip(CASES, results):
+    def one(i: int, cpu):
+        c, k = runs[i]
+        imp, ctrl = CASES[c]
+        return fly_impaired(tmp_path / f"{imp}-{ctrl}-{k}", IMPAIRMENTS[imp], CONTROLLERS[ctrl], seed=5 + c + 100 * k)
+
+    results = in_pairs(one, len(runs), WORKERS)
+    failed = {}
+    for (c, k), r in sorted(zip(runs, results), key=lambda item: item[0]):
+        imp, ctrl = CASES[c]
         case = f"link/{imp}/{ctrl}"
         reliability.case(case, family="link", title=f"{imp.replace('-', ' ')} each way, {ctrl}",
                          expectation="completes, or fails safe (lands) with a reason; never diverges silently",
                          figure="position RMS", unit="m")
         reliability.run(case, r["ok"], r["rms"] if math.isfinite(r["rms"]) else None, r["note"])
-    failed = {f"{imp}/{ctrl}": (r["note"], r["text"][-1500:]) for (imp, ctrl), r in zip(CASES, results)
-              if not r["ok"]}
+        if not r["ok"]:
+            failed[f"{imp}/{ctrl}/run {k}"] = (r["note"], r["text"][-1500:])
     assert not failed, failed

@@ -24,6 +24,7 @@ NAN, INF = math.nan, math.inf
 FAULT_T0_S = 8.0               # plant time [s]: the hover's trajectory phase starts at about 5-6 s
 FLIGHT = ["--trajectory", "hover:z=1.5", "--duration", "8"]
 WORKERS = 4
+RUNS = 3                       # per case: real-time flights, so each run meets the fault at another moment
 
 
 # --- the estimator alone ------------------------------------------------------------------------------------
@@ -125,17 +126,19 @@ CASES = {   # name: (fault table, expected app outcome: "done" | "lost")
 
 def _fly(workdir, fault: dict) -> dict:
     config = {"params": FAST_LAND, "faults": {"sensor": [{**fault, "t0_s": FAULT_T0_S}]}}
-    flight = start_flight(workdir, config, FLIGHT, lockstep=False)
+    # Each flight keeps its recording (both sides, merged) in its folder: the post-mortem of a failed run.
+    flight = start_flight(workdir, config, [*FLIGHT, "--log", str(workdir / "flight.rrd")], lockstep=False)
     rc, down, prc, stats = flight.fly_to_end()
     return {"rc": rc, "down": down, "prc": prc, "stats": stats, "out": flight.app.out.text,
             "err": flight.app.err.text, "tracking": flight.app.tracking()}
 
 
 def test_sensor_faults_are_refused_held_or_landed_and_logged(tmp_path, reliability):
-    names = list(CASES)
-    results = in_pairs(lambda i, cpu: _fly(tmp_path / names[i], CASES[names[i]][0]), len(names), WORKERS)
+    runs = [(name, k) for k in range(RUNS) for name in CASES]
+    results = in_pairs(lambda i, cpu: _fly(tmp_path / f"{runs[i][0]}-{runs[i][1]}", CASES[runs[i][0]][0]),
+                       len(runs), WORKERS)
     failed = {}
-    for name, r in zip(names, results):
+    for (name, k), r in sorted(zip(runs, results), key=lambda item: list(CASES).index(item[0][0])):
         fault, expected = CASES[name]
         injected = sum(f["injected"] for f in r["stats"].get("faults", {}).get("sensor", []))
         refused_kind = fault["kind"] != "spike" or fault["spike_m_s2"] > ACCEL_RANGE_M_S2
@@ -155,5 +158,5 @@ def test_sensor_faults_are_refused_held_or_landed_and_logged(tmp_path, reliabili
                                           expected], figure="position RMS", unit="m")
         reliability.run(case, ok, rms if math.isfinite(rms) else None, note)
         if not ok:
-            failed[name] = (note, r["out"][-1200:])
+            failed[f"{name}/run {k}"] = (note, r["out"][-1200:])
     assert not failed, failed
