@@ -71,6 +71,12 @@ TELEMETRY_LOST_S = 0.5          # ... and stop (Land) after this long without OD
                                 # PX4's COM_OF_LOSS_T = 1 s (without HIGHRES_IMU alone the estimator's ODOMETRY
                                 # fallback flies it until then: no hold)
 SUPERVISOR_PERIOD_S = 0.02      # how often those ages are checked
+# Attempts per command of the flight sequence (stream rates, OFFBOARD, arm, Land, disarm), 0.5 s each. MAVSDK
+# gives up after 3: at 30 % loss each way an attempt fails with probability 1 - 0.7^2 = 0.51, so 3 attempts fail
+# 13 % of the time and a flight of four such commands failed before take-off in 4 of 4 runs once (measured,
+# tests/test_reliability_link.py's loss-30pct). 10 attempts: 0.12 % per command, 5 s at most on a dead link. The
+# commands are idempotent at PX4 (a repeated arm or mode change is ACCEPTED again).
+COMMAND_ATTEMPTS = 10
 CONNECT_TIMEOUT_S = 10.0        # for the first autopilot HEARTBEAT
 # A disarmed vehicle that has sent no telemetry yet may pause much longer without harm: an sitl-plant compiles its
 # numba kernels before its first telemetry (15-35 s on a fresh 2-core machine, measured). Once telemetry flows the
@@ -202,7 +208,8 @@ class _Flight:
         self.clock = time.monotonic
         self.status = VehicleStatus()
         self.estimator = Estimator(setup.nominal.gravity_m_s2)
-        self.commands = CommandSender(conn.send, own_sysid=CLIENT_SYSID, own_compid=CLIENT_COMPID)
+        self.commands = CommandSender(conn.send, own_sysid=CLIENT_SYSID, own_compid=CLIENT_COMPID,
+                                      attempts=COMMAND_ATTEMPTS)
         self.quick_commands = CommandSender(conn.send, own_sysid=CLIENT_SYSID, own_compid=CLIENT_COMPID, attempts=1)
         self.encoder: SetpointEncoder | None = None
         self.target: tuple[int, int] | None = None

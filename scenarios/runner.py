@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import json
 import math
 import os
@@ -82,7 +83,8 @@ class Ports:
 
     @classmethod
     def free(cls) -> "Ports":
-        return cls(*free_udp_ports(4))
+        """Free ports for the app and the plant; `station` is 0 until the ground station has bound its own."""
+        return cls(*free_udp_ports(3), station=0)
 
 
 def plant_config(s: Scenario, plan: FlightPlan, ports: Ports, cpu: int | None) -> dict:
@@ -172,10 +174,12 @@ class _Run:
     async def fly(self) -> None:
         s, d = self.scenario, self.run_dir
         plan = flight_plan(s)
+        # The station binds a port the kernel picks and holds it, so nothing can take it before the plant sends
+        self.station = await GroundStation.open(0)
+        self.ports = dataclasses.replace(self.ports, station=self.station.conn.endpoint.local_address[1])
         self.config = plant_config(s, plan, self.ports, self.cpu)
         write_atomic(d / "plant.toml", dumps_toml(self.config, f"sitl-plant configuration of scenario {s.name}"))
         write_json(d / "scenario.json", s.to_dict())
-        self.station = await GroundStation.open(self.ports.station)
         cmd = [sys.executable, "-m", "scenarios.flight", str(d / "scenario.json"), "--port", str(self.ports.app),
                "--out", str(d)]
         cmd += (["--record"] if self.record else []) + ([] if self.cpu is None else ["--cpu", str(self.cpu)])

@@ -125,12 +125,13 @@ class VehicleState:
 
 class GroundStation:
     """A pymavlink ground station bound on the plant's GCS remote port (PX4's 14550): it only listens, in a thread,
-    and keeps `state`; `wait(predicate, timeout)` waits on it."""
+    and keeps `state`; `wait(predicate, timeout)` waits on it. Port 0 (the default) binds a port the kernel picks
+    and keeps it: give `port` to the plant (`Plant(gcs_remote_port=...)`), so nothing can take it in between."""
 
-    def __init__(self, port: int) -> None:
-        self.port = port
+    def __init__(self, port: int = 0) -> None:
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190,
                                                dialect="common")
+        self.port = self.conn.port.getsockname()[1]
         self.state = VehicleState()
         self._cond = threading.Condition()
         self._stop = threading.Event()
@@ -191,8 +192,10 @@ class Plant:
     `port` is the plant's offboard port, `app_port` where it sends (the app binds it), `gcs_remote_port` the
     ground station's."""
 
-    def __init__(self, workdir: Path, config: dict | None = None, *args: str, cpu: int | None = None) -> None:
-        self.port, self.app_port, self.gcs_port, self.gcs_remote_port = free_udp_ports(4)
+    def __init__(self, workdir: Path, config: dict | None = None, *args: str, cpu: int | None = None,
+                 gcs_remote_port: int | None = None) -> None:
+        self.port, self.app_port, self.gcs_port, free = free_udp_ports(4)
+        self.gcs_remote_port = free if gcs_remote_port is None else gcs_remote_port
         workdir.mkdir(parents=True, exist_ok=True)
         self.stats_path = workdir / "plant-stats.json"
         table = dict(config or {})
@@ -319,12 +322,12 @@ class Flight:
 
 def start_flight(workdir: Path, config: dict, app_args: Iterable[str], *, lockstep: bool,
                  cpu: int | None = None) -> Flight:
-    """Ground station first (it binds the plant's GCS remote port), then the plant, then the app on the plant's
-    remote port. A lockstep pair is pinned to `cpu`."""
+    """Ground station first (it binds the plant's GCS remote port, a kernel-chosen one it holds), then the plant,
+    then the app on the plant's remote port. A lockstep pair is pinned to `cpu`."""
     config = dict(config)
     config["lockstep"] = {**config.get("lockstep", {}), "enabled": lockstep}
-    plant = Plant(workdir, config, cpu=cpu if lockstep else None)
-    gcs = GroundStation(plant.gcs_remote_port)
+    gcs = GroundStation()
+    plant = Plant(workdir, config, cpu=cpu if lockstep else None, gcs_remote_port=gcs.port)
     try:
         plant.start()
     except RuntimeError:
