@@ -71,6 +71,12 @@ TELEMETRY_LOST_S = 0.5          # ... and stop (Land) after this long without OD
                                 # PX4's COM_OF_LOSS_T = 1 s (without HIGHRES_IMU alone the estimator's ODOMETRY
                                 # fallback flies it until then: no hold)
 SUPERVISOR_PERIOD_S = 0.02      # how often those ages are checked
+# The longest time one controller update integrates. A gap longer than this between two updates (the process was
+# not scheduled: 124 ms measured with four real-time flights on two CPUs) is integrated as one control period, as
+# PX4's loops bound their dt (mc_rate_control: dt constrained to 20 ms). Integrated whole, one 124 ms Euler step
+# of the RISE integrators commanded 13.5 N m of roll torque at hover and tipped the vehicle 30 deg (once 61 deg,
+# which the divergence guard landed).
+CONTROL_DT_MAX_S = 0.02
 # Attempts per command of the flight sequence (stream rates, OFFBOARD, arm, Land, disarm), 0.5 s each. MAVSDK
 # gives up after 3: at 30 % loss each way an attempt fails with probability 1 - 0.7^2 = 0.51, so 3 attempts fail
 # 13 % of the time and a flight of four such commands failed before take-off in 4 of 4 runs once (measured,
@@ -174,6 +180,7 @@ class LoopStats:
     steps: int = 0
     deadline_misses: int = 0
     stale_steps: int = 0
+    long_gaps: int = 0               # controller updates after a gap > CONTROL_DT_MAX_S, integrated as one period
     lateness_s: array = field(default_factory=lambda: array("d"))   # fixed rate: wake-up time minus its slot
     compute_s: array = field(default_factory=lambda: array("d"))    # one step's work
     rtt_s: array = field(default_factory=lambda: array("d"))        # lockstep: setpoint sent -> next sample
@@ -593,12 +600,16 @@ class _Flight:
             self._tick_hook(time_usec * 1e-6, est, ref, cmd, self.controller.signals, self.link_stats)
 
     def _controller_time(self, tc: float) -> float:
-        """The controller's clock: controller time less the time held on stale telemetry. The controllers integrate
-        over t - t_previous; across a hold that would be one step of hundreds of ms on errors nobody observed (it
-        made lambda-hat jump 900x after a 300 ms sensor fault, measured), so a hold is not integrated, as PX4's
-        loops bound their dt (mc_rate_control: dt constrained to 20 ms). The reference keeps real time."""
-        if self._hold_gap:
-            self._held_s += max(0.0, tc - self._tc_updated - 1.0 / self.setup.rate_hz)
+        """The controller's clock: controller time less the time held on stale telemetry and the excess of every gap
+        longer than CONTROL_DT_MAX_S (the process was not scheduled). The controllers integrate over t - t_previous;
+        across a hold or a stall that would be one step of hundreds of ms on errors nobody observed (it made
+        lambda-hat jump 900x after a 300 ms sensor fault, and 13.5 N m of torque after a 124 ms stall, measured),
+        so such a gap counts as one control period, as PX4's loops bound their dt (mc_rate_control: dt constrained
+        to 20 ms). The reference keeps real time."""
+        gap = tc - self._tc_updated
+        if self._hold_gap or gap > CONTROL_DT_MAX_S:
+            self.loop_stats.long_gaps += not self._hold_gap
+            self._held_s += max(0.0, gap - 1.0 / self.setup.rate_hz)
             self._hold_gap = False
         self._tc_updated = tc
         return tc - self._held_s
@@ -852,6 +863,7 @@ class _Flight:
             s.diverged_at_s = self.track.diverged_at_s
         s.control_steps = self.loop_stats.steps
         s.deadline_misses, s.stale_steps = self.loop_stats.deadline_misses, self.loop_stats.stale_steps
+        s.long_gaps = self.loop_stats.long_gaps
         s.messages_received, s.messages_sent, s.messages_lost = ls.messages_received, ls.messages_sent, ls.lost
         s.link_errors, s.wall_s = ls.errors, wall_s
         s.datagrams_received = ls.datagrams_in

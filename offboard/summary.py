@@ -65,6 +65,7 @@ class FlightSummary:
     control_steps: int = 0
     deadline_misses: int = 0              # fixed-rate slots with no setpoint (0 in lockstep)
     stale_steps: int = 0                  # steps that held the last command for stale telemetry
+    long_gaps: int = 0                    # updates after a gap > CONTROL_DT_MAX_S, integrated as one period
     messages_received: int = 0
     messages_sent: int = 0
     messages_lost: int = 0                # sequence gaps (Link stats)
@@ -94,7 +95,8 @@ class FlightSummary:
             out.append(f"diverged at t = {self.diverged_at_s:.2f} s under control (position error > "
                        f"{DIVERGENCE_M:g} m or tilt > 90 deg)")
         out.append(f"timing: {self.control_steps} control steps, {self.deadline_misses} deadline misses, "
-                   f"{self.stale_steps} held on stale telemetry")
+                   f"{self.stale_steps} held on stale telemetry"
+                   + (f", {self.long_gaps} gaps > 20 ms integrated as one step" if self.long_gaps else ""))
         refused = sum(self.refused.values())
         detail = ", ".join(f"{n} {why}" for why, n in self.refused.items() if n)
         out.append(f"input: {self.datagrams_received} datagrams; {refused} telemetry samples refused"

@@ -162,6 +162,7 @@ def _loop_stats(outcome: FlightOutcome) -> dict:
     loop = outcome.loop
     rtt = np.asarray(loop.rtt_s)
     return {"steps": loop.steps, "deadline_misses": loop.deadline_misses, "stale_steps": loop.stale_steps,
+            "long_gaps": loop.long_gaps,
             "rtt_median_s": float(np.median(rtt)) if rtt.size else None,
             "rtt_p99_s": float(np.percentile(rtt, 99)) if rtt.size else None}
 

@@ -33,10 +33,14 @@ TMP_PATH = re.compile(r"/tmp/pytest-of-[^/\s]+/pytest-\d+/[^/\s]+")   # a test's
 FAMILIES = {
     "link": "Real time, real UDP: the plant's `[link]` impairments on the offboard link (both directions), a figure "
             "eight of 6 s, the guard's position limit at 1 m, three runs per case (each its own seed). A flight "
-            "passes when it completes (lands and disarms, tracking error below 1 m) or fails safe (the app's divergence guard or a loss of the link lands it, "
-            "and the vehicle ends down and disarmed), never when it diverges silently. The figure is the position "
-            "RMS error over the trajectory phase, from the app's summary (blank: the trajectory phase was never "
-            "reached).",
+            "passes when it completes (lands and disarms, tracking error below 1 m) or fails safe (the app's "
+            "divergence guard or a loss of the link lands it, and the vehicle ends down and disarmed), never when "
+            "it diverges silently. The figure is the position RMS error over the trajectory phase, from the app's "
+            "summary (blank: the trajectory phase was never reached).",
+    "process stalls": "The offboard app SIGSTOPped mid-hover and continued (real time: the plant keeps flying the "
+                      "last setpoint), as a loaded machine deschedules a process. The controller must not "
+                      "integrate the stall as one step (CONTROL_DT_MAX_S); the figure is the largest position error "
+                      "of the trajectory phase.",
     "process kills": "SIGKILL at seeded moments spread over the connection, the pre-stream, the take-off, the "
                      "trajectory and the landing (lockstep hover flights, two at a time).",
     "sensor faults": "The plant's `[[faults.sensor]]` corrupts ODOMETRY or HIGHRES_IMU on the offboard link from t0 "
