@@ -81,8 +81,12 @@ CONTROL_DT_MAX_S = 0.02
 # gives up after 3: at 30 % loss each way an attempt fails with probability 1 - 0.7^2 = 0.51, so 3 attempts fail
 # 13 % of the time and a flight of four such commands failed before take-off in 4 of 4 runs once (measured,
 # tests/test_reliability_link.py's loss-30pct). 10 attempts: 0.12 % per command, 5 s at most on a dead link. The
-# commands are idempotent at PX4 (a repeated arm or mode change is ACCEPTED again).
+# commands are idempotent at PX4 (a repeated arm or mode change is ACCEPTED again). Real time only: a lockstep
+# link loses nothing (a lost datagram would stall both sides), and there the command timeout is what notices a
+# dead plant during a command (no setpoint is unanswered then), so it keeps MAVSDK's 3 x 0.5 s, inside the 2 s in
+# which the app must stop after losing the plant (tests/test_reliability_kill.py).
 COMMAND_ATTEMPTS = 10
+LOCKSTEP_COMMAND_ATTEMPTS = 3
 CONNECT_TIMEOUT_S = 10.0        # for the first autopilot HEARTBEAT
 # A disarmed vehicle that has sent no telemetry yet may pause much longer without harm: an sitl-plant compiles its
 # numba kernels before its first telemetry (15-35 s on a fresh 2-core machine, measured). Once telemetry flows the
@@ -216,7 +220,7 @@ class _Flight:
         self.status = VehicleStatus()
         self.estimator = Estimator(setup.nominal.gravity_m_s2)
         self.commands = CommandSender(conn.send, own_sysid=CLIENT_SYSID, own_compid=CLIENT_COMPID,
-                                      attempts=COMMAND_ATTEMPTS)
+                                      attempts=LOCKSTEP_COMMAND_ATTEMPTS if setup.lockstep else COMMAND_ATTEMPTS)
         self.quick_commands = CommandSender(conn.send, own_sysid=CLIENT_SYSID, own_compid=CLIENT_COMPID, attempts=1)
         self.encoder: SetpointEncoder | None = None
         self.target: tuple[int, int] | None = None
