@@ -190,7 +190,6 @@ class Estimator:
             self._gyro.reset(gyro_flu)            # first sample: no slope yet, start at zero
         elif self.imu_fallback:
             self._gyro.reset(gyro_flu, self._odo_rates.y)     # back from the fallback: continue its derivative
-            self.estimate.omega_dot_flu[:] = self._odo_rates.y
         else:
             dt = (msg.time_usec - self.imu_time_usec) * 1e-6
             self.estimate.omega_dot_flu[:] = self._gyro.step(gyro_flu, dt)

@@ -147,11 +147,10 @@ class WithTakeoff:
                 or np.max(np.abs(reference_stack(target)[1:, 0:2])) > 1e-9):
             climb_z = start_p[2] + min(self.CLEARANCE_M, target.p_enu[2] - start_p[2])
             top = _at_rest(np.array([start_p[0], start_p[1], climb_z]), start.yaw)
-            segments = [shortest_segment(start, top, start_p[2], *limits, "takeoff: climb")]
-            if np.max(np.abs(reference_stack(target) - reference_stack(top))) > 1e-9 or \
-                    max(abs(target.yaw - top.yaw), abs(target.yaw_rate), abs(target.yaw_acc)) > 1e-9:
-                floor = start_p[2] + self.JOIN_FLOOR * (climb_z - start_p[2])
-                segments.append(shortest_segment(top, target, floor, *limits, "takeoff: join"))
+            floor = start_p[2] + self.JOIN_FLOOR * (climb_z - start_p[2])
+            # the target is off the climb's vertical or moving sideways (the condition above), so never `top`
+            segments = [shortest_segment(start, top, start_p[2], *limits, "takeoff: climb"),
+                        shortest_segment(top, target, floor, *limits, "takeoff: join")]
         else:
             segments = [shortest_segment(start, target, start_p[2], *limits, "takeoff")]
         self.segments = tuple(segments)
