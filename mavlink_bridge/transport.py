@@ -28,6 +28,7 @@ from __future__ import annotations
 import asyncio
 import enum
 import errno
+import functools
 import ipaddress
 import itertools
 import random
@@ -52,6 +53,7 @@ _FREE_PORTS_LOW = 20000
 _EPHEMERAL_FALLBACK = 32768
 
 
+@functools.cache
 def _ephemeral_low() -> int:
     try:
         with open("/proc/sys/net/ipv4/ip_local_port_range") as f:

@@ -172,8 +172,9 @@ async def run_demo(setup: FlightSetup, plant_cmd: list[str], cpu: int | None, co
 def cmd_demo(args: argparse.Namespace) -> int:
     lockstep = not args.realtime
     args.log = None if args.no_log else (args.log or DEMO_LOG)
-    free = iter(free_udp_ports([args.app_port, args.plant_port, args.gcs_port].count(0)))
-    app_port, plant_port, gcs_port = (port or next(free) for port in (args.app_port, args.plant_port, args.gcs_port))
+    given = (args.app_port, args.plant_port, args.gcs_port)        # 0: a free port
+    free = iter(free_udp_ports(given.count(0)))
+    app_port, plant_port, gcs_port = (port or next(free) for port in given)
     plan = recording_plan(args)
     setup = flight_setup(args, f"udpin:127.0.0.1:{app_port}", lockstep, connect_timeout_s=PLANT_START_TIMEOUT_S)
     check_recording_space(plan, setup)

@@ -194,8 +194,8 @@ class Plant:
 
     def __init__(self, workdir: Path, config: dict | None = None, *args: str, cpu: int | None = None,
                  gcs_remote_port: int | None = None) -> None:
-        self.port, self.app_port, self.gcs_port, free = free_udp_ports(4)
-        self.gcs_remote_port = free if gcs_remote_port is None else gcs_remote_port
+        self.port, self.app_port, self.gcs_port, *rest = free_udp_ports(3 if gcs_remote_port else 4)
+        self.gcs_remote_port = gcs_remote_port or rest[0]
         workdir.mkdir(parents=True, exist_ok=True)
         self.stats_path = workdir / "plant-stats.json"
         table = dict(config or {})
