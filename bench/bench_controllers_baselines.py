@@ -23,9 +23,9 @@ from offboard.controllers.base import Estimate  # noqa: E402
 from offboard.controllers.px4_cascade import Px4Cascade  # noqa: E402
 from offboard.controllers.se3 import Se3  # noqa: E402
 from offboard.trajectories import Helix  # noqa: E402
-from sitl_plant.mixer import Mixer  # noqa: E402
-from sitl_plant.params import load_vehicle  # noqa: E402
-from sitl_plant.px4_control import RateGains, RateLoop, hover_thrust_normalised  # noqa: E402
+from sitl_plant.vehicle.mixer import Mixer  # noqa: E402
+from sitl_plant.vehicle.params import load_vehicle  # noqa: E402
+from sitl_plant.vehicle.px4_control import RateGains, RateLoop, hover_thrust_normalised  # noqa: E402
 
 CALLS = 20000
 BATCH_N, BATCH_REPEATS = 1000, 21

@@ -26,8 +26,8 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 from mavlink_bridge.transport import free_udp_ports  # noqa: E402
-from sitl_plant.params import load_vehicle  # noqa: E402
-from sitl_plant.px4_control import hover_thrust_normalised  # noqa: E402
+from sitl_plant.vehicle.params import load_vehicle  # noqa: E402
+from sitl_plant.vehicle.px4_control import hover_thrust_normalised  # noqa: E402
 
 PERIOD_S = 0.004
 Z_REF_M = 1.0                   # hover height (NED z = -1)

@@ -30,7 +30,7 @@ from offboard.sensors import SensorConfig, Sensors
 from offboard.simulate import initial_state
 from offboard.trajectories import Helix
 from sitl_plant.model import Plant
-from sitl_plant.params import load_vehicle
+from sitl_plant.vehicle.params import load_vehicle
 from sitl_plant.recording import PlantRecorder
 
 CONTROL_DT = 0.004

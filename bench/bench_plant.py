@@ -20,7 +20,7 @@ sys.path.insert(0, str(REPO))
 
 from sitl_plant import disturbances as dist  # noqa: E402
 from sitl_plant.model import Plant, hover_state  # noqa: E402
-from sitl_plant.params import load_vehicle  # noqa: E402
+from sitl_plant.vehicle.params import load_vehicle  # noqa: E402
 from sitl_plant.uncertainty import sample_uncertainty  # noqa: E402
 
 REPEATS = 7
@@ -28,7 +28,7 @@ FIRST_CALL = """
 import time, numpy as np
 t0 = time.perf_counter()
 from sitl_plant.model import Plant, hover_state
-from sitl_plant.params import load_vehicle
+from sitl_plant.vehicle.params import load_vehicle
 p = load_vehicle("os4")
 plant = Plant(p, x0=hover_state(p))
 plant.step(np.full(4, p.hover_motor_speed_rad_s)); plant.derivatives(); plant.specific_force_flu(); plant.wrench()

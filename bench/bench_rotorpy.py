@@ -54,7 +54,7 @@ def _ours_run(controller: str) -> tuple[float, float]:
     from offboard.controllers import make_controller
     from offboard.simulate import simulate
     from offboard.trajectories import Helix
-    from sitl_plant.params import load_vehicle
+    from sitl_plant.vehicle.params import load_vehicle
 
     nominal = load_vehicle("os4")
     t0 = time.perf_counter()

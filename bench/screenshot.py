@@ -29,8 +29,8 @@ from offboard.recording import log_sim_result, rerun_binary
 from offboard.simulate import simulate
 from offboard.trajectories import Helix
 from sitl_plant.disturbances import paper_sinusoid
-from sitl_plant.params import load_vehicle
-from sitl_plant.recording import SIM_TIMELINE
+from sitl_plant.vehicle.params import load_vehicle
+from sitl_plant.vehicle.recording import SIM_TIMELINE
 
 ROOT = Path(__file__).resolve().parents[1]
 PORT = 9879               # not the viewer's default 9876, so a viewer the user has open is left alone

@@ -48,7 +48,7 @@ from offboard.setpoints import SetpointEncoder, SetpointMode
 from offboard.summary import FlightSummary, TrackLog
 from offboard.ticker import Ticker
 from offboard.trajectories import TrajectoryError, WithTakeoff
-from sitl_plant.params import VehicleParams
+from sitl_plant.vehicle.params import VehicleParams
 
 # --- exit codes (docs/offboard-app.md) ---------------------------------------------------------------------------
 EXIT_OK = 0               # flown, landed and disarmed

@@ -27,8 +27,8 @@ from offboard.sensors import OMEGA_DOT_SOURCES, SensorConfig, SensorError
 from offboard.simulate import STARTS, SimulationError, simulate
 from offboard.trajectories import TrajectoryError, WithTakeoff, from_spec
 from sitl_plant import disturbances
-from sitl_plant.params import DEFAULT_VEHICLE, ParamsError, load_vehicle
-from sitl_plant.recording_plan import check_log_path
+from sitl_plant.vehicle.params import DEFAULT_VEHICLE, ParamsError, load_vehicle
+from sitl_plant.vehicle.recording_plan import check_log_path
 from sitl_plant.uncertainty import sample_uncertainty
 
 # Errors a user can cause with arguments or files; each carries a one-line message.

@@ -22,8 +22,8 @@ from offboard.controllers import CONTROLLERS, make_controller
 from offboard.guard import GuardError, GuardLimits
 from offboard.setpoints import SetpointMode
 from offboard.trajectories import TrajectoryError, WithTakeoff, from_spec
-from sitl_plant.params import DEFAULT_VEHICLE, load_vehicle
-from sitl_plant.recording_plan import RecordingError, RecordingPlan
+from sitl_plant.vehicle.params import DEFAULT_VEHICLE, load_vehicle
+from sitl_plant.vehicle.recording_plan import RecordingError, RecordingPlan
 
 DEFAULT_TRAJECTORY = "helix:z=2"     # the paper's helix lifted 2 m: it starts on the ground otherwise
 MAX_RATE_HZ = 1000.0                 # the plant's physics step is 1 ms

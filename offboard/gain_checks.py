@@ -28,7 +28,7 @@ import numpy as np
 from numpy.polynomial import polynomial as P
 
 from offboard.gains import AmriseGains
-from sitl_plant.params import VehicleParams
+from sitl_plant.vehicle.params import VehicleParams
 
 # Grid of alpha + 1 on which the stable range is searched (log-spaced; the range is reported to 2 digits).
 _ALPHA_GRID = np.logspace(-2, 4, 601)

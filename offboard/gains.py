@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sitl_plant.tomlfile import read_toml, shipped_names
+from sitl_plant.vehicle.tomlfile import read_toml, shipped_names
 
 Vec3 = tuple[float, float, float]
 

@@ -1,12 +1,12 @@
 """Rerun recording of a flight, app side: the logging hook of the offboard app, part merging, SimResult logging.
 
 Every name (entity paths, channels, timelines), the row buffer and the plant's logger are in
-`sitl_plant.recording`, because the plant never imports offboard; docs/recording.md has the one table of every
+`sitl_plant.vehicle.recording`, because the plant never imports offboard; docs/recording.md has the one table of every
 entity path. This module fills and sends the app's rows.
 
 A MAVLink flight writes two parts with one recording id: the app's `<log>.app.rrd` (this module) and the
 plant's `<log>.plant.rrd` (`sitl-plant --log ... --recording-id ...`, see `FlightRecorder.plant_args`; the names
-are `sitl_plant.recording_plan.RecordingPlan`'s, which a caller can fix before importing this module).
+are `sitl_plant.vehicle.recording_plan.RecordingPlan`'s, which a caller can fix before importing this module).
 `FlightRecorder.close()` merges them into `<log>` with `rerun rrd merge`, which also accepts a plant part whose
 writer was killed (no footer, possibly a truncated last message): the merged file is always complete, and the
 summary says what the plant part was. `--spawn` streams both processes to one live viewer instead of (or as
@@ -34,15 +34,17 @@ from offboard.rerun_blueprint import default_blueprint
 from offboard.simulate import SimResult
 from sitl_plant.disturbances import Disturbance
 from sitl_plant.model import Plant
-from sitl_plant.params import VehicleParams
-from sitl_plant.recording import (APP_CHANNELS, APP_EVENTS, COMMAND_CHANNELS, DESIRED, DESIRED_PATH, ESTIMATE_AXES,
-                                  ESTIMATE_CHANNELS, ESTIMATE_EULER, ESTIMATE_POSE, LANDING, LINK_RATES,
-                                  PATH_RATE_HZ, PLANT_CHANNELS, PLANT_WIDTH, REFERENCE_CHANNELS, SIM_TIMELINE,
-                                  STATUSTEXT, TAKEOFF, Decimator, RecordingError, RowBuffer, Send, columns_send,
-                                  controller_channels, euler_zyx, fill_plant_row, layout, link_channels, log_event,
-                                  log_plant_statics, log_series_names, open_stream, plant_sends, pose_send,
-                                  scalar_sends, send_scalar, signal_channels, signal_widths, time_columns)
-from sitl_plant.recording_plan import RecordingPlan
+from sitl_plant.recording import fill_plant_row
+from sitl_plant.vehicle.params import VehicleParams
+from sitl_plant.vehicle.recording import (APP_CHANNELS, APP_EVENTS, COMMAND_CHANNELS, DESIRED, DESIRED_PATH,
+                                          ESTIMATE_AXES, ESTIMATE_CHANNELS, ESTIMATE_EULER, ESTIMATE_POSE, LANDING,
+                                          LINK_RATES, PATH_RATE_HZ, PLANT_CHANNELS, PLANT_WIDTH, REFERENCE_CHANNELS,
+                                          SIM_TIMELINE, STATUSTEXT, TAKEOFF, Decimator, RecordingError, RowBuffer,
+                                          Send, columns_send, controller_channels, euler_zyx, layout, link_channels,
+                                          log_event, log_plant_statics, log_series_names, open_stream, plant_sends,
+                                          pose_send, scalar_sends, send_scalar, signal_channels, signal_widths,
+                                          time_columns)
+from sitl_plant.vehicle.recording_plan import RecordingPlan
 
 
 # --- sends per group (shared by the live hook and SimResult logging) --------------------------------------------

@@ -12,8 +12,9 @@ from __future__ import annotations
 import rerun as rr
 import rerun.blueprint as rrb
 
-from sitl_plant.recording import (APP_CHANNELS, APP_EVENTS, CONTROLLER_SIGNALS, DESIRED, FLOWN_PATH, PLANT_CHANNELS,
-                                  PLANT_EULER, PLANT_EVENTS, PLANT_PARAMETERS, SIM_TIMELINE, STATUSTEXT)
+from sitl_plant.vehicle.recording import (APP_CHANNELS, APP_EVENTS, CONTROLLER_SIGNALS, DESIRED, FLOWN_PATH,
+                                          PLANT_CHANNELS, PLANT_EULER, PLANT_EVENTS, PLANT_PARAMETERS, SIM_TIMELINE,
+                                          STATUSTEXT)
 
 TRUE, DESIRED_COLOR, ESTIMATE = (60, 140, 255), (210, 210, 210), (255, 150, 0)
 _UP_TO_CURSOR = rrb.VisibleTimeRanges(rrb.VisibleTimeRange(

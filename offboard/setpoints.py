@@ -30,8 +30,8 @@ from mavlink_bridge import frames, messages
 from mavlink_bridge.codec import MAVLinkMessage
 from mavlink_bridge.px4 import PX4_COMPID, PX4_SYSID
 from offboard.controllers.base import Command
-from sitl_plant.mixer import Mixer
-from sitl_plant.params import VehicleParams
+from sitl_plant.vehicle.mixer import Mixer
+from sitl_plant.vehicle.params import VehicleParams
 
 
 class NonFiniteCommand(ValueError):

@@ -27,8 +27,8 @@ from offboard.sensors import SensorConfig, Sensors
 from offboard.trajectories.segments import WithTakeoff
 from sitl_plant.disturbances import Disturbance
 from sitl_plant.model import Plant, hover_state, resting_state
-from sitl_plant.params import VehicleParams
-from sitl_plant.rotations import euler_rate_matrix_inv, quat_from_euler
+from sitl_plant.vehicle.params import VehicleParams
+from sitl_plant.vehicle.rotations import euler_rate_matrix_inv, quat_from_euler
 
 STARTS = ("on_trajectory", "ground")
 DEFAULT_WINDOWS = ((5.0, 15.0), (15.0, 30.0))

@@ -38,7 +38,7 @@ from offboard.summary import TrackLog
 from offboard.trajectories import WithTakeoff, from_spec
 from scenarios.files import write_json
 from scenarios.schema import Scenario, ScenarioError, load_scenario, scenario_from_resolved
-from sitl_plant.recording_plan import RecordingError, RecordingPlan
+from sitl_plant.vehicle.recording_plan import RecordingError, RecordingPlan
 
 PRESTREAM_S = 1.0            # FlightSetup.prestream_s: setpoints streamed before OFFBOARD is asked for
 CONNECT_TIMEOUT_S = 10.0

@@ -37,9 +37,9 @@ from pathlib import Path
 from sitl_plant.config import ConfigError, config_from_dict, section
 from sitl_plant.disturbances import Disturbance, disturbance_from_dict
 from sitl_plant.impairments import LinkImpairments
-from sitl_plant.params import ParamsError, VehicleParams, load_vehicle
+from sitl_plant.vehicle.params import ParamsError, VehicleParams, load_vehicle
 from sitl_plant.sensors import ImuNoise
-from sitl_plant.tomlfile import number_in, read_toml
+from sitl_plant.vehicle.tomlfile import number_in, read_toml
 from sitl_plant.uncertainty import UNCERTAIN_NAMES, apply_uncertainty, sample_uncertainty
 
 KINDS = ("flight", "sweep")

@@ -21,10 +21,10 @@ import numpy as np
 from mavlink_bridge.signing import SigningKeyError
 from sitl_plant.config import FAILSAFE_ACTIONS, ConfigError, PlantConfig, check, load_config
 from sitl_plant.model import IDX_P, IDX_Q, IDX_U, IDX_V, Plant, hover_state
-from sitl_plant.params import ParamsError, VehicleParams
+from sitl_plant.vehicle.params import ParamsError, VehicleParams
 from sitl_plant.params_protocol import INT32, PARAM_SPECS, ParamError
-from sitl_plant.recording_plan import RecordingError, RecordingPlan
-from sitl_plant.rotations import euler_from_quat
+from sitl_plant.vehicle.recording_plan import RecordingError, RecordingPlan
+from sitl_plant.vehicle.rotations import euler_from_quat
 from sitl_plant.server import run_process
 
 PROG = "sitl-plant"

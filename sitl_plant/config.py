@@ -40,9 +40,9 @@ from sitl_plant.commander import FailsafeAction
 from sitl_plant.disturbances import Disturbance, disturbance_from_dict
 from sitl_plant.faults import FaultError, Faults, faults_from_dict
 from sitl_plant.impairments import LinkImpairments
-from sitl_plant.params import DEFAULT_VEHICLE, ParamsError, VehicleParams, load_vehicle
+from sitl_plant.vehicle.params import DEFAULT_VEHICLE, ParamsError, VehicleParams, load_vehicle
 from sitl_plant.sensors import ImuNoise
-from sitl_plant.tomlfile import read_toml
+from sitl_plant.vehicle.tomlfile import read_toml
 from sitl_plant.uncertainty import DISTRIBUTIONS, apply_uncertainty, sample_uncertainty
 
 

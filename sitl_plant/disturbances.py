@@ -23,7 +23,7 @@ from typing import Sequence
 import numpy as np
 from numba import njit
 
-from sitl_plant.params import ParamsError
+from sitl_plant.vehicle.params import ParamsError
 
 
 class DisturbanceError(ParamsError):

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl_plant.tomlfile import number_in
+from sitl_plant.vehicle.tomlfile import number_in
 
 MESSAGES = {"odometry": mavlink.MAVLINK_MSG_ID_ODOMETRY, "highres_imu": mavlink.MAVLINK_MSG_ID_HIGHRES_IMU}
 KINDS = ("nan", "inf", "frozen", "spike")

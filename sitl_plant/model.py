@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit
 
 from sitl_plant.disturbances import Disturbance, evaluate_packed, pack_terms
-from sitl_plant.params import VehicleParams
+from sitl_plant.vehicle.params import VehicleParams
 
 STATE_DIM = 17
 IDX_P = slice(0, 3)

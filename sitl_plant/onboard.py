@@ -1,8 +1,8 @@
 """The plant's on-board controller: the PX4-like cascade entered at the level a setpoint asks for, then the mixer.
 
 One numba kernel per control tick does what PX4's mc_pos_control, mc_att_control, mc_rate_control and the
-mixer do in turn, so a lockstep tick costs one call (`sitl_plant.px4_control` kernels composed with
-`sitl_plant.mixer.mix_one`):
+mixer do in turn, so a lockstep tick costs one call (`sitl_plant.vehicle.px4_control` kernels composed with
+`sitl_plant.vehicle.mixer.mix_one`):
 
   POSITION  p/v/a setpoint (ENU, NaN = not set), yaw -> PositionControl -> attitude + thrust -> ...
   ATTITUDE  q setpoint (ENU <- FLU) + thrust (+ yaw-rate feed-forward) -> AttitudeControl -> ...
@@ -10,7 +10,7 @@ mixer do in turn, so a lockstep tick costs one call (`sitl_plant.px4_control` ke
   ACTUATOR  normalised roll, pitch, yaw (FLU signs), thrust -> mixer      (PX4 v1.13 actuator_controls_0)
   IDLE      motors at their minimum speed (disarmed, or armed and landed in an auto mode)
 
-The mixer works in PX4's output space (`sitl_plant.mixer`): out_i in [out_min, 1] by geometry and desaturation,
+The mixer works in PX4's output space (`sitl_plant.vehicle.mixer`): out_i in [out_min, 1] by geometry and desaturation,
 motor speed command u_ci = u_max out_i, so thrust grows with out^2 as on PX4 SITL.
 
 The loops run on the plant's true state (an ideal estimator); the acceleration and angular acceleration that PX4
@@ -24,11 +24,11 @@ import math
 import numpy as np
 from numba import njit
 
-from sitl_plant.mixer import Mixer, mix_one, realised_one
-from sitl_plant.params import VehicleParams
-from sitl_plant.px4_control import (AttitudeGains, PositionGains, RateGains, attitude_step, axis_saturation,
-                                    pack_attitude_gains, pack_position_gains, pack_rate_gains, position_step,
-                                    rate_step)
+from sitl_plant.vehicle.mixer import Mixer, mix_one, realised_one
+from sitl_plant.vehicle.params import VehicleParams
+from sitl_plant.vehicle.px4_control import (AttitudeGains, PositionGains, RateGains, attitude_step, axis_saturation,
+                                            pack_attitude_gains, pack_position_gains, pack_rate_gains, position_step,
+                                            rate_step)
 
 CONTROL_PERIOD_S = 0.004
 

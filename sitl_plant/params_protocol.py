@@ -1,7 +1,7 @@
 """The PX4 parameters the plant really has, and the MAVLink parameter protocol over them (pure, no I/O).
 
 Every parameter here changes what the plant does: the commander's timers and failsafe action, the flight tasks'
-speeds, and every gain of the on-board position / attitude / rate loops (`sitl_plant.px4_control`, whose field
+speeds, and every gain of the on-board position / attitude / rate loops (`sitl_plant.vehicle.px4_control`, whose field
 names are the PX4 names in lower case). MAV_SYS_ID and MAV_TYPE are read-only (PX4 applies them after a reboot).
 
 Protocol (https://mavlink.io/en/services/parameter.html, PX4 `mavlink_parameters.cpp`):
@@ -25,8 +25,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_bridge import px4
 from sitl_plant.commander import CommanderParams, FailsafeAction
-from sitl_plant.px4_control import (AttitudeGains, PositionGains, Px4ControlError, RateGains, pack_attitude_gains,
-                                    pack_position_gains, pack_rate_gains)
+from sitl_plant.vehicle.px4_control import (AttitudeGains, PositionGains, Px4ControlError, RateGains,
+                                            pack_attitude_gains, pack_position_gains, pack_rate_gains)
 
 REAL32, INT32 = mavlink.MAV_PARAM_TYPE_REAL32, mavlink.MAV_PARAM_TYPE_INT32
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from numba import njit
 
-from sitl_plant.rotations import quat_to_rotmat
+from sitl_plant.vehicle.rotations import quat_to_rotmat
 
 Vec3 = tuple[float, float, float]
 
@@ -67,10 +67,6 @@ class ImuSample:
     @property
     def gyro_flu_rad_s(self) -> np.ndarray:
         return self.vectors_flu[1]
-
-    @property
-    def mag_flu_gauss(self) -> np.ndarray:
-        return self.vectors_flu[2]
 
 
 def isa_pressure_pa(alt_amsl_m: float) -> float:

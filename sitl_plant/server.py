@@ -60,7 +60,7 @@ from sitl_plant.land_detector import LandDetector
 from sitl_plant.model import IDX_P, IDX_Q, IDX_V, IDX_W, Plant, resting_state
 from sitl_plant.onboard import CONTROL_PERIOD_S, IDLE, OnboardController
 from sitl_plant.params_protocol import ParamStore, commander_params, gains
-from sitl_plant.px4_control import (AttitudeGains, PositionGains, Px4ControlError, RateGains,
+from sitl_plant.vehicle.px4_control import (AttitudeGains, PositionGains, Px4ControlError, RateGains,
                                     hover_thrust_normalised)
 from sitl_plant.sensors import Sensors
 

@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_bridge import frames, messages
 from sitl_plant.config import Home
-from sitl_plant.rotations import euler_from_quat
+from sitl_plant.vehicle.rotations import euler_from_quat
 from sitl_plant.sensors import ImuSample
 
 M = mavlink

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from sitl_plant.params import UNCERTAIN_FIELDS, ParamsError, VehicleParams
+from sitl_plant.vehicle.params import UNCERTAIN_FIELDS, ParamsError, VehicleParams
 
 UNCERTAIN_NAMES: tuple[str, ...] = tuple(UNCERTAIN_FIELDS)
 DISTRIBUTIONS = ("uniform", "truncnormal")

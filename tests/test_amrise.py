@@ -12,8 +12,8 @@ from offboard.controllers.base import Estimate, Reference
 from offboard.gains import load_gains
 from offboard.simulate import simulate
 from offboard.trajectories import Helix
-from sitl_plant.params import load_vehicle
-from sitl_plant.rotations import quat_from_euler, quat_to_rotmat
+from sitl_plant.vehicle.params import load_vehicle
+from sitl_plant.vehicle.rotations import quat_from_euler, quat_to_rotmat
 
 NOMINAL = load_vehicle("os4")
 G = NOMINAL.gravity_m_s2

@@ -18,7 +18,7 @@ from offboard.controllers.px4_cascade import Px4Cascade
 from offboard.controllers.se3 import Se3
 from offboard.trajectories import Helix
 from sitl_plant.model import Plant, hover_state
-from sitl_plant.params import load_vehicle
+from sitl_plant.vehicle.params import load_vehicle
 
 OS4 = load_vehicle("os4")
 DT_CONTROL, PHYSICS_STEPS = 0.002, 2      # 500 Hz control, 1 ms physics

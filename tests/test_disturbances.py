@@ -11,8 +11,8 @@ import pytest
 from sitl_plant import disturbances as dist
 from sitl_plant.disturbances import DisturbanceError, disturbance_from_dict
 from sitl_plant.model import IDX_V, IDX_W, Plant, resting_state
-from sitl_plant.params import ParamsError, load_vehicle
-from sitl_plant.rotations import quat_from_euler
+from sitl_plant.vehicle.params import ParamsError, load_vehicle
+from sitl_plant.vehicle.rotations import quat_from_euler
 
 OS4 = load_vehicle("os4")
 

@@ -10,7 +10,7 @@ import pytest
 from offboard.controllers import make_controller
 from offboard.gain_checks import _max_real, check_gains, uncertainty_bounds, violations
 from offboard.gains import AmriseGains, GainsError, load_gains
-from sitl_plant.params import load_vehicle
+from sitl_plant.vehicle.params import load_vehicle
 
 REPO = Path(__file__).resolve().parents[1]
 NOMINAL = load_vehicle("os4")

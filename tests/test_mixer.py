@@ -6,9 +6,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sitl_plant.mixer import Mixer, MixerError
-from sitl_plant.params import load_vehicle
-from sitl_plant.px4_control import hover_thrust_normalised
+from sitl_plant.vehicle.mixer import Mixer, MixerError
+from sitl_plant.vehicle.params import load_vehicle
+from sitl_plant.vehicle.px4_control import hover_thrust_normalised
 
 OS4 = load_vehicle("os4")
 LUUK = load_vehicle("luukkonen")

@@ -8,7 +8,7 @@ import pytest
 
 from mavlink_bridge import frames, mavlink, messages
 from offboard.estimator import Estimator
-from sitl_plant.rotations import quat_from_euler, quat_to_rotmat
+from sitl_plant.vehicle.rotations import quat_from_euler, quat_to_rotmat
 
 G = 9.81
 

@@ -10,7 +10,7 @@ from offboard.controllers.base import Command, Estimate
 from offboard.simulate import SimulationError, TrackingMetrics, simulate
 from offboard.summary import FlightSummary, TrackLog
 from offboard.trajectories import from_spec
-from sitl_plant.params import load_vehicle
+from sitl_plant.vehicle.params import load_vehicle
 
 DT = 0.004
 WINDOWS = [(0.5, 2.0), (1.0, 1.5)]

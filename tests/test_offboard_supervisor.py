@@ -10,7 +10,7 @@ from offboard.app import HEARTBEAT_LOST_S, SILENCE_LOST_S, Cause, FlightSetup, _
 from offboard.controllers import CONTROLLERS, make_controller
 from offboard.setpoints import SetpointMode
 from offboard.trajectories import from_spec
-from sitl_plant.params import load_vehicle
+from sitl_plant.vehicle.params import load_vehicle
 
 
 class StubConnection:

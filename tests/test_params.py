@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sitl_plant.params import UNCERTAIN_FIELDS, ParamsError, load_vehicle
+from sitl_plant.vehicle.params import UNCERTAIN_FIELDS, ParamsError, load_vehicle
 from sitl_plant.uncertainty import UNCERTAIN_NAMES, apply_uncertainty, sample_uncertainty
 
 REPO = Path(__file__).resolve().parents[1]
-OS4_TEXT = (REPO / "sitl_plant" / "vehicles" / "os4.toml").read_text()
+OS4_TEXT = (REPO / "sitl_plant" / "vehicle" / "os4.toml").read_text()
 OS4 = load_vehicle("os4")
 
 

@@ -10,8 +10,8 @@ import pytest
 from sitl_plant import disturbances as dist
 from sitl_plant.model import (IDX_P, IDX_Q, IDX_U, IDX_V, IDX_W, STATE_DIM, Plant, hover_state, params_array,
                               resting_state)
-from sitl_plant.params import load_vehicle
-from sitl_plant.rotations import euler_from_quat, quat_from_euler, quat_to_rotmat
+from sitl_plant.vehicle.params import load_vehicle
+from sitl_plant.vehicle.rotations import euler_from_quat, quat_from_euler, quat_to_rotmat
 from sitl_plant.uncertainty import sample_uncertainty
 
 OS4 = load_vehicle("os4")

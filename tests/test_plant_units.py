@@ -19,10 +19,10 @@ from sitl_plant.land_detector import LandDetector
 from sitl_plant.model import Plant, hover_state
 from sitl_plant.onboard import ATTITUDE, IDLE, POSITION, RATES, SP_P, SP_Q, SP_RATES, SP_THRUST, SP_YAW, \
     OnboardController, empty_setpoint
-from sitl_plant.params import load_vehicle
+from sitl_plant.vehicle.params import load_vehicle
 from sitl_plant.params_protocol import INT32, PARAM_SPECS, ParamStore, decode_value, encode_value
-from sitl_plant.px4_control import AttitudeGains, PositionGains, RateGains, hover_thrust_normalised
-from sitl_plant.rotations import quat_from_euler
+from sitl_plant.vehicle.px4_control import AttitudeGains, PositionGains, RateGains, hover_thrust_normalised
+from sitl_plant.vehicle.rotations import quat_from_euler
 from sitl_plant.sensors import FIELDS_BARO, FIELDS_MAG, ImuNoise, Sensors
 
 OS4 = load_vehicle("os4")

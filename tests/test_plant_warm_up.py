@@ -16,7 +16,8 @@ import numba
 import numpy as np
 from pymavlink.dialects.v20 import common as M
 from mavlink_bridge.px4 import Px4Mode
-from sitl_plant import disturbances, mixer, model, onboard, px4_control, rotations, sensors, server, setpoints
+from sitl_plant import disturbances, model, onboard, sensors, server, setpoints
+from sitl_plant.vehicle import mixer, px4_control, rotations
 from sitl_plant.config import MavlinkConfig, PlantConfig
 
 MODULES = (disturbances, mixer, model, onboard, px4_control, rotations, sensors)

@@ -1,4 +1,4 @@
-"""PX4-like cascade (sitl_plant.px4_control) and its offboard wrapper (offboard.controllers.px4_cascade)."""
+"""PX4-like cascade (sitl_plant.vehicle.px4_control) and its offboard wrapper (offboard.controllers.px4_cascade)."""
 import math
 
 import numpy as np
@@ -7,12 +7,12 @@ import pytest
 from offboard.controllers.base import Estimate, Reference
 from offboard.controllers.px4_cascade import Px4Cascade, Px4CascadeGains, make_px4_cascade
 from offboard.gains import GainsError
-from sitl_plant.mixer import Mixer
+from sitl_plant.vehicle.mixer import Mixer
 from sitl_plant.model import Plant, hover_state
-from sitl_plant.params import load_vehicle
-from sitl_plant.px4_control import (AttitudeGains, AttitudeLoop, PositionGains, PositionLoop, Px4ControlError,
-                                    RateGains, RateLoop, hover_thrust_normalised)
-from sitl_plant.rotations import euler_from_quat, quat_from_euler, quat_to_rotmat
+from sitl_plant.vehicle.params import load_vehicle
+from sitl_plant.vehicle.px4_control import (AttitudeGains, AttitudeLoop, PositionGains, PositionLoop, Px4ControlError,
+                                            RateGains, RateLoop, hover_thrust_normalised)
+from sitl_plant.vehicle.rotations import euler_from_quat, quat_from_euler, quat_to_rotmat
 
 OS4 = load_vehicle("os4")
 LUUK = load_vehicle("luukkonen")

@@ -4,7 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from offboard.rerun_blueprint import default_blueprint
-from sitl_plant.recording import entity_table
+from sitl_plant.vehicle.recording import entity_table
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "recording.md"
 

@@ -12,9 +12,10 @@ from offboard.sensors import SensorConfig, Sensors
 from offboard.simulate import initial_state
 from offboard.trajectories import Helix
 from sitl_plant.model import Plant
-from sitl_plant.params import load_vehicle
-from sitl_plant.recording import (APP_ONLY_RATE, FLUSH_ROWS, PLANT_RATE, SIGNAL_RATE, TICK_RATE, PlantRecorder,
-                                  RecordingError, entity_table)
+from sitl_plant.vehicle.params import load_vehicle
+from sitl_plant.recording import PlantRecorder
+from sitl_plant.vehicle.recording import (APP_ONLY_RATE, FLUSH_ROWS, PLANT_RATE, SIGNAL_RATE, TICK_RATE, RecordingError,
+                                          entity_table)
 
 TICKS = FLUSH_ROWS + 60        # one block sent entity by entity during the flight, the rest at close
 DT = 0.004

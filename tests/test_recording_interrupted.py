@@ -18,7 +18,7 @@ CHILD = textwrap.dedent("""
     import sys
     import numpy as np
     from sitl_plant.model import Plant, hover_state
-    from sitl_plant.params import load_vehicle
+    from sitl_plant.vehicle.params import load_vehicle
     from sitl_plant.recording import PlantRecorder
     side, path, recording_id = sys.argv[1:4]
     params = load_vehicle("os4")

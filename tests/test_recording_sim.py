@@ -11,8 +11,8 @@ from offboard.recording import log_sim_result, timed_rows, verify
 from offboard.simulate import simulate
 from offboard.trajectories import Helix
 from sitl_plant.disturbances import Disturbance, StepTerm
-from sitl_plant.params import load_vehicle
-from sitl_plant.recording import (NOT_IN_SIMULATE, ONCE, PLANT_RATE, SIGNAL_RATE, TICK_RATE, RecordingError,
+from sitl_plant.vehicle.params import load_vehicle
+from sitl_plant.vehicle.recording import (NOT_IN_SIMULATE, ONCE, PLANT_RATE, SIGNAL_RATE, TICK_RATE, RecordingError,
                                   entity_table)
 
 DURATION_S, CONTROL_DT, SIGNALS_EVERY = 1.0, 0.004, 5

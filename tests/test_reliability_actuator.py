@@ -18,7 +18,7 @@ from offboard.simulate import simulate
 from offboard.trajectories import from_spec
 from reliability_harness import FAST_LAND, start_flight
 from sitl_plant import disturbances
-from sitl_plant.params import load_vehicle
+from sitl_plant.vehicle.params import load_vehicle
 from sitl_plant.uncertainty import sample_uncertainty
 
 EFFECTIVENESS = (1.0, 1.0, 1.0, 0.7)

@@ -122,7 +122,7 @@ def _seed(path: Path) -> dict:
 
 
 def _vehicle(path):
-    from sitl_plant.params import load_vehicle
+    from sitl_plant.vehicle.params import load_vehicle
     return load_vehicle(path)
 
 
@@ -134,7 +134,7 @@ def _gains(path):
 def _baseline_gains(name):
     def load(path):
         from offboard.controllers import make_controller
-        from sitl_plant.params import load_vehicle
+        from sitl_plant.vehicle.params import load_vehicle
         return make_controller(name, load_vehicle("os4"), path)
     return load
 
@@ -157,7 +157,7 @@ def _scenario(path):
 def _disturbance(path):
     """disturbance_from_dict on a file's [disturbance] table, with the file as its source."""
     from sitl_plant.disturbances import DisturbanceError, disturbance_from_dict
-    from sitl_plant.tomlfile import read_toml
+    from sitl_plant.vehicle.tomlfile import read_toml
     data, source = read_toml(path, DisturbanceError)
     return disturbance_from_dict(data.get("disturbance", data), source, "disturbance.")
 
@@ -183,7 +183,7 @@ DISTURBANCE_SEED = {"disturbance": CONFIG_SEED["disturbance"] | {
            {"kind": "sinusoid", "amplitude_n": [0.1, 0.1, 0.0], "omega_rad_s": 2.0, "phase_rad": [0, 1, 0]}]}}
 
 LOADERS = {   # name: (loader, its error type (import path), seed document, file name, examples)
-    "vehicle": (_vehicle, "sitl_plant.params:ParamsError", lambda: _seed(REPO / "sitl_plant/vehicles/os4.toml"),
+    "vehicle": (_vehicle, "sitl_plant.vehicle.params:ParamsError", lambda: _seed(REPO / "sitl_plant/vehicle/os4.toml"),
                 "vehicle.toml", 400),
     "gains-amrise": (_gains, "offboard.gains:GainsError", lambda: _seed(REPO / "offboard/gains/amrise.toml"),
                      "gains.toml", 400),

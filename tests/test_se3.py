@@ -8,9 +8,9 @@ from offboard.controllers.base import Estimate, Reference
 from offboard.controllers.se3 import Se3, Se3Gains, desired_attitude
 from offboard.gains import GainsError
 from offboard.trajectories import Helix
-from sitl_plant.mixer import Mixer
-from sitl_plant.params import load_vehicle
-from sitl_plant.rotations import quat_from_euler, quat_from_rotmat, quat_to_rotmat
+from sitl_plant.vehicle.mixer import Mixer
+from sitl_plant.vehicle.params import load_vehicle
+from sitl_plant.vehicle.rotations import quat_from_euler, quat_from_rotmat, quat_to_rotmat
 
 OS4 = load_vehicle("os4")
 HELIX = Helix(centre_enu=(0.0, 0.0, 2.0))

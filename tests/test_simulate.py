@@ -11,7 +11,7 @@ from offboard.sensors import SensorConfig
 from offboard.simulate import SimulationError, simulate
 from offboard.trajectories import Helix, Hover
 from sitl_plant import disturbances
-from sitl_plant.params import load_vehicle
+from sitl_plant.vehicle.params import load_vehicle
 from sitl_plant.uncertainty import sample_uncertainty
 
 REPO = Path(__file__).resolve().parents[1]

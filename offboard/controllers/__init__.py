@@ -8,7 +8,7 @@ import dataclasses
 from pathlib import Path
 
 from offboard.controllers.base import Controller
-from sitl_plant.params import VehicleParams
+from sitl_plant.vehicle.params import VehicleParams
 
 CONTROLLERS: dict[str, str] = {
     "amrise": "adaptive modified RISE (the paper's law), gains offboard/gains/amrise.toml",

@@ -36,9 +36,9 @@ from offboard.controllers.base import Command, Estimate, Reference
 from offboard.filters import second_order_step
 from offboard.gain_checks import Finding, check_gains
 from offboard.gains import AmriseGains
-from sitl_plant.mixer import Mixer, mix_one, speed_from_s
-from sitl_plant.params import VehicleParams
-from sitl_plant.rotations import euler_from_quat, quat_from_euler, wrap_pi
+from sitl_plant.vehicle.mixer import Mixer, mix_one, speed_from_s
+from sitl_plant.vehicle.params import VehicleParams
+from sitl_plant.vehicle.rotations import euler_from_quat, quat_from_euler, wrap_pi
 
 # --- packed gain / nominal-parameter vector ---------------------------------------------------------------------
 (G_K1, G_K2, G_A1, G_AF, G_KAP1, G_B1, G_L1MAX, G_SIG1, G_L10,

@@ -2,7 +2,7 @@
 
 All arrays are batch-first: a controller serves N vehicles at once (N = 1 for a single flight), so the same
 object runs in-process, behind MAVLink and in Monte Carlo batches. World frame ENU (z up), body frame FLU,
-quaternions (w, x, y, z) rotating body into world (see `sitl_plant.rotations`).
+quaternions (w, x, y, z) rotating body into world (see `sitl_plant.vehicle.rotations`).
 
 A controller only ever sees the *nominal* vehicle parameters it was built with, never the plant's true ones.
 """

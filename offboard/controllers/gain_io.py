@@ -11,7 +11,7 @@ import math
 from pathlib import Path
 
 from offboard.gains import SHIPPED_GAINS, GainsError
-from sitl_plant.tomlfile import read_toml
+from sitl_plant.vehicle.tomlfile import read_toml
 
 
 def read_gain_file(path_or_name: str | Path) -> tuple[dict, str]:

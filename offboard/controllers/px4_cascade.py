@@ -1,9 +1,9 @@
-"""The PX4 cascade as an offboard baseline: `sitl_plant.px4_control`'s loops, run with NOMINAL parameters.
+"""The PX4 cascade as an offboard baseline: `sitl_plant.vehicle.px4_control`'s loops, run with NOMINAL parameters.
 
 Per update: position P + velocity PID (reference position, velocity and acceleration as PX4 setpoints: the full
 offboard "position + velocity + acceleration" combination), thrust vector and attitude setpoint with psi_d and
 its rate as yaw feed-forward, quaternion attitude P, body-rate PID with D on `Estimate.omega_dot_flu`, then the
-nominal mixer in PX4's output space (`sitl_plant.mixer`): out_i from the normalised controls by geometry and
+nominal mixer in PX4's output space (`sitl_plant.vehicle.mixer`): out_i from the normalised controls by geometry and
 desaturation, motor speeds u_max out_i (PX4 SITL's motor model), so the nominal hover thrust
 sqrt(m g / (4 K_T u_max^2)) gives m g. The command's thrust_n and torque_flu_nm are the nominal wrench of those
 motor speeds (K_T u_i^2 through the paper's matrix), so `Mixer.normalise` of them gives back the same outputs.
@@ -26,11 +26,11 @@ from numba import njit
 from offboard.controllers.base import Command, Estimate, Reference
 from offboard.controllers.gain_io import check_sections, numbers_from_table, read_gain_file
 from offboard.gains import GainsError
-from sitl_plant.mixer import Mixer, mix_one, realised_one
-from sitl_plant.params import VehicleParams
-from sitl_plant.px4_control import (AttitudeGains, PositionGains, Px4ControlError, RateGains, attitude_step,
-                                    axis_saturation, hover_thrust_normalised, pack_attitude_gains,
-                                    pack_position_gains, pack_rate_gains, position_step, rate_step)
+from sitl_plant.vehicle.mixer import Mixer, mix_one, realised_one
+from sitl_plant.vehicle.params import VehicleParams
+from sitl_plant.vehicle.px4_control import (AttitudeGains, PositionGains, Px4ControlError, RateGains, attitude_step,
+                                            axis_saturation, hover_thrust_normalised, pack_attitude_gains,
+                                            pack_position_gains, pack_rate_gains, position_step, rate_step)
 
 _SECTIONS = ("position", "attitude", "rate")
 

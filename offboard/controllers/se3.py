@@ -50,9 +50,9 @@ from numba import njit
 from offboard.controllers.base import Command, Estimate, Reference
 from offboard.controllers.gain_io import check_sections, numbers_from_table, read_gain_file
 from offboard.gains import GainsError
-from sitl_plant.mixer import Mixer, mix_one, speed_from_s
-from sitl_plant.params import VehicleParams
-from sitl_plant.rotations import quat_from_rotmat, quat_to_rotmat
+from sitl_plant.vehicle.mixer import Mixer, mix_one, speed_from_s
+from sitl_plant.vehicle.params import VehicleParams
+from sitl_plant.vehicle.rotations import quat_from_rotmat, quat_to_rotmat
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from offboard.trajectories.common import TrajectoryError, finite, vec3
 from offboard.trajectories.minsnap import MinimumSnap
-from sitl_plant.tomlfile import read_toml
+from sitl_plant.vehicle.tomlfile import read_toml
 
 TOP_KEYS = ("name", "average_speed_m_s", "yaw_rad", "waypoints")
 WAYPOINT_KEYS = ("position_enu_m", "time_s", "yaw_rad")

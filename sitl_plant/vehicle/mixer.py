@@ -56,7 +56,7 @@ from collections.abc import Sequence
 import numpy as np
 from numba import njit
 
-from sitl_plant.params import VehicleParams
+from sitl_plant.vehicle.params import VehicleParams
 
 # Relative slack when testing a value against its bounds, so that rounding of an exactly feasible command (e.g. a
 # motor at exactly u_max) does not count as saturation.
@@ -259,10 +259,6 @@ class Mixer:
         self.torque_scale_nm = np.stack([2.0 * self.arm * self.kt * umax2,    # (P, 3) torque of r, p, y = 1
                                          2.0 * self.arm * self.kt * umax2,
                                          4.0 * self.kd * umax2], axis=1)
-
-    @classmethod
-    def from_params(cls, params: VehicleParams | Sequence[VehicleParams]) -> "Mixer":
-        return cls(params)
 
     @property
     def n_sets(self) -> int:

@@ -88,18 +88,6 @@ def euler_from_quat(q: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def euler_rate_matrix(roll: float, pitch: float) -> np.ndarray:
-    """W(phi, theta): Euler-angle rates = W @ body rates (control-law.md section 3, item 3)."""
-    sr, cr = math.sin(roll), math.cos(roll)
-    cp, tp = math.cos(pitch), math.tan(pitch)
-    w = np.empty((3, 3))
-    w[0, 0], w[0, 1], w[0, 2] = 1.0, sr * tp, cr * tp
-    w[1, 0], w[1, 1], w[1, 2] = 0.0, cr, -sr
-    w[2, 0], w[2, 1], w[2, 2] = 0.0, sr / cp, cr / cp
-    return w
-
-
-@njit(cache=True)
 def euler_rate_matrix_inv(roll: float, pitch: float) -> np.ndarray:
     """W^-1(phi, theta): body rates = W^-1 @ Euler-angle rates."""
     sr, cr = math.sin(roll), math.cos(roll)

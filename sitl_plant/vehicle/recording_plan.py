@@ -1,4 +1,4 @@
-"""The names of one flight's recording, fixed before rerun is imported (`sitl_plant.recording` imports it: 0.5 s).
+"""The names of one flight's recording, fixed before rerun is imported (`.recording` imports it: 0.5 s).
 
 A MAVLink flight is one recording in two parts with one recording id, merged when the flight ends: the app's
 `<log>.app.rrd` (`offboard.recording.FlightRecorder`) and the plant's `<log>.plant.rrd`, which the plant writes

@@ -5,7 +5,7 @@ SET_POSITION_TARGET_LOCAL_NED -> `PositionLoop`; SET_ATTITUDE_TARGET type_mask 7
 -> `RateLoop`), and by the offboard PX4 baseline (`offboard.controllers.px4_cascade`) with nominal parameters.
 
 Structure and defaults follow PX4 v1.13 (the last release that accepted SET_ACTUATOR_CONTROL_TARGET, so the one
-whose normalised actuator semantics `sitl_plant.mixer` reproduces):
+whose normalised actuator semantics `sitl_plant.vehicle.mixer` reproduces):
 - position: `PositionControl.cpp` (src/modules/mc_pos_control/PositionControl): P position with velocity
   feed-forward, PID velocity "ACC" form with derivative on the measured acceleration and acceleration feed-forward,
   body z along (a_x, a_y, g) (horizontal and vertical acceleration decoupled), tilt limit, collective thrust
@@ -28,7 +28,7 @@ same meaning; the yaw-rate feed-forward is R^T e3 * yaw_rate with the ENU yaw ra
 The rate loop is axis-wise: roll and yaw FLU = roll and -yaw FRD, pitch FLU = -pitch FRD, applied consistently to
 rates, setpoints and torques, so gains are unchanged.
 
-Normalised thrust and torque are PX4's actuator controls as `sitl_plant.mixer` mixes them: linearly into outputs
+Normalised thrust and torque are PX4's actuator controls as `sitl_plant.vehicle.mixer` mixes them: linearly into outputs
 out_i (v1 = t + p + y, v2 = t - r - y, v3 = t - p + y, v4 = t + r - y), rotor speed u_i = u_max out_i (PX4 SITL's
 motor model), so thrust ~ out^2 and the hover thrust is sqrt(m g / (4 K_T u_max^2)) (os4 0.75, luukkonen 0.62).
 Linearised at hover output o_h, a roll control r gives tau_phi = 4 o_h l K_T u_max^2 r: MC_ROLLRATE_P = 0.15 thus
@@ -51,8 +51,8 @@ from dataclasses import dataclass, fields
 import numpy as np
 from numba import njit
 
-from sitl_plant.params import VehicleParams
-from sitl_plant.rotations import quat_conjugate, quat_from_rotmat, quat_multiply, quat_to_rotmat
+from sitl_plant.vehicle.params import VehicleParams
+from sitl_plant.vehicle.rotations import quat_conjugate, quat_from_rotmat, quat_multiply, quat_to_rotmat
 
 
 # --- gains (PX4 parameter names, lower case; defaults of PX4 v1.13's *_params.c) ---------------------------------
@@ -186,7 +186,7 @@ def pack_rate_gains(g: RateGains) -> np.ndarray:
 
 def hover_thrust_normalised(params: VehicleParams) -> float:
     """Collective thrust that holds the vehicle (PX4's MPC_THR_HOVER) from these params: the output whose rotor
-    speed u_max out gives m g, sqrt(m g / (4 K_T u_max^2)) (`sitl_plant.mixer`, PX4 SITL output semantics)."""
+    speed u_max out gives m g, sqrt(m g / (4 K_T u_max^2)) (`sitl_plant.vehicle.mixer`, PX4 SITL output semantics)."""
     return math.sqrt(params.weight_n / params.max_thrust_n)
 
 

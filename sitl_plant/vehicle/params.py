@@ -1,6 +1,6 @@
 """Vehicle parameter sets: one frozen dataclass, loaded from TOML data files with units in the key names.
 
-A parameter file (see `sitl_plant/vehicles/*.toml`) has exactly the keys of `VehicleParams`; every key carries its
+A parameter file (see `sitl_plant/vehicle/*.toml`) has exactly the keys of `VehicleParams`; every key carries its
 unit in its name (`mass_kg`, `thrust_coeff_n_s2_per_rad2`, ...). Loading validates every field and raises
 `ParamsError` with one line `file: field: problem` for a missing, unknown, negative or non-numeric field.
 
@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from sitl_plant.tomlfile import read_toml, shipped_names
+from sitl_plant.vehicle.tomlfile import read_toml
 
 Vec3 = tuple[float, float, float]
 
@@ -152,9 +152,5 @@ def load_vehicle(path_or_name: str | Path) -> VehicleParams:
     return params_from_dict(data, source)
 
 
-def shipped_vehicles() -> list[str]:
-    return shipped_names(*_SHIPPED[:2])
-
-
-_SHIPPED = ("sitl_plant", "vehicles", "vehicle")
+_SHIPPED = ("sitl_plant.vehicle", ".", "vehicle")   # the .toml files next to this module
 DEFAULT_VEHICLE = "os4"
