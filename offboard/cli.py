@@ -5,6 +5,8 @@
     offboard --udp 14540 [flight options]          fly over MAVLink (the `fly` subcommand is implied)
     offboard demo [--realtime] [flight options]    the helix against an `sitl-plant` subprocess
     offboard scenario FILE|NAME...                 `scenarios run FILE|NAME...` (docs/scenarios.md)
+    offboard import-ulog LOG.ulg [-o LOG.rrd]      a PX4 log as a recording in the default layout (docs/ulog.md)
+    offboard export-ulog FLIGHT.rrd [-o F.ulg]     a flight's recording as a PX4 ULog (what --ulog writes)
 
 Flight exit codes are `offboard.app.EXIT_*` (docs/offboard-app.md).
 
@@ -16,6 +18,7 @@ import argparse
 import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import NoReturn
 
 from offboard.app import EXIT_INTERRUPTED
@@ -26,13 +29,16 @@ from offboard.gains import GainsError
 from offboard.sensors import OMEGA_DOT_SOURCES, SensorConfig, SensorError
 from offboard.simulate import STARTS, SimulationError, simulate
 from offboard.trajectories import TrajectoryError, WithTakeoff, from_spec
+from offboard.ulog.paths import check_ulog_path
+from offboard.ulog.reading import UlogError
 from sitl_plant import disturbances
 from sitl_plant.vehicle.params import DEFAULT_VEHICLE, ParamsError, load_vehicle
 from sitl_plant.vehicle.recording_plan import check_log_path
 from sitl_plant.uncertainty import sample_uncertainty
 
 # Errors a user can cause with arguments or files; each carries a one-line message.
-USER_ERRORS = (GainsError, ParamsError, TrajectoryError, SimulationError, SensorError, UnknownControllerError)
+USER_ERRORS = (GainsError, ParamsError, TrajectoryError, SimulationError, SensorError, UnknownControllerError,
+               UlogError)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -125,6 +131,38 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_import_ulog(args: argparse.Namespace) -> int:
+    out = Path(args.output) if args.output else Path(args.log).with_suffix(".rrd")
+    check_log_path(out)
+    from offboard.ulog.importer import import_ulog
+    print(import_ulog(args.log, out))
+    return 0
+
+
+def cmd_export_ulog(args: argparse.Namespace) -> int:
+    out = Path(args.output) if args.output else Path(args.recording).with_suffix(".ulg")
+    check_ulog_path(out)
+    if not Path(args.recording).is_file():
+        raise UsageError(f"{args.recording}: no such file")
+    from offboard.ulog.export import export_ulog
+    print(export_ulog(args.recording, out, load_vehicle(args.vehicle), 1.0 / args.rate))
+    return 0
+
+
+def add_ulog_parsers(sub) -> None:
+    imp = sub.add_parser("import-ulog", help="a PX4 log (.ulg) as a rerun recording in the default layout")
+    imp.add_argument("log", metavar="LOG.ulg")
+    imp.add_argument("-o", "--output", default=None, metavar="LOG.rrd", help="default: LOG.rrd beside the log")
+    imp.set_defaults(func=cmd_import_ulog)
+    exp = sub.add_parser("export-ulog", help="a flight's merged recording (.rrd) as a PX4 ULog")
+    exp.add_argument("recording", metavar="FLIGHT.rrd")
+    exp.add_argument("-o", "--output", default=None, metavar="FLIGHT.ulg", help="default: beside the recording")
+    exp.add_argument("--vehicle", default=DEFAULT_VEHICLE, metavar="FILE|NAME",
+                     help="the nominal parameters the flight's controller had (normalises thrust, torque, motors)")
+    exp.add_argument("--rate", type=float, default=250.0, metavar="HZ", help="the flight's control rate")
+    exp.set_defaults(func=cmd_export_ulog)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="offboard", description="Offboard control of the adaptive MRISE quadrotor law. "
                      "`offboard --udp 14540` (fly) listens on loopback (127.0.0.1) only, unless given HOST:PORT "
@@ -132,7 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     sim = sub.add_parser("simulate", help="in-process closed loop with metrics (no MAVLink)")
     sim.add_argument("--controller", choices=list(CONTROLLERS), default="amrise")
-    sim.add_argument("--trajectory", default="helix", help="helix, hover, figure8, minsnap:FILE (with :key=value)")
+    sim.add_argument("--trajectory", default="helix", help="helix, hover, figure8 (with :key=value), minsnap:FILE, ulog:LOG.ulg[,key=value]")
     sim.add_argument("--duration", type=float, default=30.0, help="[s]")
     sim.add_argument("--vehicle", default=DEFAULT_VEHICLE, help="shipped name (os4, luukkonen) or a .toml file")
     sim.add_argument("--uncertainty", type=float, default=0.0,
@@ -153,12 +191,13 @@ def build_parser() -> argparse.ArgumentParser:
     sim.set_defaults(func=cmd_simulate)
     add_fly_parser(sub)
     add_demo_parser(sub)
+    add_ulog_parsers(sub)
     sub.add_parser("scenario", help="run scenario files over MAVLink: the same as `scenarios run FILE|NAME...` "
                                     "(see `scenarios run --help`)", add_help=False)
     return parser
 
 
-SUBCOMMANDS = ("simulate", "fly", "demo")
+SUBCOMMANDS = ("simulate", "fly", "demo", "import-ulog", "export-ulog")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -171,7 +171,7 @@ async def run_demo(setup: FlightSetup, plant_cmd: list[str], cpu: int | None, co
 
 def cmd_demo(args: argparse.Namespace) -> int:
     lockstep = not args.realtime
-    args.log = None if args.no_log else (args.log or DEMO_LOG)
+    args.log = None if args.no_log else (args.log or (None if args.ulog else DEMO_LOG))   # --ulog: beside it
     given = (args.app_port, args.plant_port, args.gcs_port)        # 0: a free port
     free = iter(free_udp_ports(given.count(0)))
     app_port, plant_port, gcs_port = (port or next(free) for port in given)
@@ -185,4 +185,4 @@ def cmd_demo(args: argparse.Namespace) -> int:
     outcome, recorder = asyncio.run(run_demo(
         setup, plant_command(app_port, plant_port, gcs_port, lockstep, extra), _demo_cpu(args.cpu, lockstep),
         Console(), lambda: spawned if spawned is not None else make_recorder(plan, False, setup)))
-    return report_outcome(outcome, recorder)
+    return report_outcome(outcome, recorder, (args.ulog, setup))

@@ -78,7 +78,8 @@ def _connect(text: str) -> str:
 def add_flight_options(p: argparse.ArgumentParser, *, duration: float | None = None) -> None:
     p.add_argument("--controller", choices=list(CONTROLLERS), default="amrise")
     p.add_argument("--trajectory", default=DEFAULT_TRAJECTORY,
-                   help=f"helix, hover, figure8, minsnap:FILE (with :key=value), default {DEFAULT_TRAJECTORY}")
+                   help=f"helix, hover, figure8 (with :key=value), minsnap:FILE, ulog:LOG.ulg[,key=value], default "
+                        f"{DEFAULT_TRAJECTORY}")
     p.add_argument("--gains", default=None, metavar="FILE", help="gain file (default: the controller's own)")
     p.add_argument("--vehicle", default=DEFAULT_VEHICLE, metavar="FILE|NAME",
                    help="the controller's nominal parameters (shipped name or .toml)")
@@ -95,6 +96,9 @@ def add_flight_options(p: argparse.ArgumentParser, *, duration: float | None = N
     p.add_argument("--spawn", action="store_true", help="stream the recording to a live rerun viewer")
     p.add_argument("--recording-id", default=None, metavar="ID",
                    help="the recording id (default: a new one); give the plant the same (docs/recording.md)")
+    p.add_argument("--ulog", default=None, metavar="FILE.ulg",
+                   help="also write the flight as a PX4 ULog, made from the recording after the landing (records "
+                        "FILE.rrd beside it unless --log names one; docs/ulog.md)")
     p.add_argument("--log-rate", type=number_arg(0.0), default=None, metavar="HZ",
                    help="log one row per 1/HZ of simulated time instead of every control step")
     g = GuardLimits()
@@ -149,6 +153,9 @@ def flight_setup(args: argparse.Namespace, endpoint: str, lockstep: bool,
 
 def recording_plan(args: argparse.Namespace) -> RecordingPlan | None:
     """The recording --log / --spawn ask for (RecordingError on a bad file name or rate), or None."""
+    if getattr(args, "ulog", None) is not None:
+        from offboard.ulog.paths import check_ulog_path
+        args.log = args.log or str(check_ulog_path(args.ulog).with_suffix(".rrd"))
     if args.log is None and not args.spawn:
         return None
     return RecordingPlan.make(args.log, recording_id=args.recording_id, rate_hz=args.log_rate)
@@ -181,13 +188,18 @@ class Console:
         print(f"offboard: [{time.monotonic() - self.t0:6.2f} s] {text}", file=self.out, flush=True)
 
 
-def report_outcome(outcome: FlightOutcome, recorder) -> int:
-    """Print the summary, close the recording, print the result line; the exit code."""
+def report_outcome(outcome: FlightOutcome, recorder, ulog: tuple[str, FlightSetup] | None = None) -> int:
+    """Print the summary, close the recording (and write the ULog made from it), print the result line; the exit
+    code."""
     for line in outcome.summary.lines():
         print(f"offboard: {line}")
     if recorder is not None:
         try:
-            print(f"offboard: {recorder.close().line()}")
+            summary = recorder.close()
+            print(f"offboard: {summary.line()}")
+            if ulog is not None and ulog[0] is not None:
+                from offboard.ulog.export import export_ulog
+                print(f"offboard: {export_ulog(summary.path, ulog[0], ulog[1].nominal, 1.0 / ulog[1].rate_hz)}")
         except (ValueError, OSError) as exc:          # RecordingError is a ValueError
             print(f"offboard: recording not finished: {exc}")
     if outcome.code == 0:
@@ -205,7 +217,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     check_recording_space(plan, setup)
     recorder = make_recorder(plan, args.spawn, setup)
     outcome = asyncio.run(fly(setup, recorder, Console()))
-    return report_outcome(outcome, recorder)
+    return report_outcome(outcome, recorder, (args.ulog, setup))
 
 
 def add_demo_parser(sub) -> None:

@@ -5,6 +5,8 @@
     hover                       options: x, y, z (default 0, 0, 2), yaw
     figure8                     options: size_x, size_y, period, lateral_acc (sets the period), x, y, z, yaw
     minsnap:FILE                a waypoint file, see `offboard.trajectories.waypoints`
+    ulog:FILE[,key=value,...]   a PX4 log's flown path, see `offboard.trajectories.logged`; options: start, end
+                                (log time [s]), x, y, z (where it starts, default 0, 0, 2), knot (spline knot [s])
 """
 from __future__ import annotations
 
@@ -13,9 +15,10 @@ import math
 from offboard.controllers.base import Trajectory
 from offboard.trajectories.analytic import FigureEight, Helix, Hover
 from offboard.trajectories.common import TrajectoryError
+from offboard.trajectories.logged import DEFAULT_START_ENU, KNOT_S, load_logged_path
 from offboard.trajectories.waypoints import load_waypoints
 
-KINDS = ("helix", "hover", "figure8", "minsnap:FILE")
+KINDS = ("helix", "hover", "figure8", "minsnap:FILE", "ulog:FILE")
 
 # option -> constructor argument; x, y, z always build the centre / position vector
 _HELIX = {"radius": "radius_m", "omega": "omega_rad_s", "climb": "climb_rate_m_s", "yaw_amp": "yaw_amplitude_rad",
@@ -24,6 +27,7 @@ _FIGURE8 = {"size_x": "size_x_m", "size_y": "size_y_m", "period": "period_s", "y
             "lateral_acc": "lateral_acc_m_s2"}
 _HOVER = {"yaw": "yaw"}
 _VECTOR = ("x", "y", "z")
+_ULOG = {"start": "start", "end": "end", "knot": "knot_s"}
 
 
 def _options(spec: str, kind: str, text: str, known: dict[str, str]) -> dict[str, float]:
@@ -66,9 +70,21 @@ def from_spec(spec: str) -> Trajectory:
         if not rest:
             raise TrajectoryError(f"trajectory {spec!r}: minsnap needs a waypoint file: minsnap:FILE")
         return load_waypoints(rest)
+    if kind == "ulog":
+        return _logged(spec, rest)
     table = {"helix": (_HELIX, (0.0, 0.0, 0.0)), "hover": (_HOVER, (0.0, 0.0, 2.0)),
              "figure8": (_FIGURE8, (0.0, 0.0, 2.0))}
     if kind not in table:
         raise TrajectoryError(f"trajectory {spec!r}: unknown trajectory {kind!r} (known: {', '.join(KINDS)})")
     known, default_xyz = table[kind]
     return _build(kind, _options(spec, kind, rest, known), known, default_xyz)
+
+
+def _logged(spec: str, rest: str) -> Trajectory:
+    file, _, options = rest.partition(",")
+    if not file:
+        raise TrajectoryError(f"trajectory {spec!r}: ulog needs a log file: ulog:FILE[,start=S,end=S]")
+    opts = _options(spec, "ulog", options, _ULOG)
+    start_enu = tuple(opts.pop(axis, default) for axis, default in zip(_VECTOR, DEFAULT_START_ENU))
+    args = {_ULOG[k]: v for k, v in opts.items()}
+    return load_logged_path(file, start_enu=start_enu, **{"knot_s": KNOT_S, **args})

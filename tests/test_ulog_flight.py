@@ -1,0 +1,152 @@
+"""A MAVLink flight written as a PX4 ULog (`offboard demo --ulog`), parsed back with pyulog (PX4's own parser):
+every topic present, timestamps monotonic, values equal to the flight's merged rerun recording, and the ULog
+imported back (`offboard import-ulog`) into a recording that `rerun rrd verify` accepts."""
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+from pyulog import ULog
+from rerun.chunk import RrdReader
+
+from mavlink_bridge import frames
+from offboard.recording import verify
+from offboard.ulog.topics import FLIGHT_TOPICS, NAV_STATE_BY_LABEL
+from sitl_plant.mixer import Mixer
+from sitl_plant.params import load_vehicle
+
+ROOT = Path(__file__).resolve().parents[1]
+F32 = dict(rtol=2e-7, atol=2e-7)    # ULog floats are float32, as PX4's
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("ulog")
+    ulg = folder / "flight.ulg"
+    out = subprocess.run([sys.executable, "-m", "offboard.cli", "demo", "--duration", "1", "--app-port", "0",
+                          "--plant-port", "0", "--gcs-port", "0", "--ulog", str(ulg)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    return ulg, folder / "flight.rrd", out.stdout
+
+
+def _rrd(path: Path, entity: str) -> tuple[np.ndarray, np.ndarray]:
+    """(sim_time [us], values) of a Scalars entity, read with rerun's chunk API (independently of the export)."""
+    t, v = [], []
+    for chunk in RrdReader(path).store().stream().to_chunks():
+        if chunk.entity_path == "/" + entity and not chunk.is_static:
+            rb = chunk.to_record_batch()
+            t.append((rb.column("sim_time").cast(pa.int64()).to_numpy() + 500) // 1000)   # ns -> nearest us
+            v.append(np.array(rb.column("Scalars:scalars").to_pylist()))
+    t, v = np.concatenate(t), np.concatenate(v)
+    order = np.argsort(t, kind="stable")
+    return t[order], v[order]
+
+
+def _field(ulog: ULog, topic: str, name: str, n: int = 0) -> np.ndarray:
+    data = ulog.get_dataset(topic).data
+    return np.column_stack([data[f"{name}[{i}]"] for i in range(n)]) if n else data[name]
+
+
+def test_the_flight_writes_the_ulog_and_its_recording(flight):
+    ulg, rrd, stdout = flight
+    assert re.search(r"ulog: .*flight\.ulg \(15 topics, \d+ samples, \d+ log messages; no battery_status", stdout)
+    assert sorted(p.name for p in ulg.parent.iterdir()) == ["flight.rrd", "flight.ulg"]
+    assert verify(rrd) is None
+
+
+def test_every_topic_is_present_with_monotonic_timestamps(flight):
+    ulog = ULog(str(flight[0]))
+    assert not ulog.file_corruption
+    names = {d.name for d in ulog.data_list}
+    assert names == {t.name for t in FLIGHT_TOPICS}
+    for d in ulog.data_list:
+        ts = d.data["timestamp"].astype(np.int64)
+        assert len(ts) >= 2 and np.all(np.diff(ts) >= 0), d.name
+        assert set(d.data) == {f"{name}[{i}]" if n else name for _, name, n in
+                               next(t for t in FLIGHT_TOPICS if t.name == d.name).fields
+                               for i in (range(n) if n else [0])}, d.name
+
+
+def test_values_equal_the_recordings_in_px4_frames(flight):
+    ulg, rrd, _ = flight
+    ulog = ULog(str(ulg))
+    t, p_enu = _rrd(rrd, "estimate/position")
+    np.testing.assert_array_equal(_field(ulog, "vehicle_local_position", "timestamp"), t)
+    lp = np.column_stack([_field(ulog, "vehicle_local_position", a) for a in "xyz"])
+    np.testing.assert_allclose(lp, frames.vec_enu_to_ned(p_enu), **F32)
+    np.testing.assert_allclose(lp[:, 2], -p_enu[:, 2], **F32)            # NED: down is +z
+    _, q = _rrd(rrd, "estimate/quaternion")
+    np.testing.assert_allclose(_field(ulog, "vehicle_attitude", "q", 4), frames.quat_enu_flu_to_ned_frd(q), **F32)
+    _, w = _rrd(rrd, "estimate/body_rates")
+    np.testing.assert_allclose(_field(ulog, "vehicle_angular_velocity", "xyz", 3), frames.rates_flu_to_frd(w),
+                               **F32)
+    _, ref = _rrd(rrd, "reference/position")
+    np.testing.assert_allclose(_field(ulog, "trajectory_setpoint", "position", 3), frames.vec_enu_to_ned(ref),
+                               **F32)
+    np.testing.assert_allclose(np.column_stack([_field(ulog, "vehicle_local_position_setpoint", a)
+                                                for a in "xyz"]), frames.vec_enu_to_ned(ref), **F32)
+    _, rates = _rrd(rrd, "command/rates_sp")
+    np.testing.assert_allclose(np.column_stack([_field(ulog, "vehicle_rates_setpoint", a)
+                                                for a in ("roll", "pitch", "yaw")]), frames.rates_flu_to_frd(rates),
+                               **F32)
+    _, u = _rrd(rrd, "command/motor_speed")
+    nominal = load_vehicle("os4")
+    motors = _field(ulog, "actuator_motors", "control", 12)
+    np.testing.assert_allclose(motors[:, :4], u / nominal.motor_speed_max_rad_s, **F32)
+    assert np.all(np.isnan(motors[:, 4:]))
+    c = Mixer(nominal).realised_normalised(u)
+    np.testing.assert_allclose(_field(ulog, "vehicle_thrust_setpoint", "xyz", 3)[:, 2], -c[:, 3], **F32)
+    np.testing.assert_allclose(_field(ulog, "vehicle_torque_setpoint", "xyz", 3), frames.vec_flu_to_frd(c[:, :3]),
+                               **F32)
+    hover = -_field(ulog, "sensor_combined", "accelerometer_m_s2", 3)[:, 2]
+    assert 9.0 < np.median(hover) < 10.6                                   # FRD specific force at hover: -g on z
+
+
+def test_ground_truth_is_the_plants_part(flight):
+    ulg, rrd, _ = flight
+    ulog = ULog(str(ulg))
+    t, p = _rrd(rrd, "plant/position")
+    np.testing.assert_array_equal(_field(ulog, "vehicle_local_position_groundtruth", "timestamp"), t)
+    np.testing.assert_allclose(np.column_stack([_field(ulog, "vehicle_local_position_groundtruth", a)
+                                                for a in "xyz"]), frames.vec_enu_to_ned(p), **F32)
+    _, q = _rrd(rrd, "plant/quaternion")
+    np.testing.assert_allclose(_field(ulog, "vehicle_attitude_groundtruth", "q", 4),
+                               frames.quat_enu_flu_to_ned_frd(q), **F32)
+    _, w = _rrd(rrd, "plant/body_rates")
+    np.testing.assert_allclose(_field(ulog, "vehicle_angular_velocity_groundtruth", "xyz", 3),
+                               frames.rates_flu_to_frd(w), **F32)
+
+
+def test_status_messages_and_parameters(flight):
+    ulog = ULog(str(flight[0]))
+    status = ulog.get_dataset("vehicle_status").data
+    assert NAV_STATE_BY_LABEL["OFFBOARD"] in status["nav_state"] and NAV_STATE_BY_LABEL["AUTO.LAND"] in \
+        status["nav_state"]
+    assert list(status["arming_state"][[0, -1]]) == [1, 1] and 2 in status["arming_state"]   # disarmed, armed
+    texts = [m.message for m in ulog.logged_messages]
+    assert "Takeoff detected" in texts and any(t.startswith("offboard: ") for t in texts)
+    stamps = [m.timestamp for m in ulog.logged_messages]
+    assert stamps == sorted(stamps)
+    assert ulog.initial_parameters["mass_kg"] == pytest.approx(load_vehicle("os4").mass_kg)
+    assert ulog.msg_info_dict["sys_name"] == "mrise-offboard"
+
+
+def test_the_ulog_imports_back_onto_the_same_entities(flight, tmp_path):
+    ulg, rrd, _ = flight
+    out = tmp_path / "back.rrd"
+    res = subprocess.run([sys.executable, "-m", "offboard.cli", "import-ulog", str(ulg), "-o", str(out)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert "not in the log" not in res.stdout
+    assert verify(out) is None
+    for entity in ("estimate/position", "plant/position", "reference/position"):
+        t0, v0 = _rrd(rrd, entity)
+        t1, v1 = _rrd(out, entity)
+        np.testing.assert_array_equal(t1, t0)
+        np.testing.assert_allclose(v1, v0, rtol=1e-6, atol=1e-6)
