@@ -84,11 +84,17 @@ def cmd_run(args: argparse.Namespace) -> int:
     if not items:
         raise ScenarioError("run: name scenario files (or shipped names), or --all")
     scenarios = _load_all(items, "flight")
+    if args.ulog and args.no_record:
+        raise ScenarioError("run: --ulog is made from the recording; it cannot go with --no-record")
     out = _out_dir(args.out or _timestamp_dir())
     print(f"scenarios: {len(scenarios)} scenario(s) -> {out}", flush=True)
     t0 = time.monotonic()
     results = asyncio.run(run_all(scenarios, out, jobs=args.jobs, record=not args.no_record,
                                   progress=lambda line: print(f"scenarios: {line}", flush=True)))
+    if args.ulog:
+        from scenarios.flight import write_ulog
+        for s in scenarios:
+            print(f"scenarios: {s.name}: {write_ulog(s, out / s.name)}", flush=True)
     failed = [r for r in results if not r["passed"]]
     print(f"scenarios: {len(results) - len(failed)} of {len(results)} passed in {time.monotonic() - t0:.1f} s; "
           f"results in {out}", flush=True)
@@ -171,6 +177,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", type=Path, default=None, help="run folder (default runs/<timestamp>)")
     run.add_argument("--jobs", type=_positive_int, default=2, help="lockstep scenarios at a time (one CPU each)")
     run.add_argument("--no-record", action="store_true", help="no rerun recording (flight.rrd)")
+    run.add_argument("--ulog", action="store_true",
+                     help="also flight.ulg in each run folder: the recording as a PX4 ULog (docs/ulog.md)")
     run.set_defaults(func=cmd_run)
     sw = sub.add_parser("sweep", help="the paper's comparison: controllers x uncertainty x disturbance x seeds")
     sw.add_argument("file", nargs="?", metavar="FILE|NAME",

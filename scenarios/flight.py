@@ -220,6 +220,18 @@ def _recorder(scenario: Scenario, recording: RecordingPlan | None):
                           desired_path_enu=sample_path(from_spec(scenario.trajectory), scenario.duration_s))
 
 
+def write_ulog(scenario: Scenario, run_dir: Path) -> str:
+    """flight.ulg from the run's merged flight.rrd (offboard.ulog.export); what was written, or why not."""
+    from offboard.ulog.export import export_ulog
+    if not (run_dir / "flight.rrd").is_file():
+        return "no flight.ulg: the run has no flight.rrd (--no-record, or the flight did not start)"
+    try:
+        return export_ulog(run_dir / "flight.rrd", run_dir / "flight.ulg", scenario.nominal_params(),
+                           1.0 / scenario.rate_hz)
+    except (ValueError, OSError) as exc:      # RecordingError: a recording without control steps
+        return f"no flight.ulg: {exc}"
+
+
 def _load(path: Path) -> Scenario:
     """A scenario file (.toml), or the resolved scenario the runner wrote (scenario.json)."""
     if path.suffix == ".json":

@@ -3,7 +3,9 @@ every topic present, timestamps monotonic, values equal to the flight's merged r
 imported back (`offboard import-ulog`) into a recording that `rerun rrd verify` accepts."""
 from __future__ import annotations
 
+import os
 import re
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -150,3 +152,61 @@ def test_the_ulog_imports_back_onto_the_same_entities(flight, tmp_path):
         t1, v1 = _rrd(out, entity)
         np.testing.assert_array_equal(t1, t0)
         np.testing.assert_allclose(v1, v0, rtol=1e-6, atol=1e-6)
+
+
+def _plant_pids(folder: Path) -> list[int]:
+    """The sitl_plant process whose command line names `folder` (its --log part is there)."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                cmd = (entry / "cmdline").read_bytes()
+            except OSError:
+                continue
+            if b"sitl_plant" in cmd and str(folder).encode() in cmd:
+                pids.append(int(entry.name))
+    return pids
+
+
+def test_a_killed_plant_still_leaves_a_valid_ulog(tmp_path):
+    """SIGKILL the plant mid-flight: the app loses it (exit 5), merges what the plant's part holds, and the ULog
+    made from that parses with every topic, the ground truth up to the kill."""
+    ulg = tmp_path / "flight.ulg"
+    app = subprocess.Popen([sys.executable, "-m", "offboard.cli", "demo", "--duration", "20", "--app-port", "0",
+                            "--plant-port", "0", "--gcs-port", "0", "--ulog", str(ulg)], cwd=ROOT,
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lines = []
+        for line in app.stdout:        # wait until the trajectory phase has begun
+            lines.append(line)
+            if "track: t = " in line:
+                break
+        (pid,) = _plant_pids(tmp_path)
+        os.kill(pid, signal.SIGKILL)
+        rest = app.stdout.read()
+        assert app.wait(timeout=120) == 5, "".join(lines) + rest
+    finally:
+        if app.poll() is None:
+            app.kill()
+    assert "plant part partial" in rest and f"ulog: {ulg} (15 topics" in rest
+    ulog = ULog(str(ulg))
+    assert {d.name for d in ulog.data_list} == {t.name for t in FLIGHT_TOPICS}
+    truth = ulog.get_dataset("vehicle_local_position_groundtruth").data["timestamp"]
+    est = ulog.get_dataset("vehicle_local_position").data["timestamp"]
+    assert np.all(np.diff(truth.astype(np.int64)) >= 0) and truth[-1] <= est[-1]   # truth ends at the kill
+
+
+def test_scenarios_run_writes_a_ulog_per_run(tmp_path):
+    scenario = tmp_path / "short.toml"
+    scenario.write_text('name = "short"\ntrajectory = "hover:z=1"\nduration_s = 1.0\n\n[criteria]\n'
+                        'land_and_disarm = true\n')
+    out = tmp_path / "runs"
+    res = subprocess.run([sys.executable, "-m", "scenarios.cli", "run", str(scenario), "--out", str(out),
+                          "--ulog"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert f"scenarios: short: ulog: {out / 'short' / 'flight.ulg'} (15 topics" in res.stdout
+    ulog = ULog(str(out / "short" / "flight.ulg"))
+    assert {d.name for d in ulog.data_list} == {t.name for t in FLIGHT_TOPICS}
+    refused = subprocess.run([sys.executable, "-m", "scenarios.cli", "run", str(scenario), "--out", str(out),
+                              "--ulog", "--no-record"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert refused.returncode == 2 and "--ulog is made from the recording" in refused.stderr
