@@ -29,7 +29,6 @@ from offboard.gains import GainsError
 from offboard.sensors import OMEGA_DOT_SOURCES, SensorConfig, SensorError
 from offboard.simulate import STARTS, SimulationError, simulate
 from offboard.trajectories import TrajectoryError, WithTakeoff, from_spec
-from offboard.ulog.paths import check_ulog_path
 from offboard.ulog.reading import UlogError
 from sitl_plant import disturbances
 from sitl_plant.vehicle.params import DEFAULT_VEHICLE, ParamsError, load_vehicle
@@ -133,7 +132,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def cmd_import_ulog(args: argparse.Namespace) -> int:
     out = Path(args.output) if args.output else Path(args.log).with_suffix(".rrd")
-    check_log_path(out)
+    check_log_path(out, option="-o")
     from offboard.ulog.importer import import_ulog
     print(import_ulog(args.log, out))
     return 0
@@ -141,7 +140,7 @@ def cmd_import_ulog(args: argparse.Namespace) -> int:
 
 def cmd_export_ulog(args: argparse.Namespace) -> int:
     out = Path(args.output) if args.output else Path(args.recording).with_suffix(".ulg")
-    check_ulog_path(out)
+    check_log_path(out, ".ulg", "--ulog")
     if not Path(args.recording).is_file():
         raise UsageError(f"{args.recording}: no such file")
     from offboard.ulog.export import export_ulog

@@ -23,7 +23,7 @@ from offboard.guard import GuardError, GuardLimits
 from offboard.setpoints import SetpointMode
 from offboard.trajectories import TrajectoryError, WithTakeoff, from_spec
 from sitl_plant.vehicle.params import DEFAULT_VEHICLE, load_vehicle
-from sitl_plant.vehicle.recording_plan import RecordingError, RecordingPlan
+from sitl_plant.vehicle.recording_plan import RecordingError, RecordingPlan, check_log_path
 
 DEFAULT_TRAJECTORY = "helix:z=2"     # the paper's helix lifted 2 m: it starts on the ground otherwise
 MAX_RATE_HZ = 1000.0                 # the plant's physics step is 1 ms
@@ -154,8 +154,7 @@ def flight_setup(args: argparse.Namespace, endpoint: str, lockstep: bool,
 def recording_plan(args: argparse.Namespace) -> RecordingPlan | None:
     """The recording --log / --spawn ask for (RecordingError on a bad file name or rate), or None."""
     if getattr(args, "ulog", None) is not None:
-        from offboard.ulog.paths import check_ulog_path
-        args.log = args.log or str(check_ulog_path(args.ulog).with_suffix(".rrd"))
+        args.log = args.log or str(check_log_path(args.ulog, ".ulg", "--ulog").with_suffix(".rrd"))
     if args.log is None and not args.spawn:
         return None
     return RecordingPlan.make(args.log, recording_id=args.recording_id, rate_hz=args.log_rate)

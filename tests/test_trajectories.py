@@ -395,7 +395,7 @@ def test_from_spec_builds_each_kind():
 
 
 @pytest.mark.parametrize("spec,expected", [
-    ("spiral", "unknown trajectory 'spiral' (known: helix, hover, figure8, minsnap:FILE)"),
+    ("spiral", "unknown trajectory 'spiral' (known: helix, hover, figure8, minsnap:FILE, ulog:FILE)"),
     ("helix:rad=2", "rad: unknown option for helix"),
     ("helix:radius=big", "radius: expected key=number"),
     ("hover:z", "z: expected key=number"),

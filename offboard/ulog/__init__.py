@@ -6,5 +6,4 @@
     importer.py    a PX4 ULog -> .rrd with the project's entity paths and layout (`offboard import-ulog`)
     reading.py     pyulog with one-line errors (not a ULog, truncated, a topic missing)
     rrd_tables.py  a .rrd read back as per-entity tables
-    paths.py       the --ulog file name check, before any socket opens
 """

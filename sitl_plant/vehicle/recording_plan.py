@@ -30,14 +30,15 @@ class RecordingError(ValueError):
     """A recording cannot be opened or finished; the message is one line naming the option and the problem."""
 
 
-def check_log_path(path: str | os.PathLike) -> Path:
-    """`path` as a Path if a recording can be written there: an .rrd name in a writable directory."""
+def check_log_path(path: str | os.PathLike, suffix: str = ".rrd", option: str = "--log") -> Path:
+    """`path` as a Path if a recording can be written there: an .rrd name (or `suffix`: .ulg for --ulog) in a
+    writable directory."""
     p = Path(path)
-    if p.suffix != ".rrd":
-        raise RecordingError(f"--log {path}: expected a file name ending in .rrd")
+    if p.suffix != suffix:
+        raise RecordingError(f"{option} {path}: expected a file name ending in {suffix}")
     parent = p.resolve().parent
     if not parent.is_dir() or not os.access(parent, os.W_OK):
-        raise RecordingError(f"--log {path}: directory {parent} does not exist or is not writable")
+        raise RecordingError(f"{option} {path}: directory {parent} does not exist or is not writable")
     return p
 
 
