@@ -187,6 +187,17 @@ class Console:
         print(f"offboard: [{time.monotonic() - self.t0:6.2f} s] {text}", file=self.out, flush=True)
 
 
+def _write_ulog(rrd, ulog: tuple[str, FlightSetup] | None) -> None:
+    """The --ulog file from the merged recording `rrd` (offboard.ulog.export), or one line saying why not."""
+    if ulog is None or ulog[0] is None:
+        return
+    from offboard.ulog.export import export_ulog
+    try:
+        print(f"offboard: {export_ulog(rrd, ulog[0], ulog[1].nominal, 1.0 / ulog[1].rate_hz)}")
+    except (ValueError, OSError) as exc:
+        print(f"offboard: ulog not written: {exc}")
+
+
 def report_outcome(outcome: FlightOutcome, recorder, ulog: tuple[str, FlightSetup] | None = None) -> int:
     """Print the summary, close the recording (and write the ULog made from it), print the result line; the exit
     code."""
@@ -196,11 +207,10 @@ def report_outcome(outcome: FlightOutcome, recorder, ulog: tuple[str, FlightSetu
         try:
             summary = recorder.close()
             print(f"offboard: {summary.line()}")
-            if ulog is not None and ulog[0] is not None:
-                from offboard.ulog.export import export_ulog
-                print(f"offboard: {export_ulog(summary.path, ulog[0], ulog[1].nominal, 1.0 / ulog[1].rate_hz)}")
         except (ValueError, OSError) as exc:          # RecordingError is a ValueError
             print(f"offboard: recording not finished: {exc}")
+        else:
+            _write_ulog(summary.path, ulog)
     if outcome.code == 0:
         print(f"offboard: {outcome.reason}", flush=True)
     else:

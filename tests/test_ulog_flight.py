@@ -19,8 +19,8 @@ from rerun.chunk import RrdReader
 from mavlink_bridge import frames
 from offboard.recording import verify
 from offboard.ulog.topics import FLIGHT_TOPICS, NAV_STATE_BY_LABEL
-from sitl_plant.mixer import Mixer
-from sitl_plant.params import load_vehicle
+from sitl_plant.vehicle.mixer import Mixer
+from sitl_plant.vehicle.params import load_vehicle
 
 ROOT = Path(__file__).resolve().parents[1]
 F32 = dict(rtol=2e-7, atol=2e-7)    # ULog floats are float32, as PX4's
@@ -210,3 +210,38 @@ def test_scenarios_run_writes_a_ulog_per_run(tmp_path):
     refused = subprocess.run([sys.executable, "-m", "scenarios.cli", "run", str(scenario), "--out", str(out),
                               "--ulog", "--no-record"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert refused.returncode == 2 and "--ulog is made from the recording" in refused.stderr
+
+
+def test_a_recording_without_the_plants_part_gives_a_ulog_without_ground_truth(tmp_path):
+    """`offboard --udp` against a vehicle that writes no part (PX4 itself): the app's rows only; vehicle_status
+    then comes from the app's events."""
+    from offboard.controllers.amrise import AdaptiveMrise
+    from offboard.gains import load_gains
+    from offboard.recording import FlightRecorder
+    from offboard.sensors import SensorConfig, Sensors
+    from offboard.trajectories import Hover
+    from offboard.ulog.export import export_ulog
+    from sitl_plant.model import Plant, hover_state
+
+    params = load_vehicle("os4")
+    plant = Plant(params, x0=hover_state(params), ground=False)
+    rec = FlightRecorder(tmp_path / "app.rrd")
+    traj, sensors = Hover((0.0, 0.0, 1.0)), Sensors(SensorConfig(), 1)
+    ctl = AdaptiveMrise(params, load_gains("amrise"))
+    est, ref = sensors.reset(plant), traj.sample(0.0)
+    ctl.reset(1, 0.0, est, ref)
+    u = np.full(4, params.hover_motor_speed_rad_s)
+    for k in range(100):
+        plant.step(u, 4)
+        est = sensors.measure(plant, 0.004)
+        rec.on_tick(plant.t, est, ref, ctl.update(plant.t, est, ref), ctl.signals())
+        if k == 10:
+            rec.on_event("mode OFFBOARD")
+            rec.on_event("armed")
+    assert rec.close().plant_part == "missing"
+    line = export_ulog(tmp_path / "app.rrd", tmp_path / "app.ulg", params)
+    assert line.endswith("; no *_groundtruth: the recording has no plant part)") and "(12 topics" in line
+    ulog = ULog(str(tmp_path / "app.ulg"))
+    assert {d.name for d in ulog.data_list} == {t.name for t in FLIGHT_TOPICS if "groundtruth" not in t.name}
+    status = ulog.get_dataset("vehicle_status").data
+    assert list(status["nav_state"]) == [4, 14, 14] and list(status["arming_state"]) == [1, 1, 2]

@@ -15,7 +15,7 @@ from offboard.simulate import simulate
 from offboard.trajectories import TrajectoryError, WithTakeoff, from_spec
 from offboard.ulog import topics as tp
 from offboard.ulog.writer import ULogWriter
-from sitl_plant.params import load_vehicle
+from sitl_plant.vehicle.params import load_vehicle
 
 SITL = Path(__file__).resolve().parents[1] / "tests" / "data" / "px4-ulog" / "sample_px4_events.ulg"
 W = 0.5   # [rad/s] of the synthetic path

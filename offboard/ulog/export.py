@@ -25,10 +25,10 @@ from mavlink_bridge.px4 import PX4_COMPID, PX4_SYSID
 from offboard.ulog import topics as tp
 from offboard.ulog.rrd_tables import RrdTables
 from offboard.ulog.writer import Topic, ULogWriter
-from sitl_plant.mixer import Mixer
-from sitl_plant.params import VehicleParams
-from sitl_plant.recording import APP_EVENTS, PLANT_EVENTS, PLANT_PARAMETERS, STATUSTEXT, euler_zyx
-from sitl_plant.recording_plan import RecordingError
+from sitl_plant.vehicle.mixer import Mixer
+from sitl_plant.vehicle.params import VehicleParams
+from sitl_plant.vehicle.recording import APP_EVENTS, PLANT_EVENTS, PLANT_PARAMETERS, STATUSTEXT, euler_zyx
+from sitl_plant.vehicle.recording_plan import RecordingError
 
 
 def _rows(topic: Topic, t_s: np.ndarray) -> np.ndarray:
@@ -152,16 +152,19 @@ def _groundtruth(rec: RrdTables) -> list[tuple[Topic, np.ndarray]]:
 
 
 _MODE = re.compile(r"^mode (\S+)$")
+_ARMED = ("Armed", "armed")                        # the plant's events; the app's "armed"
+_DISARMED = ("Disarmed", "disarm accepted")        # the plant's; the app's answer to its disarm command
 
 
 def vehicle_status(events: list[tuple[float, str, str]], t0: float) -> np.ndarray:
-    """One vehicle_status row at t0 and one at every mode or arming change among the plant's `events`."""
+    """One vehicle_status row at t0 and one at every mode or arming change among `events` (the plant's, or the
+    app's when the recording has no plant part: those carry the last control step's time)."""
     times, arming, nav = [t0], [tp.ARMING_STATE_DISARMED], [tp.NAV_STATE_BY_LABEL["AUTO.LOITER"]]
     for t, _, text in events:
         mode = _MODE.match(text)
         state = (arming[-1], tp.NAV_STATE_BY_LABEL.get(mode.group(1), nav[-1])) if mode else \
-            (tp.ARMING_STATE_ARMED, nav[-1]) if text.startswith("Armed") else \
-            (tp.ARMING_STATE_DISARMED, nav[-1]) if text.startswith("Disarmed") else None
+            (tp.ARMING_STATE_ARMED, nav[-1]) if text.startswith(_ARMED) else \
+            (tp.ARMING_STATE_DISARMED, nav[-1]) if text.startswith(_DISARMED) else None
         if state is not None and state != (arming[-1], nav[-1]):
             times.append(max(t, times[-1]))
             arming.append(state[0])
@@ -201,12 +204,13 @@ def export_ulog(rrd: str | os.PathLike, out: str | os.PathLike, nominal: Vehicle
         raise RecordingError(f"--ulog: {rrd} has no {', '.join(missing)} rows (no control step was recorded)")
     topics = _estimate(rec, nominal.gravity_m_s2, round(control_dt_s * 1e6)) + _reference(rec) + \
         _command(rec, nominal)
-    plant_events = rec.texts(PLANT_EVENTS)
     first_t = min(float(rows["timestamp"][0]) for _, rows in topics) / 1e6
-    if rec.has("plant/position"):
+    truth = rec.has("plant/position")
+    if truth:
         topics += _groundtruth(rec)
         first_t = min(first_t, rec.scalars("plant/position")[0][0])
-    topics.append((tp.VEHICLE_STATUS, vehicle_status(plant_events, first_t)))
+    events = rec.texts(PLANT_EVENTS) or rec.texts(APP_EVENTS)
+    topics.append((tp.VEHICLE_STATUS, vehicle_status(events, first_t)))
     w = ULogWriter(start_us=0)
     for key, value in (("sys_name", "mrise-offboard"), ("ver_hw", "MRISE_SITL_PLANT"), ("sys_os_name", "Linux"),
                        ("sys_toolchain", "python"), ("ver_sw", "0.1.0"), ("sys_mcu", "sitl-plant (simulated)")):
@@ -221,7 +225,7 @@ def export_ulog(rrd: str | os.PathLike, out: str | os.PathLike, nominal: Vehicle
             w.log(round(t * 1e6), prefix + text, level)
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     w.write(out)
-    names = [topic.name for topic, _ in topics]
-    return (f"ulog: {out} ({len(names)} topics, {sum(len(r) for _, r in topics)} samples, "
-            f"{len(w._strings)} log messages; no battery_status: the plant simulates no battery)")
+    return (f"ulog: {out} ({len(topics)} topics, {sum(len(r) for _, r in topics)} samples, "
+            f"{w.messages} log messages; no battery_status: the plant simulates no battery"
+            + ("" if truth else "; no *_groundtruth: the recording has no plant part") + ")")
 

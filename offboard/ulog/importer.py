@@ -18,11 +18,11 @@ import numpy as np
 import rerun as rr
 
 from mavlink_bridge import frames
-from offboard.recording import (estimate_sends, log_desired_styles, verify)
+from offboard.recording import estimate_sends, log_desired_styles, verify
 from offboard.rerun_blueprint import default_blueprint
 from offboard.ulog import topics as tp
 from offboard.ulog.reading import columns, has_topic, open_ulog, topic, vector
-from sitl_plant.recording import (APP_CHANNELS, ESTIMATE_AXES, FLOWN_PATH, PLANT_CHANNELS, PLANT_EULER,
+from sitl_plant.vehicle.recording import (APP_CHANNELS, ESTIMATE_AXES, FLOWN_PATH, PLANT_CHANNELS, PLANT_EULER,
                                   PLANT_EVENTS, PLANT_PARAMETERS, STATUSTEXT, DESIRED, SIM_TIMELINE, VEHICLE,
                                   euler_zyx, log_series_names, open_stream, pose_send, send_scalar, time_columns)
 

@@ -14,8 +14,8 @@ import pyarrow as pa
 from rerun.chunk import RrdReader
 from rerun.error_utils import RerunWarning
 
-from sitl_plant.recording import SIM_TIMELINE
-from sitl_plant.recording_plan import RecordingError
+from sitl_plant.vehicle.recording import SIM_TIMELINE
+from sitl_plant.vehicle.recording_plan import RecordingError
 
 
 @dataclass

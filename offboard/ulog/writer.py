@@ -97,6 +97,11 @@ class ULogWriter:
         payload = struct.pack("<BQ", LEVELS.get(level.upper(), LEVELS["INFO"]), int(t_us)) + text.encode()
         self._strings.append((int(t_us), _message("L", payload)))
 
+    @property
+    def messages(self) -> int:
+        """Logged strings so far."""
+        return len(self._strings)
+
     def to_bytes(self) -> bytes:
         out = [MAGIC, struct.pack("<BQ", FILE_VERSION, self.start_us),
                _message("B", bytes(16) + struct.pack("<3Q", 0, 0, 0))]   # compat, incompat flags, no appended data
