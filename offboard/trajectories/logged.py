@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from mavlink_bridge import frames
+from offboard.controllers.base import Reference
 from offboard.trajectories.analytic import STANDARD_GRAVITY_M_S2
 from offboard.trajectories.common import N_DERIVATIVES, TrajectoryError, derivative_rows, make_reference
-from offboard.controllers.base import Reference
 
 DEGREE = 7
 KNOT_S = 0.5                 # [s] knot spacing: PX4 logs vehicle_local_position at 10-100 Hz
@@ -126,7 +126,7 @@ def load_logged_path(file: str | Path, *, start: float | None = None, end: float
                      start_enu=DEFAULT_START_ENU, knot_s: float = KNOT_S) -> LoggedPath:
     """The path of `file`'s vehicle_local_position between log times `start` and `end` [s since the log began]
     (default: the part higher than AIRBORNE_M above its first sample), starting at `start_enu`."""
-    from offboard.ulog.reading import UlogError, open_ulog, topic, vector, columns, has_topic
+    from offboard.ulog.reading import UlogError, columns, has_topic, open_ulog, topic, vector
 
     try:
         log = open_ulog(file, ["vehicle_local_position", "vehicle_attitude"])

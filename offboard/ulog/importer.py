@@ -18,13 +18,14 @@ import numpy as np
 import rerun as rr
 
 from mavlink_bridge import frames
-from offboard.recording import estimate_sends, log_desired_styles, verify
+from offboard.recording import log_desired_styles, verify
 from offboard.rerun_blueprint import default_blueprint
 from offboard.ulog import topics as tp
 from offboard.ulog.reading import columns, has_topic, open_ulog, topic, vector
-from sitl_plant.vehicle.recording import (APP_CHANNELS, ESTIMATE_AXES, FLOWN_PATH, PLANT_CHANNELS, PLANT_EULER,
-                                  PLANT_EVENTS, PLANT_PARAMETERS, STATUSTEXT, DESIRED, SIM_TIMELINE, VEHICLE,
-                                  euler_zyx, log_series_names, open_stream, pose_send, send_scalar, time_columns)
+from sitl_plant.vehicle.recording import (APP_CHANNELS, DESIRED, ESTIMATE_AXES, ESTIMATE_POSE, FLOWN_PATH,
+                                          PLANT_CHANNELS, PLANT_EULER, PLANT_EVENTS, PLANT_PARAMETERS, SIM_TIMELINE,
+                                          STATUSTEXT, VEHICLE, euler_zyx, log_series_names, open_stream, pose_send,
+                                          send_scalar, time_columns)
 
 REQUIRED = "vehicle_local_position"
 _LEVELS = {"EMERGENCY": "CRITICAL", "ALERT": "CRITICAL", "CRITICAL": "CRITICAL", "ERROR": "ERROR",
@@ -56,31 +57,29 @@ class _Importer:
         send_scalar(self.rec, entity, time_columns(t), np.ascontiguousarray(values, dtype=np.float64))
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every estimate entity at its own topic's times; the pose at the local position's."""
         lp = self.get(REQUIRED)
         t = _time(self.log, lp)
         p = frames.vec_ned_to_enu(columns(lp, "x", "y", "z"))
-        v = frames.vec_ned_to_enu(columns(lp, "vx", "vy", "vz"))
-        a = frames.vec_ned_to_enu(columns(lp, "ax", "ay", "az"))
+        self.scalar("estimate/position", t, p)
+        self.scalar("estimate/velocity", t, frames.vec_ned_to_enu(columns(lp, "vx", "vy", "vz")))
+        self.scalar("estimate/acceleration", t, frames.vec_ned_to_enu(columns(lp, "ax", "ay", "az")))
         att = self.get("vehicle_attitude")
         if att is not None:
             ta, q = _time(self.log, att), frames.quat_ned_frd_to_enu_flu(vector(att, "q", 4))
+            self.scalar("estimate/quaternion", ta, q)
+            self.scalar("estimate/euler", ta, euler_zyx(q))
         else:   # the estimator's heading, level attitude: the 3D view still has a pose
             ta, yaw = t, frames.yaw_ned_to_enu(lp["heading"].astype(float))
             q = np.column_stack((np.cos(yaw / 2), np.zeros((len(t), 2)), np.sin(yaw / 2)))
+        pose_send(self.rec, ESTIMATE_POSE, time_columns(t), p, _at(ta, q, t))()
         av = self.get("vehicle_angular_velocity")
-        tw, w = (_time(self.log, av), frames.rates_frd_to_flu(vector(av, "xyz", 3))) if av is not None else (t, None)
-        w_dot = frames.rates_frd_to_flu(vector(av, "xyz_derivative", 3)) \
-            if av is not None and "xyz_derivative[0]" in av else np.full((len(tw), 3), np.nan)
-        # estimate_sends lays out one block of the app's estimate columns: position .. body acceleration
-        block = np.column_stack((p, v, a, _at(ta, q, t), _at(tw, w, t) if w is not None else np.full((len(t), 3),
-                                 np.nan), _at(tw, w_dot, t)))
-        for send in estimate_sends(self.rec, time_columns(t), block):
-            send()
-        if att is not None:   # the attitude at its own (faster) rate too
-            self.scalar("estimate/quaternion", ta, q)
-            self.scalar("estimate/euler", ta, euler_zyx(q))
-        if w is not None:
-            self.scalar("estimate/body_rates", tw, w)
+        if av is not None:
+            tw = _time(self.log, av)
+            self.scalar("estimate/body_rates", tw, frames.rates_frd_to_flu(vector(av, "xyz", 3)))
+            if "xyz_derivative[0]" in av:   # PX4 >= 1.12
+                self.scalar("estimate/body_acceleration", tw,
+                            frames.rates_frd_to_flu(vector(av, "xyz_derivative", 3)))
         return t, p
 
     def groundtruth(self) -> bool:
