@@ -56,51 +56,37 @@ class _Importer:
     def scalar(self, entity: str, t: np.ndarray, values: np.ndarray) -> None:
         send_scalar(self.rec, entity, time_columns(t), np.ascontiguousarray(values, dtype=np.float64))
 
-    def estimate(self) -> tuple[np.ndarray, np.ndarray]:
-        """Every estimate entity at its own topic's times; the pose at the local position's."""
-        lp = self.get(REQUIRED)
+    def state(self, suffix: str = "", prefix: str = "estimate", pose: str = ESTIMATE_POSE):
+        """vehicle_local_position<suffix>, vehicle_attitude<suffix>, vehicle_angular_velocity<suffix> as
+        <prefix>/* entities, each at its own topic's times, and the pose at the local position's; (t, p_enu) or
+        None without the local position. The estimate has acceleration entities, the truth (plant/*) has not."""
+        lp = self.get("vehicle_local_position" + suffix)
+        if lp is None:
+            return None
+        estimate = prefix == "estimate"
         t = _time(self.log, lp)
         p = frames.vec_ned_to_enu(columns(lp, "x", "y", "z"))
-        self.scalar("estimate/position", t, p)
-        self.scalar("estimate/velocity", t, frames.vec_ned_to_enu(columns(lp, "vx", "vy", "vz")))
-        self.scalar("estimate/acceleration", t, frames.vec_ned_to_enu(columns(lp, "ax", "ay", "az")))
-        att = self.get("vehicle_attitude")
+        self.scalar(f"{prefix}/position", t, p)
+        self.scalar(f"{prefix}/velocity", t, frames.vec_ned_to_enu(columns(lp, "vx", "vy", "vz")))
+        if estimate:
+            self.scalar(f"{prefix}/acceleration", t, frames.vec_ned_to_enu(columns(lp, "ax", "ay", "az")))
+        att = self.get("vehicle_attitude" + suffix)
         if att is not None:
             ta, q = _time(self.log, att), frames.quat_ned_frd_to_enu_flu(vector(att, "q", 4))
-            self.scalar("estimate/quaternion", ta, q)
-            self.scalar("estimate/euler", ta, euler_zyx(q))
-        else:   # the estimator's heading, level attitude: the 3D view still has a pose
+            self.scalar(f"{prefix}/quaternion", ta, q)
+            self.scalar(f"{prefix}/euler", ta, euler_zyx(q))
+        else:   # the heading, level: the 3D view still has a pose
             ta, yaw = t, frames.yaw_ned_to_enu(lp["heading"].astype(float))
             q = np.column_stack((np.cos(yaw / 2), np.zeros((len(t), 2)), np.sin(yaw / 2)))
-        pose_send(self.rec, ESTIMATE_POSE, time_columns(t), p, _at(ta, q, t))()
-        av = self.get("vehicle_angular_velocity")
+        pose_send(self.rec, pose, time_columns(t), p, _at(ta, q, t))()
+        av = self.get("vehicle_angular_velocity" + suffix)
         if av is not None:
             tw = _time(self.log, av)
-            self.scalar("estimate/body_rates", tw, frames.rates_frd_to_flu(vector(av, "xyz", 3)))
-            if "xyz_derivative[0]" in av:   # PX4 >= 1.12
-                self.scalar("estimate/body_acceleration", tw,
+            self.scalar(f"{prefix}/body_rates", tw, frames.rates_frd_to_flu(vector(av, "xyz", 3)))
+            if estimate and "xyz_derivative[0]" in av:   # PX4 >= 1.12
+                self.scalar(f"{prefix}/body_acceleration", tw,
                             frames.rates_frd_to_flu(vector(av, "xyz_derivative", 3)))
         return t, p
-
-    def groundtruth(self) -> bool:
-        gt = self.get("vehicle_local_position_groundtruth")
-        if gt is None:
-            return False
-        t = _time(self.log, gt)
-        p = frames.vec_ned_to_enu(columns(gt, "x", "y", "z"))
-        self.scalar("plant/position", t, p)
-        self.scalar("plant/velocity", t, frames.vec_ned_to_enu(columns(gt, "vx", "vy", "vz")))
-        att = self.get("vehicle_attitude_groundtruth")
-        if att is not None:
-            ta, q = _time(self.log, att), frames.quat_ned_frd_to_enu_flu(vector(att, "q", 4))
-            self.scalar("plant/quaternion", ta, q)
-            self.scalar("plant/euler", ta, euler_zyx(q))
-            pose_send(self.rec, VEHICLE, time_columns(t), p, _at(ta, q, t))()
-        av = self.get("vehicle_angular_velocity_groundtruth")
-        if av is not None:
-            self.scalar("plant/body_rates", _time(self.log, av), frames.rates_frd_to_flu(vector(av, "xyz", 3)))
-        self.rec.send_columns(FLOWN_PATH, indexes=time_columns(t), columns=rr.Points3D.columns(positions=p))
-        return True
 
     def setpoints(self) -> None:
         sp = self.get("vehicle_local_position_setpoint")
@@ -166,9 +152,10 @@ def import_ulog(ulg: str | os.PathLike, out: str | os.PathLike) -> str:
     log_desired_styles(rec)
     rec.log(ESTIMATE_AXES, rr.TransformAxes3D(0.25), static=True)
     imp = _Importer(log, ulg, rec)
-    t, p = imp.estimate()
-    if not imp.groundtruth():   # a real flight has no truth: the flown path is the estimate's
-        rec.send_columns(FLOWN_PATH, indexes=time_columns(t), columns=rr.Points3D.columns(positions=p))
+    t, p = imp.state()
+    truth = imp.state("_groundtruth", "plant", VEHICLE)
+    t_path, p_path = truth or (t, p)       # a real flight has no truth: the flown path is the estimate's
+    rec.send_columns(FLOWN_PATH, indexes=time_columns(t_path), columns=rr.Points3D.columns(positions=p_path))
     imp.setpoints()
     imp.status()
     imp.messages()
