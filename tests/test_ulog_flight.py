@@ -93,6 +93,12 @@ def test_values_equal_the_recordings_in_px4_frames(flight):
                                **F32)
     np.testing.assert_allclose(np.column_stack([_field(ulog, "vehicle_local_position_setpoint", a)
                                                 for a in "xyz"]), frames.vec_enu_to_ned(ref), **F32)
+    _, q_sp = _rrd(rrd, "command/attitude_sp")
+    np.testing.assert_allclose(_field(ulog, "vehicle_attitude_setpoint", "q_d", 4),
+                               frames.quat_enu_flu_to_ned_frd(q_sp), **F32)
+    yaw_sp = np.arctan2(2 * (q_sp[:, 0] * q_sp[:, 3] + q_sp[:, 1] * q_sp[:, 2]), 1 - 2 * (q_sp[:, 2]**2 + q_sp[:, 3]**2))
+    np.testing.assert_allclose(_field(ulog, "vehicle_attitude_setpoint", "yaw_body"), frames.yaw_enu_to_ned(yaw_sp),
+                               atol=1e-5)
     _, rates = _rrd(rrd, "command/rates_sp")
     np.testing.assert_allclose(np.column_stack([_field(ulog, "vehicle_rates_setpoint", a)
                                                 for a in ("roll", "pitch", "yaw")]), frames.rates_flu_to_frd(rates),

@@ -122,6 +122,8 @@ def _command(rec: RrdTables, nominal: VehicleParams) -> list[tuple[Topic, np.nda
     c = mixer.realised_normalised(u) if len(u) else np.empty((0, 4))   # roll, pitch, yaw (FLU), thrust
     thrust_body = np.column_stack((np.zeros((len(t), 2)), -c[:, 3]))   # along -z FRD, PX4's sign
     att = attitude(tp.VEHICLE_ATTITUDE_SETPOINT, t, q_sp, "q_d")
+    e = euler_zyx(att["q_d"].astype(np.float64))        # ZYX of q_NED<-FRD: PX4's roll, pitch, yaw
+    att["roll_body"], att["pitch_body"], att["yaw_body"] = e[:, 0], e[:, 1], e[:, 2]
     att["thrust_body"] = thrust_body
     rates = _rows(tp.VEHICLE_RATES_SETPOINT, t)
     frd = frames.rates_flu_to_frd(rates_sp)

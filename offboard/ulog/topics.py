@@ -41,7 +41,8 @@ TRAJECTORY_SETPOINT = Topic("trajectory_setpoint", (T, _v("position", 3), _v("ve
                                                     _v("acceleration", 3), _v("jerk", 3), *_f("yaw", "yawspeed")))
 VEHICLE_LOCAL_POSITION_SETPOINT = Topic("vehicle_local_position_setpoint", (
     T, *_f("x", "y", "z", "vx", "vy", "vz"), _v("acceleration", 3), _v("thrust", 3), *_f("yaw", "yawspeed")))
-VEHICLE_ATTITUDE_SETPOINT = Topic("vehicle_attitude_setpoint", (T, _v("q_d", 4), _v("thrust_body", 3)))
+VEHICLE_ATTITUDE_SETPOINT = Topic("vehicle_attitude_setpoint", (T, *_f("roll_body", "pitch_body", "yaw_body"),
+                                                                _v("q_d", 4), _v("thrust_body", 3)))
 VEHICLE_RATES_SETPOINT = Topic("vehicle_rates_setpoint", (T, *_f("roll", "pitch", "yaw"), _v("thrust_body", 3)))
 VEHICLE_THRUST_SETPOINT = Topic("vehicle_thrust_setpoint", (T, T_SAMPLE, _v("xyz", 3)))
 VEHICLE_TORQUE_SETPOINT = Topic("vehicle_torque_setpoint", (T, T_SAMPLE, _v("xyz", 3)))
