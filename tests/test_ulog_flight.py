@@ -174,32 +174,46 @@ def _plant_pids(folder: Path) -> list[int]:
     return pids
 
 
-def test_a_killed_plant_still_leaves_a_valid_ulog(tmp_path):
-    """SIGKILL the plant mid-flight: the app loses it (exit 5), merges what the plant's part holds, and the ULog
-    made from that parses with every topic, the ground truth up to the kill."""
-    ulg = tmp_path / "flight.ulg"
+def _demo_until_tracking(ulg: Path) -> tuple[subprocess.Popen, str]:
+    """`offboard demo --ulog` started and read up to the start of its trajectory phase."""
     app = subprocess.Popen([sys.executable, "-m", "offboard.cli", "demo", "--duration", "20", "--app-port", "0",
                             "--plant-port", "0", "--gcs-port", "0", "--ulog", str(ulg)], cwd=ROOT,
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines = []
+    for line in app.stdout:
+        lines.append(line)
+        if "track: t = " in line:
+            break
+    return app, "".join(lines)
+
+
+@pytest.mark.parametrize("victim, code, part", [("plant", 5, "plant part partial"),
+                                                ("app", 130, "plant part complete (merged)")])
+def test_a_killed_plant_or_ctrl_c_still_leaves_a_valid_ulog(tmp_path, victim, code, part):
+    """SIGKILL the plant mid-flight: the app loses it (exit 5) and merges what the plant's part holds; or Ctrl-C
+    the app: it lands and disarms (exit 130). Either way the ULog made from the merged recording parses with every
+    topic, and the ground truth ends no later than the estimate."""
+    ulg = tmp_path / "flight.ulg"
+    app, head = _demo_until_tracking(ulg)
     try:
-        lines = []
-        for line in app.stdout:        # wait until the trajectory phase has begun
-            lines.append(line)
-            if "track: t = " in line:
-                break
-        (pid,) = _plant_pids(tmp_path)
-        os.kill(pid, signal.SIGKILL)
+        if victim == "plant":
+            (pid,) = _plant_pids(tmp_path)
+            os.kill(pid, signal.SIGKILL)
+        else:
+            app.send_signal(signal.SIGINT)
         rest = app.stdout.read()
-        assert app.wait(timeout=120) == 5, "".join(lines) + rest
+        assert app.wait(timeout=120) == code, head + rest
     finally:
         if app.poll() is None:
             app.kill()
-    assert "plant part partial" in rest and f"ulog: {ulg} (15 topics" in rest
+    assert part in rest and f"ulog: {ulg} (15 topics" in rest
     ulog = ULog(str(ulg))
-    assert {d.name for d in ulog.data_list} == {t.name for t in FLIGHT_TOPICS}
-    truth = ulog.get_dataset("vehicle_local_position_groundtruth").data["timestamp"]
-    est = ulog.get_dataset("vehicle_local_position").data["timestamp"]
-    assert np.all(np.diff(truth.astype(np.int64)) >= 0) and truth[-1] <= est[-1]   # truth ends at the kill
+    assert not ulog.file_corruption and {d.name for d in ulog.data_list} == {t.name for t in FLIGHT_TOPICS}
+    truth = ulog.get_dataset("vehicle_local_position_groundtruth").data["timestamp"].astype(np.int64)
+    est = ulog.get_dataset("vehicle_local_position").data["timestamp"].astype(np.int64)
+    assert np.all(np.diff(truth) >= 0) and np.all(np.diff(est) >= 0)
+    if victim == "plant":
+        assert truth[-1] <= est[-1]                # the truth ends at the kill, the app went on a little
 
 
 def test_scenarios_run_writes_a_ulog_per_run(tmp_path):
