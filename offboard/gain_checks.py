@@ -7,7 +7,8 @@ warnings (the CLI does). Nothing is hidden: the paper's own gains fail the attit
    which is zero for a constant parameter error; the term it drops (typo 6, Delta F_V_dot) makes the size of Delta
    the quantity that matters, so delta here is the worst case of |Delta| over the box +-u on every nominal
    parameter: thrust channel Delta_V = (m_nom / m)(K_T / K_T,nom) - 1 -> 2u / (1 - u); attitude channel
-   Delta_Omega = (I_nom / I)(l K_T / (l K_T)_nom) - 1 -> (1 + u) / (1 - u)^2 - 1 (roll, pitch; yaw is smaller).
+   Delta_Omega = (I_nom / I)(l K_T / (l K_T)_nom) - 1 -> (1 + u)^2 / (1 - u) - 1 (roll, pitch; yaw is smaller):
+   l and K_T at +u in the numerator, I at -u in the denominator.
 2. Linear part of each loop with the tanh terms off (control-law.md section 4). Per axis, with G(s) the path from
    the commanded F_V (tau_Omega) to the realised acceleration and H(s) the filter on the measured acceleration:
        s^3 + (alpha + 1) G(s) (H(s) s^2 + c1 s + c0) = 0,  c1 = k_a + k_b, c0 = k_a k_b.
@@ -71,7 +72,7 @@ def violations(findings: list[Finding]) -> list[Finding]:
 
 def uncertainty_bounds(u: float) -> tuple[float, float]:
     """(delta_1, delta_2): worst |Delta_V| and |Delta_Omega| for +-u on the nominal parameters (module docstring)."""
-    return 2.0 * u / (1.0 - u), (1.0 + u) / (1.0 - u) ** 2 - 1.0
+    return 2.0 * u / (1.0 - u), (1.0 + u) ** 2 / (1.0 - u) - 1.0
 
 
 def _condition2(g: AmriseGains, u: float) -> list[Finding]:
@@ -100,6 +101,39 @@ def _lagged(name, symbol, alpha, ka, kb, plant, meas, what) -> Finding:
     loop = "position" if name.startswith("position") else "attitude"
     return Finding(name, worst < 0.0, f"{loop} loop, linearised with {what}: {symbol} = {alpha:g} gives largest "
                                       f"root real part {worst:.3g} 1/s; {span}")
+
+
+def lambda_max_lag_limited(g: AmriseGains, nominal: VehicleParams, *, omega_dot_tau_s: float = 0.005,
+                           delay_s: float = 0.001) -> tuple[float, float]:
+    """(lambda1_max, lambda2_max): the largest lambda-hat whose tanh term keeps each lag-limited loop (check 2)
+    stable at small signal. About hover eq. (FV) linearises to dF_V/dt = -(alpha1 + 1 + alpha_F g kappa1 +
+    kappa1 lambda_1) eta1 (||F_V|| = g) and eq. (tauomega) to -(alpha2 + 1 + kappa2 lambda_2) eta2 (tau_Omega = 0),
+    so lambda_max = (edge - alpha - 1 - alpha_F g kappa) / kappa with `edge` the top of the stable range of
+    alpha + 1. Above it the loop is unstable inside the boundary layer |eta| < 1 / kappa: it settles into a limit
+    cycle whose amplitude grows with lambda, and since beta eta tanh(kappa eta) >= 0 that cycle feeds lambda-hat,
+    the run-away docs/control-law-choices.md section 7 describes. Negative: no lambda is small-signal stable."""
+    tau_m = nominal.motor_time_constant_s
+    pos = _stable_edge(g.k1, g.k2, _series(_second_order(g.omega_n_rad_s, g.zeta), _lag(tau_m)),
+                       (P.polyone, P.polyone))
+    att = _stable_edge(g.k3, g.k4, _series(_lag(tau_m), _pade(delay_s)), _lag(omega_dot_tau_s))
+    lam1 = (pos - g.alpha1 - 1.0 - g.alpha_f * nominal.gravity_m_s2 * g.kappa1) / g.kappa1
+    return lam1, (att - g.alpha2 - 1.0) / g.kappa2
+
+
+def _stable_edge(ka: float, kb: float, plant, meas) -> float:
+    """The top of the stable range of the loop gain alpha + 1 (on _ALPHA_GRID, then bisected to 1e-6); nan if no
+    gain on the grid is stable."""
+    stable = [a for a in _ALPHA_GRID if _max_real(a, ka, kb, plant, meas) < 0.0]
+    if not stable:
+        return math.nan
+    lo = stable[-1]
+    hi = lo * (_ALPHA_GRID[1] / _ALPHA_GRID[0])
+    if _max_real(hi, ka, kb, plant, meas) < 0.0:
+        return hi                  # stable to the end of the grid
+    while hi - lo > 1e-6 * lo:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if _max_real(mid, ka, kb, plant, meas) < 0.0 else (lo, mid)
+    return lo
 
 
 def _tanh_slope(g: AmriseGains, tau_m: float, tau_f: float, delay: float) -> Finding:

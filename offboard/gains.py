@@ -49,6 +49,7 @@ class AmriseGains:
     kappa1: float = _g("position", strict=True)   # tanh slope replacing sgn(eta1) [s^2/m]
     beta1: float = _g("position")                 # adaptation gain [1/s^2]
     lambda1_0: Vec3 = _g("position", "vec3")      # lambda_hat_1(0) [m/s^3] per axis
+    lambda1_min: float = _g("position", default=0.0)   # projection floor of lambda_hat_1 [m/s^3]
     lambda1_max: float = _g("position", strict=True, allow_inf=True, default=math.inf)  # cap [m/s^3]; inf = off
     sigma1: float = _g("position", default=0.0)   # sigma-leakage towards lambda1_0 [1/s]; 0 = off (the paper)
     # [attitude] eqs. (xi3), (xi4), (eta2), (tauomega), (lamda2hatdot)
@@ -59,6 +60,7 @@ class AmriseGains:
     kappa2: float = _g("attitude", strict=True)   # [s^2/rad]
     beta2: float = _g("attitude")                 # [1/s^2]
     lambda2_0: Vec3 = _g("attitude", "vec3")      # lambda_hat_2(0) [rad/s^3] per axis
+    lambda2_min: float = _g("attitude", default=0.0)   # [rad/s^3]
     lambda2_max: float = _g("attitude", strict=True, allow_inf=True, default=math.inf)
     sigma2: float = _g("attitude", default=0.0)   # [1/s]
     # [command_filter] second-order filter on phi_d, theta_d supplying their first two derivatives
@@ -129,10 +131,14 @@ def _checked(g: AmriseGains, source: str) -> AmriseGains:
     """Cross-field rules."""
     for axis in ("1", "2"):
         cap, start = getattr(g, f"lambda{axis}_max"), getattr(g, f"lambda{axis}_0")
+        floor = getattr(g, f"lambda{axis}_min")
+        section = "position" if axis == "1" else "attitude"
         if max(start) > cap:
-            section = "position" if axis == "1" else "attitude"
             raise GainsError(f"{source}: {section}.lambda{axis}_max: must be >= lambda{axis}_0 = {max(start):g}, "
                              f"got {cap:g}")
+        if min(start) < floor:
+            raise GainsError(f"{source}: {section}.lambda{axis}_min: must be <= lambda{axis}_0 = {min(start):g}, "
+                             f"got {floor:g}")
     return g
 
 

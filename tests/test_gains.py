@@ -42,7 +42,8 @@ def _write(tmp_path, text: str) -> Path:
     (("adapt = true", "adapt = 1"), "adapt: expected true or false"),
     (('kinematics = "consistent"', 'kinematics = "euler"'), "kinematics: expected one of"),
     (("lambda1_0 = 1.0", "lambda1_0 = [1.0, 2.0]"), "position.lambda1_0: expected a number or a list of 3"),
-    (("lambda2_max = inf", "lambda2_max = 1.0"), "attitude.lambda2_max: must be >= lambda2_0"),
+    (("lambda2_max = 2.03", "lambda2_max = 1.0"), "attitude.lambda2_max: must be >= lambda2_0"),
+    (("lambda1_min = 0.0", "lambda1_min = 1.5"), "position.lambda1_min: must be <= lambda1_0"),
     (("alpha1 = 4.0", "alpha1 = nan"), "position.alpha1: must be finite"),
     (("tilt_max_deg = 45.0", "tilt_max_deg = 95.0"), "limits.tilt_max_deg: must be <= 89"),
     (("k1 = 5.0", "k1 = 5.0 ="), "not valid TOML"),
@@ -65,8 +66,8 @@ def test_missing_file_and_unknown_shipped_name():
 
 
 def test_overrides_are_validated_like_file_entries():
-    g = load_gains("amrise").with_overrides(alpha2=30, adapt=False, lambda1_0=[1, 2, 3])
-    assert isinstance(g, AmriseGains) and g.alpha2 == 30.0 and not g.adapt and g.lambda1_0 == (1.0, 2.0, 3.0)
+    g = load_gains("amrise").with_overrides(alpha2=30, adapt=False, lambda1_0=[1, 2, 2.5])
+    assert isinstance(g, AmriseGains) and g.alpha2 == 30.0 and not g.adapt and g.lambda1_0 == (1.0, 2.0, 2.5)
     with pytest.raises(GainsError, match="<override>: alpha3: unknown gain"):
         load_gains("amrise").with_overrides(alpha3=1.0)
     with pytest.raises(GainsError, match="attitude.k3: must be > 0"):
@@ -102,7 +103,7 @@ def test_attitude_linear_condition_is_routh_and_lag_shrinks_the_stable_range():
 
 def test_condition2_uses_the_worst_case_mismatch_of_the_uncertainty_box():
     d1, d2 = uncertainty_bounds(0.1)
-    assert d1 == pytest.approx(1.1 / 0.9 - 1.0) and d2 == pytest.approx(1.1 / 0.81 - 1.0)
+    assert d1 == pytest.approx(1.1 / 0.9 - 1.0) and d2 == pytest.approx(1.21 / 0.9 - 1.0)
     ok = {f.name: f.ok for f in check_gains(load_gains("amrise"), NOMINAL, uncertainty=0.1)}
     assert ok["condition2_position"] and ok["condition2_attitude"]
     ok = {f.name: f.ok for f in check_gains(load_gains("amrise"), NOMINAL, uncertainty=0.15)}
@@ -130,3 +131,15 @@ def test_cli_bad_gain_file_exits_2_with_one_line(tmp_path, content, problem):
     lines = proc.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("offboard: error: ") and problem in lines[0]
     assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("u", [0.05, 0.1, 0.2, 0.3])
+def test_worst_case_mismatch_matches_a_brute_force_grid_over_the_box(u):
+    # every parameter in [1 - u, 1 + u] x nominal (corners included): Delta_V = (m_nom / m)(K_T / K_T,nom) - 1,
+    # Delta_Omega = (I_nom / I)(l K_T / (l K_T)_nom) - 1
+    r = np.linspace(1.0 - u, 1.0 + u, 41)
+    m, kt = np.meshgrid(r, r, indexing="ij")
+    inertia, arm, kt3 = np.meshgrid(r, r, r, indexing="ij")
+    d1, d2 = uncertainty_bounds(u)
+    assert np.max(np.abs(kt / m - 1.0)) == pytest.approx(d1, rel=1e-12)
+    assert np.max(np.abs(arm * kt3 / inertia - 1.0)) == pytest.approx(d2, rel=1e-12)

@@ -14,7 +14,8 @@ The law as read in control-law.md section 3 (typos fixed; every choice is in doc
   torque     "consistent": omega_dot = W Omega, omega_ddot = W_dot Omega + W Omega_dot, torque = I W^-1 tau_Omega;
              "paper": omega_dot = Omega, omega_ddot = Omega_dot, torque = I tau_Omega (eq. (x3) read literally)
 
-with s(x) = tanh(kappa x) elementwise (paper, "Simulation Results"), optional cap and sigma-leakage on lambda-hat,
+with s(x) = tanh(kappa x) elementwise (paper, "Simulation Results"), a projection of lambda-hat onto
+[lambda_min, lambda_max] and optional sigma-leakage,
 and back-calculation anti-windup of F_V and tau_Omega towards what the nominal mixer realised. F_V, tau_Omega,
 lambda-hat and the command filter are controller states, integrated at each update over t - t_previous.
 
@@ -49,7 +50,8 @@ G_MASS, G_INERTIA = 29, 30                          # nominal m [kg], 30:33 diag
 G_TSCALE, G_QSCALE, G_SMIN, G_UMAX = 33, 34, 37, 38  # nominal mixer: thrust scale, 34:37 torque scales, s_min, u_max
 G_GRAVITY, G_DRAG = 39, 40                          # nominal g [m/s^2], 40:43 K_d / m [1/s]
 G_TORQUE_APPLIED = 43                               # 1: the vehicle realises our torque, 0: set_torque_applied(False)
-G_DIM = 44
+G_L1MIN, G_L2MIN = 44, 45                           # projection floors of lambda_hat_1, lambda_hat_2
+G_DIM = 46
 
 # --- state columns (per vehicle) --------------------------------------------------------------------------------
 S_FV, S_TAU, S_LAM1, S_LAM2 = 0, 3, 6, 9   # F_V [m/s^2], tau_Omega [rad/s^2], lambda_hat_1, lambda_hat_2
@@ -99,8 +101,9 @@ def thrust_attitude(fx: float, fy: float, fz: float, yaw: float, tan_tilt: float
 
 
 @njit(cache=True)
-def _rise_update(st, base, lam0, eta, norm, g, gi, dt, adapt, aw_base, aw_gain, o, o_eta):
-    """One RISE integrator (F_V or tau_Omega) and its lambda-hat, per axis.
+def _rise_update(st, base, lam0, eta, norm, g, gi, lam_min, dt, adapt, aw_base, aw_gain, o, o_eta):
+    """One RISE integrator (F_V or tau_Omega) and its lambda-hat, per axis; lambda-hat projected onto
+    [lam_min, lambda_max] after each step (docs/control-law-choices.md section 7).
 
     gi indexes (alpha, alpha_F or alpha_tau, kappa, beta, lambda_max, sigma, lambda_0[3]) in g.
     """
@@ -112,7 +115,7 @@ def _rise_update(st, base, lam0, eta, norm, g, gi, dt, adapt, aw_base, aw_gain, 
         st[base + k] += dt * dot + aw_gain * st[aw_base + k]
         if adapt:
             lam += dt * (beta * eta[k] * s - sigma * (lam - g[gi + 6 + k]))
-            st[lam0 + k] = min(lam, lam_max)
+            st[lam0 + k] = min(max(lam, lam_min), lam_max)
         o[o_eta + k] = eta[k]
 
 
@@ -203,7 +206,7 @@ def _step_one(st, o, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q
         o[O_XI1 + k], o[O_XI2 + k] = ep, ev + k1 * ep
         eta[k] = (a[k] - ad[k]) + (k1 + k2) * ev + k1 * k2 * ep
     fv_norm = math.sqrt(st[S_FV] ** 2 + st[S_FV + 1] ** 2 + st[S_FV + 2] ** 2)
-    _rise_update(st, S_FV, S_LAM1, eta, fv_norm, g, G_A1, dt, adapt, S_AWF, aw_gain, o, O_ETA1)
+    _rise_update(st, S_FV, S_LAM1, eta, fv_norm, g, G_A1, g[G_L1MIN], dt, adapt, S_AWF, aw_gain, o, O_ETA1)
     if held:
         _ground_hold(st, g, ad, v)
     # --- thrust and desired attitude, command filter
@@ -228,7 +231,7 @@ def _step_one(st, o, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q
         o[O_XI3 + k], o[O_XI4 + k] = e[k], ed[k] + k3 * e[k]
         eta[k] = edd[k] + (k3 + k4) * ed[k] + k3 * k4 * e[k]
     tau_norm = math.sqrt(st[S_TAU] ** 2 + st[S_TAU + 1] ** 2 + st[S_TAU + 2] ** 2)
-    _rise_update(st, S_TAU, S_LAM2, eta, tau_norm, g, G_A2, dt_att, adapt, S_AWT, min(g[G_AW] * dt_att, 1.0), o,
+    _rise_update(st, S_TAU, S_LAM2, eta, tau_norm, g, G_A2, g[G_L2MIN], dt_att, adapt, S_AWT, min(g[G_AW] * dt_att, 1.0), o,
                  O_ETA2)
     # --- body torque I W^-1 tau_Omega, rate setpoint W^-1 (omega_d_dot - k3 xi3), attitude setpoint
     body = tmp[9:12]
@@ -273,6 +276,7 @@ def pack_gains(gains: AmriseGains, nominal: VehicleParams, mixer: Mixer) -> np.n
     g[G_SMIN], g[G_UMAX] = mixer.s_min[0], mixer.u_max[0]
     g[G_GRAVITY], g[G_DRAG:G_DRAG + 3] = nominal.gravity_m_s2, np.asarray(nominal.drag_n_per_m_s) / nominal.mass_kg
     g[G_TORQUE_APPLIED] = 1.0
+    g[G_L1MIN], g[G_L2MIN] = gains.lambda1_min, gains.lambda2_min
     return g
 
 
