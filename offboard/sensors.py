@@ -88,6 +88,17 @@ class Sensors:
         self._w_prev[:] = est.omega_flu
         return est
 
+    def set_filter_state(self, w_prev_flu: np.ndarray, omega_dot_flu: np.ndarray) -> None:
+        """Overwrite the dirty derivative's state: the previous gyro sample and its output, (N, 3) each [rad/s],
+        [rad/s^2] (the linearisation, offboard.analysis.linearise, perturbs them)."""
+        self._w_prev[:] = w_prev_flu
+        self.estimate.omega_dot_flu[:] = omega_dot_flu
+
+    @property
+    def filter_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of (previous gyro sample, omega_dot output), (N, 3) each."""
+        return self._w_prev.copy(), self.estimate.omega_dot_flu.copy()
+
     def measure(self, plant: Plant, dt: float) -> Estimate:
         """Sample the plant dt [s] after the previous sample."""
         exact = self.config.omega_dot == "exact"

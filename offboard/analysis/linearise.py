@@ -1,0 +1,185 @@
+"""The full closed loop of (adaptive) MRISE linearised about hover, numerically, from the real step functions.
+
+One control period of the in-process loop (`offboard.simulate`) is a map z_{k+1} = F(z_k): the sensor model
+samples the plant (dirty derivative of the gyro), the controller updates once (position and attitude RISE
+integrators, command filter, nominal mixer), and the plant integrates the held motor command for control_dt
+(RK4 at physics_dt, first-order motor lag). Everything the loop carries from one period to the next is in z:
+
+  plant       p (3), v (3), attitude as a rotation vector about the hover attitude (3), Omega (3), rotor speeds (4)
+  controller  F_V (3), tau_Omega (3), command filter phi_d, phi_d_dot, theta_d, theta_d_dot (4)
+  sensors     previous gyro sample (3), filtered Omega_dot (3)
+
+(lambda-hat is held as a parameter: its rate beta eta tanh(kappa eta) is second order in eta, so about hover it
+is a pure integrator with eigenvalue 1 that nothing feeds; the anti-windup errors are zero while unsaturated.)
+The Jacobian A = dF/dz comes from central differences, all 2 D perturbed copies flown as one batch of the real
+kernels. Its eigenvalues z_i are the discrete-time poles; s_i = ln(z_i) / control_dt the continuous ones. So the
+zero-order hold, the control period, the motor lag, the command filter and the derivative filter are all in it,
+with the coupling between the loops that the per-loop checks (offboard.gain_checks) leave out.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from offboard.controllers.amrise import S_CF, S_FV, S_TAU, AdaptiveMrise
+from offboard.controllers.base import Reference
+from offboard.gains import AmriseGains
+from offboard.sensors import SensorConfig, Sensors
+from sitl_plant.model import Plant, hover_state
+from sitl_plant.vehicle.params import VehicleParams
+from sitl_plant.vehicle.rotations import quat_from_euler
+
+HOVER_ENU_M = (0.0, 0.0, 2.0)
+STATE_NAMES = (*(f"p_{a}" for a in "xyz"), *(f"v_{a}" for a in "xyz"), *(f"att_{a}" for a in "xyz"),
+               *(f"Omega_{a}" for a in "xyz"), *(f"u_{i}" for i in range(1, 5)),
+               *(f"F_V_{a}" for a in "xyz"), *(f"tau_Omega_{a}" for a in "xyz"),
+               "phi_d", "phi_d_dot", "theta_d", "theta_d_dot",
+               *(f"gyro_prev_{a}" for a in "xyz"), *(f"Omega_dot_{a}" for a in "xyz"))
+D = len(STATE_NAMES)   # 32
+_CTRL = np.r_[S_FV:S_FV + 3, S_TAU:S_TAU + 3, S_CF:S_CF + 4]
+
+
+def with_motor_lag(params: VehicleParams, tau_m_s: float) -> VehicleParams:
+    """`params` with motor time constant tau_m = I_r / k_tau set to tau_m_s [s] (k_tau changed, I_r kept)."""
+    return dataclasses.replace(params, motor_k_tau_nm_s_per_rad=params.rotor_inertia_kg_m2 / tau_m_s)
+
+
+def hover_reference() -> Reference:
+    z3 = np.zeros(3)
+    return Reference(p_enu=np.array(HOVER_ENU_M), v_enu=z3, a_enu=z3.copy(), jerk_enu=z3.copy(),
+                     snap_enu=z3.copy(), yaw=0.0, yaw_rate=0.0, yaw_acc=0.0)
+
+
+class HoverLoop:
+    """The closed-loop map F of one control period (module docstring) for a batch of states z, each row flown on
+    its own true vehicle (a list of `VehicleParams`; the nominal one when None). Only parameters that leave the
+    hover point where it is may differ from the nominal ones (the motor lag: `with_motor_lag`); `linearise`
+    reports how far z0 is from a fixed point."""
+
+    def __init__(self, gains: AmriseGains, nominal: VehicleParams, *, control_dt: float = 2e-3,
+                 physics_dt: float = 1e-3, sensors: SensorConfig = SensorConfig()) -> None:
+        self.gains, self.nominal = gains, nominal
+        self.control_dt, self.physics_dt, self.sensors = control_dt, physics_dt, sensors
+        self.n_sub = int(round(control_dt / physics_dt))
+        self.ref = hover_reference()
+
+    def equilibrium(self, true: VehicleParams | None = None) -> np.ndarray:
+        """z at hover: the true vehicle's hover motor speed, F_V = g e3 (nominal), everything else zero."""
+        z = np.zeros(D)
+        z[0:3] = HOVER_ENU_M
+        z[12:16] = (true or self.nominal).hover_motor_speed_rad_s
+        z[18] = self.nominal.gravity_m_s2
+        return z
+
+    def step(self, z: np.ndarray, true: list[VehicleParams] | None = None) -> np.ndarray:
+        """F(z) for a batch (M, D) of states: one control period of the real sensor, controller and plant code."""
+        z = np.atleast_2d(z)
+        m = z.shape[0]
+        true = [self.nominal] * m if true is None else true
+        x = hover_state(true, m, HOVER_ENU_M)
+        x[:, 0:6] = z[:, 0:6]
+        x[:, 6:10] = [_quat_from_rotvec(r) for r in z[:, 6:9]]
+        x[:, 10:17] = z[:, 9:16]
+        plant = Plant(true, dt=self.physics_dt, x0=x, ground=False)
+        sens = Sensors(self.sensors, m)
+        est = sens.reset(plant)
+        ctrl = AdaptiveMrise(self.nominal, self.gains)
+        ctrl.reset(m, 0.0, est, self.ref)
+        ctrl.state[:, _CTRL] = z[:, 16:26]
+        sens.set_filter_state(z[:, 26:29], z[:, 29:32])
+        est = sens.measure(plant, self.control_dt)
+        cmd = ctrl.update(self.control_dt, est, self.ref)
+        plant.step(cmd.motor_speed_cmd_rad_s, self.n_sub)
+        w_prev, omega_dot = sens.filter_state
+        out = np.empty((m, D))
+        out[:, 0:6] = plant.x[:, 0:6]
+        out[:, 6:9] = [_rotvec_from_quat(q) for q in plant.x[:, 6:10]]
+        out[:, 9:16] = plant.x[:, 10:17]
+        out[:, 16:26] = ctrl.state[:, _CTRL]
+        out[:, 26:29], out[:, 29:32] = w_prev, omega_dot
+        return out
+
+
+@dataclass(frozen=True)
+class Linearisation:
+    """A = dF/dz at z0 (discrete, one control period) and what follows from it."""
+
+    a: np.ndarray           # (D, D)
+    z0: np.ndarray          # (D,) the point linearised about
+    residual: float         # max |F(z0) - z0|: how close z0 is to a fixed point
+    control_dt: float       # [s]
+
+    @property
+    def poles_z(self) -> np.ndarray:
+        return np.linalg.eigvals(self.a)
+
+    @property
+    def poles_s(self) -> np.ndarray:
+        """Continuous-time equivalents ln(z) / control_dt [1/s] (z = 0 modes, pure delays, left out)."""
+        z = self.poles_z
+        z = z[np.abs(z) > 1e-12]
+        return np.log(z.astype(complex)) / self.control_dt
+
+    @property
+    def spectral_radius(self) -> float:
+        """max |z_i|: below 1 the loop is stable about z0."""
+        return float(np.max(np.abs(self.poles_z)))
+
+    @property
+    def slowest(self) -> complex:
+        """The continuous pole with the largest real part (the slowest decay, or the fastest growth if > 0)."""
+        s = self.poles_s
+        return complex(s[np.argmax(s.real)])
+
+    def mode_states(self, pole: complex, top: int = 4) -> list[tuple[str, float]]:
+        """The states that carry most of the eigenvector of the pole nearest `pole` (scaled per state)."""
+        z = np.exp(pole * self.control_dt)
+        vals, vecs = np.linalg.eig(self.a)
+        v = np.abs(vecs[:, np.argmin(np.abs(vals - z))])
+        v = v / v.max()
+        order = np.argsort(v)[::-1][:top]
+        return [(STATE_NAMES[i], float(v[i])) for i in order]
+
+
+# Finite-difference steps per state: small against the boundary layers 1 / kappa (eta1 ~ k1 k2 dp, eta2 ~ k3 k4 da)
+# and large against rounding; rotor speeds are ~400 rad/s.
+_STEP = np.array([1e-6] * 12 + [1e-4] * 4 + [1e-6] * 16)
+
+
+def linearise(loop: HoverLoop, true: list[VehicleParams] | None = None) -> list[Linearisation]:
+    """The Jacobian of `loop` at hover on each true vehicle (default: the nominal one), by central differences:
+    2 D + 1 states per vehicle, every vehicle's in the same batch of the real kernels."""
+    true = [loop.nominal] if true is None else list(true)
+    idx = np.arange(D)
+    z0s, batch, rows = [], [], []
+    for prm in true:
+        z0 = loop.equilibrium(prm)
+        b = np.repeat(z0[None, :], 2 * D + 1, axis=0)
+        b[1 + idx, idx] += _STEP
+        b[1 + D + idx, idx] -= _STEP
+        z0s.append(z0)
+        batch.append(b)
+        rows += [prm] * (2 * D + 1)
+    f = loop.step(np.concatenate(batch), rows).reshape(len(true), 2 * D + 1, D)
+    return [Linearisation(a=((fi[1:1 + D] - fi[1 + D:]) / (2.0 * _STEP[:, None])).T, z0=z0,
+                          residual=float(np.max(np.abs(fi[0] - z0))), control_dt=loop.control_dt)
+            for fi, z0 in zip(f, z0s)]
+
+
+def _quat_from_rotvec(r: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) of the rotation vector r [rad], about the level, yaw-0 hover attitude."""
+    angle = float(np.linalg.norm(r))
+    if angle < 1e-300:
+        return quat_from_euler(0.0, 0.0, 0.0)
+    half = 0.5 * angle
+    return np.r_[np.cos(half), np.sin(half) * r / angle]
+
+
+def _rotvec_from_quat(q: np.ndarray) -> np.ndarray:
+    q = q if q[0] >= 0 else -q
+    s = float(np.linalg.norm(q[1:]))
+    if s < 1e-300:
+        return np.zeros(3)
+    return 2.0 * np.arctan2(s, q[0]) * q[1:] / s
