@@ -45,7 +45,7 @@ from sitl_plant.uncertainty import UNCERTAIN_NAMES, apply_uncertainty, sample_un
 KINDS = ("flight", "sweep")
 CLOCKS = ("lockstep", "realtime")
 SETPOINT_MODES = ("actuator", "rates")
-CONTROLLER_NAMES = ("amrise", "mrise", "px4", "se3")
+CONTROLLER_NAMES = ("amrise", "mrise", "px4", "se3", "se3i")
 # signal -> (metric prefix of offboard.simulate / offboard.summary, unit)
 SIGNALS = {"position": ("pos", "m"), "velocity": ("vel", "m/s"), "attitude": ("att", "deg"),
            "rates": ("rate", "rad/s")}

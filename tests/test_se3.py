@@ -1,5 +1,6 @@
 """Geometric SE(3) controller (Lee, Leok, McClamroch 2010) in ENU/FLU."""
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -141,3 +142,56 @@ def test_quat_from_rotmat_round_trips_every_branch():
     for q in quats:
         q = q / np.linalg.norm(q) * (1.0 if q[0] >= 0 else -1.0)
         np.testing.assert_allclose(quat_from_rotmat(quat_to_rotmat(q)), q, atol=1e-12)
+
+
+# --- Se3I: geometric SE(3) with integral action ------------------------------------------------------------------
+def _fly(name, true_params, duration_s=10.0, trajectory="hover", **overrides):
+    from offboard.controllers import make_controller
+    from offboard.simulate import simulate
+    from offboard.trajectories import from_spec
+    ctrl = make_controller(name, OS4, **overrides)
+    res = simulate(ctrl, from_spec(trajectory), true_params=true_params, duration_s=duration_s,
+                   windows=((duration_s - 2.0, duration_s),), signals_every=0)
+    return ctrl, res
+
+
+def test_se3i_without_integral_gains_is_se3_to_the_bit():
+    _, a = _fly("se3", OS4, 3.0, "helix")
+    _, b = _fly("se3i", OS4, 3.0, "helix", ki_per_kg=0.0, kI_per_inertia=0.0)
+    np.testing.assert_array_equal(a.x, b.x)
+    np.testing.assert_array_equal(a.rates_sp, b.rates_sp)
+
+
+def test_se3i_removes_the_steady_error_of_a_heavier_vehicle():
+    heavy = OS4.scaled(mass=0.1)
+    _, se3 = _fly("se3", heavy)
+    ctrl, se3i = _fly("se3i", heavy)
+    # se3: the missing 10 % of the weight over k_x: 0.1 g / 16 = 6.1 cm low
+    assert se3.metrics["8-10 s"]["pos_rms_m"][0] == pytest.approx(0.1 * OS4.gravity_m_s2 / 16.0, rel=0.1)
+    assert se3i.metrics["8-10 s"]["pos_rms_m"][0] < 1e-3
+    # the integrator supplies the missing weight: k_i e_i,z = 0.1 g (in m/s^2 per nominal kg)
+    assert ctrl.gains.ki_per_kg * ctrl.integral[0, 2] == pytest.approx(-0.1 * OS4.gravity_m_s2, rel=0.01)
+
+
+def test_se3i_integrators_are_clamped_and_held_on_the_ground():
+    from offboard.controllers import make_controller
+    ctrl = make_controller("se3i", OS4)
+    far = level_estimate(p=(0.0, 0.0, -9.0))               # 10 m below the reference for 100 s
+    ctrl.reset(1, 0.0, far, hover_reference())
+    for k in range(1, 101):
+        ctrl.update(float(k), far, hover_reference())
+    assert ctrl.gains.ki_per_kg * abs(ctrl.integral[0, 2]) == pytest.approx(ctrl.gains.integral_acc_max_m_s2)
+    ctrl.reset(1, 0.0, far, hover_reference())
+    ctrl.set_ground_hold(np.array([True]))
+    ctrl.update(1.0, far, hover_reference())
+    assert np.all(ctrl.integral == 0.0)
+
+
+def test_se3i_gain_file_refuses_integral_gains_outside_the_routh_bound(tmp_path):
+    from offboard.controllers.se3 import Se3IGains
+    text = (Path(__file__).resolve().parents[1] / "offboard" / "gains" / "se3i.toml").read_text()
+    path = tmp_path / "g.toml"
+    path.write_text(text.replace("ki_per_kg = 16.0", "ki_per_kg = 100.0"))
+    with pytest.raises(GainsError, match=r"se3\.ki_per_kg: must be < kx_per_kg kv_per_kg = 89.6 \(Routh\)") as exc:
+        Se3IGains.load(path)
+    assert "\n" not in str(exc.value) and str(exc.value).startswith(f"{path}: ")

@@ -15,6 +15,7 @@ CONTROLLERS: dict[str, str] = {
     "mrise": "non-adaptive MRISE baseline (lambda frozen), gains offboard/gains/mrise.toml",
     "px4": "PX4-like position/attitude/rate cascade, gains offboard/gains/px4.toml",
     "se3": "geometric SE(3) tracking control (Lee et al. 2010), gains offboard/gains/se3.toml",
+    "se3i": "geometric SE(3) with integral action (geometric PID), gains offboard/gains/se3i.toml",
 }
 
 
@@ -37,10 +38,11 @@ def make_controller(name: str, nominal: VehicleParams, gains: str | Path | None 
     if name == "px4":
         from offboard.controllers.px4_cascade import make_px4_cascade
         return make_px4_cascade(nominal, "px4" if gains is None else gains, **overrides)
-    if name == "se3":
-        from offboard.controllers.se3 import Se3, Se3Gains
-        g = Se3Gains.load("se3" if gains is None else gains)
+    if name in ("se3", "se3i"):
+        from offboard.controllers.se3 import Se3, Se3Gains, Se3I, Se3IGains
+        cls, gain_cls = (Se3, Se3Gains) if name == "se3" else (Se3I, Se3IGains)
+        g = gain_cls.load(name if gains is None else gains)
         if overrides:
-            g = Se3Gains.from_dict({"se3": {**dataclasses.asdict(g), **overrides}}, "<override>")
-        return Se3(nominal, g)
+            g = gain_cls.from_dict({"se3": {**dataclasses.asdict(g), **overrides}}, "<override>")
+        return cls(nominal, g)
     raise UnknownControllerError(f"controller: unknown {name!r} (known: {', '.join(CONTROLLERS)})")

@@ -37,6 +37,18 @@ feedback puts K_Omega s + K_R in the numerator: the attitude follows at about 27
 
 Rate path: `rates_sp` = R^T R_d Omega_d - (k_R / k_Omega) o e_R, the body-rate setpoint for which a rate loop
 -k_Omega (Omega - rates_sp) reproduces Lee's feedback -k_R e_R - k_Omega e_Omega.
+
+`Se3I` adds integral action (geometric PID, after Goodarzi, Lee, Lee, ECC 2013), since what SE(3) loses under
+parameter uncertainty is a steady error a constant thrust or weight mismatch leaves without an integrator:
+
+  e_i = int e_x dt, e_I = int e_R dt, each clamped so that |k_i e_i| <= integral_acc_max [m/s^2 per unit mass]
+  and |k_I e_I| <= integral_ang_acc_max [rad/s^2 per unit inertia] (anti-windup)
+  F  += -k_i e_i       (and F_dot += -k_i e_x, F_ddot += -k_i e_v for the flat Omega_d, Omega_dot_d)
+  M  += -k_I e_I,   rates_sp += -(k_I / k_Omega) e_I
+
+Per axis the loops are then m s^3 + k_v s^2 + k_x s + k_i and J s^3 + k_Omega s^2 + k_R s + k_I, stable iff
+k_v k_x > m k_i and k_Omega k_R > J k_I (Routh): the gain file is refused otherwise. The integrators are held at
+zero while the vehicle rests on the ground (`set_ground_hold`). With k_i = k_I = 0 it is `Se3` to the bit.
 """
 from __future__ import annotations
 
@@ -82,11 +94,39 @@ class Se3Gains:
         return cls.from_dict(data, source)
 
 
+@dataclass(frozen=True)
+class Se3IGains(Se3Gains):
+    """`Se3Gains` plus the integral gains of `Se3I` (module docstring); absolute = these x nominal m or J_ii."""
+
+    ki_per_kg: float = 16.0                    # k_i / m [1/s^3]: lateral poles -1.9 +- 2.4j, -1.7 with k_x, k_v
+    kI_per_inertia: float = 100.0              # k_I / J_ii [1/s^3]
+    integral_acc_max_m_s2: float = 3.0         # clamp on k_i e_i / m [m/s^2]
+    integral_ang_acc_max_rad_s2: float = 20.0  # clamp on k_I e_I / J_ii [rad/s^2]
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "<dict>") -> "Se3IGains":
+        gains = super().from_dict(data, source)
+        if not gains.kv_per_kg * gains.kx_per_kg > gains.ki_per_kg:
+            raise GainsError(f"{source}: se3.ki_per_kg: must be < kx_per_kg kv_per_kg = "
+                             f"{gains.kx_per_kg * gains.kv_per_kg:g} (Routh), got {gains.ki_per_kg:g}")
+        if not gains.komega_per_inertia * gains.kr_per_inertia > gains.kI_per_inertia:
+            raise GainsError(f"{source}: se3.kI_per_inertia: must be < kr_per_inertia komega_per_inertia = "
+                             f"{gains.kr_per_inertia * gains.komega_per_inertia:g} (Routh), got "
+                             f"{gains.kI_per_inertia:g}")
+        return gains
+
+    @classmethod
+    def load(cls, path_or_name: str | Path = "se3i") -> "Se3IGains":
+        data, source = read_gain_file(path_or_name)
+        return cls.from_dict(data, source)
+
+
 # Packed constants: k_x, k_v [N/m, N s/m]; k_R (3), k_Omega (3); J (3); m, g; cos(tilt_max); mixer s_min, u_max,
-# thrust scale, torque scales (3).
+# thrust scale, torque scales (3); Se3I: k_i [N/(m s)], k_I (3), clamps on k_i e_i [N] and k_I e_I (3) [N m].
 C_KX, C_KV, C_KR, C_KW, C_J, C_M, C_G, C_COS_TILT = 0, 1, 2, 5, 8, 11, 12, 13
 C_SMIN, C_UMAX, C_TSCALE, C_QSCALE = 14, 15, 16, 17
-C_DIM = 20
+C_KI, C_KIR, C_ILIM, C_ILIMR = 20, 21, 24, 25
+C_DIM = 28
 # Output columns per vehicle.
 O_EX, O_EV, O_ER, O_EW, O_WD, O_WD_DOT, O_F, O_THRUST, O_TORQUE = 0, 3, 6, 9, 12, 15, 18, 21, 22
 O_U, O_SAT, O_QSP, O_RSP = 25, 29, 30, 34
@@ -174,19 +214,32 @@ def _tilt_limit(f, cos_max):
 
 
 @njit(cache=True)
-def _se3_kernel(c, p, v, a, q, omega, ref_p, ref_v, ref_a, ref_j, ref_s, yaw, yaw_rate, yaw_acc, out):
+def _integrate(x, rate, dt, gain, limit):
+    """x += dt rate, then clamped so that |gain x| <= limit (anti-windup); gain 0 leaves x at 0."""
+    if gain == 0.0:
+        return 0.0
+    bound = limit / gain
+    return min(max(x + dt * rate, -bound), bound)
+
+
+@njit(cache=True)
+def _se3_kernel(c, p, v, a, q, omega, ref_p, ref_v, ref_a, ref_j, ref_s, yaw, yaw_rate, yaw_acc, out, integ, dt,
+                held):
+    """One step for every vehicle; `integ` (N, 6) holds e_i, e_I of Se3I (zeros and k_i = k_I = 0 for Se3)."""
     m = c[C_M]
     s = np.empty(4)
     for i in range(p.shape[0]):
         o = out[i]
         r = quat_to_rotmat(q[i])
         ex, ev = p[i] - ref_p, v[i] - ref_v
-        force = -c[C_KX] * ex - c[C_KV] * ev + m * ref_a
+        for k in range(3):
+            integ[i, k] = 0.0 if held[i] else _integrate(integ[i, k], ex[k], dt, c[C_KI], c[C_ILIM])
+        force = -c[C_KX] * ex - c[C_KV] * ev + m * ref_a - c[C_KI] * integ[i, 0:3]
         force[2] += m * c[C_G]
         f = max(force[0] * r[0, 2] + force[1] * r[1, 2] + force[2] * r[2, 2], 0.0)
         ea = a[i] - ref_a
-        force_d = -c[C_KX] * ev - c[C_KV] * ea + m * ref_j
-        force_dd = -c[C_KX] * ea + m * ref_s
+        force_d = -c[C_KX] * ev - c[C_KV] * ea + m * ref_j - c[C_KI] * ex
+        force_dd = -c[C_KX] * ea + m * ref_s - c[C_KI] * ev
         rd, wd, wd_dot = desired_attitude(_tilt_limit(force, c[C_COS_TILT]), force_d, force_dd,
                                           yaw, yaw_rate, yaw_acc)
         rtrd = _matT_mat(r, rd)
@@ -199,8 +252,11 @@ def _se3_kernel(c, p, v, a, q, omega, ref_p, ref_v, ref_a, ref_j, ref_s, yaw, ya
         gyro = _cross(w, jw)
         cor = _cross(w, wd_body) - wd_dot_body     # hat(Omega) R^T R_d Omega_d - R^T R_d Omega_dot_d
         for k in range(3):
-            o[O_TORQUE + k] = (-c[C_KR + k] * er[k] - c[C_KW + k] * ew[k] + gyro[k] - c[C_J + k] * cor[k])
-            o[O_RSP + k] = wd_body[k] - c[C_KR + k] / c[C_KW + k] * er[k]
+            ei = 0.0 if held[i] else _integrate(integ[i, 3 + k], er[k], dt, c[C_KIR + k], c[C_ILIMR + k])
+            integ[i, 3 + k] = ei
+            o[O_TORQUE + k] = (-c[C_KR + k] * er[k] - c[C_KW + k] * ew[k] + gyro[k] - c[C_J + k] * cor[k]
+                               - c[C_KIR + k] * ei)
+            o[O_RSP + k] = wd_body[k] - c[C_KR + k] / c[C_KW + k] * er[k] - c[C_KIR + k] / c[C_KW + k] * ei
             o[O_EX + k], o[O_EV + k], o[O_ER + k], o[O_EW + k] = ex[k], ev[k], er[k], ew[k]
             o[O_WD + k], o[O_WD_DOT + k], o[O_F + k] = wd[k], wd_dot[k], force[k]
         o[O_THRUST] = f
@@ -232,18 +288,22 @@ class Se3:
         self._c[C_SMIN], self._c[C_UMAX] = self.mixer.s_min[0], self.mixer.u_max[0]
         self._c[C_TSCALE] = self.mixer.thrust_scale_n[0]
         self._c[C_QSCALE:C_QSCALE + 3] = self.mixer.torque_scale_nm[0]
-        self.n = n
-        self.out = np.zeros((n, O_DIM))
+        self.reset(n, 0.0, None, None)
 
-    def reset(self, n: int, t: float, est: Estimate, ref: Reference) -> None:
+    def reset(self, n: int, t: float, est: Estimate | None, ref: Reference | None) -> None:
         self.n = n
         self.out = np.zeros((n, O_DIM))
+        self.integral = np.zeros((n, 6))          # Se3I's e_i [m s], e_I [s]; zero for Se3
+        self._held = np.zeros(n, dtype=np.bool_)
+        self._t_prev = float(t)
 
     def update(self, t: float, est: Estimate, ref: Reference) -> Command:
         if est.n != self.n:
-            raise ValueError(f"se3: built for {self.n} vehicles, estimate has {est.n} (call reset)")
+            raise ValueError(f"{self.name}: built for {self.n} vehicles, estimate has {est.n} (call reset)")
+        dt, self._t_prev = max(float(t) - self._t_prev, 0.0), float(t)
         _se3_kernel(self._c, est.p_enu, est.v_enu, est.a_enu, est.q_enu_flu, est.omega_flu, ref.p_enu, ref.v_enu,
-                    ref.a_enu, ref.jerk_enu, ref.snap_enu, ref.yaw, ref.yaw_rate, ref.yaw_acc, self.out)
+                    ref.a_enu, ref.jerk_enu, ref.snap_enu, ref.yaw, ref.yaw_rate, ref.yaw_acc, self.out,
+                    self.integral, dt, self._held)
         o = self.out
         return Command(thrust_n=o[:, O_THRUST].copy(), torque_flu_nm=o[:, O_TORQUE:O_TORQUE + 3].copy(),
                        motor_speed_cmd_rad_s=o[:, O_U:O_U + 4].copy(), saturated=o[:, O_SAT] != 0.0,
@@ -258,3 +318,29 @@ class Se3:
                 "Omega_d": o[:, O_WD:O_WD + 3].copy(),          # desired rates in the desired frame [rad/s]
                 "Omega_dot_d": o[:, O_WD_DOT:O_WD_DOT + 3].copy(),
                 "F_des": o[:, O_F:O_F + 3].copy()}              # desired force, world ENU [N]
+
+
+class Se3I(Se3):
+    """`Se3` with integral action on e_x and e_R (geometric PID; module docstring), gains `Se3IGains`."""
+
+    name = "se3i"
+
+    def __init__(self, params: VehicleParams, gains: Se3IGains | None = None, n: int = 1):
+        g = gains if gains is not None else Se3IGains()
+        super().__init__(params, g, n)
+        j = np.array(params.inertia_kg_m2)
+        self._c[C_KI], self._c[C_KIR:C_KIR + 3] = g.ki_per_kg * params.mass_kg, g.kI_per_inertia * j
+        self._c[C_ILIM] = g.integral_acc_max_m_s2 * params.mass_kg
+        self._c[C_ILIMR:C_ILIMR + 3] = g.integral_ang_acc_max_rad_s2 * j
+
+    def set_ground_hold(self, on_ground: np.ndarray) -> None:
+        """(N,) bool: vehicles resting on the ground keep both integrators at zero (they would only wind up
+        against the ground, as PX4 resets its integrators while landed). Applies from the next update."""
+        held = np.array(on_ground, dtype=np.bool_).reshape(-1)
+        if held.shape[0] != self.n:
+            raise ValueError(f"{self.name}: ground hold for {held.shape[0]} vehicles, controller has {self.n}")
+        self._held = held
+
+    def signals(self) -> dict[str, np.ndarray]:
+        return {**super().signals(), "e_i": self.integral[:, 0:3].copy(),   # int e_x dt [m s]
+                "e_I": self.integral[:, 3:6].copy()}                        # int e_R dt [s]
