@@ -8,7 +8,12 @@
 - angular acceleration: a dirty derivative s / (tau s + 1) of the gyro samples, as behind MAVLink where no
   message carries it (control-law.md section 3 (c)), or the plant's exact Omega_dot ("exact").
 
+- IMU bias (optional): a residual bias per vehicle and axis drawn once (std `*_bias_std_*`) and random-walking
+  (`*_bias_walk_*`), on the accelerometer's specific force and on the gyro (before the dirty derivative);
+- delay (optional): the controller gets the estimate `delay_steps` samples old (control periods in-process).
+
 Noise is off by default; when on, it is drawn from numpy's default_rng(seed), so runs repeat exactly.
+`PX4_SITL_IMU` is PX4 SITL's default IMU (module constant, with its source).
 """
 from __future__ import annotations
 
@@ -35,6 +40,11 @@ class SensorConfig:
     accel_noise_std_m_s2: float = 0.0    # white noise on each accelerometer axis [m/s^2]
     gyro_noise_std_rad_s: float = 0.0    # white noise on each gyro axis [rad/s]
     gravity_m_s2: float = 9.81           # g the estimator subtracts (nominal)
+    accel_bias_std_m_s2: float = 0.0     # residual accelerometer bias at t = 0, drawn per vehicle and axis
+    gyro_bias_std_rad_s: float = 0.0     # residual gyro bias at t = 0 [rad/s]
+    accel_bias_walk_m_s2_per_sqrt_s: float = 0.0   # bias random walk [m/s^2 / sqrt(s)]
+    gyro_bias_walk_rad_s_per_sqrt_s: float = 0.0   # [rad/s / sqrt(s)]
+    delay_steps: int = 0                 # the controller sees the sample this many samples old
 
     def __post_init__(self) -> None:
         if self.omega_dot not in OMEGA_DOT_SOURCES:
@@ -42,9 +52,23 @@ class SensorConfig:
                               f"got {self.omega_dot!r}")
         if not self.omega_dot_tau_s > 0:
             raise SensorError(f"sensors: omega_dot_tau_s: must be > 0, got {self.omega_dot_tau_s!r}")
-        for name in ("accel_noise_std_m_s2", "gyro_noise_std_rad_s"):
+        for name in ("accel_noise_std_m_s2", "gyro_noise_std_rad_s", "accel_bias_std_m_s2", "gyro_bias_std_rad_s",
+                     "accel_bias_walk_m_s2_per_sqrt_s", "gyro_bias_walk_rad_s_per_sqrt_s"):
             if not getattr(self, name) >= 0:
                 raise SensorError(f"sensors: {name}: must be >= 0, got {getattr(self, name)!r}")
+        if isinstance(self.delay_steps, bool) or not isinstance(self.delay_steps, int) or self.delay_steps < 0:
+            raise SensorError(f"sensors: delay_steps: must be an integer >= 0, got {self.delay_steps!r}")
+
+
+# PX4 SITL's default IMU: PX4-SITL_gazebo-classic include/gazebo_imu_plugin.h (ADIS16448 defaults): gyro noise
+# density 2 x 35 / 3600 deg/s/sqrt(Hz) = 3.394e-4 rad/s/sqrt(Hz), gyro bias random walk 2 x 4 / 3600 deg/s^2/sqrt(Hz)
+# = 3.879e-5, accelerometer 4e-3 m/s^2/sqrt(Hz) and 6e-3 m/s^3/sqrt(Hz). Per sample at our 500 Hz control rate the
+# white noise is density x sqrt(500 Hz). The plugin's turn-on biases (0.0087 rad/s, 0.196 m/s^2) are what PX4's
+# calibration and EKF remove before HIGHRES_IMU (sitl_plant/sensors.py), so the residual starts at 0 and walks.
+_PX4_RATE_HZ = 500.0
+PX4_SITL_IMU = dict(gyro_noise_std_rad_s=3.394e-4 * _PX4_RATE_HZ ** 0.5,
+                    accel_noise_std_m_s2=4.0e-3 * _PX4_RATE_HZ ** 0.5,
+                    gyro_bias_walk_rad_s_per_sqrt_s=3.879e-5, accel_bias_walk_m_s2_per_sqrt_s=6.0e-3)
 
 
 @njit(cache=True)
@@ -79,13 +103,20 @@ class Sensors:
         z3 = np.zeros((n, 3))
         self.estimate = Estimate(p_enu=z3.copy(), v_enu=z3.copy(), a_enu=z3.copy(), q_enu_flu=np.zeros((n, 4)),
                                  omega_flu=z3.copy(), omega_dot_flu=z3.copy())
+        self._accel_bias, self._gyro_bias = z3.copy(), z3.copy()   # body FLU [m/s^2], [rad/s]
+        self._queue: list[Estimate] = []   # the last delay_steps samples, oldest first
 
     def reset(self, plant: Plant) -> Estimate:
         """First sample; the derivative filter starts at the plant's exact Omega_dot (a steady start)."""
-        est = self.estimate
+        est, cfg = self.estimate, self.config
+        if cfg.accel_bias_std_m_s2 > 0:
+            self._accel_bias[:] = self._rng.normal(0.0, cfg.accel_bias_std_m_s2, (self.n, 3))
+        if cfg.gyro_bias_std_rad_s > 0:
+            self._gyro_bias[:] = self._rng.normal(0.0, cfg.gyro_bias_std_rad_s, (self.n, 3))
         est.omega_dot_flu[:] = plant.derivatives()[:, IDX_W]
         self._sample(plant, 0.0, False)
         self._w_prev[:] = est.omega_flu
+        self._queue = [_copy(est) for _ in range(cfg.delay_steps)]
         return est
 
     def set_filter_state(self, w_prev_flu: np.ndarray, omega_dot_flu: np.ndarray) -> None:
@@ -105,7 +136,10 @@ class Sensors:
         est = self._sample(plant, dt, not exact)
         if exact:
             est.omega_dot_flu[:] = plant.derivatives()[:, IDX_W]
-        return est
+        if not self._queue:
+            return est
+        self._queue.append(_copy(est))
+        return self._queue.pop(0)
 
     def _sample(self, plant: Plant, dt: float, filtered: bool) -> Estimate:
         est, cfg = self.estimate, self.config
@@ -115,6 +149,20 @@ class Sensors:
         est.omega_flu[:] = plant.x[:, IDX_W]
         if cfg.gyro_noise_std_rad_s > 0:
             est.omega_flu += self._rng.normal(0.0, cfg.gyro_noise_std_rad_s, (self.n, 3))
+        self._walk_biases(dt)
+        f += self._accel_bias
+        est.omega_flu += self._gyro_bias
         _measure_kernel(plant.x, f, cfg.gravity_m_s2, dt, cfg.omega_dot_tau_s, filtered, est.p_enu, est.v_enu,
                         est.a_enu, est.q_enu_flu, est.omega_flu, self._w_prev, est.omega_dot_flu)
         return est
+
+    def _walk_biases(self, dt: float) -> None:
+        cfg = self.config
+        if cfg.accel_bias_walk_m_s2_per_sqrt_s > 0 and dt > 0:
+            self._accel_bias += self._rng.normal(0.0, cfg.accel_bias_walk_m_s2_per_sqrt_s * dt ** 0.5, (self.n, 3))
+        if cfg.gyro_bias_walk_rad_s_per_sqrt_s > 0 and dt > 0:
+            self._gyro_bias += self._rng.normal(0.0, cfg.gyro_bias_walk_rad_s_per_sqrt_s * dt ** 0.5, (self.n, 3))
+
+
+def _copy(est: Estimate) -> Estimate:
+    return Estimate(**{name: np.array(value) for name, value in vars(est).items()})

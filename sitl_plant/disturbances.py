@@ -104,18 +104,21 @@ class SmoothStepTerm:
 
 @dataclass(frozen=True)
 class SinusoidTerm:
-    """amplitude o sin(omega_rad_s t + phase_rad) for t >= t0_s (absolute time t)."""
+    """amplitude o sin(omega_rad_s t + phase_rad) for t >= t0_s (absolute time t); with rise_time_s > 0 under a
+    smootherstep envelope from t0_s to t0_s + rise_time_s (no jump at t0: Assumption 2's bounded derivative)."""
     target: str
     amplitude: tuple[float, float, float]
     omega_rad_s: float
     phase_rad: tuple[float, float, float]
     t0_s: float
+    rise_time_s: float = 0.0
 
     def row(self, gust_index: int) -> np.ndarray:
         r = _row(KIND_SINUSOID, self.target, self.t0_s)
         r[3:6] = self.amplitude
         r[6] = self.omega_rad_s
         r[7:10] = self.phase_rad
+        r[10] = self.rise_time_s
         return r
 
 
@@ -237,8 +240,9 @@ def evaluate_packed(terms: np.ndarray, gusts: np.ndarray, t: float, out: np.ndar
                 out[off + a] += s * terms[k, 3 + a]
         elif kind == KIND_SINUSOID:
             w = terms[k, 6]
+            env = 1.0 if terms[k, 10] <= 0.0 else _smootherstep((t - t0) / terms[k, 10])
             for a in range(3):
-                out[off + a] += terms[k, 3 + a] * math.sin(w * t + terms[k, 7 + a])
+                out[off + a] += env * terms[k, 3 + a] * math.sin(w * t + terms[k, 7 + a])
         elif kind == KIND_GUSTS:
             g = int(terms[k, 3])
             n = int(terms[k, 5])
@@ -273,17 +277,20 @@ def smooth_step(value, t0_s: float, rise_time_s: float, *, target: str = "d1") -
 
 
 def sinusoid(amplitude, omega_rad_s: float, phase_rad=(0.0, 0.0, 0.0), t0_s: float = 0.0, *,
-             target: str = "d1") -> Disturbance:
-    """amplitude o sin(omega_rad_s t + phase_rad) per axis for t >= t0_s (absolute time t)."""
+             target: str = "d1", rise_time_s: float = 0.0) -> Disturbance:
+    """amplitude o sin(omega_rad_s t + phase_rad) per axis for t >= t0_s (absolute time t); rise_time_s > 0
+    ramps it on through a smootherstep envelope instead of switching it on at t0_s."""
     _target(target)
     return Disturbance((SinusoidTerm(target, _vec3(amplitude, "amplitude"), _num(omega_rad_s, "omega_rad_s"),
-                                     _vec3(phase_rad, "phase_rad"), _num(t0_s, "t0_s")),))
+                                     _vec3(phase_rad, "phase_rad"), _num(t0_s, "t0_s"),
+                                     _num(rise_time_s, "rise_time_s", nonneg=True)),))
 
 
-def paper_sinusoid(amplitude_n: float = 0.5, t0_s: float = 15.0) -> Disturbance:
-    """The paper's d_1 = A [sin t, cos t, sin t] N, switched on at t0_s (control-law.md section 1)."""
+def paper_sinusoid(amplitude_n: float = 0.5, t0_s: float = 15.0, rise_time_s: float = 0.0) -> Disturbance:
+    """The paper's d_1 = A [sin t, cos t, sin t] N, switched on at t0_s (control-law.md section 1), or ramped on
+    over rise_time_s [s]."""
     a = _num(amplitude_n, "amplitude_n")
-    return sinusoid((a, a, a), 1.0, (0.0, math.pi / 2.0, 0.0), t0_s, target="d1")
+    return sinusoid((a, a, a), 1.0, (0.0, math.pi / 2.0, 0.0), t0_s, target="d1", rise_time_s=rise_time_s)
 
 
 def gusts(sigma, tau_s: float, seed: int, t0_s: float = 0.0, *, target: str = "d1",
