@@ -193,6 +193,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--mavlink", action="store_true", help="fly every case over MAVLink through the runner")
     sw.add_argument("--png", type=Path, default=None, help="also write the bar graph here (e.g. docs/img/...)")
     sw.set_defaults(func=cmd_sweep)
+    from scenarios.tune import add_parser as add_tune_parser
+    add_tune_parser(sub, _positive_int)
     ls = sub.add_parser("list", help="the shipped scenarios")
     ls.set_defaults(func=cmd_list)
     check = sub.add_parser("check", help="validate scenario files without running them")
