@@ -48,6 +48,7 @@ from offboard.setpoints import SetpointEncoder, SetpointMode
 from offboard.summary import FlightSummary, TrackLog
 from offboard.ticker import Ticker
 from offboard.trajectories import TrajectoryError, WithTakeoff
+from sitl_plant.vehicle import jit
 from sitl_plant.vehicle.params import VehicleParams
 
 # --- exit codes (docs/offboard-app.md) ---------------------------------------------------------------------------
@@ -87,7 +88,11 @@ CONTROL_DT_MAX_S = 0.02
 # which the app must stop after losing the plant (tests/test_reliability_kill.py).
 COMMAND_ATTEMPTS = 10
 LOCKSTEP_COMMAND_ATTEMPTS = 3
-CONNECT_TIMEOUT_S = 10.0        # for the first autopilot HEARTBEAT
+# For the first autopilot HEARTBEAT. Generous: a cold `sitl-plant` compiles its numba kernels before its first
+# HEARTBEAT (63 s on a loaded 2-core machine, docs/performance.md), and a user starting the two by hand must not
+# see the app give up meanwhile; a line every CONNECT_NOTICE_PERIOD_S says it is waiting and Ctrl-C stops it.
+CONNECT_TIMEOUT_S = 300.0
+CONNECT_NOTICE_PERIOD_S = 5.0
 # A disarmed vehicle that has sent no telemetry yet may pause much longer without harm: an sitl-plant compiles its
 # numba kernels before its first telemetry (15-35 s on a fresh 2-core machine, measured). Once telemetry flows the
 # normal limits hold, disarmed or not: a plant killed on the ground is lost within 0.5 s of the app's next
@@ -670,7 +675,7 @@ class _Flight:
         timeout = self.setup.connect_timeout_s
         try:
             async with asyncio.timeout(timeout):
-                await self._vehicle_seen.wait()
+                await self._wait_for_vehicle()
         except TimeoutError:
             raise FlightError(Cause.NO_VEHICLE, (
                 f"no vehicle on {self.setup.endpoint}: no HEARTBEAT from an autopilot within {timeout:g} s "
@@ -683,6 +688,19 @@ class _Flight:
         self.encoder = SetpointEncoder(self.setup.mode, self.setup.nominal, target_system=self.target[0],
                                        target_component=self.target[1])
         self.event(f"vehicle {self.target[0]}/{self.target[1]} on {self.setup.endpoint}")
+
+    async def _wait_for_vehicle(self) -> None:
+        """Until the first autopilot HEARTBEAT, a line every CONNECT_NOTICE_PERIOD_S (a cold plant compiles)."""
+        waited = 0.0
+        while True:
+            try:
+                async with asyncio.timeout(CONNECT_NOTICE_PERIOD_S):
+                    await self._vehicle_seen.wait()
+                return
+            except TimeoutError:
+                waited += CONNECT_NOTICE_PERIOD_S
+                self.event(f"waiting for the vehicle's heartbeat on {self.setup.endpoint} (sitl-plant may still "
+                           f"be compiling) ... {waited:.0f} s of {self.setup.connect_timeout_s:g} s; Ctrl-C stops")
 
     async def configure(self) -> None:
         """Telemetry at the control rate, then wait for the first complete sample (kicking a lockstep plant)."""
@@ -875,6 +893,14 @@ class _Flight:
         return s
 
 
+def kernel_modules(setup: FlightSetup) -> tuple[str, ...]:
+    """The modules whose numba kernels `warm_up` compiles: the controller's and the estimator's path."""
+    return (type(setup.controller).__module__, *SHARED_KERNEL_MODULES)
+
+
+SHARED_KERNEL_MODULES = ("offboard.estimator", "offboard.filters", "sitl_plant.vehicle.rotations")
+
+
 def warm_up(setup: FlightSetup) -> None:
     """Run every per-step call of a flight once on throw-away inputs: estimator (both ODOMETRY velocity frames, the
     gyro derivative), controller (ground hold on and off), signals, setpoint encoder, tracking metrics. The first
@@ -943,7 +969,8 @@ async def fly(setup: FlightSetup, hook: FlightHook | None = None, report: Callab
     loop = asyncio.get_running_loop()
     loop.add_signal_handler(signal.SIGINT, flight.on_sigint)
     try:
-        warm_up(setup)
+        with jit.compiling("the app's", kernel_modules(setup)):    # a cold numba cache says so on stderr
+            warm_up(setup)
         await _run_tasks(flight)
     except* FlightError as group:
         exc = group.exceptions[0]

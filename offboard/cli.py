@@ -27,10 +27,12 @@ from offboard.flight_cli import FLIGHT_USER_ERRORS, add_demo_parser, add_fly_par
 from offboard.gain_checks import check_gains, violations
 from offboard.gains import GainsError
 from offboard.sensors import OMEGA_DOT_SOURCES, SensorConfig, SensorError
+from offboard.simulate import KERNEL_MODULES as SIMULATE_KERNEL_MODULES
 from offboard.simulate import STARTS, SimulationError, simulate
 from offboard.trajectories import TrajectoryError, WithTakeoff, from_spec
 from offboard.ulog.reading import UlogError
 from sitl_plant import disturbances
+from sitl_plant.vehicle import jit
 from sitl_plant.vehicle.params import DEFAULT_VEHICLE, ParamsError, load_vehicle
 from sitl_plant.vehicle.recording_plan import check_log_path
 from sitl_plant.uncertainty import sample_uncertainty
@@ -115,10 +117,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         for finding in violations(findings):
             print(f"warning: gain check {finding.name}: {finding.message}", file=sys.stderr)
     disturbance = _disturbance(args.disturbance)
-    result = simulate(controller, trajectory, true_params=true, duration_s=args.duration, n=args.n,
-                      control_dt=args.control_dt, disturbance=disturbance, sensors=sensors, start=args.start,
-                      seed=args.seed, record_every=1 if args.n == 1 or logging else 0,
-                      signals_every=1 if logging else 0, windows=_windows(args.duration - offset, offset))
+    with jit.compiling("the simulation's", (type(controller).__module__, *SIMULATE_KERNEL_MODULES)):
+        result = simulate(controller, trajectory, true_params=true, duration_s=args.duration, n=args.n,
+                          control_dt=args.control_dt, disturbance=disturbance, sensors=sensors, start=args.start,
+                          seed=args.seed, record_every=1 if args.n == 1 or logging else 0,
+                          signals_every=1 if logging else 0, windows=_windows(args.duration - offset, offset))
     print(f"{controller.name} on {args.trajectory}, {args.vehicle}, n = {args.n}, uncertainty +-{args.uncertainty:g}, "
           f"seed {args.seed}, disturbance {args.disturbance}, start {args.start}")
     print(result.table())

@@ -29,13 +29,14 @@ from pathlib import Path
 
 from mavlink_bridge.px4 import GCS_LOCAL_PORT, GCS_REMOTE_PORT, OFFBOARD_LOCAL_PORT, OFFBOARD_REMOTE_PORT
 from mavlink_bridge.transport import free_udp_ports
-from offboard.app import EXIT_NO_VEHICLE, EXIT_USAGE, FlightOutcome, FlightSetup, LoopStats, fly, open_connection
+from offboard.app import (CONNECT_TIMEOUT_S, EXIT_NO_VEHICLE, EXIT_USAGE, FlightOutcome, FlightSetup, LoopStats, fly,
+                          open_connection)
 from offboard.flight_cli import (Console, check_recording_space, flight_setup, make_recorder, recording_plan,
                                  report_outcome)
 from offboard.summary import FlightSummary
 
 DEMO_LOG = "flight.rrd"            # the recording the demo writes unless --log says otherwise or --no-log
-PLANT_START_TIMEOUT_S = 60.0      # its first HEARTBEAT; a fresh machine first compiles the numba kernels
+PLANT_START_TIMEOUT_S = CONNECT_TIMEOUT_S   # its first HEARTBEAT; a fresh machine first compiles the kernels
 PLANT_STOP_TIMEOUT_S = 5.0        # SIGINT, then this long for the plant to close its sockets, then SIGKILL
 PLANT_EXIT_GRACE_S = 2.0          # after the plant died, how long the flight gets to notice on its own
 

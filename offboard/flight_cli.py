@@ -17,7 +17,7 @@ from typing import TextIO
 
 from mavlink_bridge import EndpointError, SigningKeyError, load_key, parse_endpoint
 from mavlink_bridge.px4 import OFFBOARD_REMOTE_PORT
-from offboard.app import FlightOutcome, FlightSetup, fly
+from offboard.app import CONNECT_TIMEOUT_S, FlightOutcome, FlightSetup, fly
 from offboard.controllers import CONTROLLERS, make_controller
 from offboard.guard import GuardError, GuardLimits
 from offboard.setpoints import SetpointMode
@@ -123,14 +123,14 @@ def add_fly_parser(sub) -> None:
                       help="talk first to a vehicle listening at HOST:PORT")
     fly_p.add_argument("--lockstep", action="store_true",
                        help="one control step per telemetry sample (docs/lockstep.md) instead of a fixed rate")
-    fly_p.add_argument("--connect-timeout", type=number_arg(0.0), default=10.0, metavar="S",
-                       help="wait this long for the vehicle's HEARTBEAT [s]")
+    fly_p.add_argument("--connect-timeout", type=number_arg(0.0), default=CONNECT_TIMEOUT_S, metavar="S",
+                       help="wait this long for the vehicle's HEARTBEAT [s] (a cold sitl-plant compiles first)")
     add_flight_options(fly_p)
     fly_p.set_defaults(func=cmd_fly)
 
 
 def flight_setup(args: argparse.Namespace, endpoint: str, lockstep: bool,
-                 connect_timeout_s: float = 10.0) -> FlightSetup:
+                 connect_timeout_s: float = CONNECT_TIMEOUT_S) -> FlightSetup:
     """Load and check everything (ParamsError, GainsError, TrajectoryError, ... one line each)."""
     nominal = load_vehicle(args.vehicle)
     controller = make_controller(args.controller, nominal, args.gains)

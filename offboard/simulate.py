@@ -32,6 +32,10 @@ from sitl_plant.vehicle.rotations import euler_rate_matrix_inv, quat_from_euler
 
 STARTS = ("on_trajectory", "ground")
 DEFAULT_WINDOWS = ((5.0, 15.0), (15.0, 30.0))
+# The loop's numba kernels besides the controller's: `offboard simulate` and `scenarios sweep` announce a cold cache
+# of these (sitl_plant.vehicle.jit, docs/performance.md).
+KERNEL_MODULES = ("offboard.simulate", "offboard.sensors", "offboard.filters", "sitl_plant.model",
+                  "sitl_plant.vehicle.rotations")
 DIVERGENCE_M = 10.0   # position error that counts as divergence [m]
 _FD_S = 1e-4          # finite-difference step for the start state's attitude rates [s]
 

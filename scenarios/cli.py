@@ -88,6 +88,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise ScenarioError("run: --ulog is made from the recording; it cannot go with --no-record")
     out = _out_dir(args.out or _timestamp_dir())
     print(f"scenarios: {len(scenarios)} scenario(s) -> {out}", flush=True)
+    if _cold_kernels():
+        print("scenarios: compiling the plant's and the app's kernels in the first flight (first run only; "
+              "progress in its plant.log and app.log)", flush=True)
     t0 = time.monotonic()
     results = asyncio.run(run_all(scenarios, out, jobs=args.jobs, record=not args.no_record,
                                   progress=lambda line: print(f"scenarios: {line}", flush=True)))
@@ -102,6 +105,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         names = ", ".join(c["name"] for c in r["criteria"] if not c["passed"])
         sys.stderr.write(f"scenarios: FAILED {r['scenario']}: {names}\n")
     return EXIT_FAILED if failed else EXIT_OK
+
+
+def _cold_kernels() -> bool:
+    """Whether a kernel of the plant's or the app's shared modules has no numba cache entry (docs/performance.md)."""
+    from offboard.app import SHARED_KERNEL_MODULES
+    from sitl_plant.server import KERNEL_MODULES
+    from sitl_plant.vehicle import jit
+    return not all(map(jit.is_cached, jit.kernels((*KERNEL_MODULES, *SHARED_KERNEL_MODULES))))
 
 
 # --- sweep -------------------------------------------------------------------------------------------------------

@@ -41,7 +41,8 @@ from scenarios.schema import Scenario, ScenarioError, load_scenario, scenario_fr
 from sitl_plant.vehicle.recording_plan import RecordingError, RecordingPlan
 
 PRESTREAM_S = 1.0            # FlightSetup.prestream_s: setpoints streamed before OFFBOARD is asked for
-CONNECT_TIMEOUT_S = 10.0
+# The plant starts with the flight's warm-up and, on a cold numba cache, compiles longer than it (docs/performance.md)
+CONNECT_TIMEOUT_S = 120.0
 MAX_EVENTS = 200             # event lines kept in flight.json
 
 

@@ -106,14 +106,27 @@ def _batch(grid: Grid, controller: str, cases: list[tuple[float, str, int]]) -> 
     return rows
 
 
+def _kernel_modules(grid: Grid) -> tuple[str, ...]:
+    from offboard.controllers import make_controller
+    from offboard.simulate import KERNEL_MODULES
+    nominal = grid.scenario.nominal_params()
+    own = {type(make_controller(c, nominal, grid.scenario.sweep.gains.get(c))).__module__ for c in grid.controllers}
+    return (*sorted(own), *KERNEL_MODULES)
+
+
 def run_in_process(grid: Grid, jobs: int = 2) -> list[dict]:
     """Every case of every controller; each controller's cases split into `jobs` batches, spread over processes."""
+    from sitl_plant.vehicle import jit
     cases = grid.cases
     chunks = max(1, jobs)
     tasks = [(c, cases[k::chunks]) for c in grid.controllers for k in range(chunks) if cases[k::chunks]]
     if jobs <= 1:
-        parts = [_batch(grid, c, part) for c, part in tasks]
+        with jit.compiling("the sweep's", _kernel_modules(grid)):
+            parts = [_batch(grid, c, part) for c, part in tasks]
     else:
+        with jit.compiling("the sweep's", _kernel_modules(grid)) as cold:
+            for c in grid.controllers if cold else ():   # compiled once here: the forked workers inherit it,
+                _batch(grid, c, cases[:1])                 # instead of each compiling the same kernels at once
         with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("fork")) as pool:
             parts = list(pool.map(_batch, [grid] * len(tasks), *zip(*tasks)))
     rank = {(c, case): i for i, (c, case) in enumerate((c, case) for c in grid.controllers for case in cases)}

@@ -63,6 +63,7 @@ from sitl_plant.params_protocol import ParamStore, commander_params, gains
 from sitl_plant.vehicle.px4_control import (AttitudeGains, PositionGains, Px4ControlError, RateGains,
                                     hover_thrust_normalised)
 from sitl_plant.sensors import Sensors
+from sitl_plant.vehicle import jit
 
 M = mavlink
 # A state beyond float32 (MAVLink's float fields) is as broken as a NaN: MAVLink could not even carry it.
@@ -119,6 +120,11 @@ class _DispatchingEndpoint(UdpEndpoint):
         if handler is not None:
             while (queued := self.recv_nowait()) is not None:
                 handler(queued)
+
+
+# The modules whose numba kernels `_warm_up` compiles (bench/bench_compile.py lists them per kernel).
+KERNEL_MODULES = ("sitl_plant.model", "sitl_plant.onboard", "sitl_plant.sensors", "sitl_plant.vehicle.px4_control",
+                  "sitl_plant.vehicle.mixer", "sitl_plant.vehicle.rotations")
 
 
 def _as_int(value: float) -> int | None:
@@ -207,7 +213,8 @@ class PlantServer:
         except OSError:
             self.close()
             raise
-        self._warm_up()
+        with jit.compiling("the plant's", KERNEL_MODULES):     # a cold numba cache says so (docs/performance.md)
+            self._warm_up()
         for ls in self.links:
             self._send_set(ls, list(ls.streams.period_s), force=())
 

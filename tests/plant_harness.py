@@ -29,6 +29,7 @@ LAND = (6 << 24) | (4 << 16)
 # Upper bound on the wait for the banner: the plant loads every numba kernel before it (warm cache: under 1 s) or
 # compiles them (fresh checkout: about 27 s on this 2-CPU VM, longer under load).
 STARTUP_TIMEOUT_S = 120.0
+COMPILE_LINES = ("compiling ", "compiled ")   # sitl_plant.vehicle.jit's lines before the banner on a cold cache
 
 
 class PlantProcess:
@@ -51,11 +52,15 @@ class PlantProcess:
     def __enter__(self) -> "PlantProcess":
         self.proc = subprocess.Popen(self.cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      env=self.env, text=True)
-        ready, _, _ = select.select([self.proc.stderr], [], [], STARTUP_TIMEOUT_S)
-        if not ready:
-            self.proc.kill()
-            raise RuntimeError("sitl-plant did not print its banner")
-        self.banner = self.proc.stderr.readline()
+        deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        self.banner = self.compiling = ""
+        while not self.banner or self.banner.startswith(COMPILE_LINES):   # a cold cache: progress lines first
+            self.compiling += self.banner
+            ready, _, _ = select.select([self.proc.stderr], [], [], max(0.0, deadline - time.monotonic()))
+            if not ready:
+                self.proc.kill()
+                raise RuntimeError("sitl-plant did not print its banner")
+            self.banner = self.proc.stderr.readline() or "(no banner: stderr closed)"
         if not self.banner.startswith("sitl-plant"):
             rest = self.proc.stderr.read()
             raise RuntimeError(f"sitl-plant failed to start: {self.banner}{rest}")

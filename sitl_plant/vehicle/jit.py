@@ -1,0 +1,108 @@
+"""Saying so while numba compiles: which kernels of a process have no usable cache entry, and a progress line on
+stderr while its warm-up compiles them (docs/performance.md, "Cold start").
+
+A fresh clone has no numba cache: the first `sitl-plant`, `offboard --udp` or `offboard demo` compiles every
+kernel it runs, tens of seconds on this 2-core machine, and without a word the terminal looks frozen. The
+warm-ups (the plant's and the app's, `offboard simulate`, `scenarios sweep`) run inside `compiling(...)`: when
+numba starts a real compilation (its "numba:compile" event; a load from the cache fires none) it prints
+
+    compiling the plant's kernels (first run only) 0/31 ...
+
+then a line as kernels finish, and the time at the end. The count is of the kernels of the modules the warm-up
+names that have no cache entry for their current source (numba's own index file: present, of this numba version
+and of the source file's stamp). With a warm cache it prints nothing. No thread, no I/O but the writes to the
+given stream.
+"""
+from __future__ import annotations
+
+import contextlib
+import importlib
+import sys
+import time
+from collections.abc import Iterable, Iterator
+from typing import TextIO
+
+from numba.core import event
+from numba.core.registry import CPUDispatcher
+
+PROGRESS_PERIOD_S = 3.0     # at most one progress line this often on a pipe (a terminal gets one updated line)
+
+
+def kernels(module_names: Iterable[str]) -> list[CPUDispatcher]:
+    """The numba kernels defined in these modules that are called as functions of their own (an
+    `inline='always'` kernel is compiled into its callers, never on its own)."""
+    found: list[CPUDispatcher] = []
+    for name in module_names:
+        module = importlib.import_module(name)
+        for value in vars(module).values():
+            if isinstance(value, CPUDispatcher) and value.__module__ == name and \
+                    value.targetoptions.get("inline", "never") != "always" and value not in found:
+                found.append(value)
+    return found
+
+
+def is_cached(kernel: CPUDispatcher) -> bool:
+    """True when numba's cache holds at least one compiled specialisation of `kernel` for its current source (its
+    index file exists, has this numba's version and the source file's stamp), or it is compiled in this process
+    already."""
+    if kernel.overloads:
+        return True
+    cache = getattr(kernel, "_cache", None)
+    impl = getattr(cache, "_cache_file", None)
+    if impl is None:                              # cache=False: compiled on every run
+        return False
+    try:
+        return bool(impl._load_index())
+    except Exception:                             # an unreadable index is a cold one: numba will recompile
+        return False
+
+
+class _Progress(event.Listener):
+    """Counts the first compilation of each kernel of `pending` and writes a progress line."""
+
+    def __init__(self, what: str, pending: list[CPUDispatcher], stream: TextIO):
+        self.what, self.stream, self.t0 = what, stream, time.monotonic()
+        self.pending, self.done = {id(k) for k in pending}, 0
+        self.total, self._last_line, self.started = len(pending), 0.0, False
+        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+
+    def on_start(self, ev: event.Event) -> None:
+        if not self.started:                      # numba fires this for a real compile only, not a cache load
+            self.started = True
+            self.line()
+
+    def on_end(self, ev: event.Event) -> None:
+        key = id(ev.data.get("dispatcher")) if isinstance(ev.data, dict) else None
+        if key in self.pending:
+            self.pending.discard(key)
+            self.done += 1
+            self.line()
+
+    def line(self, final: bool = False) -> None:
+        now = time.monotonic()
+        if final:
+            text = f"compiled {self.what} kernels in {now - self.t0:.0f} s (cached for the next run)"
+        elif self.tty or now - self._last_line >= PROGRESS_PERIOD_S or self.done == 0:
+            text = f"compiling {self.what} kernels (first run only) {self.done}/{self.total} ..."
+        else:
+            return
+        self._last_line = now
+        end = "\n" if final or not self.tty else ""
+        self.stream.write(("\r\033[K" if self.tty else "") + text + end)
+        self.stream.flush()
+
+
+@contextlib.contextmanager
+def compiling(what: str, module_names: Iterable[str], stream: TextIO | None = None) -> Iterator[int]:
+    """Around a warm-up: once numba compiles, say so on `stream` (stderr), with the kernels of `module_names` that
+    were not cached as the count; silent when nothing compiles. Yields the number of those kernels."""
+    out = sys.stderr if stream is None else stream
+    cold = [k for k in kernels(module_names) if not is_cached(k)]
+    if not cold:
+        yield 0
+        return
+    progress = _Progress(what, cold, out)
+    with event.install_listener("numba:compile", progress):
+        yield len(cold)
+    if progress.started:
+        progress.line(final=True)

@@ -1,0 +1,62 @@
+"""A cold numba cache is said, and a cold two-terminal start does not fail (issue 14 item 1, docs/performance.md).
+
+- `sitl_plant.vehicle.jit.compiling` in a real child process with a fresh NUMBA_CACHE_DIR: a progress line at
+  once and a closing line while numba compiles; nothing on the second run with the same (now warm) directory.
+- `offboard --udp` started before the plant says every CONNECT_NOTICE_PERIOD_S that it waits for the vehicle's
+  heartbeat, and flies once a real `sitl-plant` process starts late (real UDP on loopback).
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+
+from offboard.app import EXIT_OK
+from plant_harness import REPO, PlantProcess
+from sitl_plant import model
+from sitl_plant.vehicle import jit, rotations
+from test_offboard_flight import finish, offboard, wait_line
+
+CHILD = """
+import numpy as np
+from sitl_plant.vehicle import jit, rotations
+with jit.compiling("the test's", ["sitl_plant.vehicle.rotations"]):
+    rotations.quat_to_rotmat(np.array([1.0, 0.0, 0.0, 0.0]))
+"""
+
+
+def run_child(cache_dir) -> str:
+    res = subprocess.run([sys.executable, "-c", CHILD], cwd=REPO, capture_output=True, text=True, timeout=300,
+                         env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(REPO), "NUMBA_CACHE_DIR": str(cache_dir)})
+    assert res.returncode == 0, res.stderr
+    return res.stderr
+
+
+def test_a_cold_cache_is_announced_with_progress_and_a_warm_one_is_silent(tmp_path):
+    total = len(jit.kernels(["sitl_plant.vehicle.rotations"]))
+    lines = run_child(tmp_path).splitlines()
+    assert lines[0] == f"compiling the test's kernels (first run only) 0/{total} ..."
+    assert lines[-1].startswith("compiled the test's kernels in ") and len(lines) >= 2
+    assert run_child(tmp_path) == ""                    # the same cache directory, now warm
+
+
+def test_inline_kernels_are_not_counted_and_a_called_kernel_is_cached():
+    inline = [k for k in vars(model).values() if getattr(k, "targetoptions", {}).get("inline") == "always"]
+    assert inline and not set(map(id, inline)) & set(map(id, jit.kernels(["sitl_plant.model"])))
+    rotations.quat_to_rotmat(np.array([1.0, 0.0, 0.0, 0.0]))
+    assert jit.is_cached(rotations.quat_to_rotmat)      # compiled in this process (or loaded from the cache)
+
+
+def test_the_app_waits_for_a_plant_that_starts_late_and_says_so(tmp_path):
+    plant = PlantProcess(tmp_path, "--lockstep")
+    app = offboard("--udp", str(plant.remote_port), "--lockstep", "--trajectory", "hover:z=1", "--duration", "1")
+    try:
+        waited = wait_line(app, r"waiting for the vehicle's heartbeat .*sitl-plant may still be compiling")
+    except BaseException:
+        app.kill()
+        raise
+    with plant:                                         # the plant starts only now, after the app waited 5 s
+        rc, out, err = finish(app)
+    assert rc == EXIT_OK, "".join(waited) + out + err
+    assert "landed and disarmed" in out and "Traceback" not in err
