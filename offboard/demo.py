@@ -30,10 +30,11 @@ from pathlib import Path
 from mavlink_bridge.px4 import GCS_LOCAL_PORT, GCS_REMOTE_PORT, OFFBOARD_LOCAL_PORT, OFFBOARD_REMOTE_PORT
 from mavlink_bridge.transport import free_udp_ports
 from offboard.app import (CONNECT_TIMEOUT_S, EXIT_NO_VEHICLE, EXIT_USAGE, FlightOutcome, FlightSetup, LoopStats, fly,
-                          open_connection)
+                          kernel_modules, open_connection, warm_up)
 from offboard.flight_cli import (Console, check_recording_space, flight_setup, make_recorder, recording_plan,
                                  report_outcome)
 from offboard.summary import FlightSummary
+from sitl_plant.vehicle import jit
 
 DEMO_LOG = "flight.rrd"            # the recording the demo writes unless --log says otherwise or --no-log
 PLANT_START_TIMEOUT_S = CONNECT_TIMEOUT_S   # its first HEARTBEAT; a fresh machine first compiles the kernels
@@ -141,9 +142,14 @@ async def run_demo(setup: FlightSetup, plant_cmd: list[str], cpu: int | None, co
     proc = await asyncio.create_subprocess_exec(*plant_cmd, stdin=asyncio.subprocess.DEVNULL,
                                                 stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT,
                                                 start_new_session=True)
-    if cpu is not None:     # after the spawn, which would pass the mask on: the two start up on both CPUs, and
-        os.sched_setaffinity(0, {cpu})      # the plant pins itself once it has imported and opened everything
     try:
+        # The app's kernels now, in parallel with the plant's warm-up (fly's own then finds them loaded), and the pin
+        # only after the spawn (which would pass the mask on) and the warm-ups: on a cold cache both processes
+        # compile, and pinned to one CPU they did so in series (docs/performance.md "Cold start").
+        with jit.compiling("the app's", kernel_modules(setup)):
+            warm_up(setup)
+        if cpu is not None:
+            os.sched_setaffinity(0, {cpu})      # the plant pins itself after its own warm-up
         recorder = open_recorder()
         async with asyncio.TaskGroup() as tg:
             relay = tg.create_task(_relay(proc.stdout, console))

@@ -82,7 +82,8 @@ def _parser() -> _Parser:
     p.add_argument("--failsafe", choices=sorted(FAILSAFE_ACTIONS), help="offboard-loss action, default land")
     p.add_argument("--failsafe-hold-delay", type=_number(False), metavar="S",
                    help="hold this long before the failsafe action (COM_FAIL_ACT_T), default 0")
-    p.add_argument("--cpu", type=_number(False, integer=True), metavar="N", help="pin the process to CPU N")
+    p.add_argument("--cpu", type=_number(False, integer=True), metavar="N",
+                   help="pin the process to CPU N (after its warm-up)")
     p.add_argument("--rt-priority", type=_number(True, integer=True), metavar="P",
                    help="run under SCHED_FIFO priority P (1-99, needs CAP_SYS_NICE): steadier real-time ticks on a "
                         "busy machine")

@@ -742,8 +742,6 @@ def run_process(config: PlantConfig, *, hooks: tuple[PlantHook, ...] = (), banne
 async def run(config: PlantConfig, *, hooks: tuple[PlantHook, ...] = (), banner=None,
               stats_path: str | None = None) -> None:
     """The whole process: open, banner, serve until SIGINT/SIGTERM, close, write the statistics file."""
-    if config.cpu is not None:
-        os.sched_setaffinity(0, {config.cpu})
     if config.rt_priority is not None:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(config.rt_priority))
@@ -752,6 +750,8 @@ async def run(config: PlantConfig, *, hooks: tuple[PlantHook, ...] = (), banner=
                                   f"(needs CAP_SYS_NICE or an rtprio limit)") from None
     server = PlantServer(config, hooks)
     await server.open()
+    if config.cpu is not None:     # after the warm-up: a cold cache compiles on every CPU (docs/performance.md)
+        os.sched_setaffinity(0, {config.cpu})
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
