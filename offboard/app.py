@@ -3,12 +3,11 @@
 One asyncio `TaskGroup` holds the concurrent loops, each with one job:
 - receive: datagrams -> messages -> estimator, vehicle status, command ACKs (one reader of the socket);
 - heartbeat: our HEARTBEAT at 1 Hz of wall time (px4-mavlink.md section 1: a GCS-type client);
-- control: one controller step and one setpoint per step, either at a fixed rate on a monotonic schedule
+- control: one `offboard.control_step.ControlStep` and one setpoint per step, either at a fixed rate on a monotonic schedule
   (deadline misses counted, no sleep drift) or, in lockstep, once per new telemetry sample (docs/lockstep.md);
-- supervisor: vehicle heartbeat (lost after 1.5 s without one and 0.5 s without any message), telemetry
-  staleness (hold at 100 ms without ODOMETRY, stop at 500 ms without ODOMETRY or HIGHRES_IMU; refused samples,
-  e.g. a sensor fault, do not count as telemetry; without HIGHRES_IMU the estimator flies on ODOMETRY alone),
-  Ctrl-C;
+- supervisor: the rules of `offboard.supervisor` (vehicle and telemetry loss, heartbeat gaps, stale telemetry,
+  take-over) every 20 ms on what the app observed; refused samples, e.g. a sensor fault, do not count as
+  telemetry;
 - mission: the flight sequence of `offboard.sequencer`, then the shutdown.
 Before anything is sent, `warm_up` runs every numba kernel of the flight once (their first call loads or compiles
 them). The shutdown is one path for every cause (flight done, Ctrl-C, vehicle or telemetry lost, refusal, controller
@@ -22,61 +21,35 @@ loop does not send the next setpoint until the mission has sent its commands, ha
 from __future__ import annotations
 
 import asyncio
-import enum
 import gc
 import math
 import signal
 import time
 import traceback
-from array import array
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
 
 import numpy as np
 
 from mavlink_bridge import (CommandDenied, CommandError, CommandSender, EndpointClosed, MavConnection,
                             Partner, Px4Mode, Signer, mavlink, messages)
 from mavlink_bridge.px4 import CLIENT_COMPID, CLIENT_SYSID, HEARTBEAT_PERIOD_S
-from offboard.controllers.base import Command, Controller, Reference, Trajectory
+from offboard.control_step import ControlStep, LoopStats, StepResult, warm_up
 from offboard.estimator import Estimator
-from offboard.guard import LAMBDA_SIGNALS, DivergenceGuard, GuardLimits
 from offboard.sequencer import (SETPOINT_OF_PHASE, FlightPlan, Phase, SetpointKind, ShutdownStep, VehicleStatus,
                                 shutdown_plan)
-from offboard.setpoints import SetpointEncoder, SetpointMode
-from offboard.summary import FlightSummary, TrackLog
+from offboard.setpoints import SetpointMode
+from offboard.summary import FlightSummary, finish_summary
+from offboard.supervisor import (GROUND_SILENCE_S, SUPERVISOR_PERIOD_S, TELEMETRY_LOST_S, Finding,
+                                 LinkObservation, LinkSupervisor, Verdict)
+from offboard.flight_types import (CONNECT_TIMEOUT_S, EXIT_DIVERGED, EXIT_ERROR, EXIT_INTERRUPTED,  # noqa: F401
+                                   EXIT_LOST, EXIT_NO_VEHICLE, EXIT_OK, EXIT_REFUSED, EXIT_USAGE, Cause, FlightError,
+                                   FlightHook, FlightOutcome, FlightSetup, NullHook)
 from offboard.ticker import Ticker
 from offboard.trajectories import TrajectoryError, WithTakeoff
-from sitl_plant.vehicle.params import VehicleParams
-
-# --- exit codes (docs/offboard-app.md) ---------------------------------------------------------------------------
-EXIT_OK = 0               # flown, landed and disarmed
-EXIT_ERROR = 1            # internal error, or the controller produced a non-finite command
-EXIT_USAGE = 2            # bad command line, file or value, or the port in use (nothing was sent)
-EXIT_NO_VEHICLE = 3       # no autopilot heartbeat, no telemetry, or not a multicopter
-EXIT_REFUSED = 4          # the vehicle refused or did not answer a step, or did not land / disarm in time
-EXIT_LOST = 5             # vehicle lost (no HEARTBEAT for 1.5 s, nothing at all for 0.5 s), or no ODOMETRY for 0.5 s
-EXIT_DIVERGED = 6         # the divergence guard (offboard.guard) stopped the flight: landed and disarmed
-EXIT_INTERRUPTED = 130    # Ctrl-C (128 + SIGINT): the vehicle was landed and disarmed
 
 # --- timing (what each number protects) --------------------------------------------------------------------------
-HEARTBEAT_LOST_S = 1.5          # 1.5 missed PX4 heartbeats (1 Hz, HEARTBEAT.hpp) ...
-# ... and nothing else from the vehicle for this long. A lossy link drops heartbeats (at 10 % loss nearly every 40 s
-# flight loses at least one, a 2 s gap) while the telemetry behind them says the vehicle is there: a heartbeat gap
-# with live telemetry is a warning, counted in the summary.
-SILENCE_LOST_S = 0.5
-TELEMETRY_STALE_S = 0.1         # hold the last command after this long without ODOMETRY ...
-TELEMETRY_LOST_S = 0.5          # ... and stop (Land) after this long without ODOMETRY or HIGHRES_IMU, well inside
-                                # PX4's COM_OF_LOSS_T = 1 s (without HIGHRES_IMU alone the estimator's ODOMETRY
-                                # fallback flies it until then: no hold)
-SUPERVISOR_PERIOD_S = 0.02      # how often those ages are checked
-# The longest time one controller update integrates. A gap longer than this between two updates (the process was
-# not scheduled: 124 ms measured with four real-time flights on two CPUs) is integrated as one control period, as
-# PX4's loops bound their dt (mc_rate_control: dt constrained to 20 ms). Integrated whole, one 124 ms Euler step
-# of the RISE integrators commanded 13.5 N m of roll torque at hover and tipped the vehicle 30 deg (once 61 deg,
-# which the divergence guard landed).
-CONTROL_DT_MAX_S = 0.02
 # Attempts per command of the flight sequence (stream rates, OFFBOARD, arm, Land, disarm), 0.5 s each. MAVSDK
 # gives up after 3: at 30 % loss each way an attempt fails with probability 1 - 0.7^2 = 0.51, so 3 attempts fail
 # 13 % of the time and a flight of four such commands failed before take-off in 4 of 4 runs once (measured,
@@ -87,12 +60,6 @@ CONTROL_DT_MAX_S = 0.02
 # which the app must stop after losing the plant (tests/test_reliability_kill.py).
 COMMAND_ATTEMPTS = 10
 LOCKSTEP_COMMAND_ATTEMPTS = 3
-CONNECT_TIMEOUT_S = 10.0        # for the first autopilot HEARTBEAT
-# A disarmed vehicle that has sent no telemetry yet may pause much longer without harm: an sitl-plant compiles its
-# numba kernels before its first telemetry (15-35 s on a fresh 2-core machine, measured). Once telemetry flows the
-# normal limits hold, disarmed or not: a plant killed on the ground is lost within 0.5 s of the app's next
-# setpoint, not after 120 s.
-GROUND_SILENCE_S = 120.0
 TELEMETRY_TIMEOUT_S = GROUND_SILENCE_S   # for ODOMETRY + HIGHRES_IMU after requesting them
 KICK_PERIOD_S = 0.1             # idle setpoint while waiting for telemetry (starts a lockstep plant's clock) ...
 # ... in lockstep only once the plant's first telemetry set, which it repeats every wall second until the first
@@ -110,92 +77,6 @@ UNUSED_STREAMS = (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ATTITU
                   mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
                   mavlink.MAVLINK_MSG_ID_ALTITUDE, mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,
                   mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, mavlink.MAVLINK_MSG_ID_TIMESYNC)
-
-
-class Cause(enum.Enum):
-    """Why a flight ended; each maps to one exit code."""
-
-    DONE = EXIT_OK
-    ERROR = EXIT_ERROR
-    USAGE = EXIT_USAGE             # the app's port could not be bound (in use): nothing was sent
-    NO_VEHICLE = EXIT_NO_VEHICLE
-    REFUSED = EXIT_REFUSED
-    LOST = EXIT_LOST
-    DIVERGED = EXIT_DIVERGED
-    INTERRUPTED = EXIT_INTERRUPTED
-
-
-class FlightError(Exception):
-    """A flight step failed; `cause` says how, the message is the one-line reason."""
-
-    def __init__(self, cause: Cause, message: str):
-        super().__init__(message)
-        self.cause = cause
-
-
-class FlightHook(Protocol):
-    """The app's logging hook (offboard.recording.FlightRecorder implements it)."""
-
-    def on_tick(self, t: float, est, ref: Reference, cmd: Command, signals: Callable[[], dict],
-                link_stats: Callable[[], dict]) -> None: ...
-    def on_event(self, text: str, level: str = "INFO") -> None: ...
-    def on_statustext(self, text: str, level: str = "INFO") -> None: ...
-    def flush(self) -> None: ...
-
-
-class NullHook:
-    """No logging: what the app uses without a hook (and then skips building `on_tick`'s arguments)."""
-
-    def on_tick(self, *args) -> None:
-        pass
-
-    def on_event(self, text: str, level: str = "INFO") -> None:
-        pass
-
-    def on_statustext(self, text: str, level: str = "INFO") -> None:
-        pass
-
-    def flush(self) -> None:
-        pass
-
-
-@dataclass(frozen=True)
-class FlightSetup:
-    """Everything a flight needs that can be checked before a socket opens (`offboard.cli` builds it)."""
-
-    endpoint: str                       # "udpin:127.0.0.1:14540" or "udpout:HOST:PORT" (mavlink_bridge.transport)
-    nominal: VehicleParams              # the controller's (nominal) parameters
-    controller: Controller
-    trajectory: Trajectory              # before take-off is prepended
-    duration_s: float                   # trajectory phase [s]
-    rate_hz: float = 250.0              # control rate (fixed-rate mode) and requested telemetry rate
-    mode: SetpointMode = SetpointMode.ACTUATOR
-    lockstep: bool = False
-    signing_key: bytes | None = None
-    connect_timeout_s: float = CONNECT_TIMEOUT_S
-    prestream_s: float = 1.0
-    guard: GuardLimits = GuardLimits()  # the divergence guard's limits (offboard.guard)
-
-
-@dataclass
-class LoopStats:
-    """Timing of the control loop (wall clock)."""
-
-    steps: int = 0
-    deadline_misses: int = 0
-    stale_steps: int = 0
-    long_gaps: int = 0               # controller updates after a gap > CONTROL_DT_MAX_S, integrated as one period
-    lateness_s: array = field(default_factory=lambda: array("d"))   # fixed rate: wake-up time minus its slot
-    compute_s: array = field(default_factory=lambda: array("d"))    # one step's work
-    rtt_s: array = field(default_factory=lambda: array("d"))        # lockstep: setpoint sent -> next sample
-
-
-@dataclass
-class FlightOutcome:
-    code: int
-    reason: str
-    summary: FlightSummary
-    loop: LoopStats
 
 
 @dataclass
@@ -222,14 +103,14 @@ class _Flight:
         self.commands = CommandSender(conn.send, own_sysid=CLIENT_SYSID, own_compid=CLIENT_COMPID,
                                       attempts=LOCKSTEP_COMMAND_ATTEMPTS if setup.lockstep else COMMAND_ATTEMPTS)
         self.quick_commands = CommandSender(conn.send, own_sysid=CLIENT_SYSID, own_compid=CLIENT_COMPID, attempts=1)
-        self.encoder: SetpointEncoder | None = None
+        held = "the last thrust, zero torques" if setup.mode is SetpointMode.ACTUATOR else "the last setpoint"
+        self.supervisor = LinkSupervisor(setup.lockstep, held)
+        self.control: ControlStep | None = None   # once the vehicle is known (its ids address the setpoints)
         self.target: tuple[int, int] | None = None
         self.phase = Phase.CONFIGURE
         self.plan: FlightPlan | None = None
-        self.reference: Trajectory | None = None
         self.loop_stats = LoopStats()
         self.summary = FlightSummary()
-        self.track: TrackLog | None = None
         self._vehicle_seen = asyncio.Event()
         self._telemetry = asyncio.Event()
         self._sample = asyncio.Event()          # lockstep: a complete new sample is waiting for its step
@@ -238,36 +119,22 @@ class _Flight:
         self._waiter: _Waiter | None = None
         self._pending_usec = -1                 # ODOMETRY time waiting for its HIGHRES_IMU (lockstep)
         self._stepped_usec = -1                 # telemetry time of the last step
-        self._t_control0: float | None = None   # flight time at which the controller took over
         self._t_stream0: float | None = None
         self._t_land: float | None = None
         self._last_tx_s = -math.inf             # when the last setpoint went out [s, monotonic]
         self._last_rx_s = -math.inf             # when the last datagram came in
-        self._stale = False
         self._cause: Cause | None = None
         self._reason = ""
         self._fly_task: asyncio.Task | None = None
         self._mission_task: asyncio.Task | None = None
         self._heartbeat_usec = -1               # telemetry time when the last HEARTBEAT came (lockstep)
-        self._heartbeat_gap = False             # a gap > HEARTBEAT_LOST_S with live telemetry, reported once
         self._interrupts = 0
         self.loops: list[asyncio.Task] = []     # every task of the group but the mission's
         self._inline_steps = False              # lockstep loop running: complete samples step at once
-        self._ground_hold = getattr(setup.controller, "set_ground_hold", None)
-        self._held: bool | None = None
-        torque_applied = getattr(setup.controller, "set_torque_applied", None)
-        if torque_applied is not None:     # rates mode: the vehicle's rate loop makes the torque (AdaptiveMrise)
-            torque_applied(setup.mode is SetpointMode.ACTUATOR)
-        self.guard = DivergenceGuard(setup.guard, LAMBDA_SIGNALS if setup.mode is SetpointMode.ACTUATOR
-                                     else ("lambda_hat_1",))
-        self._in_offboard = False               # the vehicle reported OFFBOARD and armed since the take-off began
-        self._taken_over = False                # ... and then something else: its failsafe or another client
+        self._taken_over = False                # its failsafe or another client took the vehicle
         self._refusing: dict[str, bool] = {}    # message kind -> samples of it are being refused (logged once)
         self._imu_fallback = False              # the estimator flies on ODOMETRY alone (logged on each change)
         self._texts_seen: dict[str, float] = {} # STATUSTEXT -> when it was last shown
-        self._held_s = 0.0                      # controller time not integrated: steps held on stale telemetry
-        self._tc_updated = 0.0                  # controller time of the last update
-        self._hold_gap = False                  # steps were held since that update
 
     # --- events ----------------------------------------------------------------------------------------------------
     def event(self, text: str, level: str = "INFO") -> None:
@@ -338,24 +205,10 @@ class _Flight:
             self.event(change)
         self._heartbeat_usec = self.estimator.odometry_time_usec
         self._vehicle_seen.set()
-        self._watch_takeover()
-
-    def _watch_takeover(self) -> None:
-        """During the take-off and the trajectory the vehicle flies in OFFBOARD, armed. Once it has said so, a
-        heartbeat saying otherwise means its failsafe or another client took over: the flight ends (exit 4) and
-        the shutdown follows the vehicle (waits for its landing, or lands it) instead of "tracking" on. (A PX4
-        reports a mode change with its next 1 Hz heartbeat, so until OFFBOARD has been seen nothing is inferred.)"""
-        if self.phase not in (Phase.TAKEOFF, Phase.TRACK) or self._cause is not None:
-            return
-        st = self.status
-        if st.armed and st.mode is Px4Mode.OFFBOARD:
-            self._in_offboard = True
-        elif self._in_offboard:
-            self._taken_over = True
-            what = ("disarmed" if not st.armed else
-                    f"left OFFBOARD for {st.mode.label if st.mode else f'custom mode {st.custom_mode:#x}'}")
-            self.abort(Cause.REFUSED, f"the vehicle {what} during the {self.phase.value}: its failsafe or another "
-                                      f"client took over")
+        if self._cause is None:
+            st = self.status
+            self._act(self.supervisor.on_heartbeat(self.phase in (Phase.TAKEOFF, Phase.TRACK), st.armed, st.mode,
+                                                   st.custom_mode, self.phase.value))
 
     def _on_odometry(self, msg, now: float) -> None:
         est = self.estimator
@@ -431,85 +284,31 @@ class _Flight:
             self.conn.send(beat)
             await asyncio.sleep(HEARTBEAT_PERIOD_S)
 
-    def telemetry_age_s(self, now: float) -> float:
-        """Wall time without a valid ODOMETRY, or (fixed rate) HIGHRES_IMU, whichever is older. In lockstep the
-        plant only answers setpoints, so the age counts from the last setpoint still unanswered (a pause for a
-        command is not a telemetry loss)."""
+    def observation(self) -> LinkObservation:
         est = self.estimator
-        if self.setup.lockstep:
-            return now - self._last_tx_s if self._last_tx_s > est.odometry_rx_s else 0.0
-        return now - min(est.odometry_rx_s, est.imu_rx_s)
-
-    def hold_age_s(self, now: float) -> float:
-        """The telemetry age after which the last command is held: ODOMETRY's alone in real time (the estimator
-        flies on ODOMETRY without HIGHRES_IMU), `telemetry_age_s` in lockstep."""
-        if self.setup.lockstep:
-            return self.telemetry_age_s(now)
-        return now - self.estimator.odometry_rx_s
-
-    def _missing(self, hold: bool = False) -> str:
-        """What the telemetry age (`hold`: the hold age) is about: "ODOMETRY", "HIGHRES_IMU", with the refusals
-        if there are any."""
-        est = self.estimator
-        kind = "ODOMETRY" if self.setup.lockstep or hold or est.odometry_rx_s <= est.imu_rx_s else "HIGHRES_IMU"
-        return kind if not self._refusing.get(kind) else f"valid {kind} ({est.last_refusal})"
-
-    def patient(self, armed: bool) -> bool:
-        """Disarmed, and no telemetry yet (GROUND_SILENCE_S)."""
-        return not armed and self.estimator.odometry_time_usec < 0
-
-    def heartbeat_age_s(self, now: float) -> float:
-        """Time without the vehicle's HEARTBEAT. In lockstep the plant sends it at 1 Hz of simulated time, so its
-        age is counted in telemetry time (a slow lockstep is not a lost vehicle; a dead one stops the telemetry,
-        which the telemetry age catches)."""
-        if self.setup.lockstep and self._heartbeat_usec >= 0:
-            return (self.estimator.odometry_time_usec - self._heartbeat_usec) * 1e-6
-        return self.status.heartbeat_age_s(now)
-
-    def silence_s(self, now: float) -> float:
-        """Wall time without any datagram from the vehicle (lockstep: since the last setpoint still unanswered)."""
-        if self.setup.lockstep:
-            return now - self._last_tx_s if self._last_tx_s > self._last_rx_s else 0.0
-        return now - self._last_rx_s
-
-    def check_heartbeat(self, now: float, armed: bool) -> None:
-        """Lost: no HEARTBEAT for HEARTBEAT_LOST_S and nothing at all for SILENCE_LOST_S (while disarmed on the
-        ground: GROUND_SILENCE_S each). A heartbeat gap while other messages still arrive is a link problem:
-        warned about and counted, once per gap."""
-        hb_age = self.heartbeat_age_s(now)
-        silence = self.silence_s(now)
-        patient = self.patient(armed)
-        if hb_age > (GROUND_SILENCE_S if patient else HEARTBEAT_LOST_S) and \
-                silence > (GROUND_SILENCE_S if patient else SILENCE_LOST_S):
-            self.abort(Cause.LOST, f"vehicle lost: no HEARTBEAT for {hb_age:.1f} s, no message for {silence:.2f} s")
-        elif hb_age > HEARTBEAT_LOST_S and silence <= SILENCE_LOST_S and not self._heartbeat_gap:
-            self._heartbeat_gap = True
-            self.summary.heartbeat_gaps += 1
-            self.event(f"no HEARTBEAT for {hb_age:.1f} s, but telemetry still arrives: heartbeats lost on the link",
-                       "WARN")
-        elif hb_age <= HEARTBEAT_LOST_S:
-            self._heartbeat_gap = False
+        return LinkObservation(armed=self.status.armed, last_rx_s=self._last_rx_s, last_tx_s=self._last_tx_s,
+                               heartbeat_rx_s=self.status.last_heartbeat_s, heartbeat_usec=self._heartbeat_usec,
+                               odometry_usec=est.odometry_time_usec, odometry_rx_s=est.odometry_rx_s,
+                               imu_rx_s=est.imu_rx_s, last_refusal=est.last_refusal,
+                               refusing=frozenset(kind for kind, on in self._refusing.items() if on))
 
     async def supervise(self) -> None:
         while True:
             await asyncio.sleep(SUPERVISOR_PERIOD_S)
-            now = self.clock()
-            armed = self.status.armed
-            self.check_heartbeat(now, armed)
-            age = self.telemetry_age_s(now)
-            if age > (GROUND_SILENCE_S if self.patient(armed) else TELEMETRY_LOST_S):
-                self.abort(Cause.LOST, f"telemetry lost: no {self._missing()} for {age:.2f} s")
-            age = self.hold_age_s(now)
-            if age > TELEMETRY_STALE_S and not self._stale:
-                self._stale = True
-                held = ("the last thrust, zero torques" if self.setup.mode is SetpointMode.ACTUATOR
-                        else "the last setpoint")
-                self.event(f"telemetry stale: no {self._missing(hold=True)} for {age * 1e3:.0f} ms, holding {held}"
-                           if armed else f"no ODOMETRY for {age * 1e3:.0f} ms: waiting for the vehicle (disarmed)",
-                           "WARN")
-            elif age <= TELEMETRY_STALE_S and self._stale:
-                self._stale = False
-                self.event("telemetry back")
+            for finding in self.supervisor.check(self.clock(), self.observation()):
+                self._act(finding)
+
+    def _act(self, finding: Finding | None) -> None:
+        """Act on a supervisor's verdict: the vehicle lost or taken over ends the flight, the rest is a line."""
+        if finding is None:
+            return
+        if finding.verdict is Verdict.LOST:
+            self.abort(Cause.LOST, finding.text)
+        elif finding.verdict is Verdict.TAKEN_OVER:
+            self._taken_over = True
+            self.abort(Cause.REFUSED, finding.text)
+        else:
+            self.event(finding.text, "INFO" if finding.verdict is Verdict.FRESH else "WARN")
 
     # --- control -----------------------------------------------------------------------------------------------------
     async def lockstep_loop(self) -> None:
@@ -551,12 +350,13 @@ class _Flight:
         if self._t_stream0 is None:
             self._t_stream0 = t
         kind = SETPOINT_OF_PHASE[self.phase]
-        if kind is SetpointKind.CONTROL:
-            self._control(t, time_usec)
-        elif kind is SetpointKind.IDLE:
-            self._send(self.encoder.idle(time_usec))
-        elif kind is SetpointKind.HOLD:
-            self._hold(time_usec)
+        if kind is not SetpointKind.NONE:
+            est, status = self.estimator.estimate, self.status
+            result = self.control.step(kind, t, time_usec, est,
+                                       status.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
+                                       self.supervisor.stale)
+            self._send(result.msg)
+            self._after_step(result, t, est, time_usec)
         self.loop_stats.steps += 1
         waiter = self._waiter
         if waiter is not None and not waiter.future.done() and waiter.predicate(t):
@@ -564,71 +364,22 @@ class _Flight:
                 self._gate.clear()
             waiter.future.set_result(t)
 
-    def _control(self, t: float, time_usec: int) -> None:
-        est = self.estimator.estimate
-        if self._t_control0 is None:
-            self._t_control0 = t
-            self.controller.reset(1, 0.0, est, self.reference.sample(0.0))
-            self.guard.reset()
-        on_ground = self.status.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
-        if self._ground_hold is not None and on_ground != self._held:
-            self._held = on_ground                      # integrators held while resting (AdaptiveMrise)
-            self._ground_hold(np.array([on_ground]))
-        tc = t - self._t_control0
-        phase = self.plan.phase_after_arming(tc)
-        if phase is not self.phase and phase is not Phase.DONE:
-            self.phase = phase
-            self.event(f"{phase.value}: t = {tc:.2f} s")
-        if self._stale and not self.setup.lockstep:
-            self.loop_stats.stale_steps += 1
-            self._hold_gap = True
-            self._send(self.encoder.hold(time_usec))
-            return
-        ref = self.reference.sample(tc)
-        diverged = self.guard.check(tc, est, ref, self.controller.signals)
-        if diverged is not None:
-            self.abort(Cause.DIVERGED, diverged)        # the shutdown lands; until then the last command holds
-            self._hold(time_usec)
-            return
-        try:
-            cmd = self.controller.update(self._controller_time(tc), est, ref)
-            msg = self.encoder.command(cmd, time_usec)
-        except (ValueError, ArithmeticError) as exc:    # NonFiniteCommand is a ValueError
-            self.abort(Cause.ERROR, f"controller {self.controller.name} failed at t = {tc:.3f} s: {exc}")
-            self._hold(time_usec)
-            return
-        self._send(msg)
-        self.track.record(tc, est, ref, cmd)
-        if self._tick_hook is not None:
+    def _after_step(self, result: StepResult, t: float, est, time_usec: int) -> None:
+        if result.phase is not None:
+            self.phase = result.phase
+            self.event(f"{result.phase.value}: t = {t - self.control.t_control0:.2f} s")
+        if result.diverged is not None:
+            self.abort(Cause.DIVERGED, result.diverged)        # the shutdown lands; until then the last command holds
+        elif result.failed is not None:
+            self.abort(Cause.ERROR, result.failed)
+        elif result.cmd is not None and self._tick_hook is not None:
             # callables: a hook that logs at a lower rate builds them only for the steps it keeps
-            self._tick_hook(time_usec * 1e-6, est, ref, cmd, self.controller.signals, self.link_stats)
-
-    def _controller_time(self, tc: float) -> float:
-        """The controller's clock: controller time less the time held on stale telemetry and the excess of every gap
-        longer than CONTROL_DT_MAX_S (the process was not scheduled). The controllers integrate over t - t_previous;
-        across a hold or a stall that would be one step of hundreds of ms on errors nobody observed (it made
-        lambda-hat jump 900x after a 300 ms sensor fault, and 13.5 N m of torque after a 124 ms stall, measured),
-        so such a gap counts as one control period, as PX4's loops bound their dt (mc_rate_control: dt constrained
-        to 20 ms). The reference keeps real time."""
-        gap = tc - self._tc_updated
-        if self._hold_gap or gap > CONTROL_DT_MAX_S:
-            self.loop_stats.long_gaps += not self._hold_gap
-            self._held_s += max(0.0, gap - 1.0 / self.setup.rate_hz)
-            self._hold_gap = False
-        self._tc_updated = tc
-        return tc - self._held_s
-
-    def _hold(self, time_usec: int) -> None:
-        """Send the last command again, re-stamped (the hook sees only steps in which the controller ran)."""
-        self._send(self.encoder.repeat(time_usec))
+            self._tick_hook(time_usec * 1e-6, est, result.ref, result.cmd, self.setup.controller.signals,
+                            self.link_stats)
 
     def _send(self, msg) -> None:
         self.conn.send(msg)
         self._last_tx_s = self.clock()
-
-    @property
-    def controller(self) -> Controller:
-        return self.setup.controller
 
     def link_stats(self) -> dict[str, float]:
         s, ls = self.conn.link.stats, self.loop_stats
@@ -680,8 +431,9 @@ class _Flight:
             name = kind.name if kind is not None else f"MAV_TYPE {self.status.mav_type}"
             raise FlightError(Cause.NO_VEHICLE, f"vehicle {self.target[0]}/{self.target[1]} is {name}, not a "
                                                 f"multicopter: refusing to fly it")
-        self.encoder = SetpointEncoder(self.setup.mode, self.setup.nominal, target_system=self.target[0],
-                                       target_component=self.target[1])
+        self.control = ControlStep(self.setup.controller, self.setup.nominal, self.setup.mode, self.setup.rate_hz,
+                                   self.setup.guard, target=self.target, lockstep=self.setup.lockstep,
+                                   stats=self.loop_stats)
         self.event(f"vehicle {self.target[0]}/{self.target[1]} on {self.setup.endpoint}")
 
     async def configure(self) -> None:
@@ -709,7 +461,7 @@ class _Flight:
                 raise FlightError(Cause.NO_VEHICLE, f"no telemetry: ODOMETRY and HIGHRES_IMU not received within "
                                                     f"{TELEMETRY_TIMEOUT_S:g} s of requesting them")
             if self.clock() >= kick_from:
-                self._send(self.encoder.idle(max(self.estimator.odometry_time_usec, 0)))
+                self._send(self.control.encoder.idle(max(self.estimator.odometry_time_usec, 0)))
             try:
                 async with asyncio.timeout(KICK_PERIOD_S):
                     await self._telemetry.wait()
@@ -722,13 +474,13 @@ class _Flight:
         q = est.q_enu_flu[0]
         yaw = math.atan2(2.0 * (q[0] * q[3] + q[1] * q[2]), 1.0 - 2.0 * (q[2] ** 2 + q[3] ** 2))
         try:
-            self.reference = WithTakeoff(self.setup.trajectory, start_position_enu=tuple(est.p_enu[0]),
+            reference = WithTakeoff(self.setup.trajectory, start_position_enu=tuple(est.p_enu[0]),
                                          start_yaw=yaw)
         except TrajectoryError as exc:
             raise FlightError(Cause.ERROR, f"take-off from {np.round(est.p_enu[0], 2)} m: {exc}") from None
-        self.plan = FlightPlan(takeoff_s=self.reference.takeoff_duration_s, track_s=self.setup.duration_s,
+        self.plan = FlightPlan(takeoff_s=reference.takeoff_duration_s, track_s=self.setup.duration_s,
                                prestream_s=self.setup.prestream_s)
-        self.track = TrackLog([(self.plan.takeoff_s, self.plan.controlled_s)], 1.0 / self.setup.rate_hz)
+        self.control.start(reference, self.plan)
 
     async def fly(self) -> None:
         """Stream, OFFBOARD, arm, take off, fly the trajectory (the sequencer's table)."""
@@ -741,8 +493,9 @@ class _Flight:
         await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1], "arming")
         self.phase = Phase.TAKEOFF
         self.event(f"take-off: {self.plan.takeoff_s:.2f} s onto {self.setup.trajectory.name}")
-        await self._step_until(lambda t: self._t_control0 is not None
-                               and t - self._t_control0 >= self.plan.controlled_s)
+        control = self.control
+        await self._step_until(lambda t: control.t_control0 is not None
+                               and t - control.t_control0 >= self.plan.controlled_s)
         self.event("trajectory done")
 
     async def shutdown(self, cause: Cause) -> str:
@@ -858,52 +611,10 @@ class _Flight:
             self._reason = f"{self._reason}; landed and disarmed"
 
     def finish_summary(self, wall_s: float) -> FlightSummary:
-        s, plan, ls = self.summary, self.plan, self.conn.link.stats
-        if plan is not None and self.track.k:
-            s.controlled_s = self.track.last_t
-            s.takeoff_s = min(plan.takeoff_s, s.controlled_s)
-            s.tracked_s = max(0.0, min(s.controlled_s - plan.takeoff_s, plan.track_s))
-            s.tracking = self.track.metrics()
-            s.diverged_at_s = self.track.diverged_at_s
-        s.control_steps = self.loop_stats.steps
-        s.deadline_misses, s.stale_steps = self.loop_stats.deadline_misses, self.loop_stats.stale_steps
-        s.long_gaps = self.loop_stats.long_gaps
-        s.messages_received, s.messages_sent, s.messages_lost = ls.messages_received, ls.messages_sent, ls.lost
-        s.link_errors, s.wall_s = ls.errors, wall_s
-        s.datagrams_received = ls.datagrams_in
-        s.refused = self.estimator.stats.faults_by_reason()
-        return s
-
-
-def warm_up(setup: FlightSetup) -> None:
-    """Run every per-step call of a flight once on throw-away inputs: estimator (both ODOMETRY velocity frames, the
-    gyro derivative), controller (ground hold on and off), signals, setpoint encoder, tracking metrics. The first
-    call of a numba kernel loads it from its cache (0.2 s for the adaptive MRISE) or, on a fresh machine, compiles
-    it (seconds); in the first control step that would stall a lockstep plant past its timeout (docs/lockstep.md
-    6). The controller is reset when it takes over, so nothing of this reaches the flight."""
-    dt, g = 1.0 / setup.rate_hz, setup.nominal.gravity_m_s2
-    estimator = Estimator(g)
-    for k, child in ((1, mavlink.MAV_FRAME_LOCAL_NED), (2, mavlink.MAV_FRAME_BODY_FRD)):
-        usec = round(k * dt * 1e6)
-        estimator.on_highres_imu(messages.highres_imu(time_usec=usec, acc_frd=(0.0, 0.0, -g),
-                                                      gyro_frd=(0.0, 0.0, 0.0)), 0.0)
-        estimator.on_odometry(messages.odometry(time_usec=usec, position_ned=(0.0, 0.0, 0.0),
-                                                q_ned_frd=(1.0, 0.0, 0.0, 0.0), velocity_ned=(0.0, 0.0, 0.0),
-                                                rates_frd=(0.0, 0.0, 0.0), child_frame_id=child), 0.0)
-    est, ref = estimator.estimate, setup.trajectory.sample(0.0)
-    controller, hold = setup.controller, getattr(setup.controller, "set_ground_hold", None)
-    controller.reset(1, 0.0, est, ref)
-    track = TrackLog([(0.0, 1.0)], dt)
-    encoder = SetpointEncoder(setup.mode, setup.nominal)
-    for k, on_ground in ((1, True), (2, False)):
-        if hold is not None:
-            hold(np.array([on_ground]))
-        cmd = controller.update(k * dt, est, ref)
-        track.record(k * dt, est, ref, cmd)
-        encoder.command(cmd, k)
-    controller.signals()
-    encoder.repeat(3)
-    encoder.idle(4)
+        track = self.control.track if self.control is not None else None
+        return finish_summary(self.summary, plan=self.plan, track=track, loop=self.loop_stats,
+                              link=self.conn.link.stats, refused=self.estimator.stats.faults_by_reason(),
+                              heartbeat_gaps=self.supervisor.heartbeat_gaps, wall_s=wall_s)
 
 
 async def _run_tasks(flight: _Flight) -> None:

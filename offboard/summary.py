@@ -105,3 +105,22 @@ class FlightSummary:
                    f"({self.loss_pct:.2f} %), {self.link_errors} dropped as invalid, {self.heartbeat_gaps} heartbeat "
                    f"gaps")
         return out
+
+
+def finish_summary(s: FlightSummary, *, plan, track: TrackLog | None, loop, link, refused: dict[str, int],
+                   heartbeat_gaps: int, wall_s: float) -> FlightSummary:
+    """Fill `s` at the end of a flight: the phases flown and the tracking metrics from `track` (the plan's
+    windows), the control loop's counts (`offboard.control_step.LoopStats`), the link's
+    (`mavlink_bridge.link.LinkStats`), the estimator's refusals by reason."""
+    if plan is not None and track is not None and track.k:
+        s.controlled_s = track.last_t
+        s.takeoff_s = min(plan.takeoff_s, s.controlled_s)
+        s.tracked_s = max(0.0, min(s.controlled_s - plan.takeoff_s, plan.track_s))
+        s.tracking = track.metrics()
+        s.diverged_at_s = track.diverged_at_s
+    s.control_steps = loop.steps
+    s.deadline_misses, s.stale_steps, s.long_gaps = loop.deadline_misses, loop.stale_steps, loop.long_gaps
+    s.messages_received, s.messages_sent, s.messages_lost = link.messages_received, link.messages_sent, link.lost
+    s.link_errors, s.datagrams_received, s.wall_s = link.errors, link.datagrams_in, wall_s
+    s.refused, s.heartbeat_gaps = refused, heartbeat_gaps
+    return s

@@ -1,81 +1,122 @@
-"""The app's vehicle-loss rule and its kernel warm-up, without sockets: a `_Flight` on a stub connection, clock
-values passed in."""
+"""The app's link supervisor (offboard.supervisor), driven directly: observations and clock values in, verdicts
+out; no socket, no flight object, no private field."""
 from __future__ import annotations
+
+import dataclasses
 
 import pytest
 
-from mavlink_bridge import px4
 from mavlink_bridge.px4 import Px4Mode
-from offboard.app import HEARTBEAT_LOST_S, SILENCE_LOST_S, Cause, FlightSetup, _Flight, warm_up
-from offboard.controllers import CONTROLLERS, make_controller
-from offboard.setpoints import SetpointMode
-from offboard.trajectories import from_spec
-from sitl_plant.vehicle.params import load_vehicle
+from offboard.supervisor import (GROUND_SILENCE_S, HEARTBEAT_LOST_S, SILENCE_LOST_S, TELEMETRY_LOST_S,
+                                 TELEMETRY_STALE_S, LinkObservation, LinkSupervisor, Verdict)
 
 
-class StubConnection:
-    def send(self, msg) -> bool:
-        return True
+def seen(now: float, armed: bool = True, **changes) -> LinkObservation:
+    """A vehicle heard from in every way at `now` (heartbeat, datagram, ODOMETRY, HIGHRES_IMU), with `changes`."""
+    obs = LinkObservation(armed=armed, last_rx_s=now, last_tx_s=now - 0.002, heartbeat_rx_s=now,
+                          odometry_usec=int(now * 1e6), odometry_rx_s=now, imu_rx_s=now)
+    return dataclasses.replace(obs, **changes)
 
 
-def setup(controller: str = "amrise", mode: SetpointMode = SetpointMode.ACTUATOR, lockstep: bool = False):
-    nominal = load_vehicle("os4")
-    return FlightSetup(endpoint="udpin:127.0.0.1:14540", nominal=nominal,
-                       controller=make_controller(controller, nominal), trajectory=from_spec("helix:z=2"),
-                       duration_s=30.0, mode=mode, lockstep=lockstep)
+def verdicts(findings) -> list[Verdict]:
+    return [f.verdict for f in findings]
 
 
-def flight(armed: bool = True, lockstep: bool = False) -> tuple[_Flight, list[str]]:
-    lines: list[str] = []
-    f = _Flight(setup(lockstep=lockstep), StubConnection(), None, lines.append)
-    f.status.on_heartbeat(px4.heartbeat(Px4Mode.OFFBOARD, armed), 0.0)
-    return f, lines
+def test_a_vehicle_heard_from_gives_no_verdict():
+    sup = LinkSupervisor(lockstep=False)
+    assert sup.check(1.0, seen(1.0)) == [] and not sup.stale and sup.heartbeat_gaps == 0
 
 
 def test_a_heartbeat_gap_with_live_telemetry_is_a_counted_warning_not_a_loss():
-    f, lines = flight()
+    sup = LinkSupervisor(lockstep=False)
     late = HEARTBEAT_LOST_S + 0.1
-    for now in (late, late + 0.02, late + 0.5):       # telemetry keeps arriving all along
-        f._last_rx_s = now - 0.004
-        f.check_heartbeat(now, armed=True)
-    assert f._cause is None and f.summary.heartbeat_gaps == 1
-    assert lines == ["no HEARTBEAT for 1.6 s, but telemetry still arrives: heartbeats lost on the link"]
-    f.status.on_heartbeat(px4.heartbeat(Px4Mode.OFFBOARD, True), 2.0)     # the next one arrives ...
-    f.check_heartbeat(2.01, armed=True)
-    f._last_rx_s = 2.0 + late
-    f.check_heartbeat(2.0 + late, armed=True)                               # ... and another gap follows
-    assert f._cause is None and f.summary.heartbeat_gaps == 2
+    found = [sup.check(now, seen(now, heartbeat_rx_s=0.0)) for now in (late, late + 0.02, late + 0.5)]
+    assert [verdicts(f) for f in found] == [[Verdict.HEARTBEAT_GAP], [], []]     # once per gap
+    assert found[0][0].text == "no HEARTBEAT for 1.6 s, but telemetry still arrives: heartbeats lost on the link"
+    assert sup.check(2.01, seen(2.01, heartbeat_rx_s=2.0)) == []                  # the next one arrives ...
+    now = 2.0 + late
+    assert verdicts(sup.check(now, seen(now, heartbeat_rx_s=2.0))) == [Verdict.HEARTBEAT_GAP]   # ... another gap
+    assert sup.heartbeat_gaps == 2
 
 
 def test_no_heartbeat_and_no_message_at_all_is_a_lost_vehicle():
-    f, lines = flight()
-    f._last_rx_s = 0.8
-    f.check_heartbeat(0.8 + SILENCE_LOST_S + 0.01, armed=True)      # silent, but the heartbeat is only 1.3 s old
-    assert f._cause is None
-    f.check_heartbeat(HEARTBEAT_LOST_S + 0.1, armed=True)
-    assert f._cause is Cause.LOST and f._reason == "vehicle lost: no HEARTBEAT for 1.6 s, no message for 0.80 s"
+    sup = LinkSupervisor(lockstep=False)
+    quiet = seen(0.8, heartbeat_rx_s=0.0)          # the last of everything at 0.8 s, the last heartbeat at 0
+    now = 0.8 + SILENCE_LOST_S + 0.01              # silent, but the heartbeat is only 1.31 s old: telemetry lost
+    assert verdicts(sup.check(now, quiet)) == [Verdict.LOST, Verdict.STALE]
+    assert sup.check(now, quiet)[0].text.startswith("telemetry lost: no ODOMETRY for 0.51 s")
+    sup = LinkSupervisor(lockstep=False)
+    found = sup.check(HEARTBEAT_LOST_S + 0.1, quiet)
+    assert found[0].verdict is Verdict.LOST
+    assert found[0].text == "vehicle lost: no HEARTBEAT for 1.6 s, no message for 0.80 s"
 
 
-def test_on_the_ground_disarmed_a_silent_vehicle_is_given_time():
-    f, lines = flight(armed=False)
-    f._last_rx_s = 0.0
-    f.check_heartbeat(60.0, armed=False)                 # a plant compiling its kernels on first use
-    assert f._cause is None and f.summary.heartbeat_gaps == 0 and lines == []    # silent: not a link gap
-    f.check_heartbeat(121.0, armed=False)
-    assert f._cause is Cause.LOST
+def test_on_the_ground_disarmed_before_any_telemetry_a_silent_vehicle_is_given_time():
+    sup = LinkSupervisor(lockstep=False)
+    booting = LinkObservation(armed=False, last_rx_s=0.0, last_tx_s=-1.0, heartbeat_rx_s=0.0, odometry_rx_s=60.0,
+                              imu_rx_s=60.0)         # (the odometry times only keep the telemetry rules quiet)
+    assert sup.check(60.0, booting) == [] and sup.heartbeat_gaps == 0     # a plant compiling its kernels
+    found = sup.check(GROUND_SILENCE_S + 1.0, booting)
+    assert found[0].verdict is Verdict.LOST and found[0].text.startswith("vehicle lost: no HEARTBEAT for 121.0 s")
+    flowing = dataclasses.replace(booting, odometry_usec=0)         # once telemetry flowed, the normal limits
+    assert Verdict.LOST in verdicts(LinkSupervisor(lockstep=False).check(HEARTBEAT_LOST_S + 0.1, flowing))
+
+
+def test_stale_telemetry_holds_then_releases_with_one_line_each():
+    sup = LinkSupervisor(lockstep=False, held="the last thrust, zero torques")
+    now = 1.0 + TELEMETRY_STALE_S + 0.01
+    found = sup.check(now, seen(now, odometry_rx_s=1.0))
+    assert verdicts(found) == [Verdict.STALE] and sup.stale
+    assert found[0].text == "telemetry stale: no ODOMETRY for 110 ms, holding the last thrust, zero torques"
+    assert sup.check(now + 0.02, seen(now + 0.02, odometry_rx_s=1.0)) == []        # said once
+    assert verdicts(sup.check(now + 0.04, seen(now + 0.04))) == [Verdict.FRESH] and not sup.stale
+
+
+def test_stale_while_disarmed_says_it_waits():
+    sup = LinkSupervisor(lockstep=False)
+    found = sup.check(1.2, seen(1.2, armed=False, odometry_rx_s=1.0))
+    assert [f.text for f in found] == ["no ODOMETRY for 200 ms: waiting for the vehicle (disarmed)"]
+
+
+def test_refused_samples_are_named_in_the_telemetry_loss():
+    sup = LinkSupervisor(lockstep=False)
+    now = 1.0 + TELEMETRY_LOST_S + 0.01
+    obs = seen(now, odometry_rx_s=1.0, refusing=frozenset({"ODOMETRY"}), last_refusal="ODOMETRY: position nan")
+    assert sup.check(now, obs)[0].text == ("telemetry lost: no valid ODOMETRY (ODOMETRY: position nan) for "
+                                           "0.51 s")
+
+
+def test_in_real_time_the_older_of_odometry_and_imu_is_lost_but_only_odometry_holds():
+    sup = LinkSupervisor(lockstep=False)
+    now = 1.0 + TELEMETRY_LOST_S + 0.01
+    found = sup.check(now, seen(now, imu_rx_s=1.0))        # no HIGHRES_IMU: the estimator flies on ODOMETRY
+    assert verdicts(found) == [Verdict.LOST] and "no HIGHRES_IMU" in found[0].text and not sup.stale
 
 
 def test_in_lockstep_silence_counts_from_the_setpoint_still_unanswered():
-    f, _ = flight(lockstep=True)
-    f._last_rx_s, f._last_tx_s = 5.0, 4.0                # answered: a pause for a command is not silence
-    assert f.silence_s(9.0) == 0.0
-    f._last_tx_s = 6.0
-    assert f.silence_s(9.0) == 3.0
+    sup = LinkSupervisor(lockstep=True)
+    answered = seen(5.0, last_tx_s=4.0, heartbeat_usec=5_000_000)   # answered: a pause for a command is not silence
+    assert sup.silence_s(9.0, answered) == 0.0 and sup.telemetry_age_s(9.0, answered) == 0.0
+    assert sup.check(9.0, answered) == []
+    unanswered = dataclasses.replace(answered, last_tx_s=6.0)
+    assert sup.silence_s(9.0, unanswered) == 3.0
+    assert Verdict.LOST in verdicts(sup.check(9.0, unanswered))
 
 
-@pytest.mark.parametrize("controller", list(CONTROLLERS))
-@pytest.mark.parametrize("mode", list(SetpointMode))
-def test_warm_up_runs_every_per_step_call_of_each_controller_and_mode(controller, mode):
-    s = setup(controller, mode)
-    warm_up(s)
-    assert s.controller.signals()          # the controller was run (and is reset again when it takes over)
+def test_in_lockstep_the_heartbeat_age_is_telemetry_time():
+    sup = LinkSupervisor(lockstep=True)
+    obs = seen(100.0, heartbeat_rx_s=0.0, heartbeat_usec=9_000_000, odometry_usec=10_000_000)
+    assert sup.heartbeat_age_s(100.0, obs) == pytest.approx(1.0)   # 100 s of wall time: a slow lockstep
+    assert sup.check(100.0, obs) == []
+
+
+@pytest.mark.parametrize("armed, mode, what", [
+    (False, Px4Mode.OFFBOARD, "disarmed"), (True, Px4Mode.AUTO_LAND, "left OFFBOARD for AUTO.LAND")])
+def test_a_vehicle_that_leaves_offboard_after_having_been_in_it_was_taken_over(armed, mode, what):
+    sup = LinkSupervisor(lockstep=False)
+    assert sup.on_heartbeat(True, armed, mode, 0, "track") is None       # not yet seen in OFFBOARD: nothing inferred
+    assert sup.on_heartbeat(True, True, Px4Mode.OFFBOARD, 0, "track") is None
+    assert sup.on_heartbeat(False, armed, mode, 0, "land") is None       # not controlling: the app's own landing
+    found = sup.on_heartbeat(True, armed, mode, 0, "track")
+    assert found.verdict is Verdict.TAKEN_OVER
+    assert found.text == f"the vehicle {what} during the track: its failsafe or another client took over"

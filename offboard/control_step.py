@@ -1,0 +1,169 @@
+"""One control step of the offboard app, without I/O: estimate in, the setpoint message to send out.
+
+`ControlStep` owns what a step touches: the controller, the divergence guard, the setpoint encoder, the reference
+(take-off + trajectory), the tracking log and the controller's dt bookkeeping. Its one entry point is
+`step(kind, t, time_usec, est, on_ground, stale)` on one clock, the flight time t [s] (telemetry time in
+lockstep, the monotonic clock in real time); `offboard.app` sends what it returns and acts on its verdicts (a
+phase entered, the guard tripped, the controller failed). `warm_up` runs every kernel of a step once.
+"""
+from __future__ import annotations
+
+from array import array
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from mavlink_bridge import mavlink, messages
+from offboard.controllers.base import Command, Controller, Estimate, Reference, Trajectory
+from offboard.estimator import Estimator
+from offboard.guard import LAMBDA_SIGNALS, DivergenceGuard, GuardLimits
+from offboard.sequencer import FlightPlan, Phase, SetpointKind
+from offboard.setpoints import SetpointEncoder, SetpointMode
+from offboard.summary import TrackLog
+from sitl_plant.vehicle.params import VehicleParams
+
+if TYPE_CHECKING:
+    from offboard.app import FlightSetup
+
+# The longest time one controller update integrates: a longer gap between two updates (the process was not
+# scheduled) counts as one control period, as PX4's loops bound their dt (mc_rate_control: dt constrained to
+# 20 ms). Why, with the measurements: docs/offboard-app.md, "Control-step dt".
+CONTROL_DT_MAX_S = 0.02
+
+
+@dataclass
+class LoopStats:
+    """Timing of the control loop (wall clock)."""
+
+    steps: int = 0
+    deadline_misses: int = 0
+    stale_steps: int = 0
+    long_gaps: int = 0               # controller updates after a gap > CONTROL_DT_MAX_S, integrated as one period
+    lateness_s: array = field(default_factory=lambda: array("d"))   # fixed rate: wake-up time minus its slot
+    compute_s: array = field(default_factory=lambda: array("d"))    # one step's work
+    rtt_s: array = field(default_factory=lambda: array("d"))        # lockstep: setpoint sent -> next sample
+
+
+@dataclass
+class StepResult:
+    """What one step asks of the app: send `msg`; then report `phase` (entered now), stop for `diverged` or
+    `failed` (one line each). `cmd` / `ref` are set when the controller ran (for the logging hook)."""
+
+    msg: object
+    cmd: Command | None = None
+    ref: Reference | None = None
+    phase: Phase | None = None
+    diverged: str | None = None
+    failed: str | None = None
+
+
+class ControlStep:
+    """The control step of one flight (module docstring). `start(reference, plan)` once the take-off is known."""
+
+    def __init__(self, controller: Controller, nominal: VehicleParams, mode: SetpointMode, rate_hz: float,
+                 guard: GuardLimits = GuardLimits(), *, target: tuple[int, int] = (1, 1), lockstep: bool = False,
+                 stats: LoopStats | None = None) -> None:
+        self.controller = controller
+        self.encoder = SetpointEncoder(mode, nominal, target_system=target[0], target_component=target[1])
+        self.stats = stats if stats is not None else LoopStats()
+        self.period_s = 1.0 / rate_hz
+        self.lockstep = lockstep
+        # On the body-rate path the vehicle's rate loop makes the torque, so lambda_hat_2 is not watched there
+        # (offboard.guard) and the controller is told its torque is not applied.
+        actuator = mode is SetpointMode.ACTUATOR
+        self.guard = DivergenceGuard(guard, LAMBDA_SIGNALS if actuator else ("lambda_hat_1",))
+        torque_applied = getattr(controller, "set_torque_applied", None)
+        if torque_applied is not None:
+            torque_applied(actuator)
+        self._ground_hold = getattr(controller, "set_ground_hold", None)
+        self.reference: Trajectory | None = None
+        self.plan: FlightPlan | None = None
+        self.track: TrackLog | None = None
+        self.phase: Phase | None = None
+        self.t_control0: float | None = None     # flight time at which the controller took over
+        self._held: bool | None = None            # the ground hold last set
+        self._held_s = 0.0                        # controller time not integrated (holds, long gaps)
+        self._tc_updated = 0.0                    # controller time of the last update
+        self._hold_gap = False                    # steps were held since that update
+
+    def start(self, reference: Trajectory, plan: FlightPlan) -> None:
+        self.reference, self.plan = reference, plan
+        self.track = TrackLog([(plan.takeoff_s, plan.controlled_s)], self.period_s)
+
+    def step(self, kind: SetpointKind, t: float, time_usec: int, est: Estimate, on_ground: bool,
+             stale: bool) -> StepResult:
+        """The setpoint of `kind` at flight time t [s], echoing telemetry time `time_usec`."""
+        if kind is SetpointKind.CONTROL:
+            return self._control(t, time_usec, est, on_ground, stale)
+        if kind is SetpointKind.IDLE:
+            return StepResult(self.encoder.idle(time_usec))
+        return StepResult(self.encoder.repeat(time_usec))   # HOLD: the last command sent, re-stamped
+
+    def _control(self, t: float, time_usec: int, est: Estimate, on_ground: bool, stale: bool) -> StepResult:
+        if self.t_control0 is None:
+            self.t_control0 = t
+            self.controller.reset(1, 0.0, est, self.reference.sample(0.0))
+            self.guard.reset()
+        if self._ground_hold is not None and on_ground != self._held:
+            self._held = on_ground                      # integrators held while resting (AdaptiveMrise)
+            self._ground_hold(np.array([on_ground]))
+        tc = t - self.t_control0
+        phase = self.plan.phase_after_arming(tc)
+        entered = None
+        if phase is not self.phase and phase is not Phase.DONE:
+            self.phase = entered = phase
+        if stale and not self.lockstep:
+            self.stats.stale_steps += 1
+            self._hold_gap = True
+            return StepResult(self.encoder.hold(time_usec), phase=entered)
+        ref = self.reference.sample(tc)
+        diverged = self.guard.check(tc, est, ref, self.controller.signals)
+        if diverged is not None:                        # the shutdown lands; until then the last command holds
+            return StepResult(self.encoder.repeat(time_usec), phase=entered, diverged=diverged)
+        try:
+            cmd = self.controller.update(self._controller_time(tc), est, ref)
+            msg = self.encoder.command(cmd, time_usec)
+        except (ValueError, ArithmeticError) as exc:    # NonFiniteCommand is a ValueError
+            return StepResult(self.encoder.repeat(time_usec), phase=entered,
+                              failed=f"controller {self.controller.name} failed at t = {tc:.3f} s: {exc}")
+        self.track.record(tc, est, ref, cmd)
+        return StepResult(msg, cmd, ref, entered)
+
+    def _controller_time(self, tc: float) -> float:
+        """The controller's clock: controller time less the time held on stale telemetry and the excess of every
+        gap longer than CONTROL_DT_MAX_S, so such a gap integrates as one control period (docs/offboard-app.md,
+        "Control-step dt"). The reference keeps real time."""
+        gap = tc - self._tc_updated
+        if self._hold_gap or gap > CONTROL_DT_MAX_S:
+            self.stats.long_gaps += not self._hold_gap
+            self._held_s += max(0.0, gap - self.period_s)
+            self._hold_gap = False
+        self._tc_updated = tc
+        return tc - self._held_s
+
+
+def warm_up(setup: FlightSetup) -> None:
+    """Run every per-step call of a flight once on throw-away inputs: estimator (both ODOMETRY velocity frames, the
+    gyro derivative), control step (controller with the ground hold on and off, guard, signals, setpoint encoder,
+    tracking metrics). The first call of a numba kernel loads it from its cache (0.2 s for the adaptive MRISE) or,
+    on a fresh machine, compiles it (seconds); in the first control step that would stall a lockstep plant past its
+    timeout (docs/lockstep.md 6). The controller is reset when it takes over, so nothing of this reaches the
+    flight."""
+    dt, g = 1.0 / setup.rate_hz, setup.nominal.gravity_m_s2
+    estimator = Estimator(g)
+    for k, child in ((1, mavlink.MAV_FRAME_LOCAL_NED), (2, mavlink.MAV_FRAME_BODY_FRD)):
+        usec = round(k * dt * 1e6)
+        estimator.on_highres_imu(messages.highres_imu(time_usec=usec, acc_frd=(0.0, 0.0, -g),
+                                                      gyro_frd=(0.0, 0.0, 0.0)), 0.0)
+        estimator.on_odometry(messages.odometry(time_usec=usec, position_ned=(0.0, 0.0, 0.0),
+                                                q_ned_frd=(1.0, 0.0, 0.0, 0.0), velocity_ned=(0.0, 0.0, 0.0),
+                                                rates_frd=(0.0, 0.0, 0.0), child_frame_id=child), 0.0)
+    est = estimator.estimate
+    step = ControlStep(setup.controller, setup.nominal, setup.mode, setup.rate_hz, setup.guard)
+    step.start(setup.trajectory, FlightPlan(takeoff_s=0.0, track_s=1.0))
+    for k, on_ground in ((1, True), (2, False)):
+        step.step(SetpointKind.CONTROL, k * dt, k, est, on_ground, stale=False)
+    setup.controller.signals()
+    step.step(SetpointKind.HOLD, 3 * dt, 3, est, False, stale=False)
+    step.step(SetpointKind.IDLE, 4 * dt, 4, est, False, stale=False)

@@ -1,0 +1,170 @@
+"""The offboard app's link supervisor as pure rules: what the app observed in, verdicts out (after h11).
+
+No socket, no clock, no await: `offboard.app` builds a `LinkObservation` from its estimator and the vehicle's
+status every SUPERVISOR_PERIOD_S, calls `LinkSupervisor.check(now, observation)` and acts on the verdicts (a LOST
+ends the flight, a STALE holds the last command); on each HEARTBEAT it calls `on_heartbeat`, the take-over rule.
+The numbers and what each protects:
+
+| rule                | verdict        | when                                                                        |
+|---------------------|----------------|-----------------------------------------------------------------------------|
+| vehicle lost        | LOST           | no HEARTBEAT for HEARTBEAT_LOST_S and no message at all for SILENCE_LOST_S  |
+| heartbeat gap       | HEARTBEAT_GAP  | no HEARTBEAT for HEARTBEAT_LOST_S while messages still arrive (once a gap)  |
+| telemetry lost      | LOST           | no valid ODOMETRY (or, in real time, HIGHRES_IMU) for TELEMETRY_LOST_S      |
+| telemetry stale     | STALE / FRESH  | no valid ODOMETRY for TELEMETRY_STALE_S: hold the last command; and back    |
+| taken over          | TAKEN_OVER     | in OFFBOARD and armed since the take-off began, then a HEARTBEAT otherwise  |
+
+Disarmed before any telemetry every limit is GROUND_SILENCE_S (a plant compiling its kernels). In lockstep the
+plant only answers setpoints: silence and telemetry age count from the last setpoint still unanswered, and the
+heartbeat age in telemetry time (a slow lockstep is not a lost vehicle).
+"""
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+from mavlink_bridge.px4 import Px4Mode
+
+HEARTBEAT_LOST_S = 1.5          # 1.5 missed PX4 heartbeats (1 Hz, HEARTBEAT.hpp) ...
+# ... and nothing else from the vehicle for this long. A lossy link drops heartbeats (at 10 % loss nearly every 40 s
+# flight loses at least one, a 2 s gap) while the telemetry behind them says the vehicle is there: a heartbeat gap
+# with live telemetry is a warning, counted in the summary.
+SILENCE_LOST_S = 0.5
+TELEMETRY_STALE_S = 0.1         # hold the last command after this long without ODOMETRY ...
+TELEMETRY_LOST_S = 0.5          # ... and stop (Land) after this long without ODOMETRY or HIGHRES_IMU, well inside
+                                # PX4's COM_OF_LOSS_T = 1 s (without HIGHRES_IMU alone the estimator's ODOMETRY
+                                # fallback flies it until then: no hold)
+SUPERVISOR_PERIOD_S = 0.02      # how often the app calls `check`
+# A disarmed vehicle that has sent no telemetry yet may pause much longer without harm: an sitl-plant compiles its
+# numba kernels before its first telemetry (15-35 s on a fresh 2-core machine, measured). Once telemetry flows the
+# normal limits hold, disarmed or not: a plant killed on the ground is lost within 0.5 s of the app's next
+# setpoint, not after 120 s.
+GROUND_SILENCE_S = 120.0
+
+
+class Verdict(enum.Enum):
+    LOST = "lost"                    # end the flight (exit 5)
+    HEARTBEAT_GAP = "heartbeat gap"  # a warning, counted in the summary
+    STALE = "stale"                  # hold the last command from now on
+    FRESH = "fresh"                  # telemetry back: control again
+    TAKEN_OVER = "taken over"        # the vehicle's failsafe or another client has it (exit 4)
+
+
+@dataclass(frozen=True)
+class Finding:
+    verdict: Verdict
+    text: str                        # the one line the app reports
+
+
+@dataclass(frozen=True)
+class LinkObservation:
+    """What the app knows at one moment: times [s] on the app's monotonic clock, telemetry times [us]."""
+
+    armed: bool
+    last_rx_s: float                 # the last datagram from the vehicle
+    last_tx_s: float                 # the last setpoint sent
+    heartbeat_rx_s: float | None     # the vehicle's last HEARTBEAT, None before the first
+    heartbeat_usec: int = -1         # telemetry time when that HEARTBEAT came (lockstep), -1 before
+    odometry_usec: int = -1          # telemetry time of the last valid ODOMETRY, -1 before
+    odometry_rx_s: float = -math.inf  # when it came
+    imu_rx_s: float = -math.inf      # when the last valid HIGHRES_IMU came
+    refusing: frozenset[str] = frozenset()   # kinds ("ODOMETRY", "HIGHRES_IMU") whose samples are being refused
+    last_refusal: str = ""           # the estimator's last refusal, quoted with them
+
+
+class LinkSupervisor:
+    """The rules of the module docstring. `stale` (hold the last command) and `heartbeat_gaps` are read-only
+    outcomes; everything else is the observation the caller passes in."""
+
+    def __init__(self, lockstep: bool, held: str = "the last setpoint") -> None:
+        """`held`: what a STALE hold keeps, for its line ("the last thrust, zero torques" in actuator mode)."""
+        self.lockstep = lockstep
+        self._held = held
+        self._stale = False
+        self._in_gap = False
+        self._gaps = 0
+        self._in_offboard = False
+
+    @property
+    def stale(self) -> bool:
+        return self._stale
+
+    @property
+    def heartbeat_gaps(self) -> int:
+        return self._gaps
+
+    # --- ages ------------------------------------------------------------------------------------------------------
+    def heartbeat_age_s(self, now: float, obs: LinkObservation) -> float:
+        if self.lockstep and obs.heartbeat_usec >= 0:
+            return (obs.odometry_usec - obs.heartbeat_usec) * 1e-6
+        return math.inf if obs.heartbeat_rx_s is None else now - obs.heartbeat_rx_s
+
+    def silence_s(self, now: float, obs: LinkObservation) -> float:
+        """Wall time without any datagram (lockstep: since the last setpoint still unanswered)."""
+        if self.lockstep:
+            return now - obs.last_tx_s if obs.last_tx_s > obs.last_rx_s else 0.0
+        return now - obs.last_rx_s
+
+    def telemetry_age_s(self, now: float, obs: LinkObservation) -> float:
+        """Without a valid ODOMETRY, or (real time) HIGHRES_IMU, whichever is older."""
+        if self.lockstep:
+            return now - obs.last_tx_s if obs.last_tx_s > obs.odometry_rx_s else 0.0
+        return now - min(obs.odometry_rx_s, obs.imu_rx_s)
+
+    def hold_age_s(self, now: float, obs: LinkObservation) -> float:
+        """ODOMETRY's age alone in real time (the estimator flies on ODOMETRY without HIGHRES_IMU)."""
+        return self.telemetry_age_s(now, obs) if self.lockstep else now - obs.odometry_rx_s
+
+    # --- rules -----------------------------------------------------------------------------------------------------
+    def check(self, now: float, obs: LinkObservation) -> list[Finding]:
+        """The timing rules at `now` [s, the clock of obs' times]; the findings in the order to act on them."""
+        out: list[Finding] = []
+        patient = not obs.armed and obs.odometry_usec < 0
+        hb_age, silence = self.heartbeat_age_s(now, obs), self.silence_s(now, obs)
+        if hb_age > (GROUND_SILENCE_S if patient else HEARTBEAT_LOST_S) and \
+                silence > (GROUND_SILENCE_S if patient else SILENCE_LOST_S):
+            out.append(Finding(Verdict.LOST, f"vehicle lost: no HEARTBEAT for {hb_age:.1f} s, no message for "
+                                             f"{silence:.2f} s"))
+        elif hb_age > HEARTBEAT_LOST_S and silence <= SILENCE_LOST_S and not self._in_gap:
+            self._in_gap = True
+            self._gaps += 1
+            out.append(Finding(Verdict.HEARTBEAT_GAP, f"no HEARTBEAT for {hb_age:.1f} s, but telemetry still "
+                                                      f"arrives: heartbeats lost on the link"))
+        elif hb_age <= HEARTBEAT_LOST_S:
+            self._in_gap = False
+        age = self.telemetry_age_s(now, obs)
+        if age > (GROUND_SILENCE_S if patient else TELEMETRY_LOST_S):
+            out.append(Finding(Verdict.LOST, f"telemetry lost: no {self._missing(obs)} for {age:.2f} s"))
+        age = self.hold_age_s(now, obs)
+        if age > TELEMETRY_STALE_S and not self._stale:
+            self._stale = True
+            out.append(Finding(Verdict.STALE, f"telemetry stale: no {self._missing(obs, hold=True)} for "
+                                              f"{age * 1e3:.0f} ms, holding {self._held}" if obs.armed else
+                               f"no ODOMETRY for {age * 1e3:.0f} ms: waiting for the vehicle (disarmed)"))
+        elif age <= TELEMETRY_STALE_S and self._stale:
+            self._stale = False
+            out.append(Finding(Verdict.FRESH, "telemetry back"))
+        return out
+
+    def _missing(self, obs: LinkObservation, hold: bool = False) -> str:
+        """Which message the age is about, with the refusal when its samples are being refused."""
+        imu_older = not (self.lockstep or hold or obs.odometry_rx_s <= obs.imu_rx_s)
+        kind = "HIGHRES_IMU" if imu_older else "ODOMETRY"
+        return f"valid {kind} ({obs.last_refusal})" if kind in obs.refusing else kind
+
+    def on_heartbeat(self, controlling: bool, armed: bool, mode: Px4Mode | None, custom_mode: int,
+                     phase: str) -> Finding | None:
+        """The take-over rule, at each vehicle HEARTBEAT while `controlling` (take-off or trajectory, in `phase`).
+        Once the vehicle has said OFFBOARD and armed, a heartbeat saying otherwise means its failsafe or another
+        client took over (a PX4 reports a mode change with its next 1 Hz heartbeat, so until OFFBOARD has been seen
+        nothing is inferred)."""
+        if not controlling:
+            return None
+        if armed and mode is Px4Mode.OFFBOARD:
+            self._in_offboard = True
+            return None
+        if not self._in_offboard:
+            return None
+        what = "disarmed" if not armed else f"left OFFBOARD for {mode.label if mode else f'custom mode {custom_mode:#x}'}"
+        return Finding(Verdict.TAKEN_OVER, f"the vehicle {what} during the {phase}: its failsafe or another client "
+                                           f"took over")
