@@ -21,18 +21,16 @@ from typing import NoReturn
 from offboard.app import EXIT_INTERRUPTED
 from offboard.controllers import CONTROLLERS, UnknownControllerError, make_controller
 from offboard.flight_cli import FLIGHT_USER_ERRORS, add_demo_parser, add_fly_parser
-from offboard.gain_checks import check_gains, violations
 from offboard.gains import GainsError
-from offboard.sensors import OMEGA_DOT_SOURCES, SensorConfig, SensorError
-from offboard.simulate import STARTS, SimulationError, simulate
+from offboard.metrics import MetricsError
 from offboard.trajectories import TrajectoryError, WithTakeoff, from_spec
-from sitl_plant import disturbances
 from sitl_plant.vehicle.params import DEFAULT_VEHICLE, ParamsError, load_vehicle
 from sitl_plant.vehicle.recording_plan import check_log_path
-from sitl_plant.uncertainty import sample_uncertainty
 
-# Errors a user can cause with arguments or files; each carries a one-line message.
-USER_ERRORS = (GainsError, ParamsError, TrajectoryError, SimulationError, SensorError, UnknownControllerError)
+# Errors a user can cause with arguments or files; each carries a one-line message (`simulate` adds SensorError).
+# The in-process closed loop (offboard.simulate, the plant's physics) is imported only by `simulate`: a flight
+# against a real PX4 never loads it.
+USER_ERRORS = (GainsError, ParamsError, TrajectoryError, MetricsError, UnknownControllerError)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -64,8 +62,9 @@ def _overrides(items: Sequence[str]) -> dict[str, object]:
     return out
 
 
-def _disturbance(spec: str) -> disturbances.Disturbance | None:
+def _disturbance(spec: str):
     """none | paper[:AMPLITUDE_N[:T0_S]]: the paper's d_1 = A [sin t, cos t, sin t] N from t0 (0.5 N, 15 s)."""
+    from sitl_plant import disturbances
     kind, *rest = spec.split(":")
     if kind == "none" and not rest:
         return None
@@ -89,6 +88,10 @@ def _windows(duration: float, offset: float) -> tuple[tuple[float, float], ...]:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    from offboard.gain_checks import check_gains, violations
+    from offboard.sensors import SensorConfig
+    from offboard.simulate import simulate
+    from sitl_plant.uncertainty import sample_uncertainty
     logging = args.log is not None or args.spawn
     if args.log is not None:
         check_log_path(args.log)              # now, not after the run
@@ -125,11 +128,24 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(with_simulate: bool = True) -> argparse.ArgumentParser:
+    """`with_simulate=False` leaves out `simulate`, whose options need the in-process closed loop's modules."""
     parser = _Parser(prog="offboard", description="Offboard control of the adaptive MRISE quadrotor law. "
                      "`offboard --udp 14540` (fly) listens on loopback (127.0.0.1) only, unless given HOST:PORT "
                      "(0.0.0.0:14540: every interface); see `offboard fly --help`.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    if with_simulate:
+        _add_simulate_parser(sub)
+    add_fly_parser(sub)
+    add_demo_parser(sub)
+    sub.add_parser("scenario", help="run scenario files over MAVLink: the same as `scenarios run FILE|NAME...` "
+                                    "(see `scenarios run --help`)", add_help=False)
+    return parser
+
+
+def _add_simulate_parser(sub) -> None:
+    from offboard.sensors import OMEGA_DOT_SOURCES
+    from offboard.simulate import STARTS
     sim = sub.add_parser("simulate", help="in-process closed loop with metrics (no MAVLink)")
     sim.add_argument("--controller", choices=list(CONTROLLERS), default="amrise")
     sim.add_argument("--trajectory", default="helix", help="helix, hover, figure8, minsnap:FILE (with :key=value)")
@@ -151,11 +167,6 @@ def build_parser() -> argparse.ArgumentParser:
                      help="write a rerun recording of vehicle 0 (the entity paths of a MAVLink flight)")
     sim.add_argument("--spawn", action="store_true", help="show the recording in a live rerun viewer")
     sim.set_defaults(func=cmd_simulate)
-    add_fly_parser(sub)
-    add_demo_parser(sub)
-    sub.add_parser("scenario", help="run scenario files over MAVLink: the same as `scenarios run FILE|NAME...` "
-                                    "(see `scenarios run --help`)", add_help=False)
-    return parser
 
 
 SUBCOMMANDS = ("simulate", "fly", "demo")
@@ -168,10 +179,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return scenarios_cli.main(["run", *argv[1:]])
     if not argv or argv[0] not in (*SUBCOMMANDS, "-h", "--help"):
         argv.insert(0, "fly")        # `offboard --udp 14540 ...` flies without naming the subcommand
+    simulating = argv[0] in ("simulate", "-h", "--help")
+    errors = (*USER_ERRORS, *FLIGHT_USER_ERRORS, UsageError)
+    if simulating:
+        from offboard.sensors import SensorError
+        errors = (*errors, SensorError)
     try:
-        args = build_parser().parse_args(argv)
+        args = build_parser(with_simulate=simulating).parse_args(argv)
         return args.func(args)
-    except (*USER_ERRORS, *FLIGHT_USER_ERRORS, UsageError) as exc:
+    except errors as exc:
         sys.stderr.write(f"offboard: error: {exc}\n")
         return 2
     except KeyboardInterrupt:

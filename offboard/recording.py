@@ -23,6 +23,7 @@ import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import rerun as rr
@@ -31,10 +32,6 @@ from rerun.error_utils import RerunWarning
 
 from offboard.controllers.base import Command, Estimate, Reference, Trajectory
 from offboard.rerun_blueprint import default_blueprint
-from offboard.simulate import SimResult
-from sitl_plant.disturbances import Disturbance
-from sitl_plant.model import Plant
-from sitl_plant.recording import fill_plant_row
 from sitl_plant.vehicle.params import VehicleParams
 from sitl_plant.vehicle.recording import (APP_CHANNELS, APP_EVENTS, COMMAND_CHANNELS, DESIRED, DESIRED_PATH,
                                           ESTIMATE_AXES, ESTIMATE_CHANNELS, ESTIMATE_EULER, ESTIMATE_POSE, LANDING,
@@ -45,6 +42,10 @@ from sitl_plant.vehicle.recording import (APP_CHANNELS, APP_EVENTS, COMMAND_CHAN
                                           pose_send, scalar_sends, send_scalar, signal_channels, signal_widths,
                                           time_columns)
 from sitl_plant.vehicle.recording_plan import RecordingPlan
+
+if TYPE_CHECKING:                    # an in-process run's types: a MAVLink flight never loads the plant's physics
+    from offboard.simulate import SimResult
+    from sitl_plant.disturbances import Disturbance
 
 
 # --- sends per group (shared by the live hook and SimResult logging) --------------------------------------------
@@ -376,6 +377,8 @@ class FlightRecorder:
 def _plant_block(result: SimResult, vehicle: int, true_params: VehicleParams,
                  disturbance: Disturbance | None) -> np.ndarray:
     """PLANT_CHANNELS rows of a SimResult: its states, with the wrench re-evaluated by a Plant at each time."""
+    from sitl_plant.model import Plant
+    from sitl_plant.recording import fill_plant_row
     plant = Plant(true_params, disturbance=disturbance)
     x, u = result.x[:, vehicle], result.u_cmd_rad_s[:, vehicle]
     lo, hi = true_params.motor_speed_min_rad_s, true_params.motor_speed_max_rad_s

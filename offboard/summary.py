@@ -1,7 +1,7 @@
 """The end-of-flight summary of a MAVLink flight: tracking errors over the trajectory phase, timing, link loss.
 
 The tracking metrics are those of the in-process closed loop, computed by the same code
-(`offboard.simulate.TrackingMetrics`, one numba call per step, no time series kept), with the plant state
+(`offboard.metrics.TrackingMetrics`, one numba call per step, no time series kept), with the plant state
 replaced by what the app knew: the telemetry estimate (p, v, q, Omega); the rotor speeds are unknown to the app and
 left at zero (the summary reports no effort). The app's window is the trajectory phase only: [take-off end,
 take-off end + track] in controller time; the scenarios measure their criteria windows with the same `TrackLog`.
@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from offboard.controllers.base import Command, Estimate, Reference
-from offboard.simulate import DIVERGENCE_M, TrackingMetrics
+from offboard.metrics import DIVERGENCE_M, TrackingMetrics
 
 
 class TrackLog:

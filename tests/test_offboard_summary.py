@@ -7,7 +7,8 @@ import pytest
 
 from offboard.controllers import make_controller
 from offboard.controllers.base import Command, Estimate
-from offboard.simulate import SimulationError, TrackingMetrics, simulate
+from offboard.metrics import TrackingMetrics
+from offboard.simulate import SimulationError, simulate
 from offboard.summary import FlightSummary, TrackLog
 from offboard.trajectories import from_spec
 from sitl_plant.vehicle.params import load_vehicle
