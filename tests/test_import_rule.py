@@ -16,18 +16,6 @@ ROOT = Path(__file__).resolve().parents[1]
 OURS = ("offboard", "sitl_plant", "mavlink_bridge", "scenarios")
 FLIGHT_ENTRIES = ("offboard.cli", "offboard.flight_cli", "offboard.recording")
 
-# Edges of the flight path into the rest of the plant that issue 13 item 3 (TrackingMetrics out of
-# offboard/simulate.py, the simulate-only imports of offboard/cli.py and offboard/recording.py made lazy) cuts.
-# Listed so that no new edge can join them unseen; an entry whose edge is gone is simply deleted.
-PENDING = {
-    ("offboard.cli", "sitl_plant.disturbances"), ("offboard.cli", "sitl_plant.uncertainty"),
-    ("offboard.recording", "sitl_plant.disturbances"), ("offboard.recording", "sitl_plant.model"),
-    ("offboard.recording", "sitl_plant.recording"),
-    ("offboard.sensors", "sitl_plant.model"),
-    ("offboard.simulate", "sitl_plant.disturbances"), ("offboard.simulate", "sitl_plant.model"),
-}
-
-
 def module_file(name: str) -> Path | None:
     base = ROOT.joinpath(*name.split("."))
     for candidate in (base / "__init__.py", base.with_suffix(".py")):
@@ -119,7 +107,7 @@ def test_the_flight_path_imports_only_the_vehicle_sub_package_of_the_plant():
     assert "sitl_plant.vehicle.params" in reached and "offboard.app" in reached   # the walk does reach the flight
     leaks = {(a, b) for a, b in edges if b.split(".")[0] == "scenarios" or
              b.split(".")[0] == "sitl_plant" and not in_vehicle(b)}
-    assert leaks - PENDING == set(), "the flight path imports the plant beyond sitl_plant.vehicle " \
+    assert leaks == set(), "the flight path imports the plant beyond sitl_plant.vehicle " \
                                      "(docs/architecture.md, Import rules)"
 
 
