@@ -48,6 +48,7 @@ from offboard.flight_types import (CONNECT_TIMEOUT_S, EXIT_DIVERGED, EXIT_ERROR,
                                    FlightHook, FlightOutcome, FlightSetup, NullHook)
 from offboard.ticker import Ticker
 from offboard.trajectories import TrajectoryError, WithTakeoff
+from sitl_plant.vehicle.rotations import yaw_from_quat
 
 # --- timing (what each number protects) --------------------------------------------------------------------------
 # Attempts per command of the flight sequence (stream rates, OFFBOARD, arm, Land, disarm), 0.5 s each. MAVSDK
@@ -471,8 +472,7 @@ class _Flight:
     def prepare_reference(self) -> None:
         """Take-off from where the vehicle stands onto the trajectory, then the trajectory (WithTakeoff)."""
         est = self.estimator.estimate
-        q = est.q_enu_flu[0]
-        yaw = math.atan2(2.0 * (q[0] * q[3] + q[1] * q[2]), 1.0 - 2.0 * (q[2] ** 2 + q[3] ** 2))
+        yaw = float(yaw_from_quat(est.q_enu_flu[0]))
         try:
             reference = WithTakeoff(self.setup.trajectory, start_position_enu=tuple(est.p_enu[0]),
                                          start_yaw=yaw)

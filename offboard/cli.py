@@ -20,7 +20,8 @@ from typing import NoReturn
 
 from offboard.app import EXIT_INTERRUPTED
 from offboard.controllers import CONTROLLERS, UnknownControllerError, make_controller
-from offboard.flight_cli import FLIGHT_USER_ERRORS, add_demo_parser, add_fly_parser
+from offboard.demo import add_demo_parser
+from offboard.flight_cli import FLIGHT_USER_ERRORS, add_fly_parser
 from offboard.gains import GainsError
 from offboard.metrics import MetricsError
 from offboard.trajectories import TrajectoryError, WithTakeoff, from_spec
@@ -172,11 +173,22 @@ def _add_simulate_parser(sub) -> None:
 SUBCOMMANDS = ("simulate", "fly", "demo")
 
 
+def _scenarios_run(args: list[str]) -> int:
+    """`offboard scenario ...` is `scenarios run ...`: the `scenarios` console entry, found by name so that the
+    app never imports the package that sits on top of it (docs/architecture.md, Import rules)."""
+    from importlib.metadata import entry_points
+    found = entry_points(group="console_scripts", name="scenarios")
+    if not found:
+        sys.stderr.write("offboard: error: scenario: the `scenarios` command is not installed "
+                         "(pip install -e .)\n")
+        return 2
+    return next(iter(found)).load()(["run", *args])
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["scenario"]:
-        from scenarios import cli as scenarios_cli
-        return scenarios_cli.main(["run", *argv[1:]])
+        return _scenarios_run(argv[1:])
     if not argv or argv[0] not in (*SUBCOMMANDS, "-h", "--help"):
         argv.insert(0, "fly")        # `offboard --udp 14540 ...` flies without naming the subcommand
     simulating = argv[0] in ("simulate", "-h", "--help")

@@ -30,8 +30,8 @@ from pathlib import Path
 from mavlink_bridge.px4 import GCS_LOCAL_PORT, GCS_REMOTE_PORT, OFFBOARD_LOCAL_PORT, OFFBOARD_REMOTE_PORT
 from mavlink_bridge.transport import free_udp_ports
 from offboard.app import EXIT_NO_VEHICLE, EXIT_USAGE, FlightOutcome, FlightSetup, LoopStats, fly, open_connection
-from offboard.flight_cli import (Console, check_recording_space, flight_setup, make_recorder, recording_plan,
-                                 report_outcome)
+from offboard.flight_cli import (Console, add_flight_options, check_recording_space, flight_setup, make_recorder,
+                                 recording_plan, report_outcome)
 from offboard.summary import FlightSummary
 
 DEMO_LOG = "flight.rrd"            # the recording the demo writes unless --log says otherwise or --no-log
@@ -186,3 +186,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
         setup, plant_command(app_port, plant_port, gcs_port, lockstep, extra), _demo_cpu(args.cpu, lockstep),
         Console(), lambda: spawned if spawned is not None else make_recorder(plan, False, setup)))
     return report_outcome(outcome, recorder)
+
+
+def add_demo_parser(sub) -> None:
+    demo = sub.add_parser("demo", help="the paper's helix with adaptive MRISE against an sitl-plant subprocess")
+    add_demo_options(demo)
+    add_flight_options(demo, duration=30.0)
+    demo.set_defaults(func=cmd_demo)

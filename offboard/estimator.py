@@ -119,9 +119,6 @@ class Estimator:
     def odometry_age_s(self, now_s: float) -> float:
         return now_s - self.odometry_rx_s
 
-    def imu_age_s(self, now_s: float) -> float:
-        return now_s - self.imu_rx_s
-
     def on_odometry(self, msg, now_s: float) -> bool:
         """Take an ODOMETRY message; True if it was accepted as a new sample."""
         if msg.time_usec <= self.odometry_time_usec:

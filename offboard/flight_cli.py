@@ -1,6 +1,7 @@
 """The MAVLink flight subcommands of `offboard`: `fly` (implied by `offboard --udp 14540 ...`) and `demo`.
 
-`offboard.cli` owns the parser and registers these with `add_fly_parser` / `add_demo_parser`. Every bad value or
+`offboard.cli` owns the parser and registers `fly` with `add_fly_parser` (and `demo` with
+`offboard.demo.add_demo_parser`, which builds on the options here). Every bad value or
 file ends as one line and exit status 2 before any socket opens; a flight ends with `offboard.app`'s exit codes
 (docs/offboard-app.md), the summary on stdout and, on failure, one `offboard: error: ...` line on stderr.
 
@@ -206,11 +207,3 @@ def cmd_fly(args: argparse.Namespace) -> int:
     recorder = make_recorder(plan, args.spawn, setup)
     outcome = asyncio.run(fly(setup, recorder, Console()))
     return report_outcome(outcome, recorder)
-
-
-def add_demo_parser(sub) -> None:
-    from offboard.demo import add_demo_options, cmd_demo
-    demo = sub.add_parser("demo", help="the paper's helix with adaptive MRISE against an sitl-plant subprocess")
-    add_demo_options(demo)
-    add_flight_options(demo, duration=30.0)
-    demo.set_defaults(func=cmd_demo)

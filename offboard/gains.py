@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sitl_plant.vehicle.tomlfile import read_toml, shipped_names
+from sitl_plant.vehicle.tomlfile import read_toml
 
 Vec3 = tuple[float, float, float]
 
@@ -163,10 +163,6 @@ def gains_from_dict(data: dict, source: str = "<dict>") -> AmriseGains:
         if name not in values and f.default is dataclasses.MISSING:
             raise GainsError(f"{source}: {_key(f)}: missing")
     return _checked(AmriseGains(**values), source)
-
-
-def shipped_gains() -> list[str]:
-    return shipped_names(*SHIPPED_GAINS[:2])
 
 
 SHIPPED_GAINS = ("offboard", "gains", "gain set")

@@ -52,7 +52,8 @@ import numpy as np
 from numba import njit
 
 from sitl_plant.vehicle.params import VehicleParams
-from sitl_plant.vehicle.rotations import quat_conjugate, quat_from_rotmat, quat_multiply, quat_to_rotmat
+from sitl_plant.vehicle.rotations import (quat_conjugate, quat_from_rotmat, quat_multiply, quat_to_rotmat,
+                                         yaw_from_quat)
 
 
 # --- gains (PX4 parameter names, lower case; defaults of PX4 v1.13's *_params.c) ---------------------------------
@@ -461,10 +462,6 @@ def _column(a, n: int, what: str) -> np.ndarray:
     return np.ascontiguousarray(arr)
 
 
-def _yaw_of(q: np.ndarray) -> np.ndarray:
-    return np.arctan2(2.0 * (q[:, 0] * q[:, 3] + q[:, 1] * q[:, 2]), 1.0 - 2.0 * (q[:, 2] ** 2 + q[:, 3] ** 2))
-
-
 # --- the Python face ---------------------------------------------------------------------------------------------
 class PositionLoop:
     """Position P + velocity PID + thrust vector and attitude setpoint for N vehicles (PositionControl.cpp).
@@ -497,7 +494,7 @@ class PositionLoop:
         _position_batch(self._g, self.hover_thrust, self.gravity, _rows(p_enu, n, 3, "p_enu"),
                         _rows(v_enu, n, 3, "v_enu"), _rows(a_enu, n, 3, "a_enu"), _rows(p_sp_enu, n, 3, "p_sp_enu"),
                         _rows(v_sp_enu, n, 3, "v_sp_enu"), _rows(a_sp_enu, n, 3, "a_sp_enu"),
-                        _column(yaw_sp, n, "yaw_sp"), _yaw_of(q), self.vel_int, float(dt),
+                        _column(yaw_sp, n, "yaw_sp"), yaw_from_quat(q), self.vel_int, float(dt),
                         thr, q_sp, self.v_sp, self.a_sp)
         return thr, q_sp, np.linalg.norm(thr, axis=1)
 

@@ -7,7 +7,8 @@ Conventions, used everywhere in the project:
 - Euler angles are ZYX (yaw psi, pitch theta, roll phi): R = Rz(psi) Ry(theta) Rx(phi), as in the paper's (R1)
   with its typo fixed (control-law.md section 3, item 1).
 
-Every function takes and returns float64 numpy arrays and works both from Python and inside numba kernels.
+Every function takes and returns float64 numpy arrays and works both from Python and inside numba kernels, but
+`yaw_from_quat`, the vectorised yaw of a batch (Python only; kernels use `euler_from_quat`).
 """
 from __future__ import annotations
 
@@ -85,6 +86,13 @@ def euler_from_quat(q: np.ndarray) -> np.ndarray:
     out[1] = math.asin(min(1.0, max(-1.0, s)))
     out[2] = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     return out
+
+
+def yaw_from_quat(q: np.ndarray) -> np.ndarray:
+    """Yaw psi [rad] of the ZYX decomposition of (..., 4) quaternions (w, x, y, z): (...,) values in (-pi, pi]."""
+    q = np.asarray(q, dtype=np.float64)
+    return np.arctan2(2.0 * (q[..., 0] * q[..., 3] + q[..., 1] * q[..., 2]),
+                      1.0 - 2.0 * (q[..., 2] ** 2 + q[..., 3] ** 2))
 
 
 @njit(cache=True)
