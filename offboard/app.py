@@ -72,6 +72,7 @@ STATUS_RATE_HZ = 10.0           # EXTENDED_SYS_STATE (landed state), PX4 onboard
 TEXT_REPEAT_S = 1.0
 TEXTS_TRACKED = 256             # distinct texts remembered for that (then forgotten all at once)
 BASE_MODE_CUSTOM = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+INTERRUPTS = ((signal.SIGINT, "Ctrl-C"), (signal.SIGTERM, "SIGTERM"), (signal.SIGHUP, "SIGHUP"))
 # Streams of PX4's onboard link (px4-mavlink.md section 5) the app does not use; switched off (interval -1) because
 # every message costs both sides a pack or a parse per control step, and lockstep runs them in series.
 UNUSED_STREAMS = (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
@@ -130,6 +131,7 @@ class _Flight:
         self._mission_task: asyncio.Task | None = None
         self._heartbeat_usec = -1               # telemetry time when the last HEARTBEAT came (lockstep)
         self._interrupts = 0
+        self._signal = "Ctrl-C"                 # the interrupting signal, for the lines
         self.loops: list[asyncio.Task] = []     # every task of the group but the mission's
         self._inline_steps = False              # lockstep loop running: complete samples step at once
         self._taken_over = False                # its failsafe or another client took the vehicle
@@ -153,14 +155,16 @@ class _Flight:
         elif cause is Cause.LOST and self._waiter is not None and not self._waiter.future.done():
             self._waiter.future.set_exception(FlightError(cause, reason))   # the shutdown waits no longer
 
-    def on_sigint(self) -> None:
+    def on_signal(self, name: str = "Ctrl-C") -> None:
+        """SIGINT (Ctrl-C), SIGTERM and SIGHUP alike: land and stop; a second one stops without landing."""
+        self._signal = name
         self._interrupts += 1
         if self._fly_task is None:                   # nothing is flying yet: just stop
-            self.abort(Cause.INTERRUPTED, "interrupted (Ctrl-C) before the flight")
+            self.abort(Cause.INTERRUPTED, f"interrupted ({name}) before the flight")
             if self._mission_task is not None:
                 self._mission_task.cancel()
         elif self._interrupts == 1:
-            self.abort(Cause.INTERRUPTED, "interrupted (Ctrl-C): landing; Ctrl-C again to stop without landing")
+            self.abort(Cause.INTERRUPTED, f"interrupted ({name}): landing; Ctrl-C again to stop without landing")
         else:
             self._reason = "interrupted twice: stopped without landing, the vehicle's failsafe is in charge"
             self.event(self._reason, "WARN")
@@ -606,7 +610,7 @@ class _Flight:
             else:
                 self._reason = f"{self._reason}; {problem}"
         elif cause is Cause.INTERRUPTED and self._interrupts == 1:
-            self._reason = "interrupted (Ctrl-C): landed and disarmed"
+            self._reason = f"interrupted ({self._signal}): landed and disarmed"
         elif cause is Cause.DIVERGED or self._taken_over:
             self._reason = f"{self._reason}; landed and disarmed"
 
@@ -652,7 +656,9 @@ async def fly(setup: FlightSetup, hook: FlightHook | None = None, report: Callab
             return FlightOutcome(EXIT_USAGE, str(exc.strerror or exc), FlightSummary(), LoopStats())
     flight = _Flight(setup, conn, hook, report)
     loop = asyncio.get_running_loop()
-    loop.add_signal_handler(signal.SIGINT, flight.on_sigint)
+    # Service managers and `timeout` send SIGTERM, a closed terminal SIGHUP: each lands like Ctrl-C.
+    for sig, name in INTERRUPTS:
+        loop.add_signal_handler(sig, flight.on_signal, name)
     try:
         warm_up(setup)
         await _run_tasks(flight)
@@ -663,7 +669,8 @@ async def fly(setup: FlightSetup, hook: FlightHook | None = None, report: Callab
         flight._cause, flight._reason = Cause.ERROR, _internal_error(group.exceptions[0])
         flight.emergency_land()
     finally:
-        loop.remove_signal_handler(signal.SIGINT)
+        for sig, _ in INTERRUPTS:
+            loop.remove_signal_handler(sig)
         conn.close()
     summary = flight.finish_summary(time.monotonic() - t_wall)
     cause = flight._cause or Cause.DONE

@@ -30,6 +30,7 @@ from pathlib import Path
 from mavlink_bridge.px4 import GCS_LOCAL_PORT, GCS_REMOTE_PORT, OFFBOARD_LOCAL_PORT, OFFBOARD_REMOTE_PORT
 from mavlink_bridge.transport import free_udp_ports
 from offboard.app import EXIT_NO_VEHICLE, EXIT_USAGE, FlightOutcome, FlightSetup, LoopStats, fly, open_connection
+from offboard.children import spawn_async
 from offboard.flight_cli import (Console, add_flight_options, check_recording_space, flight_setup, make_recorder,
                                  recording_plan, report_outcome)
 from offboard.summary import FlightSummary
@@ -137,7 +138,7 @@ async def run_demo(setup: FlightSetup, plant_cmd: list[str], cpu: int | None, co
                              FlightSummary(), LoopStats()), None
     if cpu is not None:
         plant_cmd = plant_cmd + ["--cpu", str(cpu)]
-    proc = await asyncio.create_subprocess_exec(*plant_cmd, stdin=asyncio.subprocess.DEVNULL,
+    proc = await spawn_async(plant_cmd, stdin=asyncio.subprocess.DEVNULL,
                                                 stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT,
                                                 start_new_session=True)
     if cpu is not None:     # after the spawn, which would pass the mask on: the two start up on both CPUs, and

@@ -31,6 +31,9 @@ from sitl_plant.vehicle.params import VehicleParams
 from sitl_plant.vehicle.rotations import euler_rate_matrix_inv, quat_from_euler
 
 STARTS = ("on_trajectory", "ground")
+# The longest run simulate() accepts: the time series are preallocated (at 2 ms and record_every 1, about 0.6 GB
+# per vehicle for an hour), so an absurd duration is a one-line error, not a MemoryError.
+MAX_DURATION_S = 3600.0
 DEFAULT_WINDOWS = ((5.0, 15.0), (15.0, 30.0))
 _FD_S = 1e-4          # finite-difference step for the start state's attitude rates [s]
 
@@ -181,6 +184,8 @@ def _check_args(duration_s, physics_dt, control_dt, start, record_every, signals
     for name, value in (("duration_s", duration_s), ("physics_dt", physics_dt), ("control_dt", control_dt)):
         if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
             raise SimulationError(f"{name}: must be a positive number of seconds, got {value!r}")
+    if duration_s > MAX_DURATION_S:
+        raise SimulationError(f"duration_s: at most {MAX_DURATION_S:g} s, got {duration_s!r}")
     n_sub = int(round(control_dt / physics_dt))
     if n_sub < 1 or abs(n_sub * physics_dt - control_dt) > 1e-9 * control_dt:
         raise SimulationError(f"control_dt: must be a whole multiple of physics_dt = {physics_dt} s, "

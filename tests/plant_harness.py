@@ -20,6 +20,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from mavlink_bridge.transport import free_udp_ports  # noqa: E402,F401  (the tests import it from here)
+from offboard.children import spawn  # noqa: E402
 
 M = mavutil.mavlink
 REPO = Path(__file__).resolve().parents[1]
@@ -49,7 +50,7 @@ class PlantProcess:
         self.result: tuple[int, dict, str] | None = None
 
     def __enter__(self) -> "PlantProcess":
-        self.proc = subprocess.Popen(self.cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        self.proc = spawn(self.cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      env=self.env, text=True)
         ready, _, _ = select.select([self.proc.stderr], [], [], STARTUP_TIMEOUT_S)
         if not ready:

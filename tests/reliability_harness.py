@@ -28,6 +28,7 @@ from pymavlink import mavutil  # noqa: E402
 
 from plant_harness import free_udp_ports  # noqa: E402
 from scenarios.files import dumps_toml  # noqa: E402
+from offboard.children import spawn
 
 M = mavutil.mavlink
 REPO = Path(__file__).resolve().parents[1]
@@ -211,7 +212,7 @@ class Plant:
         self.err: Lines | None = None
 
     def start(self) -> "Plant":
-        self.proc = subprocess.Popen(self.cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        self.proc = spawn(self.cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                      text=True, env=_env(), start_new_session=True)
         _pin(self.proc, self.cpu)
         self.err = Lines(self.proc.stderr)
@@ -255,7 +256,7 @@ class App:
         self.t_exit: float | None = None
 
     def start(self) -> "App":
-        self.proc = subprocess.Popen(self.cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        self.proc = spawn(self.cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      text=True, env=_env(), start_new_session=True)
         _pin(self.proc, self.cpu)
         self.out, self.err = Lines(self.proc.stdout), Lines(self.proc.stderr)

@@ -38,3 +38,9 @@ def test_scenario_is_scenarios_run():
     assert r.returncode == 2 and r.stderr.startswith("scenarios: error: no_such_scenario: no such file or shipped "
                                                      "scenario (shipped: ")
     assert "scenario" in offboard("--help").stdout
+
+
+def test_simulate_refuses_an_absurd_duration_in_one_line():
+    r = offboard("simulate", "--duration", "1e12")
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr == "offboard: error: duration_s: at most 3600 s, got 1000000000000.0\n"

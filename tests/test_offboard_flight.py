@@ -265,3 +265,22 @@ def test_a_vehicle_that_is_not_a_multicopter_is_refused():
 def test_bad_values_are_one_line_and_exit_2(args, message):
     rc, out, err = finish(offboard("--udp", "0", *args))
     assert rc == 2 and err.startswith("offboard: error: ") and err.count("\n") == 1 and message in err, err
+
+
+@pytest.mark.parametrize("sig, name", [(signal.SIGTERM, "SIGTERM"), (signal.SIGHUP, "SIGHUP")])
+def test_sigterm_and_sighup_mid_flight_land_like_ctrl_c_and_finish_the_recording(tmp_path, fast_land, sig, name):
+    """Service managers and `timeout` send SIGTERM, a closed terminal SIGHUP: the app lands, prints its summary
+    and closes its recording as after Ctrl-C (issue 17)."""
+    from offboard.recording import verify
+    log = tmp_path / "flight.rrd"
+    with PlantProcess(tmp_path, "--lockstep", "--config", fast_land) as plant:
+        app = offboard("--udp", str(plant.remote_port), "--lockstep", "--trajectory", "hover:z=1.5",
+                       "--duration", "60", "--log", str(log))
+        wait_line(app, r"\] track: ")
+        app.send_signal(sig)
+        rc, out, err = finish(app)
+    assert rc == EXIT_INTERRUPTED, out + err
+    assert f"interrupted ({name}): landing" in out and "landing (AUTO.LAND)" in out and "disarm accepted" in out
+    assert "offboard: flown: " in out and "offboard: recording " in out
+    assert err == f"offboard: error: interrupted ({name}): landed and disarmed (exit {EXIT_INTERRUPTED})\n"
+    assert log.is_file() and verify(log) is None
