@@ -191,6 +191,8 @@ class RecordingSummary:
 
     def line(self) -> str:
         where = self.path if self.path else "live viewer only"
+        if self.plant_part.startswith("nothing flew"):
+            return f"recording {self.recording_id} not written: {self.plant_part}"
         return (f"recording {self.recording_id}: {where} ({self.app_rows} control steps; plant part "
                 f"{self.plant_part})")
 
@@ -357,6 +359,9 @@ class FlightRecorder:
     def _finish_file(self, rows: int) -> str:
         """Merge the parts into --log; a failed merge keeps both parts and says so (the flight is over anyway)."""
         app, plant = self.plan.part("app"), self.plan.part("plant")
+        if rows == 0 and self.log_path.exists():     # nothing flew: an earlier recording is worth more than none
+            app.unlink(missing_ok=True)
+            return f"nothing flew: {self.log_path} left as it was"
         state = part_state(plant, rows)
         if state == "missing":    # the app's part alone is the whole recording, footer included
             app.replace(self.log_path)

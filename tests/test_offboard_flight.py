@@ -284,3 +284,15 @@ def test_sigterm_and_sighup_mid_flight_land_like_ctrl_c_and_finish_the_recording
     assert "offboard: flown: " in out and "offboard: recording " in out
     assert err == f"offboard: error: interrupted ({name}): landed and disarmed (exit {EXIT_INTERRUPTED})\n"
     assert log.is_file() and verify(log) is None
+
+
+def test_a_flight_that_never_started_leaves_an_existing_recording_as_it_was(tmp_path):
+    """`--log existing.rrd` with no vehicle: nothing flew, so the earlier recording is kept byte for byte and no
+    part file is left behind (issue 17)."""
+    (port,) = free_udp_ports(1)
+    log = tmp_path / "existing.rrd"
+    log.write_bytes(b"an earlier flight")
+    rc, out, err = finish(offboard("--udp", str(port), "--connect-timeout", "1", "--log", str(log)))
+    assert rc == EXIT_NO_VEHICLE, out + err
+    assert log.read_bytes() == b"an earlier flight" and sorted(p.name for p in tmp_path.iterdir()) == [log.name]
+    assert f"not written: nothing flew: {log} left as it was" in out
