@@ -41,7 +41,7 @@ from offboard.sequencer import (SETPOINT_OF_PHASE, FlightPlan, Phase, SetpointKi
                                 shutdown_plan)
 from offboard.setpoints import SetpointMode
 from offboard.summary import FlightSummary, finish_summary
-from offboard.supervisor import (GROUND_SILENCE_S, SUPERVISOR_PERIOD_S, TELEMETRY_LOST_S, Finding,
+from offboard.supervisor import (GROUND_SILENCE_S, SUPERVISOR_PERIOD_S, TELEMETRY_LOST_S, DeadlineWatch, Finding,
                                  LinkObservation, LinkSupervisor, Verdict)
 from offboard.flight_types import (CONNECT_TIMEOUT_S, EXIT_DIVERGED, EXIT_ERROR, EXIT_INTERRUPTED,  # noqa: F401
                                    EXIT_LOST, EXIT_NO_VEHICLE, EXIT_OK, EXIT_REFUSED, EXIT_USAGE, Cause, FlightError,
@@ -339,11 +339,13 @@ class _Flight:
         late wake-up); a wake-up after more than one slot has expired skips the missed ones and counts them."""
         stats, clock = self.loop_stats, self.clock
         ticker = Ticker(1.0 / self.setup.rate_hz)
+        deadlines = DeadlineWatch(1.0 / self.setup.rate_hz)
         try:
             while True:
                 expired = await ticker.wait()
                 now = clock()
                 stats.deadline_misses += expired - 1
+                self._act(deadlines.observe(now - ticker.t0, expired - 1))
                 stats.lateness_s.append(now - ticker.slot_time(ticker.k))
                 self.step(now - ticker.t0, max(self.estimator.odometry_time_usec, 0))
                 stats.compute_s.append(clock() - now)

@@ -48,6 +48,7 @@ class Verdict(enum.Enum):
     STALE = "stale"                  # hold the last command from now on
     FRESH = "fresh"                  # telemetry back: control again
     TAKEN_OVER = "taken over"        # the vehicle's failsafe or another client has it (exit 4)
+    DEADLINES = "deadlines"          # real time: the control loop misses its slots (a warning)
 
 
 @dataclass(frozen=True)
@@ -168,3 +169,35 @@ class LinkSupervisor:
         what = "disarmed" if not armed else f"left OFFBOARD for {mode.label if mode else f'custom mode {custom_mode:#x}'}"
         return Finding(Verdict.TAKEN_OVER, f"the vehicle {what} during the {phase}: its failsafe or another client "
                                            f"took over")
+
+
+# A real-time flight on a busy machine misses control slots; say so while it flies, not only in the summary.
+DEADLINE_WINDOW_S = 0.5         # misses are counted per window of this long ...
+DEADLINE_MISS_FRACTION = 0.1    # ... and warned about (once) when this share of a window's slots was missed
+
+
+class DeadlineWatch:
+    """`observe(t, missed)` once per control-loop wake-up at `t` [s since the loop started], with the slots missed
+    since the last one: a one-line warning the first time a window misses DEADLINE_MISS_FRACTION of its slots,
+    so within 2 s of the start (from the second window on) a user learns the machine cannot keep the rate."""
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = period_s
+        self._window_end = DEADLINE_WINDOW_S
+        self._missed = 0
+        self.warned = False
+
+    def observe(self, t: float, missed: int) -> Finding | None:
+        self._missed += missed
+        if t < self._window_end or self.warned:
+            return None
+        slots = DEADLINE_WINDOW_S / self.period_s
+        share, self._missed = self._missed / slots, 0
+        self._window_end = (t // DEADLINE_WINDOW_S + 1) * DEADLINE_WINDOW_S
+        if share < DEADLINE_MISS_FRACTION:
+            return None
+        self.warned = True
+        return Finding(Verdict.DEADLINES, f"missing control deadlines: {share:.0%} of the slots at t = {t:.1f} s; "
+                                          f"the machine is too busy for {1 / self.period_s:g} Hz in real time: fly "
+                                          f"in lockstep (--lockstep) or give both processes real-time priority "
+                                          f"(sitl-plant --rt-priority, chrt)")

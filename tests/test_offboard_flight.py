@@ -296,3 +296,21 @@ def test_a_flight_that_never_started_leaves_an_existing_recording_as_it_was(tmp_
     assert rc == EXIT_NO_VEHICLE, out + err
     assert log.read_bytes() == b"an earlier flight" and sorted(p.name for p in tmp_path.iterdir()) == [log.name]
     assert f"not written: nothing flew: {log} left as it was" in out
+
+
+def test_a_real_time_flight_that_misses_deadlines_says_so_within_two_seconds(tmp_path, fast_land):
+    """The app descheduled for 300 ms (SIGSTOP, as a loaded machine does) right after OFFBOARD, about 1 s into
+    its control loop: the warning names the fixes while it flies (issue 17)."""
+    with PlantProcess(tmp_path, "--config", fast_land) as plant:
+        app = offboard("--udp", str(plant.remote_port), "--trajectory", "hover:z=1", "--duration", "2")
+        before = wait_line(app, r"\] mode OFFBOARD")
+        os.kill(app.pid, signal.SIGSTOP)
+        time.sleep(0.3)
+        os.kill(app.pid, signal.SIGCONT)
+        rc, out, err = finish(app)
+    out = "".join(before) + out          # (on a loaded machine the warning may come before OFFBOARD)
+    assert out.count("missing control deadlines") == 1, out + err
+    warning = re.search(r"missing control deadlines: \d+% of the slots at t = ([\d.]+) s;.*--lockstep.*"
+                        r"--rt-priority", out)
+    assert warning, out + err
+    assert float(warning.group(1)) <= 2.0

@@ -120,3 +120,16 @@ def test_a_vehicle_that_leaves_offboard_after_having_been_in_it_was_taken_over(a
     found = sup.on_heartbeat(True, armed, mode, 0, "track")
     assert found.verdict is Verdict.TAKEN_OVER
     assert found.text == f"the vehicle {what} during the track: its failsafe or another client took over"
+
+
+def test_missed_deadlines_are_warned_about_once_within_two_seconds():
+    from offboard.supervisor import DeadlineWatch
+    watch = DeadlineWatch(0.004)
+    assert watch.observe(0.2, 0) is None and watch.observe(0.6, 10) is None      # 10 of 125 slots: 8 %, quiet
+    found = watch.observe(1.0, 0)                                                # window [0.5, 1.0): quiet
+    assert found is None
+    found = [watch.observe(t, missed) for t, missed in ((1.1, 20), (1.5, 0))]     # 20 of 125: 16 %
+    assert found[0] is None and found[1].verdict is Verdict.DEADLINES
+    assert found[1].text.startswith("missing control deadlines: 16% of the slots at t = 1.5 s; the machine is too "
+                                    "busy for 250 Hz in real time: fly in lockstep (--lockstep)")
+    assert watch.observe(2.1, 100) is None                                       # said once
