@@ -28,7 +28,7 @@ if TYPE_CHECKING:
 
 # The longest time one controller update integrates: a longer gap between two updates (the process was not
 # scheduled) counts as one control period, as PX4's loops bound their dt (mc_rate_control: dt constrained to
-# 20 ms). Why, with the measurements: docs/offboard-app.md, "Control-step dt".
+# 20 ms). Why, with the measurements: docs/offboard-app.md, "Failures and the shutdown".
 CONTROL_DT_MAX_S = 0.02
 
 
@@ -133,7 +133,7 @@ class ControlStep:
     def _controller_time(self, tc: float) -> float:
         """The controller's clock: controller time less the time held on stale telemetry and the excess of every
         gap longer than CONTROL_DT_MAX_S, so such a gap integrates as one control period (docs/offboard-app.md,
-        "Control-step dt"). The reference keeps real time."""
+        "Failures and the shutdown"). The reference keeps real time."""
         gap = tc - self._tc_updated
         if self._hold_gap or gap > CONTROL_DT_MAX_S:
             self.stats.long_gaps += not self._hold_gap
