@@ -3,7 +3,8 @@
 One asyncio `TaskGroup` holds the concurrent loops, each with one job:
 - receive: datagrams -> messages -> estimator, vehicle status, command ACKs (one reader of the socket);
 - heartbeat: our HEARTBEAT at 1 Hz of wall time (px4-mavlink.md section 1: a GCS-type client);
-- control: one `offboard.control_step.ControlStep` and one setpoint per step, either at a fixed rate on a monotonic schedule
+- control: one `offboard.control_step.ControlStep` and one setpoint per step, either at a fixed rate on a monotonic
+  schedule
   (deadline misses counted, no sleep drift) or, in lockstep, once per new telemetry sample (docs/lockstep.md);
 - supervisor: the rules of `offboard.supervisor` (vehicle and telemetry loss, heartbeat gaps, stale telemetry,
   take-over) every 20 ms on what the app observed; refused samples, e.g. a sensor fault, do not count as
@@ -212,7 +213,8 @@ class _Flight:
         self._vehicle_seen.set()
         if self._cause is None:
             st = self.status
-            self._act(self.supervisor.on_heartbeat(self.phase in (Phase.TAKEOFF, Phase.TRACK), st.armed, st.mode,
+            controlling = self.phase in (Phase.TAKEOFF, Phase.TRACK)
+            self._act(self.supervisor.on_heartbeat(self._flight_time(), controlling, st.armed, st.mode,
                                                    st.custom_mode, self.phase.value))
 
     def _on_odometry(self, msg, now: float) -> None:

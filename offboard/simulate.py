@@ -9,7 +9,8 @@ have diverged.
 Metrics per window [a, b] s (rows of `SimResult.metrics`, one value per vehicle): RMS and max of the position,
 velocity, attitude (angle between the attitude and the controller's q_sp) and body-rate (Omega - rates_sp) errors;
 per run: time with the mixer saturated [s], control effort (integral of sum u_i^2 [rad^2/s], RMS thrust [N], RMS
-torque norm [N m]). `offboard.metrics.TrackingMetrics` computes them as the run goes (also for the MAVLink app and the scenarios).
+torque norm [N m]). `offboard.metrics.TrackingMetrics` computes them as the run goes (also for the MAVLink app
+and the scenarios).
 """
 from __future__ import annotations
 

@@ -11,7 +11,8 @@ The numbers and what each protects:
 | heartbeat gap       | HEARTBEAT_GAP  | no HEARTBEAT for HEARTBEAT_LOST_S while messages still arrive (once a gap)  |
 | telemetry lost      | LOST           | no valid ODOMETRY (or, in real time, HIGHRES_IMU) for TELEMETRY_LOST_S      |
 | telemetry stale     | STALE / FRESH  | no valid ODOMETRY for TELEMETRY_STALE_S: hold the last command; and back    |
-| taken over          | TAKEN_OVER     | in OFFBOARD and armed since the take-off began, then a HEARTBEAT otherwise  |
+| taken over          | TAKEN_OVER     | in OFFBOARD and armed since the take-off began, then every HEARTBEAT for    |
+|                     |                | TAKEOVER_CONFIRM_S says otherwise (one heartbeat is not enough)             |
 
 Disarmed before any telemetry every limit is GROUND_SILENCE_S (a plant compiling its kernels). In lockstep the
 plant only answers setpoints: silence and telemetry age count from the last setpoint still unanswered, and the
@@ -40,6 +41,10 @@ SUPERVISOR_PERIOD_S = 0.02      # how often the app calls `check`
 # normal limits hold, disarmed or not: a plant killed on the ground is lost within 0.5 s of the app's next
 # setpoint, not after 120 s.
 GROUND_SILENCE_S = 120.0
+# One HEARTBEAT never ends a flight: a take-over counts once the vehicle has said so in every heartbeat for this
+# long (1.5 PX4 heartbeat periods, so the window holds at least one genuine heartbeat: a forged "disarmed" one
+# between two real ones is overruled by the next; issue 17 measured one spoofed HEARTBEAT ending a hovering flight).
+TAKEOVER_CONFIRM_S = 1.5
 
 
 class Verdict(enum.Enum):
@@ -85,6 +90,7 @@ class LinkSupervisor:
         self._in_gap = False
         self._gaps = 0
         self._in_offboard = False
+        self._contrary_since: float | None = None   # when heartbeats began to say "not OFFBOARD and armed"
 
     @property
     def stale(self) -> bool:
@@ -153,20 +159,26 @@ class LinkSupervisor:
         kind = "HIGHRES_IMU" if imu_older else "ODOMETRY"
         return f"valid {kind} ({obs.last_refusal})" if kind in obs.refusing else kind
 
-    def on_heartbeat(self, controlling: bool, armed: bool, mode: Px4Mode | None, custom_mode: int,
+    def on_heartbeat(self, t: float, controlling: bool, armed: bool, mode: Px4Mode | None, custom_mode: int,
                      phase: str) -> Finding | None:
-        """The take-over rule, at each vehicle HEARTBEAT while `controlling` (take-off or trajectory, in `phase`).
-        Once the vehicle has said OFFBOARD and armed, a heartbeat saying otherwise means its failsafe or another
-        client took over (a PX4 reports a mode change with its next 1 Hz heartbeat, so until OFFBOARD has been seen
-        nothing is inferred)."""
+        """The take-over rule, at each vehicle HEARTBEAT at flight time t [s] while `controlling` (take-off or
+        trajectory, in `phase`). Once the vehicle has said OFFBOARD and armed, heartbeats saying otherwise for
+        TAKEOVER_CONFIRM_S mean its failsafe or another client took over (a PX4 reports a mode change with its next
+        1 Hz heartbeat, so until OFFBOARD has been seen nothing is inferred)."""
         if not controlling:
             return None
         if armed and mode is Px4Mode.OFFBOARD:
             self._in_offboard = True
+            self._contrary_since = None
             return None
         if not self._in_offboard:
             return None
-        what = "disarmed" if not armed else f"left OFFBOARD for {mode.label if mode else f'custom mode {custom_mode:#x}'}"
+        if self._contrary_since is None:
+            self._contrary_since = t
+        if t - self._contrary_since < TAKEOVER_CONFIRM_S:
+            return None
+        left = mode.label if mode else f"custom mode {custom_mode:#x}"
+        what = "disarmed" if not armed else f"left OFFBOARD for {left}"
         return Finding(Verdict.TAKEN_OVER, f"the vehicle {what} during the {phase}: its failsafe or another client "
                                            f"took over")
 

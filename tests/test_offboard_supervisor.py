@@ -7,8 +7,8 @@ import dataclasses
 import pytest
 
 from mavlink_bridge.px4 import Px4Mode
-from offboard.supervisor import (GROUND_SILENCE_S, HEARTBEAT_LOST_S, SILENCE_LOST_S, TELEMETRY_LOST_S,
-                                 TELEMETRY_STALE_S, LinkObservation, LinkSupervisor, Verdict)
+from offboard.supervisor import (GROUND_SILENCE_S, HEARTBEAT_LOST_S, SILENCE_LOST_S, TAKEOVER_CONFIRM_S,
+                                 TELEMETRY_LOST_S, TELEMETRY_STALE_S, LinkObservation, LinkSupervisor, Verdict)
 
 
 def seen(now: float, armed: bool = True, **changes) -> LinkObservation:
@@ -114,12 +114,23 @@ def test_in_lockstep_the_heartbeat_age_is_telemetry_time():
     (False, Px4Mode.OFFBOARD, "disarmed"), (True, Px4Mode.AUTO_LAND, "left OFFBOARD for AUTO.LAND")])
 def test_a_vehicle_that_leaves_offboard_after_having_been_in_it_was_taken_over(armed, mode, what):
     sup = LinkSupervisor(lockstep=False)
-    assert sup.on_heartbeat(True, armed, mode, 0, "track") is None       # not yet seen in OFFBOARD: nothing inferred
-    assert sup.on_heartbeat(True, True, Px4Mode.OFFBOARD, 0, "track") is None
-    assert sup.on_heartbeat(False, armed, mode, 0, "land") is None       # not controlling: the app's own landing
-    found = sup.on_heartbeat(True, armed, mode, 0, "track")
+    assert sup.on_heartbeat(0.0, True, armed, mode, 0, "track") is None    # not yet seen in OFFBOARD: nothing inferred
+    assert sup.on_heartbeat(1.0, True, True, Px4Mode.OFFBOARD, 0, "track") is None
+    assert sup.on_heartbeat(2.0, False, armed, mode, 0, "land") is None    # not controlling: the app's own landing
+    assert sup.on_heartbeat(3.0, True, armed, mode, 0, "track") is None    # one heartbeat is not enough ...
+    assert sup.on_heartbeat(4.0, True, armed, mode, 0, "track") is None
+    found = sup.on_heartbeat(3.0 + TAKEOVER_CONFIRM_S, True, armed, mode, 0, "track")   # ... every one for 1.5 s
     assert found.verdict is Verdict.TAKEN_OVER
     assert found.text == f"the vehicle {what} during the track: its failsafe or another client took over"
+
+
+def test_a_forged_heartbeat_between_genuine_ones_is_overruled():
+    """A spoofed "disarmed" HEARTBEAT, even repeated, never spans a genuine one (1 Hz) in its window."""
+    sup = LinkSupervisor(lockstep=False)
+    for k in range(10):
+        assert sup.on_heartbeat(float(k), True, True, Px4Mode.OFFBOARD, 0, "track") is None      # genuine
+        assert sup.on_heartbeat(k + 0.3, True, False, Px4Mode.OFFBOARD, 0, "track") is None     # forged
+        assert sup.on_heartbeat(k + 0.9, True, False, Px4Mode.OFFBOARD, 0, "track") is None     # forged
 
 
 def test_missed_deadlines_are_warned_about_once_within_two_seconds():
