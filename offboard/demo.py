@@ -31,8 +31,9 @@ from mavlink_bridge.px4 import GCS_LOCAL_PORT, GCS_REMOTE_PORT, OFFBOARD_LOCAL_P
 from mavlink_bridge.transport import free_udp_ports
 from offboard.app import (CONNECT_TIMEOUT_S, EXIT_NO_VEHICLE, EXIT_USAGE, FlightOutcome, FlightSetup, LoopStats, fly,
                           kernel_modules, open_connection, warm_up)
-from offboard.flight_cli import (Console, check_recording_space, flight_setup, make_recorder, recording_plan,
-                                 report_outcome)
+from offboard.children import spawn_async
+from offboard.flight_cli import (Console, add_flight_options, check_recording_space, flight_setup, make_recorder,
+                                 recording_plan, report_outcome)
 from offboard.summary import FlightSummary
 from sitl_plant.vehicle import jit
 
@@ -139,9 +140,8 @@ async def run_demo(setup: FlightSetup, plant_cmd: list[str], cpu: int | None, co
                              FlightSummary(), LoopStats()), None
     if cpu is not None:
         plant_cmd = plant_cmd + ["--cpu", str(cpu)]
-    proc = await asyncio.create_subprocess_exec(*plant_cmd, stdin=asyncio.subprocess.DEVNULL,
-                                                stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT,
-                                                start_new_session=True)
+    proc = await spawn_async(plant_cmd, stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE,
+                             stderr=asyncio.subprocess.STDOUT, start_new_session=True)
     try:
         # The app's kernels now, in parallel with the plant's warm-up (fly's own then finds them loaded), and the pin
         # only after the spawn (which would pass the mask on) and the warm-ups: on a cold cache both processes
@@ -193,3 +193,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
         setup, plant_command(app_port, plant_port, gcs_port, lockstep, extra), _demo_cpu(args.cpu, lockstep),
         Console(), lambda: spawned if spawned is not None else make_recorder(plan, False, setup)))
     return report_outcome(outcome, recorder, (args.ulog, setup))
+
+
+def add_demo_parser(sub) -> None:
+    demo = sub.add_parser("demo", help="the paper's helix with adaptive MRISE against an sitl-plant subprocess")
+    add_demo_options(demo)
+    add_flight_options(demo, duration=30.0)
+    demo.set_defaults(func=cmd_demo)

@@ -265,3 +265,52 @@ def test_a_vehicle_that_is_not_a_multicopter_is_refused():
 def test_bad_values_are_one_line_and_exit_2(args, message):
     rc, out, err = finish(offboard("--udp", "0", *args))
     assert rc == 2 and err.startswith("offboard: error: ") and err.count("\n") == 1 and message in err, err
+
+
+@pytest.mark.parametrize("sig, name", [(signal.SIGTERM, "SIGTERM"), (signal.SIGHUP, "SIGHUP")])
+def test_sigterm_and_sighup_mid_flight_land_like_ctrl_c_and_finish_the_recording(tmp_path, fast_land, sig, name):
+    """Service managers and `timeout` send SIGTERM, a closed terminal SIGHUP: the app lands, prints its summary
+    and closes its recording as after Ctrl-C (issue 17)."""
+    from offboard.recording import verify
+    log = tmp_path / "flight.rrd"
+    with PlantProcess(tmp_path, "--lockstep", "--config", fast_land) as plant:
+        app = offboard("--udp", str(plant.remote_port), "--lockstep", "--trajectory", "hover:z=1.5",
+                       "--duration", "60", "--log", str(log))
+        wait_line(app, r"\] track: ")
+        app.send_signal(sig)
+        rc, out, err = finish(app)
+    assert rc == EXIT_INTERRUPTED, out + err
+    assert f"interrupted ({name}): landing" in out and "landing (AUTO.LAND)" in out and "disarm accepted" in out
+    assert "offboard: flown: " in out and "offboard: recording " in out
+    assert err == f"offboard: error: interrupted ({name}): landed and disarmed (exit {EXIT_INTERRUPTED})\n"
+    assert log.is_file() and verify(log) is None
+
+
+def test_a_flight_that_never_started_leaves_an_existing_recording_as_it_was(tmp_path):
+    """`--log existing.rrd` with no vehicle: nothing flew, so the earlier recording is kept byte for byte and no
+    part file is left behind (issue 17)."""
+    (port,) = free_udp_ports(1)
+    log = tmp_path / "existing.rrd"
+    log.write_bytes(b"an earlier flight")
+    rc, out, err = finish(offboard("--udp", str(port), "--connect-timeout", "1", "--log", str(log)))
+    assert rc == EXIT_NO_VEHICLE, out + err
+    assert log.read_bytes() == b"an earlier flight" and sorted(p.name for p in tmp_path.iterdir()) == [log.name]
+    assert f"not written: nothing flew: {log} left as it was" in out
+
+
+def test_a_real_time_flight_that_misses_deadlines_says_so_within_two_seconds(tmp_path, fast_land):
+    """The app descheduled for 300 ms (SIGSTOP, as a loaded machine does) right after OFFBOARD, about 1 s into
+    its control loop: the warning names the fixes while it flies (issue 17)."""
+    with PlantProcess(tmp_path, "--config", fast_land) as plant:
+        app = offboard("--udp", str(plant.remote_port), "--trajectory", "hover:z=1", "--duration", "2")
+        before = wait_line(app, r"\] mode OFFBOARD")
+        os.kill(app.pid, signal.SIGSTOP)
+        time.sleep(0.3)
+        os.kill(app.pid, signal.SIGCONT)
+        rc, out, err = finish(app)
+    out = "".join(before) + out          # (on a loaded machine the warning may come before OFFBOARD)
+    assert out.count("missing control deadlines") == 1, out + err
+    warning = re.search(r"missing control deadlines: \d+% of the slots at t = ([\d.]+) s;.*--lockstep.*"
+                        r"--rt-priority", out)
+    assert warning, out + err
+    assert float(warning.group(1)) <= 2.0
