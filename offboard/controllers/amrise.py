@@ -33,11 +33,13 @@ import numpy as np
 from numba import njit
 
 from offboard.controllers.base import Command, Estimate, Reference
+from offboard.controllers.rate_path import rate_lag_coefficients
 from offboard.filters import second_order_step
 from offboard.gain_checks import Finding, check_gains
 from offboard.gains import AmriseGains
 from sitl_plant.vehicle.mixer import Mixer, mix_one, speed_from_s
 from sitl_plant.vehicle.params import VehicleParams
+from sitl_plant.vehicle.px4_control import RateGains
 from sitl_plant.vehicle.rotations import euler_from_quat, quat_from_euler, wrap_pi
 
 # --- packed gain / nominal-parameter vector ---------------------------------------------------------------------
@@ -49,7 +51,8 @@ G_MASS, G_INERTIA = 29, 30                          # nominal m [kg], 30:33 diag
 G_TSCALE, G_QSCALE, G_SMIN, G_UMAX = 33, 34, 37, 38  # nominal mixer: thrust scale, 34:37 torque scales, s_min, u_max
 G_GRAVITY, G_DRAG = 39, 40                          # nominal g [m/s^2], 40:43 K_d / m [1/s]
 G_TORQUE_APPLIED = 43                               # 1: the vehicle realises our torque, 0: set_torque_applied(False)
-G_DIM = 44
+G_LAG_A, G_LAG_B = 44, 47                           # 44:47, 47:50 the vehicle's rate-loop lag a / t + b [s] (rate_path)
+G_DIM = 50
 
 # --- state columns (per vehicle) --------------------------------------------------------------------------------
 S_FV, S_TAU, S_LAM1, S_LAM2 = 0, 3, 6, 9   # F_V [m/s^2], tau_Omega [rad/s^2], lambda_hat_1, lambda_hat_2
@@ -149,6 +152,22 @@ def _w_inv(sp, cp, st, ct, x, consistent, out):
 
 
 @njit(cache=True)
+def _rate_lead(sp, cp, st, ct, phid, thd, x, xd, consistent, g, thrust, out):
+    """out += T o d/dt (W^-1 x) = T o (W^-1 xd + (d/dt W^-1) x): the lead that makes the vehicle's rate loop, a lag
+    of T(t) = a / t + b per axis (`rate_path`), track the body rates W^-1 x; x, xd the Euler-rate reference and its
+    derivative, phid, thd the measured roll and pitch rates, t the normalised collective of `thrust`."""
+    t = max(math.sqrt(max(thrust, 0.0) / g[G_TSCALE]), math.sqrt(g[G_SMIN]), 1e-3)
+    lead = np.empty(3)
+    _w_inv(sp, cp, st, ct, xd, consistent, lead)
+    if consistent:
+        lead[0] += -ct * thd * x[2]
+        lead[1] += -sp * phid * x[1] + (cp * ct * phid - sp * st * thd) * x[2]
+        lead[2] += -cp * phid * x[1] - (sp * ct * phid + cp * st * thd) * x[2]
+    for k in range(3):
+        out[k] += (g[G_LAG_A + k] / t + g[G_LAG_B + k]) * lead[k]
+
+
+@njit(cache=True)
 def _mix(st, o, g, thrust, fvec, fn, limited, sp, cp, stt, ct, consistent, s_arr):
     """Nominal mixer (yaw-first desaturation) and the back-calculation errors for the next step. On the rate path
     (torque not applied) only the thrust is allocated: the vehicle's own rate loop decides the torque, so thrust
@@ -230,13 +249,17 @@ def _step_one(st, o, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q
     tau_norm = math.sqrt(st[S_TAU] ** 2 + st[S_TAU + 1] ** 2 + st[S_TAU + 2] ** 2)
     _rise_update(st, S_TAU, S_LAM2, eta, tau_norm, g, G_A2, dt_att, adapt, S_AWT, min(g[G_AW] * dt_att, 1.0), o,
                  O_ETA2)
-    # --- body torque I W^-1 tau_Omega, rate setpoint W^-1 (omega_d_dot - k3 xi3), attitude setpoint
+    # --- body torque I W^-1 tau_Omega, rate setpoint W^-1 (omega_d_dot - k3 xi3) (+ its lead on the rate path),
+    # attitude setpoint
     body = tmp[9:12]
     _w_inv(sp, cp, sth, cth, st[S_TAU:S_TAU + 3], consistent, body)
     for k in range(3):
         o[O_TORQUE + k] = g[G_INERTIA + k] * body[k]
         tmp[12 + k] = (phd, thd, yaw_rate_d)[k] - k3 * e[k]
+        tmp[15 + k] = (phdd, thdd, yaw_acc_d)[k] - k3 * ed[k]
     _w_inv(sp, cp, sth, cth, tmp[12:15], consistent, body)
+    if g[G_TORQUE_APPLIED] == 0.0:
+        _rate_lead(sp, cp, sth, cth, rates[0], rates[1], tmp[12:15], tmp[15:18], consistent, g, thrust, body)
     o[O_RSP:O_RSP + 3] = body
     o[O_QSP:O_QSP + 4] = quat_from_euler(ph, th, yaw_d)
     o[O_THRUST], o[O_PHI_RAW], o[O_THETA_RAW], o[O_TILT] = thrust, phi_raw, theta_raw, 1.0 if limited else 0.0
@@ -251,7 +274,7 @@ def amrise_kernel(state, out, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p
     """One control step of dt [s] for every vehicle: integrates `state` (N, S_DIM), writes `out` (N, O_DIM).
     Vehicles with held[i] (on the ground) integrate only F_V_z, one-sided (`_ground_hold`)."""
     s_arr = np.empty(4)
-    tmp = np.empty(15)
+    tmp = np.empty(18)
     for i in range(state.shape[0]):
         _step_one(state[i], out[i], g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p[i], v[i], a[i], q[i], w[i],
                   wdot[i], s_arr, tmp, held[i])
@@ -273,6 +296,7 @@ def pack_gains(gains: AmriseGains, nominal: VehicleParams, mixer: Mixer) -> np.n
     g[G_SMIN], g[G_UMAX] = mixer.s_min[0], mixer.u_max[0]
     g[G_GRAVITY], g[G_DRAG:G_DRAG + 3] = nominal.gravity_m_s2, np.asarray(nominal.drag_n_per_m_s) / nominal.mass_kg
     g[G_TORQUE_APPLIED] = 1.0
+    g[G_LAG_A:G_LAG_A + 3], g[G_LAG_B:G_LAG_B + 3] = rate_lag_coefficients(nominal)
     return g
 
 
@@ -347,13 +371,19 @@ class AdaptiveMrise:
                              f"{self.state.shape[0]} (reset first)")
         self._held = held
 
-    def set_torque_applied(self, applied: bool) -> None:
+    def set_torque_applied(self, applied: bool, rate_gains: RateGains = RateGains()) -> None:
         """False on the body-rate path (MAVLink SET_ATTITUDE_TARGET rates + thrust, PX4 >= 1.14): the vehicle's
         rate loop makes the torque, so the nominal mixer allocates the thrust alone for the F_V back-calculation
         and tau_Omega gets none (measured, lockstep helix in rates mode: 6.5 cm RMS with the torque counted, the
         nominal mixer lowering thrust for a torque nobody applies for 21 s of the flight; 3.1 cm without).
-        Command.motor_speed_cmd_rad_s then carries zero torque. Default True (the actuator path, in-process)."""
+        Command.motor_speed_cmd_rad_s then carries zero torque, and rates_sp_flu leads the vehicle's rate loop,
+        modelled with `rate_gains` (its MC_*RATE_* parameters; default PX4's) on the nominal vehicle
+        (`rate_path`): without the lead the loop lags the attitude reference by 46 ms and the position loop
+        around it oscillates at 2 Hz (docs/control-law-choices.md section 5). Default True (the actuator path,
+        in-process)."""
         self._g[G_TORQUE_APPLIED] = 1.0 if applied else 0.0
+        lag = rate_lag_coefficients(self.nominal, rate_gains)
+        self._g[G_LAG_A:G_LAG_A + 3], self._g[G_LAG_B:G_LAG_B + 3] = lag
 
     @functools.cached_property
     def findings(self) -> list[Finding]:
