@@ -25,12 +25,11 @@ from test_simulate import HELIX_RMS_BOUND_M
 REPO = Path(__file__).resolve().parents[1]
 HANG_S = 120.0          # bounds a wait for a process that hangs; never a timing assertion
 # Over MAVLink the loop has one lockstep period of transport delay and an estimate from telemetry (filtered gyro
-# derivative instead of the in-process sensor model). Actuator mode flies the in-process bound as it is; rates mode
-# hands the attitude loop to the plant's PX4 rate controller, whose tracking the MRISE bound does not cover: 2x.
-# Measured (lockstep, December 2026): 3.1 cm; 6.5-7.1 cm before the app told the adaptive MRISE that the vehicle
-# makes the torque on this path (set_torque_applied(False): its nominal mixer had lowered thrust for a torque nobody
-# applied).
-RMS_BOUND_M = {"actuator": HELIX_RMS_BOUND_M, "rates": 2.0 * HELIX_RMS_BOUND_M}
+# derivative instead of the in-process sensor model); both modes fly the in-process bound. Measured (lockstep,
+# December 2026): 1.47 cm in either mode; rates mode 3.1 cm before its rate setpoint led the vehicle's rate loop
+# (offboard/controllers/rate_path.py), 6.5-7.1 cm before the app told the adaptive MRISE that the vehicle makes
+# the torque on this path (set_torque_applied(False)).
+RMS_BOUND_M = {"actuator": HELIX_RMS_BOUND_M, "rates": HELIX_RMS_BOUND_M}
 RMS = re.compile(r"position RMS ([\d.]+) m")
 
 

@@ -31,7 +31,8 @@ def test_every_shipped_scenario_loads():
     paths = shipped_scenarios()
     names = {p.stem for p in paths}
     assert {"paper_helix_10pct", "paper_gains_as_published", "hover_gust", "figure8_aggressive",
-            "minsnap_waypoints", "lossy_link", "offboard_loss", "rates_mode_helix", "paper_sweep"} <= names
+            "minsnap_waypoints", "lossy_link", "offboard_loss", "rates_mode_helix", "rates_mode_hover_gust",
+            "paper_sweep"} <= names
     for path in paths:
         s = load_scenario(path)
         assert s.name == path.stem
