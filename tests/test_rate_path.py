@@ -21,9 +21,9 @@ from offboard.simulate import initial_state
 from offboard.trajectories.spec import from_spec
 from sitl_plant.model import Plant, hover_state
 from sitl_plant.onboard import RATES, SP_RATES, SP_THRUST, OnboardController, empty_setpoint
-from sitl_plant.params import load_vehicle
-from sitl_plant.px4_control import AttitudeGains, PositionGains, RateGains, hover_thrust_normalised
-from sitl_plant.rotations import quat_conjugate, quat_multiply
+from sitl_plant.vehicle.params import load_vehicle
+from sitl_plant.vehicle.px4_control import AttitudeGains, PositionGains, RateGains, hover_thrust_normalised
+from sitl_plant.vehicle.rotations import quat_conjugate, quat_multiply
 
 NOMINAL = load_vehicle("os4")
 PERIOD_S = 0.004                  # the plant's control tick and the lockstep period
@@ -37,8 +37,8 @@ def _vehicle(params=NOMINAL, rate=RateGains()) -> OnboardController:
 
 def test_the_model_is_px4s_rate_loop_on_the_nominal_vehicle():
     """T = I / (2 t torque_scale K P) + D / P: os4 at hover with PX4's defaults, roll and pitch 46 ms (Kp / I = 39
-    1/s, D adding 78 % apparent inertia: sitl_plant.px4_control's docstring), yaw 160 ms; twice the P, half the lag
-    of the inertia part; a lower collective, less torque per unit, more lag."""
+    1/s, D adding 78 % apparent inertia: sitl_plant.vehicle.px4_control's docstring), yaw 160 ms; twice the P,
+    half the lag of the inertia part; a lower collective, less torque per unit, more lag."""
     lag = rate_lag_s(rate_lag_coefficients(NOMINAL), HOVER)
     assert lag == pytest.approx([0.0456, 0.0456, 0.160], abs=1e-3)
     fast = dataclasses.replace(RateGains(), mc_rollrate_p=0.3)
