@@ -11,11 +11,18 @@ How a datagram is read (one pass over the bytes, no byte-by-byte parser state):
   - a frame longer than what is left of the datagram: `truncated`, and the rest of the datagram is dropped
     (unlike PX4's stream parser, frames never continue across datagrams);
   - an unknown message id: `unknown_ids` (its CRC cannot be checked without the dialect's CRC_EXTRA);
-  - a CRC mismatch: `crc_failures`; then the signing checks (see signing.py), then sequence tracking.
+  - a CRC mismatch: `crc_failures`; then the signing checks (see signing.py), then sequence tracking;
+  - after MAX_FRAMES_PER_DATAGRAM frames the rest of the datagram is dropped: one `capped` count.
+
+A frame identical to the previous one of its stream (same sequence number, same bytes) is a network duplicate
+only if it arrives within DUPLICATE_WINDOW_S of it; later, it is a restarted sender (a one-shot client sends
+sequence 0 and the same COMMAND_LONG every run) and is delivered (`restarts`). The clock is injected (`clock=`).
 """
 from __future__ import annotations
 
 import struct
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 
 from mavlink_bridge.codec import (CRC, CRC_LEN, HEADER, HEADER_LEN, HEADER_LEN_V1, IFLAG_SIGNED, MAGIC_V1, MAGIC_V2,
@@ -26,6 +33,14 @@ from mavlink_bridge.signing import Signer, Verdict
 # PX4 POSIX reads UDP into `uint8_t buf[1600 * 5]` (mavlink_receiver.cpp Run()), so longer datagrams never
 # reach its parser whole; we count them as `oversized` and drop them.
 MAX_DATAGRAM_LEN = 8000
+# The most frames handled from one datagram. The largest one either side sends is the plant's burst of every
+# telemetry stream at once (14 frames, sitl_plant.telemetry.BUILDERS); 32 leaves room for that, while one 7,994-byte
+# datagram of 571 PARAM_REQUEST_LIST frames (issue 17) costs at most 32 requests.
+MAX_FRAMES_PER_DATAGRAM = 32
+# A copy the network (or the plant's link impairments: delay jitter plus reordering, tens of ms) delivers twice
+# arrives within this of the first; a restarted client (a new process: Python and pymavlink start in > 0.2 s)
+# cannot send again that soon.
+DUPLICATE_WINDOW_S = 0.1
 _HEADER_V1_PLUS_CRC = HEADER_LEN_V1 + CRC_LEN
 _MAVLinkHeader = mavlink.MAVLink_header
 
@@ -43,7 +58,7 @@ class MessagesLost:
 class FrameRejected:
     """A well-formed frame refused by the signing rules; `reason` is the LinkStats counter it went to."""
 
-    reason: str         # "unsigned_refused" | "bad_signatures" | "replayed" | "stale_streams"
+    reason: str         # one of LinkStats.SIGNING_REFUSALS
     msgid: int
     sysid: int
     compid: int
@@ -55,18 +70,20 @@ LinkEvent = MessagesLost | FrameRejected
 class StreamStats:
     """Receive statistics of one (sysid, compid) stream."""
 
-    __slots__ = ("received", "lost", "duplicates", "last_seq", "_last_frame")
+    __slots__ = ("received", "lost", "duplicates", "restarts", "last_seq", "_last_frame", "_last_t")
 
-    def __init__(self, seq: int, frame: bytes):
+    def __init__(self, seq: int, frame: bytes, t: float):
         self.received = 1
         self.lost = 0
         self.duplicates = 0
+        self.restarts = 0
         self.last_seq = seq
         self._last_frame = frame
+        self._last_t = t           # when the last frame arrived [s, the Link's clock]
 
     def __repr__(self) -> str:
         return (f"StreamStats(received={self.received}, lost={self.lost}, duplicates={self.duplicates}, "
-                f"last_seq={self.last_seq})")
+                f"restarts={self.restarts}, last_seq={self.last_seq})")
 
 
 @dataclass(slots=True)
@@ -79,30 +96,40 @@ class LinkStats:
     messages_sent: int = 0
     bytes_out: int = 0
     lost: int = 0                   # sequence gaps, summed over streams
-    duplicates: int = 0             # a frame identical to the previous one of its stream (dropped)
+    duplicates: int = 0             # a frame identical to the previous one of its stream, just after it (dropped)
+    restarts: int = 0               # a stream that started again at sequence 0 (a restarted sender; not an error)
     junk: int = 0                   # runs of bytes that start no frame
     truncated: int = 0
     bad_headers: int = 0            # unknown incompat flags
     mavlink1: int = 0
     oversized: int = 0              # datagrams longer than MAX_DATAGRAM_LEN
+    capped: int = 0                 # datagrams cut after MAX_FRAMES_PER_DATAGRAM frames (the rest dropped)
     unknown_ids: int = 0
     crc_failures: int = 0
     decode_errors: int = 0          # CRC fine but the payload does not unpack (not seen with a sane peer)
     unsigned_refused: int = 0
     bad_signatures: int = 0
     replayed: int = 0
-    stale_streams: int = 0
+    stale: int = 0                  # signed more than 60 s before our clock
+    wrong_link: int = 0             # a signed stream that belongs to another link (signing.py rule 3)
     unsigned_accepted: int = 0      # allow-listed unsigned frames on a signed link (not an error)
     streams: dict[tuple[int, int], StreamStats] = field(default_factory=dict)
 
-    ERROR_COUNTERS = ("duplicates", "junk", "truncated", "bad_headers", "mavlink1", "oversized", "unknown_ids",
-                      "crc_failures", "decode_errors", "unsigned_refused", "bad_signatures", "replayed",
-                      "stale_streams")
+    ERROR_COUNTERS = ("duplicates", "junk", "truncated", "bad_headers", "mavlink1", "oversized", "capped",
+                      "unknown_ids",
+                      "crc_failures", "decode_errors", "unsigned_refused", "bad_signatures", "replayed", "stale",
+                      "wrong_link")
+    SIGNING_REFUSALS = ("unsigned_refused", "bad_signatures", "replayed", "stale", "wrong_link")
 
     @property
     def errors(self) -> int:
         """All dropped input, of every kind."""
         return sum(getattr(self, name) for name in self.ERROR_COUNTERS)
+
+    @property
+    def signing_refusals(self) -> int:
+        """Well-formed frames refused by the signing rules."""
+        return sum(getattr(self, name) for name in self.SIGNING_REFUSALS)
 
     def as_dict(self) -> dict[str, int]:
         """The counters (not the per-stream table), e.g. for logging."""
@@ -113,13 +140,16 @@ class Link:
     """One MAVLink 2 link: our ids and sequence number, optional signing, receive statistics."""
 
     def __init__(self, sysid: int, compid: int, *, signer: Signer | None = None,
-                 max_datagram_len: int = MAX_DATAGRAM_LEN):
+                 max_datagram_len: int = MAX_DATAGRAM_LEN, max_frames: int = MAX_FRAMES_PER_DATAGRAM,
+                 clock: Callable[[], float] = time.monotonic):
         if not (1 <= sysid <= 255 and 0 <= compid <= 255):
             raise ValueError(f"MAVLink ids must be sysid 1..255 and compid 0..255, got {sysid}/{compid}")
         self.sysid = sysid
         self.compid = compid
         self.signer = signer
         self.max_datagram_len = max_datagram_len
+        self.max_frames = max_frames
+        self.clock = clock                  # [s], for telling a duplicate from a restarted sender
         self.stats = LinkStats()
         self._seq = 0
 
@@ -158,7 +188,11 @@ class Link:
             data = bytes(data)
         out: list = []
         i = 0
+        frames = 0
         while i < n:
+            if frames == self.max_frames:
+                stats.capped += 1
+                break
             magic = data[i]
             if magic != MAGIC_V2:
                 i = self._skip(data, i, n, magic)
@@ -177,6 +211,7 @@ class Link:
                 stats.truncated += 1
                 break
             self._frame(data, i, crc_at, end, flags, out)
+            frames += 1
             i = end
         return out
 
@@ -217,10 +252,12 @@ class Link:
             signed = bool(flags)
         key = (sysid, compid)
         stream = stats.streams.get(key)
+        now = self.clock()
         if stream is not None and seq == stream.last_seq and frame == stream._last_frame:
-            stream.duplicates += 1
-            stats.duplicates += 1
-            return
+            if now - stream._last_t <= DUPLICATE_WINDOW_S:
+                stream.duplicates += 1
+                stats.duplicates += 1
+                return
         payload = data[i + HEADER_LEN:crc_at]
         try:
             msg = spec.unpack(payload)
@@ -235,9 +272,9 @@ class Link:
             msg._signed = True
             msg._link_id = frame[-SIGNATURE_LEN]
         if stream is None:
-            stats.streams[key] = StreamStats(seq, frame)
+            stats.streams[key] = StreamStats(seq, frame, now)
         else:
-            self._track(stream, key, seq, frame, out)
+            self._track(stream, key, seq, frame, now, out)
         stats.messages_received += 1
         out.append(msg)
 
@@ -252,11 +289,16 @@ class Link:
             return None
         return "unsigned_refused"
 
-    def _track(self, stream: StreamStats, key: tuple[int, int], seq: int, frame: bytes, out: list) -> None:
+    def _track(self, stream: StreamStats, key: tuple[int, int], seq: int, frame: bytes, now: float,
+               out: list) -> None:
         """Sequence bookkeeping: a gap of k frames is k lost, modulo 256 (PX4 update_rx_stats uses +255 on wrap,
-        one short). A repeated seq with different content (a sender that never advances seq) is not loss."""
+        one short). A repeated seq with different content (a sender that never advances seq) is not loss, nor is
+        sequence 0 after a silence longer than DUPLICATE_WINDOW_S (a restarted sender)."""
         expected = (stream.last_seq + 1) & 0xFF
-        if seq != expected and seq != stream.last_seq:
+        if seq == 0 and seq != expected and now - stream._last_t > DUPLICATE_WINDOW_S:
+            stream.restarts += 1
+            self.stats.restarts += 1
+        elif seq != expected and seq != stream.last_seq:
             lost = (seq - expected) & 0xFF
             stream.lost += lost
             self.stats.lost += lost
@@ -264,3 +306,4 @@ class Link:
         stream.received += 1
         stream.last_seq = seq
         stream._last_frame = frame
+        stream._last_t = now

@@ -4,11 +4,20 @@ Wire format (pymavlink `mavgen_python.py`, mavlink `mavlink_helpers.h`): a signe
 a 13-byte trailer link_id (1) | timestamp (6, little-endian, 10 us units since 2015-01-01 00:00 UTC) | signature
 (6) = SHA-256(key | frame from the magic byte through the timestamp)[:6].
 
-Acceptance rules, in the order of the mavlink C library (`mavlink_signature_check`):
+Acceptance rules (https://mavlink.io/en/guide/message_signing.html, in the order of the mavlink C library's
+`mavlink_signature_check` where it has the rule):
   1. the signature must match (checked first, so a forged frame cannot move any stream's timestamp; pymavlink
      stores the timestamp before comparing the signature);
-  2. per stream (link_id, sysid, compid) the timestamp must be newer than the last accepted one (replay);
-  3. a stream seen for the first time may lag our own timestamp by at most 60 s (6,000,000 units).
+  2. the timestamp may lag our local timestamp by at most 60 s (REPLAY_WINDOW, the spec's "one minute"), where the
+     local timestamp is the wall clock, or the newest timestamp signed or accepted if that is later (the spec's
+     "greater of the system time and the stored timestamp"). The C library checks this only for a new stream and
+     against its own counter, which lags the clock: issue 17 replayed a frame 145 s old through that gap;
+  3. a stream (sender link id, sysid, compid) arrives on one link of this process only, and a (sysid, compid)
+     sends on one link id per local link: a frame sniffed on one link and replayed to another, or a plant's
+     ground-station HEARTBEAT replayed to its offboard client, is `wrong_link`;
+  4. per stream the timestamp must be newer than the last one accepted on any link of the process (replay).
+The replay table (SigningStreams) is one per process: every Signer of the process is given the same one. Nothing
+is persisted: after a restart the 60 s window is what refuses old frames (docs/security.md says what that leaves).
 Unsigned frames are accepted only for the message ids in `allow_unsigned`, and only when they are truly unsigned
 (incompat flag clear): the Link decides that from the header itself, never through pymavlink's
 allow_unsigned_callback, which pymavlink also calls for badly signed and replayed frames.
@@ -20,14 +29,17 @@ import hashlib
 import os
 import stat
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from mavlink_bridge.codec import mavlink
+from mavlink_bridge.files import InputFileError, read_input
 
 KEY_LEN = 32
+MAX_KEY_FILE_BYTES = 4096       # 64 hex digits and a newline, with room for comments or CRLF; /dev/zero is refused
 SIGNING_EPOCH_UNIX_S = 1420070400            # 2015-01-01 00:00:00 UTC
 TIMESTAMP_UNITS_PER_S = 100_000              # 10 us
-NEW_STREAM_MAX_LAG = 60 * TIMESTAMP_UNITS_PER_S   # 6000 * 1000 in mavlink_signature_check
+REPLAY_WINDOW = 60 * TIMESTAMP_UNITS_PER_S        # the spec's one minute; 6000 * 1000 in mavlink_signature_check
 # The unsigned allow-list this project uses. PX4 (PR #25284, docs/en/mavlink/message_signing.md) also lets
 # ADSB_VEHICLE and COLLISION through; pass `allow_unsigned=` to widen it.
 UNSIGNED_ALLOWLIST = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
@@ -42,8 +54,9 @@ class Verdict(enum.Enum):
 
     OK = "ok"
     BAD_SIGNATURE = "bad_signatures"
+    STALE = "stale"                     # more than REPLAY_WINDOW behind the local timestamp
+    WRONG_LINK = "wrong_link"           # its stream belongs to another link of this process
     REPLAYED = "replayed"
-    STALE_STREAM = "stale_streams"
 
 
 def load_key(path: str | os.PathLike) -> bytes:
@@ -53,8 +66,10 @@ def load_key(path: str | os.PathLike) -> bytes:
     """
     path = Path(path)
     try:
+        data = read_input(path, MAX_KEY_FILE_BYTES, "signing key")
         mode = stat.S_IMODE(path.stat().st_mode)
-        data = path.read_bytes()
+    except InputFileError as exc:
+        raise SigningKeyError(str(exc)) from None
     except OSError as exc:
         raise SigningKeyError(f"{path}: cannot read signing key: {exc.strerror}") from None
     if mode & 0o077:
@@ -86,11 +101,48 @@ def now_timestamp() -> int:
     return int((time.time() - SIGNING_EPOCH_UNIX_S) * TIMESTAMP_UNITS_PER_S)
 
 
+Stream = tuple[int, int, int]        # (sender link id, sysid, compid)
+
+
+class SigningStreams:
+    """The replay table of one process, shared by all its links (the C library's one mavlink_signing_streams_t):
+    the last timestamp of every stream and the local link it belongs to. Local links are named by the link id
+    they sign with, so two Signers of one table must have different link ids."""
+
+    def __init__(self) -> None:
+        self.last: dict[Stream, int] = {}                     # newest accepted timestamp [10 us]
+        self.local_link: dict[Stream, int] = {}               # the local link the stream arrives on
+        self.sender_link: dict[tuple[int, int, int], int] = {}   # (local link, sysid, compid) -> sender link id
+        self._links: set[int] = set()
+
+    def register(self, local_link_id: int) -> None:
+        if local_link_id in self._links:
+            raise ValueError(f"link id {local_link_id} is already used by another link of this process")
+        self._links.add(local_link_id)
+
+    def check(self, local: int, stream: Stream, timestamp: int) -> Verdict:
+        """Rules 3 and 4 for a frame with a good signature and a fresh timestamp; on OK the stream moves on."""
+        link_id, sysid, compid = stream
+        if (self.local_link.get(stream, local) != local
+                or self.sender_link.get((local, sysid, compid), link_id) != link_id):
+            return Verdict.WRONG_LINK
+        last = self.last.get(stream)
+        if last is not None and timestamp <= last:
+            return Verdict.REPLAYED
+        self.last[stream] = timestamp
+        self.local_link[stream] = local
+        self.sender_link[(local, sysid, compid)] = link_id
+        return Verdict.OK
+
+
 class Signer:
-    """Signing state of one link: key, our link id and timestamp, the last timestamp of every signed stream."""
+    """Signing state of one link: key, our link id and timestamp; the process's replay table `streams`.
+
+    `clock` gives the wall clock as a signing timestamp (tests pass a fixed one)."""
 
     def __init__(self, key: bytes, *, link_id: int = 0, sign_outgoing: bool = True,
-                 allow_unsigned: frozenset[int] = UNSIGNED_ALLOWLIST, timestamp: int | None = None):
+                 allow_unsigned: frozenset[int] = UNSIGNED_ALLOWLIST, timestamp: int | None = None,
+                 streams: SigningStreams | None = None, clock: Callable[[], int] = now_timestamp):
         if len(key) != KEY_LEN:
             raise SigningKeyError(f"a signing key has {KEY_LEN} bytes, got {len(key)}")
         if not 0 <= link_id <= 255:
@@ -99,29 +151,30 @@ class Signer:
         self.link_id = link_id
         self.sign_outgoing = sign_outgoing
         self.allow_unsigned = frozenset(allow_unsigned)
-        self.timestamp = now_timestamp() if timestamp is None else int(timestamp)   # next one we sign with
-        self.stream_timestamps: dict[tuple[int, int, int], int] = {}
+        self.clock = clock
+        self.timestamp = clock() if timestamp is None else int(timestamp)   # the newest signed or accepted
+        self.streams = SigningStreams() if streams is None else streams
+        self.streams.register(link_id)
+
+    def local_timestamp(self) -> int:
+        """The wall clock, or the newest timestamp we signed or accepted if that is later [10 us]."""
+        return max(self.clock(), self.timestamp)
 
     def signature_block(self, frame: bytes) -> bytes:
         """The 13-byte trailer for `frame` (header with the signed flag set, payload, CRC)."""
-        head = bytes((self.link_id,)) + self.timestamp.to_bytes(6, "little")
-        self.timestamp += 1     # one tick per packet sent (mavlink_sign_packet)
+        self.timestamp = ts = self.local_timestamp() + 1     # at least one tick per packet (mavlink_sign_packet)
+        head = bytes((self.link_id,)) + ts.to_bytes(6, "little")
         return head + hashlib.sha256(self.key + frame + head).digest()[:6]
 
     def verify(self, frame: bytes, sysid: int, compid: int) -> Verdict:
-        """Check a whole signed frame (trailer included); on OK the stream's timestamp moves forward."""
+        """Check a whole signed frame (trailer included); on OK its stream's timestamp moves forward."""
         if hashlib.sha256(self.key + frame[:-6]).digest()[:6] != frame[-6:]:
             return Verdict.BAD_SIGNATURE
         link_id = frame[-13]
         timestamp = int.from_bytes(frame[-12:-6], "little")
-        stream = (link_id, sysid, compid)
-        last = self.stream_timestamps.get(stream)
-        if last is None:
-            if timestamp + NEW_STREAM_MAX_LAG < self.timestamp:
-                return Verdict.STALE_STREAM
-        elif timestamp <= last:
-            return Verdict.REPLAYED
-        self.stream_timestamps[stream] = timestamp
-        if timestamp > self.timestamp:
-            self.timestamp = timestamp      # never sign with a timestamp older than one we have seen
-        return Verdict.OK
+        if timestamp + REPLAY_WINDOW < self.local_timestamp():
+            return Verdict.STALE
+        verdict = self.streams.check(self.link_id, (link_id, sysid, compid), timestamp)
+        if verdict is Verdict.OK and timestamp > self.timestamp:
+            self.timestamp = timestamp      # never sign with a timestamp older than one we have accepted
+        return verdict

@@ -633,7 +633,7 @@ class _Flight:
     def link_stats(self) -> dict[str, float]:
         s, ls = self.conn.link.stats, self.loop_stats
         return {"messages_received": s.messages_received, "messages_sent": s.messages_sent, "lost": s.lost,
-                "signature_failures": s.bad_signatures + s.replayed + s.unsigned_refused + s.stale_streams,
+                "signature_failures": s.signing_refusals,
                 "latency_s": ls.rtt_s[-1] if ls.rtt_s else math.nan,
                 "loop_compute_s": ls.compute_s[-1] if ls.compute_s else math.nan,
                 "deadline_misses": ls.deadline_misses}

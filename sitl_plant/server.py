@@ -48,7 +48,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from mavlink_bridge import messages, px4
 from mavlink_bridge.link import Link, LinkEvent
 from mavlink_bridge.px4 import Px4Mode
-from mavlink_bridge.signing import Signer, load_key
+from mavlink_bridge.signing import Signer, SigningStreams, load_key
 from mavlink_bridge.transport import Partner, UdpEndpoint
 from sitl_plant import commander as cmd
 from sitl_plant import setpoints, telemetry
@@ -188,6 +188,7 @@ class PlantServer:
         the first HEARTBEAT and telemetry."""
         m = self.config.mavlink
         key = load_key(m.signing_key) if m.signing_key else None
+        streams = SigningStreams()          # one replay table for both links (mavlink_bridge.signing)
         plan = [("offboard", m.offboard_port, m.offboard_remote_port, telemetry.ONBOARD_RATES_HZ)]
         if m.gcs:
             plan.append(("gcs", m.gcs_port, m.gcs_remote_port, telemetry.GCS_RATES_HZ))
@@ -195,7 +196,7 @@ class PlantServer:
             for i, (name, port, remote_port, rates) in enumerate(plan):
                 endpoint = await _DispatchingEndpoint.open(f"udpin:{m.bind_host}:{port}",
                                                            remote=(m.remote_host, remote_port), partner=Partner.PX4)
-                signer = None if key is None else Signer(key, link_id=i)
+                signer = None if key is None else Signer(key, link_id=i, streams=streams)
                 link = Link(px4.PX4_SYSID, px4.PX4_COMPID, signer=signer)
                 state = LinkState(name, link, endpoint, telemetry.StreamScheduler(rates))
                 imp = self.config.link

@@ -9,7 +9,7 @@ from mavlink_bridge.codec import mavlink as M
 from mavlink_bridge.connection import MavConnection
 from mavlink_bridge.link import FrameRejected, Link
 from mavlink_bridge.transport import Partner
-from mavlink_bridge.signing import (NEW_STREAM_MAX_LAG, Signer, SigningKeyError, load_key, now_timestamp,
+from mavlink_bridge.signing import (REPLAY_WINDOW, Signer, SigningKeyError, SigningStreams, load_key, now_timestamp,
                                     write_key)
 
 os.environ["MAVLINK20"] = "1"
@@ -111,10 +111,90 @@ def test_a_forged_frame_cannot_push_a_stream_timestamp_forward():
     assert len(rx.receive_datagram(tx.encode(mm.heartbeat()))) == 1
 
 
-def test_a_new_stream_more_than_a_minute_old_is_refused():
+def _past(seconds: float):
+    """A signer clock that is `seconds` behind the wall clock (a frame signed then and replayed now)."""
+    return lambda: now_timestamp() - int(seconds * 100_000)
+
+
+def test_a_frame_more_than_a_minute_old_is_refused_on_new_and_known_streams():
     rx = Link(245, 190, signer=Signer(KEY))
-    old = Link(1, 1, signer=Signer(KEY, timestamp=rx.signer.timestamp - NEW_STREAM_MAX_LAG - 1000))
-    assert rx.receive_datagram(old.encode(mm.heartbeat())) == [FrameRejected("stale_streams", 0, 1, 1)]
+    old = Link(1, 1, signer=Signer(KEY, clock=_past(120)))
+    assert rx.receive_datagram(old.encode(mm.heartbeat())) == [FrameRejected("stale", 0, 1, 1)]
+    fresh = Link(1, 1, signer=Signer(KEY))
+    assert len(rx.receive_datagram(fresh.encode(mm.heartbeat()))) == 1      # now a known stream
+    assert rx.receive_datagram(old.encode(mm.heartbeat())) == [FrameRejected("stale", 0, 1, 1)]
+    edge = Link(1, 1, signer=Signer(KEY, clock=_past(REPLAY_WINDOW / 100_000 - 5), link_id=7))
+    assert len(rx.receive_datagram(edge.encode(mm.heartbeat()))) == 1      # 55 s old: inside the window
+
+
+def test_the_window_follows_the_wall_clock_not_a_counter():
+    """Issue 17: the old check compared with the link's own counter, which moves one tick per frame sent."""
+    now = [now_timestamp()]
+    rx = Link(245, 190, signer=Signer(KEY, clock=lambda: now[0]))
+    tx = Link(1, 1, signer=Signer(KEY, clock=lambda: now[0] - 30 * 100_000))     # a clock 30 s slow
+    frame = tx.encode(mm.heartbeat())
+    now[0] += 145 * 100_000                                 # 145 s later, nothing sent in between
+    assert rx.receive_datagram(frame) == [FrameRejected("stale", 0, 1, 1)]
+
+
+def test_outgoing_timestamps_follow_the_wall_clock_and_never_repeat():
+    now = [now_timestamp()]
+    signer = Signer(KEY, clock=lambda: now[0])
+    tx = Link(1, 1, signer=signer)
+    stamps = [int.from_bytes(tx.encode(mm.heartbeat())[-12:-6], "little") for _ in range(3)]
+    assert stamps == [now[0] + 1, now[0] + 2, now[0] + 3]
+    now[0] += 500_000
+    assert int.from_bytes(tx.encode(mm.heartbeat())[-12:-6], "little") == now[0] + 1
+
+
+def _two_links():
+    """The plant's shape: two local links (link ids 0 and 1) sharing one replay table."""
+    table = SigningStreams()
+    return Link(1, 1, signer=Signer(KEY, link_id=0, streams=table)), Link(1, 1, signer=Signer(KEY, link_id=1,
+                                                                                               streams=table))
+
+
+def test_frames_sniffed_on_one_link_are_refused_on_the_other():
+    offboard, gcs = _two_links()
+    app = Link(245, 190, signer=Signer(KEY))
+    frames = [app.encode(mm.set_attitude_target(target_system=1, target_component=1, thrust=0.5)) for _ in range(5)]
+    for f in frames:
+        assert len(offboard.receive_datagram(f)) == 1
+    assert all(gcs.receive_datagram(f) == [FrameRejected("wrong_link", M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
+                                                         245, 190)] for f in frames)
+    # also when the replay reaches the other link before the original reaches its own
+    later = app.encode(mm.command_long(400, [0, 21196], target_system=1, target_component=1))
+    assert gcs.receive_datagram(later) == [FrameRejected("wrong_link", M.MAVLINK_MSG_ID_COMMAND_LONG, 245, 190)]
+    assert gcs.stats.wrong_link == 6 and gcs.stats.messages_received == 0
+
+
+def test_a_stream_new_to_the_process_is_refused_on_the_other_link_once_claimed():
+    offboard, gcs = _two_links()
+    station = Link(255, 190, signer=Signer(KEY))
+    frame = station.encode(mm.heartbeat())
+    assert len(gcs.receive_datagram(frame)) == 1
+    assert offboard.receive_datagram(station.encode(mm.heartbeat())) == [FrameRejected("wrong_link", 0, 255, 190)]
+    assert gcs.receive_datagram(frame) == [FrameRejected("replayed", 0, 255, 190)]
+    assert gcs.receive_datagram(station.encode(mm.heartbeat()))[-1].get_type() == "HEARTBEAT"
+
+
+def test_a_heartbeat_from_another_link_of_the_sender_is_refused():
+    """The plant signs its offboard link with link id 0 and its ground-station link with 1: a HEARTBEAT sniffed on
+    the ground-station link and sent to the app under the plant's own ids is not the plant's offboard stream."""
+    table = SigningStreams()
+    plant_offboard = Link(1, 1, signer=Signer(KEY, link_id=0, streams=table))
+    plant_gcs = Link(1, 1, signer=Signer(KEY, link_id=1, streams=table))
+    app = Link(245, 190, signer=Signer(KEY))
+    assert len(app.receive_datagram(plant_offboard.encode(mm.heartbeat()))) == 1
+    assert app.receive_datagram(plant_gcs.encode(mm.heartbeat())) == [FrameRejected("wrong_link", 0, 1, 1)]
+    assert len(app.receive_datagram(plant_offboard.encode(mm.heartbeat()))) == 1
+
+
+def test_two_links_of_one_table_need_different_link_ids():
+    table = SigningStreams()
+    Signer(KEY, link_id=0, streams=table)
+    with pytest.raises(ValueError, match="link id 0 is already used"):
+        Signer(KEY, link_id=0, streams=table)
 
 
 def test_a_wider_allow_list_is_honoured():
