@@ -18,7 +18,13 @@ Partner policies for bound endpoints (`Partner`):
         offboard app: reply to whoever talks to me first).
   LAST  no latch: accept everyone, reply to the latest sender (pymavlink `udpin`).
 A client (`udpout`) endpoint has its partner fixed to the server address and uses a connected socket, so the
-kernel filters other senders and reports ICMP errors (ECONNREFUSED when the server is gone).
+kernel filters other senders and reports ICMP errors (ECONNREFUSED when the server is gone). A bound endpoint
+connects its socket to the partner once PX4 or FIRST has latched it (a latch is for the endpoint's lifetime, as in
+PX4: no re-latching when the partner goes quiet), so the kernel drops a foreign flood before it fills the receive
+buffer the partner's datagrams need (issue 17: 50,000 junk datagrams/s cost 60 % of the setpoints). Datagrams
+from others already queued before the latch are still dropped here (`foreign_ignored`).
+
+The receive buffer (SO_RCVBUF) holds RX_HOLD_S of the partner's datagrams at `rx_rate_hz` (see rcvbuf_request).
 
 Errors from sending are counted in `stats.send_errors`, never raised into the caller's loops. A port already in
 use raises AddressInUseError naming the address.
@@ -26,6 +32,7 @@ use raises AddressInUseError naming the address.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import enum
 import errno
 import functools
@@ -42,6 +49,13 @@ from mavlink_bridge.px4 import PARTNER_LATCH_ANY_HOST_S
 
 DEFAULT_HOST = "127.0.0.1"
 RX_QUEUE_LEN = 4096         # datagrams held for a slow reader before the oldest are dropped (`rx_overflow`)
+# Receive buffer sizing. The busiest partner sends 1,000 datagrams/s (the app's highest --rate; the plant's telemetry
+# is one datagram per 4 ms tick). A reader stalled longer than RX_HOLD_S has lost the link anyway (PX4's
+# COM_OF_LOSS_T is 1 s by default). Linux charges each datagram its buffer's "truesize", not its length: measured
+# on loopback, 833 bytes for a 60-byte datagram, 1,282 for 200, 2,326 for 1,000 (filling a 200,000-byte buffer).
+RX_RATE_HZ = 1000.0
+RX_HOLD_S = 1.0
+RX_TRUESIZE_BYTES = 1282
 
 Address = tuple[str, int]
 
@@ -152,9 +166,19 @@ class EndpointStats:
     no_destination: int = 0         # send() with neither a partner nor a remote
     send_errors: int = 0            # OSError from the socket (ECONNREFUSED, ENETUNREACH, ...)
     rx_overflow: int = 0            # dropped because the reader fell RX_QUEUE_LEN datagrams behind
+    connect_errors: int = 0         # connect() to a latched partner failed (the user-space filter still holds)
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def rcvbuf_request(rate_hz: float = RX_RATE_HZ, hold_s: float = RX_HOLD_S,
+                   truesize_bytes: int = RX_TRUESIZE_BYTES) -> int:
+    """The SO_RCVBUF value to ask for: rate x hold x truesize, halved because Linux doubles what it is given (the
+    doubled value is the limit, overhead included; socket(7)). Defaults: 1000 x 1.0 x 1282 / 2 = 641,000, i.e. a
+    1.28 MB buffer. The kernel caps the request at net.core.rmem_max (Debian's default 212,992 gives 425,984:
+    0.33 s at 1,000 datagrams/s, 1.3 s at the app's default 250); `UdpEndpoint.rcvbuf_bytes` says what it got."""
+    return max(1, int(rate_hz * hold_s * truesize_bytes) // 2)
 
 
 def _is_loopback(host: str) -> bool:
@@ -168,11 +192,12 @@ class UdpEndpoint(asyncio.DatagramProtocol):
     """One UDP socket, its partner and a receive queue. Make one with `await UdpEndpoint.open(...)`."""
 
     def __init__(self, spec: EndpointSpec, remote: Address | None, partner: Partner, queue_len: int,
-                 latch_any_host_after_s: float):
+                 latch_any_host_after_s: float, rx_rate_hz: float = RX_RATE_HZ):
         self.spec = spec
         self.remote = remote
         self.policy = partner
         self.latch_any_host_after_s = latch_any_host_after_s
+        self.rx_rate_hz = rx_rate_hz
         self.stats = EndpointStats()
         self.partner: Address | None = remote if spec.mode == "connect" else None
         self._filter = spec.mode == "bind"          # a connected socket is filtered by the kernel
@@ -182,13 +207,17 @@ class UdpEndpoint(asyncio.DatagramProtocol):
         self._waiter: asyncio.Future | None = None
         self._closed = False
         self._opened_at = 0.0
+        self.connected = spec.mode == "connect"      # the socket itself filters by source address
+        self._sock: socket.socket | None = None      # a bound endpoint's socket, to connect() it to its partner
 
     @classmethod
     async def open(cls, endpoint: str | EndpointSpec, *, remote: Address | str | None = None,
                    partner: Partner = Partner.PX4, queue_len: int = RX_QUEUE_LEN,
-                   latch_any_host_after_s: float = PARTNER_LATCH_ANY_HOST_S) -> "UdpEndpoint":
+                   latch_any_host_after_s: float = PARTNER_LATCH_ANY_HOST_S,
+                   rx_rate_hz: float = RX_RATE_HZ) -> "UdpEndpoint":
         """Bind or connect as `endpoint` says. `remote` ("HOST:PORT" or a tuple) is where a bound endpoint sends
-        before it has a partner; `latch_any_host_after_s` is PX4's 3 s for non-loopback partners."""
+        before it has a partner; `latch_any_host_after_s` is PX4's 3 s for non-loopback partners; `rx_rate_hz` the
+        partner's datagram rate, which sizes the receive buffer (rcvbuf_request)."""
         spec = parse_endpoint(endpoint) if isinstance(endpoint, str) else endpoint
         if isinstance(remote, str):
             r = parse_endpoint(f"udpout:{remote}")
@@ -196,12 +225,20 @@ class UdpEndpoint(asyncio.DatagramProtocol):
         if spec.mode == "connect":
             remote = (spec.host, spec.port)
         loop = asyncio.get_running_loop()
-        self = cls(spec, remote, partner, queue_len, latch_any_host_after_s)
+        self = cls(spec, remote, partner, queue_len, latch_any_host_after_s, rx_rate_hz)
         try:
             if spec.mode == "connect":
                 await loop.create_datagram_endpoint(lambda: self, remote_addr=remote)
-            else:
-                await loop.create_datagram_endpoint(lambda: self, local_addr=(spec.host, spec.port))
+            else:       # our own socket: asyncio's wrapper of the one it makes refuses connect()
+                family, *_, address = (await loop.getaddrinfo(spec.host, spec.port, type=socket.SOCK_DGRAM))[0]
+                self._sock = socket.socket(family, socket.SOCK_DGRAM)
+                try:
+                    self._sock.setblocking(False)
+                    self._sock.bind(address)
+                    await loop.create_datagram_endpoint(lambda: self, sock=self._sock)
+                except BaseException:
+                    self._sock.close()
+                    raise
         except OSError as exc:
             if exc.errno == errno.EADDRINUSE:
                 raise AddressInUseError(errno.EADDRINUSE, f"udp {spec.host}:{spec.port} is already in use "
@@ -213,6 +250,9 @@ class UdpEndpoint(asyncio.DatagramProtocol):
     # --- asyncio.DatagramProtocol ------------------------------------------------------------------------------
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self._transport = transport  # type: ignore[assignment]
+        sock = transport.get_extra_info("socket")
+        with contextlib.suppress(OSError):      # the kernel's default buffer is still a working one
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf_request(self.rx_rate_hz))
 
     def datagram_received(self, data: bytes, addr: tuple) -> None:
         source = (addr[0], addr[1])
@@ -243,7 +283,17 @@ class UdpEndpoint(asyncio.DatagramProtocol):
                 self.stats.unlatched_ignored += 1
                 return False
         self.partner = source
+        self._connect(source)
         return True
+
+    def _connect(self, partner: Address) -> None:
+        """Let the kernel drop every other sender from now on. The latch stands if this fails (counted)."""
+        try:
+            self._sock.connect(partner)
+        except OSError:
+            self.stats.connect_errors += 1
+        else:
+            self.connected = True
 
     def error_received(self, exc: Exception) -> None:
         self.stats.send_errors += 1
@@ -257,6 +307,11 @@ class UdpEndpoint(asyncio.DatagramProtocol):
     def local_address(self) -> Address:
         host, port = self._transport.get_extra_info("sockname")[:2]
         return host, port
+
+    @property
+    def rcvbuf_bytes(self) -> int:
+        """The receive buffer the kernel granted [bytes, overhead included] (rcvbuf_request)."""
+        return self._transport.get_extra_info("socket").getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
 
     @property
     def destination(self) -> Address | None:

@@ -11,7 +11,7 @@ import pytest
 from mavlink_bridge import messages as mm
 from mavlink_bridge.connection import MavConnection
 from mavlink_bridge.transport import (AddressInUseError, EndpointClosed, EndpointError, EndpointSpec, Partner,
-                                      UdpEndpoint, parse_endpoint)
+                                      UdpEndpoint, parse_endpoint, rcvbuf_request)
 
 WAIT_S = 5.0
 
@@ -65,12 +65,47 @@ def test_px4_partner_latching_keeps_the_first_loopback_sender():
             third.sendto(b"take over", ("127.0.0.1", port))
             first.sendto(b"still me", ("127.0.0.1", port))
             assert await recv(ep) == b"still me"              # the third client's datagram was dropped
-            assert ep.stats.foreign_ignored == 1
+            assert ep.connected and ep.stats.foreign_ignored == 0     # by the kernel: the socket is connected
             assert ep.send(b"reply")
             assert first.recvfrom(100) == (b"reply", ("127.0.0.1", port))
             return first, third
     for s in run(main()):
         s.close()
+
+
+def test_a_foreign_flood_after_the_latch_never_reaches_the_endpoint():
+    """Issue 17: 50,000 junk datagrams/s from another local port filled the socket buffer the partner needs. Once
+    the partner is latched the socket is connected to it, so the kernel drops the junk before it is queued."""
+    async def main():
+        async with await UdpEndpoint.open("udpin:127.0.0.1:0") as ep:
+            port = ep.local_address[1]
+            partner, flood = client_socket(), client_socket()
+            partner.sendto(b"latch", ("127.0.0.1", port))
+            assert await recv(ep) == b"latch"
+            for _ in range(20_000):                          # more than the buffer holds (about 1,500 of these)
+                flood.sendto(b"\xfd" * 60, ("127.0.0.1", port))
+            for k in range(100):
+                partner.sendto(b"sp%d" % k, ("127.0.0.1", port))
+            got = [await recv(ep) for _ in range(100)]
+            assert got == [b"sp%d" % k for k in range(100)]  # every partner datagram, in order, no junk between
+            assert ep.stats.datagrams_in == 101 and ep.stats.foreign_ignored == 0
+            return partner, flood
+    for s in run(main()):
+        s.close()
+
+
+def test_the_receive_buffer_is_sized_for_the_partner_rate():
+    assert rcvbuf_request(1000.0, 1.0, 1282) == 641_000
+    with open("/proc/sys/net/core/rmem_max") as f:
+        rmem_max = int(f.read())
+
+    async def main():
+        async with await UdpEndpoint.open("udpin:127.0.0.1:0") as ep:
+            # Linux doubles the request, capped at rmem_max (socket(7))
+            assert ep.rcvbuf_bytes == 2 * min(rcvbuf_request(), rmem_max)
+        async with await UdpEndpoint.open("udpin:127.0.0.1:0", rx_rate_hz=250.0) as ep:
+            assert ep.rcvbuf_bytes == 2 * min(rcvbuf_request(250.0), rmem_max)
+    run(main())
 
 
 def test_px4_rule_latches_another_host_only_after_3_s():
