@@ -1,7 +1,9 @@
 """Reading the project's TOML data files (vehicles, gains, configurations, scenarios, waypoints) in one way.
 
 Every loader turns a file into a dict and reports any problem as one line `file: problem` through its own
-exception type, so a user never sees a traceback for a bad file: unreadable, not UTF-8, or not valid TOML.
+exception type, so a user never sees a traceback for a bad file: unreadable, not a regular file (a FIFO, a device,
+a directory), larger than MAX_TOML_BYTES, not UTF-8, not valid TOML or nested too deeply for the parser.
+The bytes are read by mavlink_bridge.files.read_input, the one bounded reader of the project.
 A bare name without ".toml" can refer to a data file shipped inside a package
 (`shipped=("offboard", "gains", "gain set")`: package, folder, and what one file is called in messages).
 `number_in` is the range check of a number the loaders share, raising each loader's own error.
@@ -13,6 +15,12 @@ import tomllib
 from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
+
+from mavlink_bridge.files import InputFileError, read_input
+
+# The largest shipped data file is 2.7 KB (scenarios/paper_helix_10pct.toml); a hand-written waypoint list of 10,000
+# points is about 400 KB. 1 MiB bounds what a mistaken path (/dev/zero, a log file) can cost.
+MAX_TOML_BYTES = 1 << 20
 
 
 def shipped_names(package: str, folder: str) -> list[str]:
@@ -37,15 +45,17 @@ def read_toml(path_or_name: str | Path, error: type[Exception],
     else:
         source = str(path)
         try:
-            raw = path.read_bytes()
-        except OSError as exc:
-            raise error(f"{source}: cannot read: {exc.strerror or exc}") from None
+            raw = read_input(path, MAX_TOML_BYTES)
+        except InputFileError as exc:
+            raise error(str(exc)) from None
     try:
         data = tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError:
         raise error(f"{source}: not valid TOML: not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{source}: not valid TOML: {exc}") from None
+    except RecursionError:      # tomllib parses nested arrays and inline tables recursively, without a limit
+        raise error(f"{source}: not valid TOML: arrays or inline tables nested too deeply") from None
     bad = _unprintable_key(data)
     if bad is not None:      # every loader quotes keys in its messages: a newline in one would break the one line
         raise error(f"{source}: key {bad!r}: not printable text on one line")
@@ -53,14 +63,16 @@ def read_toml(path_or_name: str | Path, error: type[Exception],
 
 
 def _unprintable_key(node) -> str | None:
-    """The first key of a parsed document (at any depth) with a control character in it, or None."""
-    items = node.items() if isinstance(node, dict) else enumerate(node) if isinstance(node, list) else ()
-    for key, value in items:
-        if isinstance(key, str) and not key.isprintable():
-            return key
-        found = _unprintable_key(value)
-        if found is not None:
-            return found
+    """The first key of a parsed document (at any depth) with a control character in it, or None. Iterative: a
+    document nested as deeply as the parser allows must not overflow the stack here."""
+    stack = [node]
+    while stack:
+        item = stack.pop()
+        items = item.items() if isinstance(item, dict) else enumerate(item) if isinstance(item, list) else ()
+        for key, value in items:
+            if isinstance(key, str) and not key.isprintable():
+                return key
+            stack.append(value)
     return None
 
 
