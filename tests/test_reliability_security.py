@@ -112,26 +112,32 @@ def taken_over(app_text: str) -> bool:
 # --- a third client -----------------------------------------------------------------------------------------
 def test_a_third_client_mid_flight_cannot_take_over(tmp_path, reliability):
     """PX4's partner latching (mavlink_bridge.transport.Partner.PX4, docs/sitl-plant.md): the plant answers only
-    the first client; a second one on another port, however loud, is counted and ignored."""
+    the first client; a second one on another port, however loud, is ignored: the plant's socket is connected to
+    its partner, so the kernel drops the intruder's datagrams before the plant sees them."""
     case = "security/third-client"
     reliability.case(case, family="security", title="a third client joins mid-flight: forced disarm, Land, "
                                                     "zero-thrust setpoints",
-                     expectation="no effect; the flight completes; every datagram counted as foreign",
+                     expectation="no effect; the flight completes; no datagram of the intruder reaches the plant",
                      figure="datagrams from the third client", unit="count")
     flight = start_flight(tmp_path, {"params": FAST_LAND}, ["--trajectory", "hover:z=1", "--duration", "20"],
                           lockstep=True)
     intruder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     intruder.bind(("127.0.0.1", 0))
-    link, sent = Link(250, 1), 0
+    link, sent, refused = Link(250, 1), 0, 0
     try:
         assert flight.app.out.wait(r"\] track: "), flight.app.text
+        # connected, the intruder hears the kernel's ICMP "port unreachable": no socket would take its datagrams
+        intruder.connect(("127.0.0.1", flight.plant.port))
         for k in range(ATTACKS_PER_KIND):
             for msg in (mm.command_long(C.MAV_CMD_COMPONENT_ARM_DISARM, [0, 21196], target_system=1,
                                         target_component=1),
                         mm.command_long(C.MAV_CMD_DO_SET_MODE, [1, 4, 6], target_system=1, target_component=1),
                         mm.set_attitude_target(target_system=1, target_component=1, thrust=0.0)):
-                intruder.sendto(link.encode(msg), ("127.0.0.1", flight.plant.port))
-                sent += 1
+                try:
+                    intruder.send(link.encode(msg))
+                    sent += 1
+                except ConnectionRefusedError:       # the error of an earlier datagram; this one was not sent
+                    refused += 1
             time.sleep(SEND_PAUSE_S)
         rc = flight.app.wait()
         landed = flight.gcs.wait(lambda s: s.down_and_disarmed)
@@ -139,8 +145,9 @@ def test_a_third_client_mid_flight_cannot_take_over(tmp_path, reliability):
         intruder.close()
         prc, stats = flight.close()
     endpoint = stats["links"]["offboard"]["endpoint"]
-    ok = rc == 0 and landed and not taken_over(flight.app.out.text) and endpoint["foreign_ignored"] >= sent
-    reliability.run(case, ok, sent, f"app exit {rc}, foreign_ignored {endpoint['foreign_ignored']} of {sent}")
+    ok = rc == 0 and landed and not taken_over(flight.app.out.text) and refused > 0
+    reliability.run(case, ok, sent, f"app exit {rc}; {refused} port-unreachable errors back to the intruder, "
+                                    f"foreign_ignored {endpoint['foreign_ignored']}")
     assert ok, (flight.app.text, endpoint)
 
 
