@@ -54,42 +54,27 @@ def test_parse_endpoint_errors_quote_the_text(text):
         parse_endpoint(text)
 
 
-def test_px4_partner_latching_keeps_the_first_loopback_sender():
+def test_px4_partner_latching_keeps_the_first_loopback_sender_and_the_kernel_drops_a_foreign_flood():
+    """Issue 17: 50,000 junk datagrams/s from another local port filled the socket buffer the partner needs. Once
+    the partner is latched the socket is connected to it, so the kernel drops the junk before it is queued."""
     async def main():
         async with await UdpEndpoint.open("udpin:127.0.0.1:0") as ep:
             port = ep.local_address[1]
             first, third = client_socket(), client_socket()
             first.sendto(b"hello from the first", ("127.0.0.1", port))
             assert await recv(ep) == b"hello from the first"
-            assert ep.partner == first.getsockname()
+            assert ep.partner == first.getsockname() and ep.connected
             third.sendto(b"take over", ("127.0.0.1", port))
-            first.sendto(b"still me", ("127.0.0.1", port))
-            assert await recv(ep) == b"still me"              # the third client's datagram was dropped
-            assert ep.connected and ep.stats.foreign_ignored == 0     # by the kernel: the socket is connected
+            for _ in range(20_000):                          # more than the buffer holds (about 1,500 of these)
+                third.sendto(b"\xfd" * 60, ("127.0.0.1", port))
+            for k in range(100):
+                first.sendto(b"sp%d" % k, ("127.0.0.1", port))
+            got = [await recv(ep) for _ in range(100)]
+            assert got == [b"sp%d" % k for k in range(100)]  # every partner datagram, in order, nothing between
+            assert ep.stats.datagrams_in == 101 and ep.stats.foreign_ignored == 0   # dropped by the kernel
             assert ep.send(b"reply")
             assert first.recvfrom(100) == (b"reply", ("127.0.0.1", port))
             return first, third
-    for s in run(main()):
-        s.close()
-
-
-def test_a_foreign_flood_after_the_latch_never_reaches_the_endpoint():
-    """Issue 17: 50,000 junk datagrams/s from another local port filled the socket buffer the partner needs. Once
-    the partner is latched the socket is connected to it, so the kernel drops the junk before it is queued."""
-    async def main():
-        async with await UdpEndpoint.open("udpin:127.0.0.1:0") as ep:
-            port = ep.local_address[1]
-            partner, flood = client_socket(), client_socket()
-            partner.sendto(b"latch", ("127.0.0.1", port))
-            assert await recv(ep) == b"latch"
-            for _ in range(20_000):                          # more than the buffer holds (about 1,500 of these)
-                flood.sendto(b"\xfd" * 60, ("127.0.0.1", port))
-            for k in range(100):
-                partner.sendto(b"sp%d" % k, ("127.0.0.1", port))
-            got = [await recv(ep) for _ in range(100)]
-            assert got == [b"sp%d" % k for k in range(100)]  # every partner datagram, in order, no junk between
-            assert ep.stats.datagrams_in == 101 and ep.stats.foreign_ignored == 0
-            return partner, flood
     for s in run(main()):
         s.close()
 

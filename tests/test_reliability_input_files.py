@@ -17,7 +17,7 @@ import pytest
 
 from mavlink_bridge.files import InputFileError, read_input
 from mavlink_bridge.signing import MAX_KEY_FILE_BYTES
-from sitl_plant.tomlfile import MAX_TOML_BYTES
+from sitl_plant.vehicle.tomlfile import MAX_TOML_BYTES
 
 REPO = Path(__file__).resolve().parents[1]
 HANG_S = 60.0
