@@ -130,12 +130,14 @@ def test_a_signed_land_command_replayed_in_a_later_flight_is_refused(tmp_path, r
     station = GroundStation()
     plant = Plant(tmp_path, config, gcs_remote_port=station.port).start()
     gcs_link = Link(255, 190, signer=Signer(KEY))
-    land = gcs_link.encode(mm.command_long(C.MAV_CMD_DO_SET_MODE, [1, 4, 6], target_system=1, target_component=1))
     fly = [*app_args, "--lockstep", "--trajectory", "hover:z=1", "--duration", "20"]
     raw = socket.socket(socket.AF_INET, socket.SOCK_RAW, socket.IPPROTO_RAW)
     try:
         first = App(plant.app_port, *fly).start()
         assert first.out.wait(r"\] track: "), first.text
+        # signed when sent: a frame signed at the start of the test may be older than 60 s here on a busy machine
+        land = gcs_link.encode(mm.command_long(C.MAV_CMD_DO_SET_MODE, [1, 4, 6], target_system=1,
+                                               target_component=1))
         station.conn.port.sendto(land, ("127.0.0.1", plant.gcs_port))
         rc1 = first.wait()
         assert station.wait(lambda s: s.down_and_disarmed, timeout=HANG_S)
