@@ -14,8 +14,9 @@ Clocks:
   runs in real time until they resume. Before the first setpoint, HEARTBEAT and the telemetry set (same stamps,
   time frozen) are repeated once per wall second so a late client still gets its first ODOMETRY.
 
-Everything that changes the vehicle's state goes through here in one thread, in the order datagrams arrive;
-the pieces it drives are pure (commander, flight tasks, on-board controller, telemetry builders, parameters).
+Everything that changes the vehicle's state goes through here in one thread, in the order datagrams arrive, into
+`sitl_plant.core.VehicleCore` (physics, commander, flight tasks, on-board controller, resets: no I/O); the server
+keeps the links, impairments, clocks and telemetry scheduling.
 `PlantHook.on_step(t, plant)` is called after every physics advance and `on_event(t, text, level)` for every
 STATUSTEXT and mode change, for the ground-truth logger (sitl_plant.recording).
 
@@ -23,11 +24,8 @@ Injected faults (`[faults]`, sitl_plant.faults, for tests): a weak motor goes in
 (`motor_effectiveness` from `motor_fault_t0_s`); sensor faults corrupt the ODOMETRY and HIGHRES_IMU the offboard
 link sends (never the ground-station link, never the physics or the on-board loops, which use the true state).
 
-A simulated state that is no longer finite (a NaN or inf from a bug upstream, e.g. a NaN motor command, or a value
-beyond float32 that no MAVLink field can carry) never stops the process: after the physics step it is reported
-(STATUSTEXT CRITICAL "Simulation: vehicle state not finite"), the vehicle is disarmed with system status CRITICAL
-and put back at rest on the ground, below its last finite position (z = 0, level, last finite yaw, motors stopped,
-on-board controller restarted); the links stay up.
+A simulated state that is no longer finite never stops the process: the core resets it (its docstring has the
+rule) and the links stay up.
 """
 from __future__ import annotations
 
@@ -40,44 +38,29 @@ import selectors
 import signal
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Protocol
 
-import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_bridge import messages, px4
 from mavlink_bridge.link import Link, LinkEvent
-from mavlink_bridge.px4 import Px4Mode
 from mavlink_bridge.signing import Signer, load_key
 from mavlink_bridge.transport import Partner, UdpEndpoint
 from sitl_plant import commander as cmd
 from sitl_plant import setpoints, telemetry
 from sitl_plant.config import PlantConfig
+from sitl_plant.core import NO_SETPOINT, PlantHook, VehicleCore
 from sitl_plant.faults import FaultInjector
-from sitl_plant.flight_tasks import FlightTasks
 from sitl_plant.impairments import Impairer
-from sitl_plant.land_detector import LandDetector
 from sitl_plant.model import IDX_P, IDX_Q, IDX_V, IDX_W, Plant, resting_state
-from sitl_plant.onboard import CONTROL_PERIOD_S, IDLE, OnboardController
-from sitl_plant.params_protocol import ParamStore, commander_params, gains
-from sitl_plant.vehicle.px4_control import (AttitudeGains, PositionGains, Px4ControlError, RateGains,
-                                    hover_thrust_normalised)
+from sitl_plant.onboard import IDLE
 from sitl_plant.sensors import Sensors
 from sitl_plant.vehicle import jit
 
 M = mavlink
-# A state beyond float32 (MAVLink's float fields) is as broken as a NaN: MAVLink could not even carry it.
-FLOAT32_MAX = float(np.finfo(np.float32).max)
 MAX_REALTIME_LAG_S = 0.1          # a real-time tick later than this drops the lost time instead of catching up
 REFUSAL_TEXT_PERIOD_S = 1.0       # at most one STATUSTEXT per second per refusal reason (wall time)
 _SEVERITY_LEVEL = {0: "CRITICAL", 1: "CRITICAL", 2: "CRITICAL", 3: "ERROR", 4: "WARN", 5: "INFO", 6: "INFO",
                    7: "DEBUG"}
-
-
-class PlantHook(Protocol):
-    def on_step(self, t: float, plant: Plant) -> None: ...
-
-    def on_event(self, t: float, text: str, level: str = "INFO") -> None: ...
 
 
 @dataclass
@@ -93,7 +76,6 @@ class ServerStats:
     realtime_fallbacks: int = 0       # lockstep -> real time after the timeout
     realtime_overruns: int = 0        # real-time ticks dropped after a lag over MAX_REALTIME_LAG_S
     handler_errors: int = 0           # decoded messages whose values could not be used (counted, dropped)
-    non_finite_states: int = 0        # physics steps that ended non-finite (vehicle reset on the ground)
 
 
 @dataclass
@@ -144,34 +126,15 @@ class PlantServer:
         self.stats = ServerStats()
         seeds = config.seeds()
         self.nominal = config.nominal_params()
-        self.params = config.true_params()
-        x0 = resting_state(1, config.initial.position_enu_m, config.initial.yaw_rad)
-        faults = config.faults
-        self.plant = Plant(self.params, dt=config.physics.dt_s, disturbance=config.disturbance, x0=x0,
-                           motor_effectiveness=faults.motor_effectiveness if faults.motor_fault else None,
-                           motor_fault_t0_s=faults.motor_fault_t0_s)
-        self.faults = FaultInjector(faults.sensor) if faults.sensor else None
-        self.steps_per_tick = max(1, round(CONTROL_PERIOD_S / config.physics.dt_s))
-        self.tick_s = self.steps_per_tick * config.physics.dt_s
-        initial = {"COM_OBL_RC_ACT": int(config.failsafe_action), "COM_FAIL_ACT_T": config.failsafe.hold_delay_s,
-                   "COM_OF_LOSS_T": config.failsafe.offboard_loss_timeout_s,
-                   "MPC_THR_HOVER": hover_thrust_normalised(self.params)}
-        self.param_store = ParamStore({**initial, **config.params})
-        values = self.param_store.values
-        self.commander = cmd.Commander(commander_params(values))
-        self.onboard = self._new_onboard()
-        self.tasks = FlightTasks(**_task_params(values))
-        self.param_store.on_change = self._param_changed
-        self.land_detector = LandDetector()
+        self.core = VehicleCore(config, self._reply, hooks=(_SnapshotInvalidator(self),) + tuple(hooks))
+        self.params, self.plant, self.commander = self.core.params, self.core.plant, self.core.commander
+        self.param_store = self.core.param_store
+        self.faults = FaultInjector(config.faults.sensor) if config.faults.sensor else None
+        self.steps_per_tick, self.tick_s = self.core.steps_per_tick, self.core.tick_s
         self.sensors = Sensors(config.imu, seeds["sensors"])
         self._link_seed = seeds["link"]
         self.links: list[LinkState] = []
-        self._offboard_sp: setpoints.Setpoint | None = None
-        self._u_cmd = np.zeros(4)
-        self._x_before = self.plant.x[0].copy()      # the state before the last physics chunk (finite)
-        self._k_in_tick = 0
         self._status_key = self.commander.status_key()
-        self._mode_seen = self.commander.mode
         self._snapshot: telemetry.Snapshot | None = None
         self._imu_cache: tuple[float, object] | None = None
         self._last_odometry_t = -1.0
@@ -227,7 +190,7 @@ class PlantServer:
         links are not touched, so lockstep runs stay identical."""
         cfg = self.config
         plant = Plant(self.params, dt=cfg.physics.dt_s, disturbance=cfg.disturbance, x0=resting_state(1))
-        onboard = self._new_onboard()
+        onboard = self.core.new_onboard()
         decoded = [setpoints.attitude_target(M.MAVLink_set_attitude_target_message(0, 1, 1, mask, [1, 0, 0, 0],
                                                                                    0.0, 0.0, 0.0, 0.5))
                    for mask in (messages.ATTITUDE_MASK_RATES_THRUST, 7)]
@@ -236,7 +199,7 @@ class PlantServer:
             for frame, mask in ((M.MAV_FRAME_LOCAL_NED, 0x9F8), (M.MAV_FRAME_BODY_NED, 0x9C7))]   # p / v + yaw
         decoded.append(setpoints.actuator_target(M.MAVLink_set_actuator_control_target_message(
             0, 0, 1, 1, [0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.0])))
-        plans = [(IDLE, _NO_SETPOINT)] + [(sp.control_mode, sp.values) for sp in decoded]
+        plans = [(IDLE, NO_SETPOINT)] + [(sp.control_mode, sp.values) for sp in decoded]
         for landed in (True, False):
             for mode, sp in plans:
                 u = onboard.update(mode, sp, plant.x[0], landed, self.tick_s)
@@ -280,7 +243,10 @@ class PlantServer:
     def stats_dict(self) -> dict:
         """Counters of the server and of each link, and the final true state (ENU / FLU) as a test hook."""
         x = self.plant.x[0]
-        return {"server": asdict(self.stats), "sim_time_s": self.plant.t,
+        server = asdict(self.stats)
+        server["handler_errors"] += self.core.gain_errors
+        server["non_finite_states"] = self.core.non_finite_states
+        return {"server": server, "sim_time_s": self.plant.t,
                 "final_state": {"p_enu_m": x[IDX_P].tolist(), "v_enu_m_s": x[IDX_V].tolist(),
                                 "q_enu_flu": x[IDX_Q].tolist(), "armed": self.commander.armed,
                                 "mode": self.commander.mode.label},
@@ -306,7 +272,7 @@ class PlantServer:
             if until is not None and until():
                 break
             busy0 = time.perf_counter()
-            self._advance(self.steps_per_tick)
+            self.core.advance(self.steps_per_tick)
             for ls in self.links:
                 self._send_set(ls, ls.streams.due(self.plant.t), force=())
             self._account_busy(time.perf_counter() - busy0)
@@ -337,77 +303,12 @@ class PlantServer:
             self._load_permille = min(1000, round(1000 * self._busy_s / (now - self._load_t0)))
             self._load_t0, self._busy_s = now, 0.0
 
-    # --- physics and control -------------------------------------------------------------------------------------
-    def _advance(self, n_steps: int) -> None:
-        """n physics steps; the on-board controller runs at every tick boundary (every steps_per_tick steps)."""
-        while n_steps > 0:
-            if self._k_in_tick == 0:
-                self._control_tick()
-            chunk = min(n_steps, self.steps_per_tick - self._k_in_tick)
-            self._x_before[:] = self.plant.x[0]
-            self.plant.step(self._u_cmd, chunk)
-            if not np.abs(self.plant.x[0]).max() <= FLOAT32_MAX:     # NaN compares false
-                self._terminate_non_finite()
-            self._k_in_tick = (self._k_in_tick + chunk) % self.steps_per_tick
-            n_steps -= chunk
-            self._after_physics()
-
-    def _new_onboard(self) -> OnboardController:
-        values = self.param_store.values
-        return OnboardController(self.params, gains(PositionGains, values), gains(AttitudeGains, values),
-                                 gains(RateGains, values), values["MPC_THR_HOVER"])
-
-    def _terminate_non_finite(self) -> None:
-        """The step left a NaN / inf in the state: report, disarm (CRITICAL), rest on the ground below the last
-        finite position with the motors stopped, restart the on-board controller (module docstring). The position
-        and yaw are those before the step (the initial pose if even they are not finite)."""
-        self.stats.non_finite_states += 1
-        last, initial = self._x_before, self.config.initial
-        p = last[IDX_P] if np.isfinite(last[IDX_P]).all() else np.asarray(initial.position_enu_m)
-        qw, qx, qy, qz = last[IDX_Q]
-        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-        yaw = yaw if math.isfinite(yaw) else initial.yaw_rad
-        self.plant.set_state(resting_state(1, (p[0], p[1], 0.0), yaw))
-        self._u_cmd = np.zeros(4)
-        self.onboard = self._new_onboard()
-        self._snapshot, self._imu_cache = None, None
-        text = "Simulation: vehicle state not finite"
-        self._broadcast([messages.statustext(text, severity=M.MAV_SEVERITY_CRITICAL)])
-        self._event(text, "CRITICAL")
-        self._reply(self.commander.handle(self.plant.t, cmd.Terminate("simulation fault")))
-
-    def _control_tick(self) -> None:
-        c = self.commander
-        x = self.plant.x[0]
-        landed = c.landed
-        if not c.armed:
-            mode, sp = IDLE, None
-        elif c.mode is Px4Mode.OFFBOARD:
-            sp_msg = self._offboard_sp
-            mode, sp = (IDLE, None) if sp_msg is None else (sp_msg.control_mode, sp_msg.values)
-        else:
-            mode, sp, done = self.tasks.setpoint(c.mode, x, landed)
-            if done:
-                self._reply(c.handle(self.plant.t, cmd.TakeoffDone()))
-        if landed or mode == IDLE:
-            self.onboard.reset()              # PX4 keeps its integrators at zero on the ground
-        self._u_cmd = self.onboard.update(mode, sp if sp is not None else _NO_SETPOINT, x, landed, self.tick_s)
-
-    def _after_physics(self) -> None:
-        t = self.plant.t
-        # Plant.on_ground() for vehicle 0 with the ground on (always, here), without its array operations.
-        landed = self.land_detector.update(t, self.plant.x[0, 2] <= 0.0)
-        self._reply(self.commander.handle(t, _TICK_LANDED if landed else _TICK_IN_AIR))
-        self._snapshot = None
-        for hook in self.hooks:
-            hook.on_step(t, self.plant)
-
     # --- telemetry -----------------------------------------------------------------------------------------------
     def snapshot(self) -> telemetry.Snapshot:
         """The state in MAVLink frames at the current time (cached until the next physics step or state change)."""
         if self._snapshot is None:
             self._snapshot = telemetry.Snapshot(self.plant.t, self.plant.x[0], self.commander, self.config.home,
-                                                self._imu_sample, self.onboard.attitude_sp, self._errors_comm,
+                                                self._imu_sample, self.core.onboard.attitude_sp, self._errors_comm,
                                                 self._load_permille)
         return self._snapshot
 
@@ -467,11 +368,8 @@ class PlantServer:
             self._status_key = key
             self._snapshot = None
             self._broadcast([telemetry.heartbeat(self.snapshot())])
-        mode = self.commander.mode
-        if mode is not self._mode_seen:
-            self._mode_seen = mode
-            if mode is Px4Mode.OFFBOARD:
-                self.tasks.forget()
+        mode = self.core.mode_changed()
+        if mode is not None:
             self._event(f"mode {mode.label}", "INFO")
 
     def _event(self, text: str, level: str) -> None:
@@ -542,22 +440,19 @@ class PlantServer:
         """SET_MODE (deprecated): PX4 turns it into DO_SET_MODE and the commander ACKs that command."""
         if self._for_us(msg, msg.target_system, None):
             event = cmd.SetMode(msg.base_mode, (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF)
-            reply = self.commander.handle(self.plant.t, event)
+            reply = self.core.handle(event)
             self._ack(ls, msg, M.MAV_CMD_DO_SET_MODE, reply.result)
             self._reply(reply)
 
     def _command(self, ls: LinkState, msg, command: int, p: tuple) -> None:
         self.stats.commands += 1
-        t = self.plant.t
         event = self._commander_event(command, p)
         if event is not None:
             if isinstance(event, cmd.Reply):          # refused before reaching the commander
                 self._ack(ls, msg, command, event.result)
                 self._reply(event)
                 return
-            reply = self.commander.handle(t, event)
-            if isinstance(event, cmd.Arm) and reply.result == M.MAV_RESULT_ACCEPTED:
-                self.onboard.reset()
+            reply = self.core.handle(event)
             self._ack(ls, msg, command, reply.result)
             self._reply(reply)
             return
@@ -583,10 +478,7 @@ class PlantServer:
                 return cmd.Reply(M.MAV_RESULT_DENIED, (cmd.StatusText(M.MAV_SEVERITY_CRITICAL, "Unsupported mode"),))
             return cmd.SetMode(base & 0xFF, main & 0xFF, sub & 0xFF)
         if command == M.MAV_CMD_NAV_TAKEOFF:
-            alt_amsl = p[6]
-            rel = alt_amsl - self.config.home.alt_amsl_m if math.isfinite(alt_amsl) else None
-            self.tasks.takeoff_altitude_m = (self.param_store.values["MIS_TAKEOFF_ALT"] if rel is None
-                                             else min(max(rel, 0.5), 100.0))
+            self.core.takeoff_altitude(p[6])
             return cmd.Takeoff()
         if command == M.MAV_CMD_NAV_LAND:
             return cmd.Land()
@@ -627,8 +519,7 @@ class PlantServer:
                 self._send(ls, [messages.statustext(decoded.reason, severity=M.MAV_SEVERITY_WARNING)])
             return
         self.stats.setpoints_accepted += 1
-        self.commander.handle(self.plant.t, cmd.OffboardSetpoint(decoded.kind))
-        self._offboard_sp = decoded
+        self.core.accept_setpoint(decoded)
         if self.lockstep and ls.name == "offboard":
             self._lockstep_step(ls, decoded)
 
@@ -640,7 +531,7 @@ class PlantServer:
         if sp.echo_time_s < self._last_odometry_t - 1e-3:
             self.stats.late_setpoints += 1
         self.stats.lockstep_steps += 1
-        self._advance(round(self.config.lockstep.period_s / self.config.physics.dt_s))
+        self.core.advance(self.core.lockstep_steps)
         force = (telemetry.HIGHRES_IMU, telemetry.ODOMETRY)
         for other in self.links:
             self._send_set(other, other.streams.due(self.plant.t), force=force if other is ls else ())
@@ -678,18 +569,6 @@ class PlantServer:
             out.append(messages.statustext(refusal, severity=M.MAV_SEVERITY_WARNING))
         self._send(ls, out)
 
-    def _param_changed(self, name: str, value: float) -> None:
-        """Apply a new parameter value to the component that uses it."""
-        values = self.param_store.values
-        self.commander.params = commander_params(values)
-        for key, value in _task_params(values).items():
-            setattr(self.tasks, key, value)
-        try:
-            self.onboard.set_gains(gains(PositionGains, values), gains(AttitudeGains, values),
-                                   gains(RateGains, values), values["MPC_THR_HOVER"])
-        except Px4ControlError:
-            self.stats.handler_errors += 1           # ParamStore checks the gains first; not reached in practice
-
     # time sync
     def _on_timesync(self, ls: LinkState, msg) -> None:
         """Answer a TIMESYNC request (tc1 = 0) with our boot time [ns] (PX4 Timesync.cpp); answers are ignored."""
@@ -703,19 +582,24 @@ def _impairer_stats(imp: Impairer | None) -> dict[str, int]:
     return {"dropped": imp.dropped, "duplicated": imp.duplicated, "reordered": imp.reordered}
 
 
-def _task_params(values: dict[str, float]) -> dict[str, float]:
-    return {"land_speed_m_s": values["MPC_LAND_SPEED"], "descent_speed_m_s": values["MPC_Z_VEL_MAX_DN"],
-            "land_alt1_m": values["MPC_LAND_ALT1"], "land_alt2_m": values["MPC_LAND_ALT2"],
-            "takeoff_speed_m_s": values["MPC_TKO_SPEED"], "takeoff_altitude_m": values["MIS_TAKEOFF_ALT"]}
-
-
 def _param_id(raw) -> str:
     text = raw.decode("ascii", "replace") if isinstance(raw, bytes) else str(raw)
     return text.split("\0", 1)[0]
 
 
-_NO_SETPOINT = np.full(23, np.nan)
-_TICK_LANDED, _TICK_IN_AIR = cmd.Tick(True), cmd.Tick(False)
+class _SnapshotInvalidator:
+    """The core's first hook: a physics advance makes the server's telemetry snapshot stale."""
+
+    def __init__(self, server: PlantServer) -> None:
+        self._server = server
+
+    def on_step(self, t: float, plant: Plant) -> None:
+        self._server._snapshot = None
+
+    def on_event(self, t: float, text: str, level: str = "INFO") -> None:
+        pass
+
+
 _HANDLERS = {
     M.MAVLINK_MSG_ID_COMMAND_LONG: PlantServer._on_command_long,
     M.MAVLINK_MSG_ID_COMMAND_INT: PlantServer._on_command_int,

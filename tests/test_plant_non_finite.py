@@ -1,7 +1,8 @@
 """A non-finite simulated state never stops the plant: it is reported, the vehicle is disarmed (system status
 CRITICAL) and put back at rest on the ground below its last finite position, and the link keeps answering.
 
-The state is broken through the server's PlantHook (`on_step`, the ground-truth hook, used here as a test hook) in
+The rule is tested on the vehicle core directly (no socket, thread or private field). Then, end to end, the
+state is broken through the server's PlantHook (`on_step`, the ground-truth hook, used here as a test hook) in
 an in-process server on real loopback UDP sockets; a pymavlink client flies and watches it. The telemetry builders
 are also fed non-finite and absurd states directly: none may raise. (A finite value beyond float32 would make the
 bridge's float packing raise; the server counts such a state as non-finite and resets it before any telemetry.)
@@ -18,15 +19,68 @@ import pytest
 from mavlink_bridge import Link
 from plant_harness import M, OFFBOARD, command, free_udp_ports, heartbeat, rates, wait_for
 from pymavlink import mavutil
+from sitl_plant import commander as cmd
 from sitl_plant import telemetry
 from sitl_plant.commander import Commander
 from sitl_plant.config import Home, config_from_dict
-from sitl_plant.model import IDX_P
+from sitl_plant.core import NON_FINITE_TEXT
+from sitl_plant.model import IDX_P, IDX_Q, IDX_V
 from sitl_plant.sensors import ImuNoise, Sensors
 from sitl_plant.server import PlantServer
+from test_plant_core import flying_core, rates_setpoint, texts
 
 ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED
 TEXT = "Simulation: vehicle state not finite"
+
+
+@pytest.mark.parametrize("broken", [math.nan, math.inf, 1e39])    # 1e39: finite, but beyond float32
+def test_a_non_finite_state_is_reported_disarmed_critical_and_reset_below_the_last_finite_position(broken):
+    core, replies = flying_core()
+    p_before = core.plant.x[0, IDX_P].copy()
+    qw, qx, qy, qz = core.plant.x[0, IDX_Q]
+    yaw_before = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+    onboard_before = core.onboard
+    replies.clear()
+    core.plant.x[0, IDX_V] = broken
+    core.advance(core.steps_per_tick)
+
+    assert (M.MAV_SEVERITY_CRITICAL, NON_FINITE_TEXT) in texts(replies)
+    assert core.non_finite_states == 1
+    assert not core.commander.armed and core.commander.system_status == M.MAV_STATE_CRITICAL
+    x = core.plant.x[0]
+    assert np.isfinite(x).all()
+    # at rest on the ground below the last finite position, level, same yaw, motors stopped
+    assert x[IDX_P] == pytest.approx([p_before[0], p_before[1], 0.0], abs=0.05)
+    assert x[IDX_V] == pytest.approx([0, 0, 0], abs=1e-9)
+    qw, qx, qy, qz = x[IDX_Q]
+    assert math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz)) == pytest.approx(yaw_before, abs=1e-3)
+    assert abs(qx) < 1e-6 and abs(qy) < 1e-6
+    assert core.onboard is not onboard_before                          # the on-board loops restarted
+    assert core.plant.u_cmd_rad_s[0] == pytest.approx([0, 0, 0, 0])
+
+
+def test_a_reset_with_no_finite_position_left_goes_to_the_initial_pose():
+    core, replies = flying_core(initial={"position_enu_m": [1.0, -2.0, 0.0], "yaw_rad": math.radians(30.0)})
+    core.plant.x[0, :] = math.nan                   # position and attitude too: nothing finite to keep
+    core.advance(1)
+    core.plant.x[0, :] = math.nan
+    core.advance(1)
+    assert core.non_finite_states == 2
+    x = core.plant.x[0]
+    assert x[IDX_P] == pytest.approx([1.0, -2.0, 0.0], abs=1e-9)
+    qw, qx, qy, qz = x[IDX_Q]
+    assert math.degrees(math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))) == pytest.approx(30.0)
+
+
+def test_after_a_reset_the_vehicle_arms_again_and_the_critical_status_clears():
+    core, replies = flying_core()
+    core.plant.x[0, IDX_V] = math.nan
+    core.advance(core.steps_per_tick)
+    for _ in range(5):
+        core.accept_setpoint(rates_setpoint(0.0))
+        core.advance(core.steps_per_tick)
+    assert core.handle(cmd.Arm()).result == M.MAV_RESULT_ACCEPTED
+    assert core.commander.system_status == M.MAV_STATE_ACTIVE
 
 
 class BreakVelocityOnce:
@@ -115,7 +169,8 @@ def test_a_non_finite_state_is_reported_and_reset_and_the_plant_keeps_answering(
     finally:
         c.close()
         plant.stop()
-    assert plant.server.stats.non_finite_states == 1 and plant.server.stats.handler_errors == 0
+    stats = plant.server.stats_dict()["server"]
+    assert stats["non_finite_states"] == 1 and stats["handler_errors"] == 0
 
 
 @pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf, 1e30])

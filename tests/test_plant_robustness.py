@@ -185,7 +185,7 @@ def test_valid_frames_with_absurd_values_never_escape_a_handler():
                     else:
                         args.append(value(typ))
                 server._datagram(ls, cls(*args).pack(mav, force_mavlink1=False))
-                server._advance(1)
+                server.core.advance(1)
         finally:
             server.close()
         return server

@@ -46,18 +46,18 @@ async def main(port, remote):
             setpoints.actuator_target(M.MAVLink_set_actuator_control_target_message(
                 0, 0, 1, 1, [0.1, -0.1, 0.05, 0.8, 0, 0, 0, 0]))]
     for sp in msgs:
-        s._offboard_sp = sp
-        s._advance(40)
+        s.core.offboard_sp = sp
+        s.core.advance(40)
         for ls in s.links:
             s._send_set(ls, list(ls.streams.period_s), force=())
     for mode in (Px4Mode.AUTO_TAKEOFF, Px4Mode.AUTO_LOITER, Px4Mode.AUTO_LAND):
         c.mode = mode
-        s._advance(40)
+        s.core.advance(40)
     s.plant.x[0, 3] = np.nan
-    s._advance(4)
+    s.core.advance(4)
     s.plant.wrench()
     s.close()
-    print(json.dumps({"before": before, "after": specialisations(), "non_finite": s.stats.non_finite_states}))
+    print(json.dumps({"before": before, "after": specialisations(), "non_finite": s.core.non_finite_states}))
 
 asyncio.run(main(int(sys.argv[1]), int(sys.argv[2])))
 """

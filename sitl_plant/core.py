@@ -1,0 +1,200 @@
+"""One simulated vehicle without I/O: physics, commander, flight tasks, on-board controller, land detector and the
+parameters that tune them. No socket, clock, thread or event loop: the server (`sitl_plant.server`) feeds it
+physics steps, setpoints and commander events, and sends what it reports.
+
+Stepping: `advance(n)` runs n physics steps of `dt`; the on-board controller runs at every control-tick boundary
+(every `steps_per_tick` steps, 4 ms), the land detector and the commander after every chunk. Simulated time moves
+only in `advance`, so lockstep is the server calling it once per accepted setpoint (`lockstep_steps` steps) and
+real time is the server calling it once per wall tick (`steps_per_tick`).
+
+Everything the vehicle says (STATUSTEXTs, arming, mode and failsafe changes) leaves as a `commander.Reply`
+through `report(reply)`, and every physics advance through the hooks' `on_step(t, plant)`.
+
+The non-finite rule: a state no longer finite after a physics chunk (a NaN or inf from a bug upstream, or a value
+beyond float32 that no MAVLink field can carry) is reported (STATUSTEXT CRITICAL "Simulation: vehicle state not
+finite"), the vehicle disarmed with system status CRITICAL and put back at rest on the ground below its last finite
+position (z = 0, level, last finite yaw, motors stopped, on-board controller restarted).
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import Protocol
+
+import numpy as np
+from pymavlink.dialects.v20 import common as M
+
+from mavlink_bridge.px4 import Px4Mode
+from sitl_plant import commander as cmd
+from sitl_plant import setpoints
+from sitl_plant.config import PlantConfig
+from sitl_plant.flight_tasks import FlightTasks
+from sitl_plant.land_detector import LandDetector
+from sitl_plant.model import IDX_P, IDX_Q, Plant, resting_state
+from sitl_plant.onboard import CONTROL_PERIOD_S, IDLE, OnboardController
+from sitl_plant.params_protocol import ParamStore, commander_params, gains
+from sitl_plant.vehicle.px4_control import (AttitudeGains, PositionGains, Px4ControlError, RateGains,
+                                            hover_thrust_normalised)
+
+# A state beyond float32 (MAVLink's float fields) is as broken as a NaN: MAVLink could not even carry it.
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+NON_FINITE_TEXT = "Simulation: vehicle state not finite"
+
+
+class PlantHook(Protocol):
+    def on_step(self, t: float, plant: Plant) -> None: ...
+
+    def on_event(self, t: float, text: str, level: str = "INFO") -> None: ...
+
+
+class VehicleCore:
+    """The vehicle the server drives; `report` receives every commander reply (STATUSTEXTs, status changes)."""
+
+    def __init__(self, config: PlantConfig, report: Callable[[cmd.Reply], None] = lambda reply: None,
+                 hooks: Sequence[PlantHook] = ()) -> None:
+        self.config = config
+        self.report = report
+        self.hooks = tuple(hooks)
+        self.params = config.true_params()
+        faults = config.faults
+        self.plant = Plant(self.params, dt=config.physics.dt_s, disturbance=config.disturbance,
+                           x0=resting_state(1, config.initial.position_enu_m, config.initial.yaw_rad),
+                           motor_effectiveness=faults.motor_effectiveness if faults.motor_fault else None,
+                           motor_fault_t0_s=faults.motor_fault_t0_s)
+        self.steps_per_tick = max(1, round(CONTROL_PERIOD_S / config.physics.dt_s))
+        self.tick_s = self.steps_per_tick * config.physics.dt_s
+        self.lockstep_steps = round(config.lockstep.period_s / config.physics.dt_s)   # per accepted setpoint
+        initial = {"COM_OBL_RC_ACT": int(config.failsafe_action), "COM_FAIL_ACT_T": config.failsafe.hold_delay_s,
+                   "COM_OF_LOSS_T": config.failsafe.offboard_loss_timeout_s,
+                   "MPC_THR_HOVER": hover_thrust_normalised(self.params)}
+        self.param_store = ParamStore({**initial, **config.params})
+        values = self.param_store.values
+        self.commander = cmd.Commander(commander_params(values))
+        self.onboard = self.new_onboard()
+        self.tasks = FlightTasks(**_task_params(values))
+        self.param_store.on_change = self._param_changed
+        self.land_detector = LandDetector()
+        self.offboard_sp: setpoints.Setpoint | None = None   # the last accepted offboard setpoint
+        self.non_finite_states = 0        # physics chunks that ended non-finite (vehicle reset on the ground)
+        self.gain_errors = 0              # parameter changes the on-board loops refused (ParamStore checks first)
+        self._u_cmd = np.zeros(4)
+        self._x_before = self.plant.x[0].copy()      # the state before the last physics chunk (finite)
+        self._k_in_tick = 0
+        self._mode_seen = self.commander.mode
+
+    @property
+    def t(self) -> float:
+        """Simulated time [s]."""
+        return self.plant.t
+
+    def new_onboard(self) -> OnboardController:
+        values = self.param_store.values
+        return OnboardController(self.params, gains(PositionGains, values), gains(AttitudeGains, values),
+                                 gains(RateGains, values), values["MPC_THR_HOVER"])
+
+    # --- inputs --------------------------------------------------------------------------------------------------
+    def handle(self, event) -> cmd.Reply:
+        """A commander event now; an accepted Arm restarts the on-board loops. The reply is returned (the caller
+        ACKs it) and not reported: the caller reports it after the ACK, as PX4 orders them."""
+        reply = self.commander.handle(self.t, event)
+        if isinstance(event, cmd.Arm) and reply.result == M.MAV_RESULT_ACCEPTED:
+            self.onboard.reset()
+        return reply
+
+    def accept_setpoint(self, sp: setpoints.Setpoint) -> None:
+        """A valid offboard setpoint: the commander sees the stream, the on-board loops fly it from the next tick."""
+        self.commander.handle(self.t, cmd.OffboardSetpoint(sp.kind))
+        self.offboard_sp = sp
+
+    def takeoff_altitude(self, alt_amsl_m: float) -> None:
+        """NAV_TAKEOFF's param7 [m AMSL]: clamped to 0.5 .. 100 m above home, MIS_TAKEOFF_ALT if not finite."""
+        rel = alt_amsl_m - self.config.home.alt_amsl_m if math.isfinite(alt_amsl_m) else None
+        self.tasks.takeoff_altitude_m = (self.param_store.values["MIS_TAKEOFF_ALT"] if rel is None
+                                         else min(max(rel, 0.5), 100.0))
+
+    def mode_changed(self) -> Px4Mode | None:
+        """The new mode once after it changed (the plant's own modes forget their state on OFFBOARD), else None."""
+        mode = self.commander.mode
+        if mode is self._mode_seen:
+            return None
+        self._mode_seen = mode
+        if mode is Px4Mode.OFFBOARD:
+            self.tasks.forget()
+        return mode
+
+    # --- stepping ------------------------------------------------------------------------------------------------
+    def advance(self, n_steps: int) -> None:
+        """n physics steps; the on-board controller runs at every tick boundary (every steps_per_tick steps)."""
+        while n_steps > 0:
+            if self._k_in_tick == 0:
+                self._control_tick()
+            chunk = min(n_steps, self.steps_per_tick - self._k_in_tick)
+            self._x_before[:] = self.plant.x[0]
+            self.plant.step(self._u_cmd, chunk)
+            if not np.abs(self.plant.x[0]).max() <= FLOAT32_MAX:     # NaN compares false
+                self._reset_non_finite()
+            self._k_in_tick = (self._k_in_tick + chunk) % self.steps_per_tick
+            n_steps -= chunk
+            self._after_physics()
+
+    def _control_tick(self) -> None:
+        c = self.commander
+        x = self.plant.x[0]
+        landed = c.landed
+        if not c.armed:
+            mode, sp = IDLE, None
+        elif c.mode is Px4Mode.OFFBOARD:
+            sp_msg = self.offboard_sp
+            mode, sp = (IDLE, None) if sp_msg is None else (sp_msg.control_mode, sp_msg.values)
+        else:
+            mode, sp, done = self.tasks.setpoint(c.mode, x, landed)
+            if done:
+                self.report(c.handle(self.t, cmd.TakeoffDone()))
+        if landed or mode == IDLE:
+            self.onboard.reset()              # PX4 keeps its integrators at zero on the ground
+        self._u_cmd = self.onboard.update(mode, sp if sp is not None else NO_SETPOINT, x, landed, self.tick_s)
+
+    def _after_physics(self) -> None:
+        t = self.t
+        # Plant.on_ground() for vehicle 0 with the ground on (always, here), without its array operations.
+        landed = self.land_detector.update(t, self.plant.x[0, 2] <= 0.0)
+        self.report(self.commander.handle(t, _TICK_LANDED if landed else _TICK_IN_AIR))
+        for hook in self.hooks:
+            hook.on_step(t, self.plant)
+
+    def _reset_non_finite(self) -> None:
+        """The non-finite rule (module docstring). The position and yaw are those before the chunk (the initial
+        pose if even they are not finite)."""
+        self.non_finite_states += 1
+        last, initial = self._x_before, self.config.initial
+        p = last[IDX_P] if np.isfinite(last[IDX_P]).all() else np.asarray(initial.position_enu_m)
+        qw, qx, qy, qz = last[IDX_Q]
+        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        yaw = yaw if math.isfinite(yaw) else initial.yaw_rad
+        self.plant.set_state(resting_state(1, (p[0], p[1], 0.0), yaw))
+        self._u_cmd = np.zeros(4)
+        self.onboard = self.new_onboard()
+        self.report(cmd.Reply(M.MAV_RESULT_ACCEPTED, (cmd.StatusText(M.MAV_SEVERITY_CRITICAL, NON_FINITE_TEXT),)))
+        self.report(self.commander.handle(self.t, cmd.Terminate("simulation fault")))
+
+    def _param_changed(self, name: str, value: float) -> None:
+        """Apply a new parameter value to the component that uses it."""
+        values = self.param_store.values
+        self.commander.params = commander_params(values)
+        for key, value in _task_params(values).items():
+            setattr(self.tasks, key, value)
+        try:
+            self.onboard.set_gains(gains(PositionGains, values), gains(AttitudeGains, values),
+                                   gains(RateGains, values), values["MPC_THR_HOVER"])
+        except Px4ControlError:
+            self.gain_errors += 1
+
+
+def _task_params(values: dict[str, float]) -> dict[str, float]:
+    return {"land_speed_m_s": values["MPC_LAND_SPEED"], "descent_speed_m_s": values["MPC_Z_VEL_MAX_DN"],
+            "land_alt1_m": values["MPC_LAND_ALT1"], "land_alt2_m": values["MPC_LAND_ALT2"],
+            "takeoff_speed_m_s": values["MPC_TKO_SPEED"], "takeoff_altitude_m": values["MIS_TAKEOFF_ALT"]}
+
+
+NO_SETPOINT = np.full(23, np.nan)
+_TICK_LANDED, _TICK_IN_AIR = cmd.Tick(True), cmd.Tick(False)
