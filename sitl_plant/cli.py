@@ -79,6 +79,9 @@ def _parser() -> _Parser:
     p.add_argument("--gcs-port", type=_port, help="ground-station link local port, 18570")
     p.add_argument("--gcs-remote-port", type=_port, help="ground-station link remote port, 14550")
     p.add_argument("--no-gcs", action="store_true", help="no ground-station link")
+    p.add_argument("--open-gcs-link", action="store_true",
+                   help="take setpoints, arming, modes and PARAM_SET on the ground-station link from any sender, "
+                        "not only from --gcs-remote-port (docs/security.md)")
     p.add_argument("--failsafe", choices=sorted(FAILSAFE_ACTIONS), help="offboard-loss action, default land")
     p.add_argument("--failsafe-hold-delay", type=_number(False), metavar="S",
                    help="hold this long before the failsafe action (COM_FAIL_ACT_T), default 0")
@@ -118,6 +121,8 @@ def _with_flags(config: PlantConfig, args: argparse.Namespace) -> PlantConfig:
                              ("offboard_port", args.port), ("offboard_remote_port", args.remote_port),
                              ("gcs_port", args.gcs_port), ("gcs_remote_port", args.gcs_remote_port),
                              ("signing_key", args.signing_key)) if v is not None}
+    if args.open_gcs_link:
+        mav["open_gcs_link"] = True
     if args.no_gcs:
         mav["gcs"] = False
     config = r(config, mavlink=r(config.mavlink, **mav))

@@ -17,7 +17,7 @@ File layout (every table and key optional; docs/sitl-plant.md has a commented ex
     [params]   PX4 parameters by name, e.g. MPC_LAND_SPEED = 0.5 (sitl_plant.params_protocol)
     [lockstep] enabled, period_s, timeout_s
     [mavlink]  bind_host, remote_host, offboard_port, offboard_remote_port, gcs_port, gcs_remote_port, gcs,
-               signing_key (a file)
+               open_gcs_link, signing_key (a file)
     [physics]  dt_s
     [faults]   motor_effectiveness, motor_fault_t0_s, [[faults.sensor]] (sitl_plant.faults: injected faults, tests)
     cpu = 0                         # pin the process to this CPU (os.sched_setaffinity); unset: no pinning
@@ -99,6 +99,9 @@ class MavlinkConfig:
     gcs_port: int = px4.GCS_LOCAL_PORT
     gcs_remote_port: int = px4.GCS_REMOTE_PORT
     gcs: bool = True                          # open the ground-station link too
+    # Flight-critical input (setpoints, arming, modes, PARAM_SET) on the ground-station link only from
+    # remote_host:gcs_remote_port (docs/security.md, "Plant links"); true takes it from whoever latched the link.
+    open_gcs_link: bool = False
     signing_key: str | None = None            # path of a 32-byte (raw or hex) key file
 
 

@@ -76,6 +76,7 @@ class ServerStats:
     realtime_fallbacks: int = 0       # lockstep -> real time after the timeout
     realtime_overruns: int = 0        # real-time ticks dropped after a lag over MAX_REALTIME_LAG_S
     handler_errors: int = 0           # decoded messages whose values could not be used (counted, dropped)
+    unclaimed_refused: int = 0        # flight-critical input on a link its configured peer has not claimed
 
 
 @dataclass
@@ -87,6 +88,7 @@ class LinkState:
     impair_in: Impairer | None = None
     impair_out: Impairer | None = None
     refusal_text_t: dict[str, float] = field(default_factory=dict)
+    open_input: bool = True           # flight-critical input from whoever latched it (the offboard link)
 
 
 class _DispatchingEndpoint(UdpEndpoint):
@@ -95,6 +97,13 @@ class _DispatchingEndpoint(UdpEndpoint):
     iteration per setpoint, a quarter of the plant's share of a round trip (bench/bench_lockstep.py)."""
 
     on_datagram = None                 # the server's handler, set after open()
+    peer_reclaims = False              # the configured remote takes the link back from a stranger (GCS link)
+
+    def _accept_new_partner(self, source: tuple) -> bool:
+        if self.peer_reclaims and source == self.remote:     # docs/security.md, "Plant links"
+            self.partner = source
+            return True
+        return super()._accept_new_partner(source)
 
     def datagram_received(self, data: bytes, addr: tuple) -> None:
         super().datagram_received(data, addr)
@@ -166,12 +175,14 @@ class PlantServer:
                                                            remote=(m.remote_host, remote_port), partner=Partner.PX4)
                 signer = None if key is None else Signer(key, link_id=i)
                 link = Link(px4.PX4_SYSID, px4.PX4_COMPID, signer=signer)
-                state = LinkState(name, link, endpoint, telemetry.StreamScheduler(rates))
+                state = LinkState(name, link, endpoint, telemetry.StreamScheduler(rates),
+                                  open_input=name != "gcs" or m.open_gcs_link)
                 imp = self.config.link
                 if name == "offboard" and imp.active:
                     state.impair_in = Impairer(imp, self._link_seed) if imp.applies("in") else None
                     state.impair_out = Impairer(imp, self._link_seed + 1) if imp.applies("out") else None
                 endpoint.on_datagram = functools.partial(self._on_datagram, state)
+                endpoint.peer_reclaims = not state.open_input
                 self.links.append(state)
         except OSError:
             self.close()
@@ -421,6 +432,23 @@ class PlantServer:
             self.stats.wrong_target += 1
         return ok
 
+    def _claimed(self, ls: LinkState, what: str) -> bool:
+        """May `ls` carry flight-critical input now? The ground-station link only from its configured peer
+        (remote_host:gcs_remote_port) unless opened (docs/security.md, "Plant links"); a refusal is counted,
+        reported on that link (STATUSTEXT, at most once a second) and logged as a plant event."""
+        if ls.open_input or ls.endpoint.partner == ls.endpoint.remote:
+            return True
+        self.stats.unclaimed_refused += 1
+        now = time.monotonic()
+        if now - ls.refusal_text_t.get("unclaimed", -math.inf) >= REFUSAL_TEXT_PERIOD_S:
+            ls.refusal_text_t["unclaimed"] = now
+            text = f"Refused: {ls.name} link unclaimed ({what})"          # STATUSTEXT carries 50 characters
+            self._send(ls, [messages.statustext(text, severity=M.MAV_SEVERITY_WARNING)])
+            host, port = ls.endpoint.partner or ("?", 0)
+            self._event(f"{text} from {host}:{port}, not its peer {ls.endpoint.remote[0]}:{ls.endpoint.remote[1]}",
+                        "WARN")
+        return False
+
     def _ack(self, ls: LinkState, msg, command: int, result: int) -> None:
         self._send(ls, [messages.command_ack(command, result, target_system=msg.get_srcSystem(),
                                              target_component=msg.get_srcComponent())])
@@ -439,6 +467,9 @@ class PlantServer:
     def _on_set_mode(self, ls: LinkState, msg) -> None:
         """SET_MODE (deprecated): PX4 turns it into DO_SET_MODE and the commander ACKs that command."""
         if self._for_us(msg, msg.target_system, None):
+            if not self._claimed(ls, "SET_MODE"):
+                self._ack(ls, msg, M.MAV_CMD_DO_SET_MODE, M.MAV_RESULT_DENIED)
+                return
             event = cmd.SetMode(msg.base_mode, (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF)
             reply = self.core.handle(event)
             self._ack(ls, msg, M.MAV_CMD_DO_SET_MODE, reply.result)
@@ -447,6 +478,9 @@ class PlantServer:
     def _command(self, ls: LinkState, msg, command: int, p: tuple) -> None:
         self.stats.commands += 1
         event = self._commander_event(command, p)
+        if event is not None and not self._claimed(ls, f"command {command}"):
+            self._ack(ls, msg, command, M.MAV_RESULT_DENIED)
+            return
         if event is not None:
             if isinstance(event, cmd.Reply):          # refused before reaching the commander
                 self._ack(ls, msg, command, event.result)
@@ -511,6 +545,8 @@ class PlantServer:
 
     # setpoints
     def _on_setpoint(self, ls: LinkState, msg, decoded) -> None:
+        if not self._claimed(ls, "setpoint"):
+            return
         if isinstance(decoded, setpoints.Refusal):
             self.stats.setpoints_refused += 1
             now = time.monotonic()
@@ -562,6 +598,10 @@ class PlantServer:
 
     def _on_param_set(self, ls: LinkState, msg) -> None:
         if not self._for_us(msg, msg.target_system, msg.target_component):
+            return
+        if not self._claimed(ls, "PARAM_SET"):
+            name = self.param_store.read(_param_id(msg.param_id), -1)     # PX4 answers a refused set with the value
+            self._send(ls, [] if name is None else [self.param_store.value_message(name)])
             return
         name, refusal = self.param_store.handle_set(_param_id(msg.param_id), msg.param_value, msg.param_type)
         out = [] if name is None else [self.param_store.value_message(name)]
