@@ -12,8 +12,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 import signal
 import sys
+from pathlib import Path
 from typing import NoReturn, TextIO
 
 import numpy as np
@@ -21,11 +23,11 @@ import numpy as np
 from mavlink_bridge.signing import SigningKeyError
 from sitl_plant.config import FAILSAFE_ACTIONS, ConfigError, PlantConfig, check, load_config
 from sitl_plant.model import IDX_P, IDX_Q, IDX_U, IDX_V, Plant, hover_state
-from sitl_plant.vehicle.params import ParamsError, VehicleParams
 from sitl_plant.params_protocol import INT32, PARAM_SPECS, ParamError
+from sitl_plant.server import run_process
+from sitl_plant.vehicle.params import ParamsError, VehicleParams
 from sitl_plant.vehicle.recording_plan import RecordingError, RecordingPlan
 from sitl_plant.vehicle.rotations import euler_from_quat
-from sitl_plant.server import run_process
 
 PROG = "sitl-plant"
 
@@ -163,12 +165,33 @@ def run_hover(params: VehicleParams, seconds: float, dt: float, out: TextIO) -> 
     return drift
 
 
+def check_stats_path(path: str) -> str:
+    """--stats: a file we can create in an existing, writable directory (checked before the sockets open)."""
+    p = Path(path)
+    if p.is_dir() or (p.exists() and not p.is_file()):
+        raise ConfigError(f"--stats {path}: is a directory or not a regular file")
+    parent = p.resolve().parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK):
+        raise ConfigError(f"--stats {path}: directory {parent} does not exist or is not writable")
+    return path
+
+
 def _list_params(out: TextIO) -> None:
     for spec in PARAM_SPECS.values():
         kind = "int32" if spec.kind == INT32 else "float"
         extra = " (read-only)" if spec.read_only else ""
         choices = f" one of {list(spec.choices)}" if spec.choices else f" [{spec.minimum:g}, {spec.maximum:g}]"
         print(f"{spec.name:17s} {kind:5s} default {spec.default:g}{choices}{extra}", file=out)
+
+
+def _print_quietly(write) -> int:
+    """`write(sys.stdout)`; a reader that closed the pipe early (`| head`) is not an error."""
+    try:
+        write(sys.stdout)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())   # the interpreter's final flush is quiet
+    return 0
 
 
 def open_recorder(args: argparse.Namespace, config: PlantConfig):
@@ -183,13 +206,16 @@ def open_recorder(args: argparse.Namespace, config: PlantConfig):
 
 
 def main(argv: list[str] | None = None) -> int:
-    # SIGTERM behaves like Ctrl-C until the server's own handlers are installed, so it always exits cleanly.
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    # SIGTERM and SIGHUP behave like Ctrl-C until the server's own handlers are installed, so they always exit
+    # cleanly (recording finalised, statistics written).
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.default_int_handler)
     args = _parser().parse_args(argv)
     try:
         if args.list_params:
-            _list_params(sys.stdout)
-            return 0
+            return _print_quietly(_list_params)
+        if args.stats is not None:
+            check_stats_path(args.stats)
         config = load_config(args.config) if args.config else PlantConfig()
         config = _with_flags(config, args)
         if args.hover is not None:

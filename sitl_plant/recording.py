@@ -16,6 +16,7 @@ from sitl_plant.vehicle.params import VehicleParams
 from sitl_plant.vehicle.recording import (DEFAULT_PLANT_RATE_HZ, PLANT_EVENTS, PLANT_WIDTH, Decimator, RowBuffer,
                                           Send, log_event, log_plant_statics, open_stream, plant_sends,
                                           time_columns)
+from sitl_plant.vehicle.recording_plan import RecordingError
 
 
 def fill_plant_row(r: np.ndarray, plant: Plant, i: int = 0) -> None:
@@ -42,13 +43,16 @@ class PlantRecorder:
         self.rec = rec
         self._vehicle = vehicle
         self._buf = RowBuffer(PLANT_WIDTH)
+        self.label = "the plant's part"        # for messages: `open` names the file
         log_plant_statics(rec, params, nominal)
 
     @classmethod
     def open(cls, path: str | os.PathLike | None, recording_id: str, params: VehicleParams, *,
              connect_url: str | None = None, **kwargs) -> "PlantRecorder":
         """Open the plant's part of recording `recording_id` (the `sitl-plant --log/--recording-id` flags)."""
-        return cls(open_stream(recording_id, path, connect_url), params, **kwargs)
+        recorder = cls(open_stream(recording_id, path, connect_url), params, **kwargs)
+        recorder.label = f"--log {path}" if path is not None else "--connect"
+        return recorder
 
     def on_step(self, t: float, plant: Plant) -> None:
         if not self._decimator.due(t):
@@ -69,5 +73,9 @@ class PlantRecorder:
     def close(self) -> None:
         """Flush, write the footer and close the file; the part is then complete."""
         self.flush()
-        self.rec.flush()
-        self.rec.disconnect()
+        try:
+            self.rec.flush()
+        except RuntimeError as exc:        # rerun's file writer has stopped: the disk filled up, or the file went
+            raise RecordingError(f"{self.label}: the plant's part could not be written: {exc} (disk full?)") from None
+        finally:
+            self.rec.disconnect()

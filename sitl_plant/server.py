@@ -30,6 +30,7 @@ rule) and the links stay up.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import functools
 import json
 import math
@@ -665,7 +666,7 @@ def run_process(config: PlantConfig, *, hooks: tuple[PlantHook, ...] = (), banne
 
 async def run(config: PlantConfig, *, hooks: tuple[PlantHook, ...] = (), banner=None,
               stats_path: str | None = None) -> None:
-    """The whole process: open, banner, serve until SIGINT/SIGTERM, close, write the statistics file."""
+    """The whole process: open, banner, serve until SIGINT/SIGTERM/SIGHUP, close, write the statistics file."""
     if config.rt_priority is not None:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(config.rt_priority))
@@ -678,7 +679,7 @@ async def run(config: PlantConfig, *, hooks: tuple[PlantHook, ...] = (), banner=
         os.sched_setaffinity(0, {config.cpu})
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         loop.add_signal_handler(sig, stop.set)
     if banner is not None:
         banner(server.banner())
@@ -687,5 +688,18 @@ async def run(config: PlantConfig, *, hooks: tuple[PlantHook, ...] = (), banner=
     finally:
         server.close()
         if stats_path:
-            with open(stats_path, "w") as f:
-                json.dump(server.stats_dict(), f, indent=1)
+            write_stats(stats_path, server.stats_dict())
+
+
+def write_stats(path: str, stats: dict) -> None:
+    """The --stats file, written next to its place and renamed over it, so that a reader never sees half of it;
+    OSError names the path."""
+    tmp = f"{path}.{os.getpid()}.tmp"
+    try:
+        with open(tmp, "w") as f:
+            json.dump(stats, f, indent=1)
+        os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise OSError(exc.errno, f"--stats {path}: cannot write: {exc.strerror or exc}") from None

@@ -1,0 +1,79 @@
+"""Issue 17, plant side: the `sitl-plant` process with signals, bad output paths and a closed stdout. Real plant
+process, real files; the recording is checked with `rerun rrd verify`.
+
+- SIGTERM and SIGHUP end the plant like Ctrl-C: exit 0, the --log recording finalised (it verifies), --stats written.
+- `--log DIR.rrd` (a directory) and a --stats path in a missing directory are one line, exit 2, before any socket.
+- --stats replaces its file in one rename: no temporary file is left, and the old file stays until the end.
+- `sitl-plant --list-params | head -1` exits 0 without a word on stderr.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from offboard.recording import verify
+from reliability_harness import HANG_S, Plant
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def plant_cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "sitl_plant", *args], cwd=REPO, capture_output=True, text=True,
+                          timeout=timeout, env=dict(os.environ, PYTHONPATH=str(REPO)))
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_sigterm_and_sighup_end_the_plant_like_ctrl_c_with_a_valid_recording(tmp_path, sig, reliability):
+    case = f"process/plant-{sig.name.lower()}"
+    reliability.case(case, family="process", title=f"{sig.name} to a running sitl-plant --log --stats",
+                     expectation="exit 0, the recording verifies, the statistics are written",
+                     figure="exit status", unit="code")
+    log = tmp_path / "plant.rrd"
+    plant = Plant(tmp_path, {}, "--log", str(log)).start()
+    plant.proc.send_signal(sig)
+    rc = plant.proc.wait(timeout=HANG_S)
+    stats = json.loads(plant.stats_path.read_text()) if plant.stats_path.exists() else {}
+    problem = verify(log) if log.exists() else "missing"
+    ok = rc == 0 and problem is None and "server" in stats
+    reliability.run(case, ok, rc, problem or "")
+    assert ok, (rc, problem, plant.err.text)
+
+
+def test_a_directory_as_log_is_one_line_and_exit_2(tmp_path):
+    target = tmp_path / "dir.rrd"
+    target.mkdir()
+    r = plant_cli("--log", str(target))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert r.stderr.startswith(f"sitl-plant: error: --log {target}: is a directory"), r.stderr
+
+
+@pytest.mark.parametrize("make, problem", [(lambda p: p / "no" / "such" / "stats.json", "does not exist"),
+                                           (lambda p: (p / "d").mkdir() or p / "d", "is a directory")])
+def test_a_bad_stats_path_is_refused_at_the_start_naming_it(tmp_path, make, problem):
+    path = make(tmp_path)
+    r = plant_cli("--stats", str(path))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert f"--stats {path}" in r.stderr and problem in r.stderr and "sitl-plant os4" not in r.stderr
+
+
+def test_stats_replace_their_file_in_one_rename(tmp_path):
+    plant = Plant(tmp_path, {})
+    plant.stats_path.write_text("old")
+    plant.start()
+    assert plant.stats_path.read_text() == "old"        # nothing touched while it runs
+    rc, stats = plant.stop()
+    assert rc == 0 and "server" in stats
+    assert sorted(p.name for p in tmp_path.iterdir() if "stats" in p.name) == ["plant-stats.json"]
+
+
+def test_list_params_into_a_closed_pipe_exits_quietly():
+    r = subprocess.run(f"{sys.executable} -m sitl_plant --list-params | head -1; exit ${{PIPESTATUS[0]}}",
+                       shell=True, executable="/bin/bash", cwd=REPO, capture_output=True, text=True, timeout=60,
+                       env=dict(os.environ, PYTHONPATH=str(REPO)))
+    assert r.returncode == 0 and r.stderr == "" and r.stdout.count("\n") == 1, (r.returncode, r.stderr)
