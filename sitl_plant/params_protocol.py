@@ -161,9 +161,6 @@ class ParamStore:
         return mavlink.MAVLink_param_value_message(name.encode(), encode_value(spec, self.values[name]), spec.kind,
                                                    len(self.names), self.names.index(name))
 
-    def list_messages(self) -> list[mavlink.MAVLink_param_value_message]:
-        return [self.value_message(name) for name in self.names]
-
     def read(self, param_id: str, param_index: int) -> str | None:
         """The name PARAM_REQUEST_READ asks for (by index when >= 0), or None if there is no such parameter."""
         if param_index >= 0:

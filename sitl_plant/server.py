@@ -60,6 +60,12 @@ from sitl_plant.vehicle import jit
 M = mavlink
 MAX_REALTIME_LAG_S = 0.1          # a real-time tick later than this drops the lost time instead of catching up
 REFUSAL_TEXT_PERIOD_S = 1.0       # at most one STATUSTEXT per second per refusal reason (wall time)
+# PARAM_REQUEST_LIST is streamed, as PX4's MavlinkParametersManager does (one parameter per send() call, at the
+# link's pace), not answered at once: PARAM_LIST_BURST PARAM_VALUEs every PARAM_LIST_PERIOD_S of wall time (500/s,
+# the 53 parameters in about 0.1 s). A request while a list is under way restarts it (PX4 resets its index), so one
+# datagram of 571 requests costs one list, not 571 (issue 17 case 4).
+PARAM_LIST_BURST = 5
+PARAM_LIST_PERIOD_S = 0.01
 _SEVERITY_LEVEL = {0: "CRITICAL", 1: "CRITICAL", 2: "CRITICAL", 3: "ERROR", 4: "WARN", 5: "INFO", 6: "INFO",
                    7: "DEBUG"}
 
@@ -90,6 +96,7 @@ class LinkState:
     impair_out: Impairer | None = None
     refusal_text_t: dict[str, float] = field(default_factory=dict)
     open_input: bool = True           # flight-critical input from whoever latched it (the offboard link)
+    param_list_next: int | None = None   # index of the next PARAM_VALUE of a list under way, None: none
 
 
 class _DispatchingEndpoint(UdpEndpoint):
@@ -588,8 +595,22 @@ class PlantServer:
     # parameters
     def _on_param_request_list(self, ls: LinkState, msg) -> None:
         if self._for_us(msg, msg.target_system, msg.target_component):
-            for m in self.param_store.list_messages():
-                self._send(ls, [m])
+            running = ls.param_list_next is not None
+            ls.param_list_next = 0
+            if not running:
+                asyncio.get_running_loop().call_soon(self._param_list_burst, ls)
+
+    def _param_list_burst(self, ls: LinkState) -> None:
+        """The next PARAM_LIST_BURST PARAM_VALUEs of the list under way on `ls`, one datagram each (as before)."""
+        names, k = self.param_store.names, ls.param_list_next
+        if k is None:
+            return
+        for name in names[k:k + PARAM_LIST_BURST]:
+            self._send(ls, [self.param_store.value_message(name)])
+        k += PARAM_LIST_BURST
+        ls.param_list_next = k if k < len(names) else None
+        if ls.param_list_next is not None:
+            asyncio.get_running_loop().call_later(PARAM_LIST_PERIOD_S, self._param_list_burst, ls)
 
     def _on_param_request_read(self, ls: LinkState, msg) -> None:
         if self._for_us(msg, msg.target_system, msg.target_component):

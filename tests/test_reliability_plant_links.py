@@ -4,6 +4,8 @@
 - The ground-station link not claimed by its configured peer (remote_host:gcs_remote_port) refuses flight-critical
   input: setpoints ignored, arming / mode commands ACKed DENIED, PARAM_SET answered with the unchanged value, each
   counted and reported; `--open-gcs-link` (`mavlink.open_gcs_link`) opens it.
+- PARAM_REQUEST_LIST is streamed at a bounded rate: one datagram of 571 requests returns one list (issue 17
+  case 4: it returned 30,263 PARAM_VALUEs).
 """
 from __future__ import annotations
 
@@ -141,3 +143,27 @@ def test_the_configured_ground_station_takes_its_link_back_from_a_stranger(tmp_p
     assert [m.param_value for m in stranger.of_type("PARAM_VALUE")] == [1.0]
     assert [round(m.param_value, 3) for m in peer.of_type("PARAM_VALUE")] == [0.7]
     assert stats["server"]["unclaimed_refused"] == 1 and rc == 0
+
+
+def test_a_datagram_of_571_param_request_lists_returns_one_list(tmp_path, reliability):
+    case = "security/param-list-amplification"
+    reliability.case(case, family="security", title="one 7,994-byte datagram of 571 PARAM_REQUEST_LIST frames to "
+                                                     "the GCS port",
+                     expectation="one parameter list streamed back (no amplification)",
+                     figure="PARAM_VALUEs returned", unit="count")
+    plant = Plant(tmp_path, {}).start()
+    attacker = Attacker(plant.gcs_port)
+    try:
+        frame = attacker.link.encode(mm.param_request_list(**TARGET))
+        datagram = b"".join([frame] + [attacker.link.encode(mm.param_request_list(**TARGET)) for _ in range(570)])
+        assert len(datagram) == 7994
+        attacker.sock.sendto(datagram, attacker.dest)
+        attacker.drain(2.0)
+    finally:
+        attacker.close()
+        rc, _ = plant.stop()
+    values = attacker.of_type("PARAM_VALUE")
+    count = values[0].param_count if values else 0
+    ok = count > 40 and sorted(m.param_index for m in values) == list(range(count)) and rc == 0
+    reliability.run(case, ok, len(values), f"{len(values)} PARAM_VALUEs for {count} parameters")
+    assert ok, (len(values), count)
