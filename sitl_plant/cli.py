@@ -93,6 +93,9 @@ def _parser() -> _Parser:
                    help="run under SCHED_FIFO priority P (1-99, needs CAP_SYS_NICE): steadier real-time ticks on a "
                         "busy machine")
     p.add_argument("--stats", metavar="FILE", help="write link and server statistics (JSON) here on exit")
+    p.add_argument("--exit-when-orphaned", type=_number(True), metavar="SECONDS",
+                   help="for runners: exit when nothing has come in on the offboard link for SECONDS (from the "
+                        "start if no client came) while disarmed on the ground")
     p.add_argument("--list-params", action="store_true", help="print the PX4 parameters the plant has and exit")
     p.add_argument("--hover", type=_number(True), metavar="SECONDS",
                    help="no server: hold the analytic hover motor speed for SECONDS from 1 m up, in-process, "
@@ -224,8 +227,12 @@ def main(argv: list[str] | None = None) -> int:
         config.true_params()                       # fail here, before the sockets, on a bad vehicle
         recorder = open_recorder(args, config)     # before run() pins the process to its CPU
         try:
-            run_process(config, hooks=() if recorder is None else (recorder,),
-                        banner=lambda line: print(line, file=sys.stderr, flush=True), stats_path=args.stats)
+            orphaned = run_process(config, hooks=() if recorder is None else (recorder,),
+                                   banner=lambda line: print(line, file=sys.stderr, flush=True),
+                                   stats_path=args.stats, exit_when_orphaned_s=args.exit_when_orphaned)
+            if orphaned:
+                print(f"{PROG}: no client for {args.exit_when_orphaned:g} s, disarmed on the ground: exiting",
+                      file=sys.stderr)
         finally:
             if recorder is not None:
                 recorder.close()

@@ -152,6 +152,8 @@ class PlantServer:
         self._link_seed = seeds["link"]
         self.links: list[LinkState] = []
         self._status_key = self.commander.status_key()
+        self._last_client_rx = time.monotonic()      # the offboard link's last datagram (wall), or the start
+        self.orphaned = False                        # stopped by the orphan watch
         self._snapshot: telemetry.Snapshot | None = None
         self._imu_cache: tuple[float, object] | None = None
         self._last_odometry_t = -1.0
@@ -244,16 +246,33 @@ class PlantServer:
         signed = ", signed" if m.signing_key else ""
         return f"sitl-plant {self.params.name} ({clock}{signed}, {m.bind_host}): " + "; ".join(parts)
 
-    async def serve(self, stop: asyncio.Event) -> None:
-        """Run until `stop` is set. Datagrams are handled in the endpoints' callbacks; the clock is the one task.
-        A bug in a handler stops the server and is raised here, once."""
+    async def serve(self, stop: asyncio.Event, exit_when_orphaned_s: float | None = None) -> None:
+        """Run until `stop` is set. Datagrams are handled in the endpoints' callbacks; the clock is the one task
+        (with the orphan watch when `exit_when_orphaned_s` is given). A bug in a handler stops the server and is
+        raised here, once."""
         self._stop = stop
         async with asyncio.TaskGroup() as tg:
-            clock = tg.create_task(self._lockstep_clock() if self.lockstep else self._realtime())
+            tasks = [tg.create_task(self._lockstep_clock() if self.lockstep else self._realtime())]
+            if exit_when_orphaned_s is not None:
+                tasks.append(tg.create_task(self._orphan_watch(exit_when_orphaned_s)))
             await stop.wait()
-            clock.cancel()
+            for task in tasks:
+                task.cancel()
         if self._fatal is not None:
             raise self._fatal
+
+    async def _orphan_watch(self, seconds: float) -> None:
+        """Stop once nothing has come in on the offboard link for `seconds` of wall time (counted from the start
+        when no client ever came) while the vehicle is disarmed on the ground: the runner that started this
+        plant and its client are gone (`sitl-plant --exit-when-orphaned`)."""
+        while True:
+            await asyncio.sleep(min(1.0, seconds / 4))
+            c = self.commander
+            if not c.armed and c.landed and time.monotonic() - self._last_client_rx >= seconds:
+                self.orphaned = True
+                self._event(f"no client for {seconds:g} s, disarmed on the ground: exiting", "WARN")
+                self._stop.set()
+                return
 
     def close(self) -> None:
         for ls in self.links:
@@ -406,6 +425,8 @@ class PlantServer:
     # --- receiving -----------------------------------------------------------------------------------------------
     def _on_datagram(self, ls: LinkState, data: bytes) -> None:
         """Every datagram an endpoint accepted, in arrival order (impaired: delivered when due)."""
+        if ls.name == "offboard":
+            self._last_client_rx = time.monotonic()
         try:
             if ls.impair_in is None:
                 self._datagram(ls, data)
@@ -677,17 +698,19 @@ _HANDLERS = {
 
 
 def run_process(config: PlantConfig, *, hooks: tuple[PlantHook, ...] = (), banner=None,
-                stats_path: str | None = None) -> None:
+                stats_path: str | None = None, exit_when_orphaned_s: float | None = None) -> bool:
     """`run` on an event loop whose selector is select(): its timeout has microsecond resolution where epoll
     rounds up to whole milliseconds, which would put up to 1 ms of jitter on every real-time tick (with two or
     three sockets select() costs nothing)."""
     with asyncio.Runner(loop_factory=lambda: asyncio.SelectorEventLoop(selectors.SelectSelector())) as runner:
-        runner.run(run(config, hooks=hooks, banner=banner, stats_path=stats_path))
+        return runner.run(run(config, hooks=hooks, banner=banner, stats_path=stats_path,
+                              exit_when_orphaned_s=exit_when_orphaned_s))
 
 
 async def run(config: PlantConfig, *, hooks: tuple[PlantHook, ...] = (), banner=None,
-              stats_path: str | None = None) -> None:
-    """The whole process: open, banner, serve until SIGINT/SIGTERM/SIGHUP, close, write the statistics file."""
+              stats_path: str | None = None, exit_when_orphaned_s: float | None = None) -> bool:
+    """The whole process: open, banner, serve until SIGINT/SIGTERM/SIGHUP (or orphaned), close, write the
+    statistics file. True when the orphan watch ended it."""
     if config.rt_priority is not None:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(config.rt_priority))
@@ -705,11 +728,12 @@ async def run(config: PlantConfig, *, hooks: tuple[PlantHook, ...] = (), banner=
     if banner is not None:
         banner(server.banner())
     try:
-        await server.serve(stop)
+        await server.serve(stop, exit_when_orphaned_s)
     finally:
         server.close()
         if stats_path:
             write_stats(stats_path, server.stats_dict())
+    return server.orphaned
 
 
 def write_stats(path: str, stats: dict) -> None:

@@ -5,18 +5,23 @@ process, real files; the recording is checked with `rerun rrd verify`.
 - `--log DIR.rrd` (a directory) and a --stats path in a missing directory are one line, exit 2, before any socket.
 - --stats replaces its file in one rename: no temporary file is left, and the old file stays until the end.
 - `sitl-plant --list-params | head -1` exits 0 without a word on stderr.
+- `--exit-when-orphaned SECONDS`: a plant whose client went away while it is disarmed on the ground exits by itself.
 """
 from __future__ import annotations
 
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
+from mavlink_bridge import messages as mm
+from mavlink_bridge.link import Link
 from offboard.recording import verify
 from reliability_harness import HANG_S, Plant
 
@@ -77,3 +82,34 @@ def test_list_params_into_a_closed_pipe_exits_quietly():
                        shell=True, executable="/bin/bash", cwd=REPO, capture_output=True, text=True, timeout=60,
                        env=dict(os.environ, PYTHONPATH=str(REPO)))
     assert r.returncode == 0 and r.stderr == "" and r.stdout.count("\n") == 1, (r.returncode, r.stderr)
+
+
+def test_a_plant_whose_client_is_gone_exits_by_itself_when_asked(tmp_path, reliability):
+    case = "process/plant-orphaned"
+    reliability.case(case, family="process", title="sitl-plant --exit-when-orphaned 2: the client talks for 3 s, "
+                                                   "then goes away; the vehicle is disarmed on the ground",
+                     expectation="alive while the client talks; exits 0 by itself about 2 s after it went, "
+                                 "statistics written",
+                     figure="exit after the client went", unit="s")
+    plant = Plant(tmp_path, {}, "--exit-when-orphaned", "2").start()
+    client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    client.bind(("127.0.0.1", plant.app_port))          # where the plant's offboard link sends: its client
+    link = Link(245, 190)
+    try:
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end:
+            client.sendto(link.encode(mm.heartbeat()), ("127.0.0.1", plant.port))
+            time.sleep(0.2)
+        alive_while_talking = plant.alive
+        gone = time.monotonic()
+        rc = plant.proc.wait(timeout=HANG_S)
+        after_s = time.monotonic() - gone
+    finally:
+        client.close()
+        if plant.alive:
+            plant.kill()
+    stats = json.loads(plant.stats_path.read_text()) if plant.stats_path.exists() else {}
+    ok = (alive_while_talking and rc == 0 and 1.5 <= after_s <= HANG_S and "server" in stats
+          and "no client for 2 s, disarmed on the ground: exiting" in plant.err.text)
+    reliability.run(case, ok, after_s, plant.err.text.strip().splitlines()[-1][:120])
+    assert ok, (alive_while_talking, rc, after_s, plant.err.text)
