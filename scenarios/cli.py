@@ -1,8 +1,10 @@
 """The `scenarios` command (also `offboard scenario FILE...`, which is `scenarios run FILE...`).
 
-    scenarios run FILE|NAME... [--all] [--out DIR] [--jobs 2] [--no-record]
+    scenarios run FILE|NAME... [--all] [--out DIR] [ENGINE] [--no-record]
     scenarios sweep [FILE|NAME] [--controllers amrise,mrise] [--levels 0,0.1] [--disturbance off,on]
-                    [--seeds 10] [--duration 30] [--out DIR] [--jobs 2] [--mavlink] [--png FILE]
+                    [--seeds 10] [--duration 30] [--out DIR] [ENGINE] [--mavlink] [--png FILE]
+    ENGINE: [--jobs N | --cluster tcp://HOST:8786 | --scheduler-file FILE] [--no-dashboard] (scenarios.engine:
+    default a local Dask cluster of one worker per core; --jobs 1 in this process)
     scenarios list
     scenarios check FILE|NAME...
 
@@ -12,13 +14,14 @@ line, before anything runs); 130 interrupted (Ctrl-C: the children are stopped, 
 from __future__ import annotations
 
 import argparse
-import asyncio
+import contextlib
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
 from offboard.flight_cli import number_arg
+from scenarios.engine import EngineError
 from scenarios.schema import (MAX_DURATION_S, Scenario, ScenarioError, find_scenario, load_scenario,
                               shipped_scenarios)
 
@@ -77,6 +80,7 @@ def _load_all(items: Sequence[str], kind: str | None = None) -> list[Scenario]:
 
 # --- run ---------------------------------------------------------------------------------------------------------
 def cmd_run(args: argparse.Namespace) -> int:
+    from scenarios.progress import Progress
     from scenarios.runner import run_all
     items = list(args.files)
     if args.all:
@@ -87,8 +91,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = _out_dir(args.out or _timestamp_dir())
     print(f"scenarios: {len(scenarios)} scenario(s) -> {out}", flush=True)
     t0 = time.monotonic()
-    results = asyncio.run(run_all(scenarios, out, jobs=args.jobs, record=not args.no_record,
-                                  progress=lambda line: print(f"scenarios: {line}", flush=True)))
+    with _engine(args) as engine, Progress(len(scenarios), "flights") as progress:
+        results = run_all(scenarios, out, engine, record=not args.no_record, progress=progress.done)
     failed = [r for r in results if not r["passed"]]
     print(f"scenarios: {len(results) - len(failed)} of {len(results)} passed in {time.monotonic() - t0:.1f} s; "
           f"results in {out}", flush=True)
@@ -96,6 +100,30 @@ def cmd_run(args: argparse.Namespace) -> int:
         names = ", ".join(c["name"] for c in r["criteria"] if not c["passed"])
         sys.stderr.write(f"scenarios: FAILED {r['scenario']}: {names}\n")
     return EXIT_FAILED if failed else EXIT_OK
+
+
+@contextlib.contextmanager
+def _engine(args: argparse.Namespace):
+    """The execution engine the options name, its address printed; a cluster that does not answer is a usage
+    error (EngineError, one line, exit 2)."""
+    from scenarios.engine import Engine
+    with Engine.open(args.jobs, cluster=args.cluster, scheduler_file=args.scheduler_file,
+                     dashboard=not args.no_dashboard) as engine:
+        dashboard = f"; dashboard {engine.dashboard}" if engine.dashboard else ""
+        print(f"scenarios: engine: {engine.description}{dashboard}", flush=True)
+        yield engine
+
+
+def _add_engine_options(p: argparse.ArgumentParser, what: str) -> None:
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--jobs", type=_positive_int, default=None,
+                       help=f"{what} at a time on a local Dask cluster (default: one worker per core); "
+                            "1: in this process, no cluster")
+    where.add_argument("--cluster", metavar="ADDRESS", default=None,
+                       help="an existing Dask scheduler, e.g. tcp://host:8786 (docs/scaling.md)")
+    where.add_argument("--scheduler-file", metavar="FILE", type=Path, default=None,
+                       help="an existing Dask cluster's scheduler file (dask scheduler --scheduler-file)")
+    p.add_argument("--no-dashboard", action="store_true", help="no Dask dashboard for the local cluster")
 
 
 # --- sweep -------------------------------------------------------------------------------------------------------
@@ -109,14 +137,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     n = len(grid.controllers) * len(grid.cases)
     print(f"scenarios: sweep {base.name}: {n} flights of {grid.scenario.duration_s:g} s "
           f"({'MAVLink' if args.mavlink else 'in-process'}) -> {out}", flush=True)
-    runner = None
-    if args.mavlink:
-        from scenarios.runner import run_all
-
-        def runner(scenarios):
-            return asyncio.run(run_all(scenarios, out / "flights", jobs=args.jobs, record=False,
-                                       progress=lambda line: print(f"scenarios: {line}", flush=True)))
-    rows, cells, wall = sweep.run_sweep(grid, jobs=args.jobs, mavlink_runner=runner)
+    with _engine(args) as engine:
+        rows, cells, wall = _sweep_on(engine, grid, out, args.mavlink)
     command = "scenarios " + " ".join(sys.argv[1:])
     written = report.write_sweep_outputs(grid, rows, cells, out, wall_s=wall, command=command, png=args.png,
                                          how="MAVLink" if args.mavlink else "in-process")
@@ -131,6 +153,23 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                          f"({cases}{', ...' if len(diverged) > 5 else ''})\n")
         return EXIT_FAILED
     return EXIT_OK
+
+
+def _sweep_on(engine, grid, out: Path, mavlink: bool):
+    """The sweep's rows and cells on `engine`, with a progress bar; sweep_vehicles.csv (or each flight's files)
+    written as results arrive."""
+    from scenarios import report, sweep
+    from scenarios.progress import Progress
+    if mavlink:
+        from scenarios.runner import run_all
+        with Progress(len(grid.controllers) * len(grid.cases), "flights") as progress:
+            return sweep.run_sweep(grid, engine, mavlink_runner=lambda scenarios: run_all(
+                scenarios, out / "flights", engine, record=False, progress=progress.done))
+    with Progress(len(sweep.chunks(grid)), "chunks") as progress:
+        def on_rows(rows, done, total):
+            report.write_vehicle_rows(grid, rows, out)
+            progress.done(f"[{done}/{total}] chunks: {len(rows)} vehicles done")
+        return sweep.run_sweep(grid, engine, on_rows=on_rows)
 
 
 def _check_grid(grid, base: Scenario) -> None:
@@ -169,7 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("files", nargs="*", metavar="FILE|NAME")
     run.add_argument("--all", action="store_true", help="every shipped flight scenario")
     run.add_argument("--out", type=Path, default=None, help="run folder (default runs/<timestamp>)")
-    run.add_argument("--jobs", type=_positive_int, default=2, help="lockstep scenarios at a time (one CPU each)")
+    _add_engine_options(run, "flights")
     run.add_argument("--no-record", action="store_true", help="no rerun recording (flight.rrd)")
     run.set_defaults(func=cmd_run)
     sw = sub.add_parser("sweep", help="the paper's comparison: controllers x uncertainty x disturbance x seeds")
@@ -181,7 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--seeds", type=_positive_int, default=None, help="seeds per cell")
     sw.add_argument("--duration", type=number_arg(0.0, MAX_DURATION_S), default=None, help="flight length [s]")
     sw.add_argument("--out", type=Path, default=None, help="output folder (default runs/<timestamp>/<name>)")
-    sw.add_argument("--jobs", type=_positive_int, default=2, help="processes")
+    _add_engine_options(sw, "batches (or MAVLink flights)")
     sw.add_argument("--mavlink", action="store_true", help="fly every case over MAVLink through the runner")
     sw.add_argument("--png", type=Path, default=None, help="also write the bar graph here (e.g. docs/img/...)")
     sw.set_defaults(func=cmd_sweep)
@@ -197,7 +236,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         return args.func(args)
-    except ScenarioError as exc:
+    except (ScenarioError, EngineError) as exc:
         sys.stderr.write(f"scenarios: error: {exc}\n")
         return EXIT_USAGE
     except KeyboardInterrupt:

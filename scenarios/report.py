@@ -75,6 +75,11 @@ def _vehicle_csv(grid, rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def write_vehicle_rows(grid, rows: list[dict], out: Path) -> None:
+    """sweep_vehicles.csv of the rows so far (written after every chunk: an interrupted sweep keeps them)."""
+    write_atomic(out / "sweep_vehicles.csv", _vehicle_csv(grid, rows))
+
+
 def _num(x) -> str:
     return "" if x is None or not math.isfinite(x) else f"{x:.6g}"
 
@@ -229,7 +234,7 @@ def write_sweep_outputs(grid, rows: list[dict], cells: list[dict], out: Path, *,
     lines saying what was written."""
     from scenarios.files import versions
     meta = {"versions": versions(), "how": how}
-    write_atomic(out / "sweep_vehicles.csv", _vehicle_csv(grid, rows))
+    write_vehicle_rows(grid, rows, out)
     write_atomic(out / "sweep.csv", _cells_csv(cells))
     write_atomic(out / "sweep.md", sweep_markdown(grid, cells, wall_s, command, meta))
     write_json(out / "sweep.json", {"command": command, "wall_s": wall_s, **meta, "scenario": grid.scenario.to_dict(),

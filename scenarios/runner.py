@@ -8,10 +8,11 @@ Per scenario, in its run folder (default runs/<timestamp>/<scenario>/):
 4. the flight process flies and writes flight.json; the runner then waits until the ground station sees the
    vehicle landed and disarmed (or LANDING_TIMEOUT_S), stops the plant (its statistics go to plant-stats.json),
    lets the flight process merge the recording, and writes result.json and summary.md (atomically).
-Lockstep scenarios run `jobs` at a time, each pair of processes pinned to its own CPU (a lockstep
-request-response pair runs faster on one vCPU than across two: ../shared/reference/performance-notes.md);
-real-time ones are mostly idle and run alongside, unpinned. Ctrl-C terminates every child; the scenarios that
-finished keep their complete files.
+Many scenarios are tasks of the execution engine (scenarios.engine: in-process, a local or an external Dask
+cluster), one flight per task: the worker allocates its own ports, and a lockstep pair of processes is pinned to
+the worker's CPU (a lockstep request-response pair runs faster on one vCPU than across two:
+../shared/reference/performance-notes.md). Ctrl-C terminates every child (a worker that dies takes its flight's
+processes with it: PR_SET_PDEATHSIG); the scenarios that finished keep their complete files.
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ import math
 import os
 import signal
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -111,10 +113,18 @@ class RunProblem(Exception):
     """A scenario could not be flown to the end (one line); it fails with this as its reason."""
 
 
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM when the thread that started it dies, so that a killed engine worker
+    (SIGKILL, a cancelled local cluster) leaves no flight or plant behind. PR_SET_PDEATHSIG = 1 (prctl(2)).
+    Note for the lead: offboard/children.py (h-app's spawn helper) replaces this once it is on main."""
+    import ctypes
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)
+
+
 async def _spawn(args: list[str], log: Path, *, stdin=None, stdout=None) -> asyncio.subprocess.Process:
     with open(log, "wb") as f:       # the child keeps its own descriptor
         return await asyncio.create_subprocess_exec(*args, stdin=stdin, stdout=stdout if stdout else f, stderr=f,
-                                                    start_new_session=True)
+                                                    start_new_session=True, preexec_fn=_die_with_parent)
 
 
 async def _stop(proc: asyncio.subprocess.Process | None, sig: int = signal.SIGINT) -> None:
@@ -249,6 +259,72 @@ async def run_one(s: Scenario, run_dir: Path, cpu: int | None, record: bool) -> 
 
 
 # --- many scenarios ------------------------------------------------------------------------------------------------
+MARKER = ".engine-token"        # in the client's run folder: a worker that reads the same token shares the folder
+
+
+@dataclass(frozen=True)
+class FlightTask:
+    """One engine task: a scenario flown on whichever worker gets it."""
+
+    scenario: Scenario
+    out_dir: str                # the client's run folder
+    token: str                  # the client's MARKER content
+    record: bool
+
+
+def fly(task: FlightTask) -> dict:
+    """Fly one scenario on this worker, on ports it allocates itself (Ports.free, the station's port 0): into the
+    client's run folder when this host sees it (a LocalCluster, a shared --out), else in a temporary folder
+    whose files come back in the reply. {"result": ..., "files": {relative path: bytes} | None}."""
+    s, out = task.scenario, Path(task.out_dir)
+    cpu = _worker_cpu() if s.clock == "lockstep" else None
+    if _shares(out, task.token):
+        return {"result": asyncio.run(run_one(s, out / s.name, cpu, task.record)), "files": None}
+    with tempfile.TemporaryDirectory(prefix=f"flight-{s.name}-") as tmp:
+        run_dir = Path(tmp) / s.name
+        result = asyncio.run(run_one(s, run_dir, cpu, task.record))
+        files = {p.relative_to(run_dir).as_posix(): p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
+    return {"result": result, "files": files}
+
+
+def _shares(out: Path, token: str) -> bool:
+    try:
+        return (out / MARKER).read_text() == token
+    except OSError:
+        return False
+
+
+def _worker_cpu() -> int | None:
+    """The CPU of this worker's lockstep pair (a pair runs faster on one vCPU than across two): worker k of a
+    LocalCluster takes CPU k; in-process CPU 0 of ours; a named worker of an external cluster none."""
+    cpus = sorted(os.sched_getaffinity(0))
+    try:
+        from distributed import get_worker
+        name = get_worker().name
+    except (ImportError, ValueError):
+        return cpus[0]
+    return cpus[name % len(cpus)] if isinstance(name, int) else None
+
+
+def _landed(reply, task: FlightTask, out_dir: Path) -> dict:
+    """The client's copy of a task's reply: its files written into the run folder; a lost task as a failed run."""
+    if isinstance(reply, dict):
+        for rel, data in (reply["files"] or {}).items():
+            path = out_dir / task.scenario.name / rel
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_atomic(path, data)
+        return reply["result"]
+    s = task.scenario                        # engine.Failed: the worker died under it twice
+    rows = evaluate(s.criteria, None, VehicleWatch(), f"not flown: {reply.reason}")
+    result = {"scenario": s.name, "description": s.description, "source": s.source, "passed": False,
+              "failed": [r["name"] for r in rows if not r["passed"]], "criteria": rows, "flight": None,
+              "wall_s": math.nan, "seed": s.seed, "clock": s.clock, "versions": versions(),
+              "scenario_resolved": s.to_dict()}
+    (out_dir / s.name).mkdir(parents=True, exist_ok=True)
+    write_flight_result(out_dir / s.name, result)
+    return result
+
+
 def progress_line(i: int, n: int, result: dict) -> str:
     verdict = "PASS" if result["passed"] else "FAIL"
     failed = [c for c in result["criteria"] if not c["passed"]]
@@ -260,34 +336,25 @@ def _short(value) -> str:
     return f"{value:.4g}" if isinstance(value, float) else str(value)
 
 
-async def run_all(scenarios: list[Scenario], out_dir: Path, *, jobs: int = 2, record: bool = True,
-                  progress: Callable[[str], None] = print) -> list[dict]:
-    """Run every scenario (lockstep ones `jobs` at a time on their own CPUs); results in the given order.
-    The run index out_dir/summary.md is rewritten after each scenario."""
+def run_all(scenarios: list[Scenario], out_dir: Path, engine, *, record: bool = True,
+            progress: Callable[[str], None] = print) -> list[dict]:
+    """Every scenario as one task of `engine` (scenarios.engine.Engine); results in the given order. The run
+    index out_dir/summary.md is rewritten (atomically) after each scenario, so an interrupted run keeps it."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    cpus = sorted(os.sched_getaffinity(0))
-    free_cpus = asyncio.Queue()
-    for k in range(max(1, jobs)):
-        free_cpus.put_nowait(cpus[k % len(cpus)] if jobs <= len(cpus) else None)
+    token = os.urandom(16).hex()
+    write_atomic(out_dir / MARKER, token)
     done: dict[str, dict] = {}
-
-    async def one(s: Scenario) -> None:
-        if s.clock == "lockstep":
-            cpu = await free_cpus.get()
-            try:
-                result = await run_one(s, out_dir / s.name, cpu, record)
-            finally:
-                free_cpus.put_nowait(cpu)
-        else:
-            result = await run_one(s, out_dir / s.name, None, record)
-        done[s.name] = result
-        progress(progress_line(len(done), len(scenarios), result))
-        write_atomic(out_dir / "summary.md", run_index_markdown(
-            [done[x.name] for x in scenarios if x.name in done], [x.name for x in scenarios if x.name not in done]))
-
     # real-time flights first (they mostly wait), then the lockstep ones in the given order
     order = sorted(scenarios, key=lambda s: s.clock == "lockstep")
-    async with asyncio.TaskGroup() as tg:
-        for s in order:
-            tg.create_task(one(s))
+    tasks = [FlightTask(s, str(out_dir.resolve()), token, record) for s in order]
+    try:
+        for j, reply in engine.map(fly, tasks, key="flight"):
+            result = _landed(reply, tasks[j], out_dir)
+            done[result["scenario"]] = result
+            progress(progress_line(len(done), len(scenarios), result))
+            write_atomic(out_dir / "summary.md", run_index_markdown(
+                [done[x.name] for x in scenarios if x.name in done],
+                [x.name for x in scenarios if x.name not in done]))
+    finally:
+        (out_dir / MARKER).unlink(missing_ok=True)
     return [done[s.name] for s in scenarios]

@@ -4,8 +4,9 @@ Grid: controllers x uncertainty levels x disturbance {off, on} x seeds. A case (
 vehicle whose true parameters are `sample_uncertainty(nominal, level, 1, seed)`: the same vehicle for every
 controller and both disturbance settings (paired comparison), and, since the draw is scaled by the level, the
 same direction of error at every level. All cases of one controller run as batches of `offboard.simulate`
-(one numba kernel stepping N vehicles: ~0.06 s per 30 s flight at N = 80 against ~0.5 s at N = 1), the batches
-spread over `jobs` processes. `--mavlink` runs each case as a flight scenario through scenarios.runner instead.
+(one numba kernel stepping N vehicles: ~0.06 s per 30 s flight at N = 80 against ~0.5 s at N = 1), cut into
+chunks of about a second of work that the engine (scenarios.engine: in-process, a local or an external Dask
+cluster) spreads over its workers. `--mavlink` runs each case as a flight scenario through scenarios.runner instead.
 
 Metrics per vehicle and window are simulate's RMS errors: position P [m], velocity V [m/s], attitude omega
 (angle between the attitude and the controller's own attitude setpoint [deg]) and body rates Omega (against
@@ -15,9 +16,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import multiprocessing
 import time
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,14 +74,56 @@ def _offset_s(s: Scenario) -> float:
     return WithTakeoff(from_spec(s.trajectory)).takeoff_duration_s
 
 
-def _batch(grid: Grid, controller: str, cases: list[tuple[float, str, int]]) -> list[dict]:
-    """One simulate() batch: a row per case with its metrics per window."""
+# Vehicle-seconds of flight per task: ~1-2 s of work for the batch kernel (~1.5 ms per vehicle-second of the
+# adaptive MRISE at N = 30, loaded machine; docs/scaling.md). A function of the grid only, never of the number of
+# workers, so that every engine (--jobs 1, a local or an external cluster) runs the same batches.
+TASK_VEHICLE_S = 900.0
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """One engine task: `cases` of one controller through one simulate() batch."""
+
+    grid: Grid
+    controller: str
+    cases: tuple[tuple[float, str, int], ...]
+    sensor_seed: int              # spawned from the scenario's seed per chunk (SeedSequence), see chunks()
+
+
+def chunks(grid: Grid) -> list[Chunk]:
+    """The sweep's tasks: each controller's cases in grid order, cut every TASK_VEHICLE_S vehicle-seconds.
+    A vehicle's true parameters come from its case seed (the same vehicle for every controller and disturbance
+    setting, and in the MAVLink sweep); the simulated sensors' noise stream of a chunk from
+    SeedSequence(scenario seed).spawn(...), one child per chunk index, so no result depends on the workers."""
+    per = max(1, int(TASK_VEHICLE_S // max(grid.scenario.duration_s, 1.0)))
+    cases = grid.cases
+    starts = range(0, len(cases), per)
+    seeds = [int(ss.generate_state(1)[0]) for ss in np.random.SeedSequence(grid.scenario.seed).spawn(len(starts))]
+    return [Chunk(grid, c, tuple(cases[k:k + per]), seed) for c in grid.controllers
+            for k, seed in zip(starts, seeds)]
+
+
+def warm_kernels() -> None:
+    """Load every controller's and the plant's numba kernels once (engine.warm: once per worker)."""
+    from offboard.controllers import make_controller
+    from offboard.simulate import simulate
+    from offboard.trajectories import from_spec
+    from sitl_plant.params import load_vehicle
+    nominal = load_vehicle("os4")
+    for name in CONTROLLER_LABELS:
+        simulate(make_controller(name, nominal), from_spec("hover:z=1"), true_params=nominal, duration_s=0.01,
+                 record_every=0, signals_every=0)
+
+
+def run_chunk(chunk: Chunk) -> list[dict]:
+    """One simulate() batch: a row per case with its metrics per window (an engine task)."""
     from offboard.controllers import make_controller
     from offboard.simulate import simulate
     from offboard.trajectories import from_spec
     from sitl_plant.disturbances import Disturbance
     from sitl_plant.uncertainty import sample_uncertainty
 
+    grid, controller, cases = chunk.grid, chunk.controller, chunk.cases
     s = grid.scenario
     nominal = s.nominal_params()
     dist_on = s.disturbance_model()
@@ -91,7 +133,7 @@ def _batch(grid: Grid, controller: str, cases: list[tuple[float, str, int]]) -> 
     offset = _offset_s(s)
     windows = [(a + offset, b + offset) for a, b in grid.windows_s]
     res = simulate(ctrl, from_spec(s.trajectory), true_params=params, duration_s=s.duration_s + offset,
-                   disturbance=dists, start=s.sweep.start, windows=windows, seed=s.seed, record_every=0,
+                   disturbance=dists, start=s.sweep.start, windows=windows, seed=chunk.sensor_seed, record_every=0,
                    signals_every=0)
     labels = list(res.metrics)[:-1]           # window labels in order, then "run"
     rows = []
@@ -106,19 +148,25 @@ def _batch(grid: Grid, controller: str, cases: list[tuple[float, str, int]]) -> 
     return rows
 
 
-def run_in_process(grid: Grid, jobs: int = 2) -> list[dict]:
-    """Every case of every controller; each controller's cases split into `jobs` batches, spread over processes."""
-    cases = grid.cases
-    chunks = max(1, jobs)
-    tasks = [(c, cases[k::chunks]) for c in grid.controllers for k in range(chunks) if cases[k::chunks]]
-    if jobs <= 1:
-        parts = [_batch(grid, c, part) for c, part in tasks]
-    else:
-        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("fork")) as pool:
-            parts = list(pool.map(_batch, [grid] * len(tasks), *zip(*tasks)))
-    rank = {(c, case): i for i, (c, case) in enumerate((c, case) for c in grid.controllers for case in cases)}
-    rows = [row for part in parts for row in part]
+def in_grid_order(grid: Grid, rows: list[dict]) -> list[dict]:
+    rank = {(c, case): i for i, (c, case) in enumerate((c, case) for c in grid.controllers for case in grid.cases)}
     return sorted(rows, key=lambda r: rank[(r["controller"], (r["level"], r["disturbance"], r["seed"]))])
+
+
+def run_in_process(grid: Grid, engine, on_rows: Callable[[list[dict], int, int], None] | None = None) -> list[dict]:
+    """Every case of every controller, chunks spread by `engine` (scenarios.engine.Engine); rows in grid order.
+    `on_rows(rows so far, chunks done, chunks)` after each chunk (tables written as results arrive)."""
+    tasks = chunks(grid)
+    engine.warm(warm_kernels)
+    rows: list[dict] = []
+    for done, (i, part) in enumerate(engine.map(run_chunk, tasks, key="sweep-chunk"), start=1):
+        if not isinstance(part, list):        # engine.Failed: a worker died under it twice
+            raise RuntimeError(f"sweep: chunk {i} ({tasks[i].controller}, {len(tasks[i].cases)} vehicles) "
+                               f"failed: {part.reason}")
+        rows = in_grid_order(grid, rows + part)
+        if on_rows is not None:
+            on_rows(rows, done, len(tasks))
+    return rows
 
 
 # --- over MAVLink -----------------------------------------------------------------------------------------------
@@ -190,11 +238,11 @@ def aggregate(grid: Grid, rows: list[dict]) -> list[dict]:
     return out
 
 
-def run_sweep(grid: Grid, *, jobs: int = 2, mavlink_runner=None) -> tuple[list[dict], list[dict], float]:
+def run_sweep(grid: Grid, engine, *, mavlink_runner=None, on_rows=None) -> tuple[list[dict], list[dict], float]:
     """(per-vehicle rows, aggregated cells, wall seconds). `mavlink_runner(scenarios) -> results` flies them."""
     t0 = time.monotonic()
     if mavlink_runner is None:
-        rows = run_in_process(grid, jobs)
+        rows = run_in_process(grid, engine, on_rows)
     else:
         rows = rows_from_flights(grid, mavlink_runner(mavlink_scenarios(grid)))
     return rows, aggregate(grid, rows), time.monotonic() - t0

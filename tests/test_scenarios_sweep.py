@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from scenarios import report, sweep
+from scenarios.engine import Engine
 from scenarios.schema import find_scenario, load_scenario
 
 
@@ -21,7 +22,7 @@ def tiny():
     base = dataclasses.replace(base, disturbance={"d1": [{"kind": "paper_sinusoid", "amplitude_n": 0.5, "t0_s": 4.0}]},
                                sweep=dataclasses.replace(base.sweep, windows_s=((2.0, 4.0), (4.0, 6.0))))
     grid = sweep.grid_from_scenario(base, controllers=("amrise", "mrise"), levels=(0.0, 0.1), seeds=2, duration_s=6.0)
-    rows, cells, wall = sweep.run_sweep(grid, jobs=1)
+    rows, cells, wall = sweep.run_sweep(grid, Engine())
     return grid, rows, cells, wall
 
 
@@ -46,14 +47,16 @@ def test_grid_and_rows(tiny):
             assert 0 < r[(w, q)] < 1.0
 
 
-def test_parallel_batches_match_one_process(tiny):
-    grid, rows, _, _ = tiny
-    again = sweep.run_in_process(grid, jobs=2)
-    assert [(r["controller"], r["level"], r["disturbance"], r["seed"]) for r in again] == \
-           [(r["controller"], r["level"], r["disturbance"], r["seed"]) for r in rows]
-    w = grid.bar_window
-    for a, b in zip(rows, again):
-        assert a[(w, "P")] == pytest.approx(b[(w, "P")], rel=1e-12)
+def test_chunks_depend_on_the_grid_only(tiny):
+    """Every engine runs the same batches (tests/test_engine.py checks the CSV bit for bit across engines)."""
+    grid = tiny[0]
+    long = dataclasses.replace(grid, scenario=dataclasses.replace(grid.scenario, duration_s=300.0))
+    parts = sweep.chunks(long)
+    per = int(sweep.TASK_VEHICLE_S // 300.0)
+    assert [len(c.cases) for c in parts] == [per, per, len(grid.cases) - 2 * per] * 2
+    assert [c for p in parts[:3] for c in p.cases] == grid.cases            # in grid order, each case once
+    assert len({c.sensor_seed for c in parts[:3]}) == 3                      # one spawned seed per chunk
+    assert [c.sensor_seed for c in parts[:3]] == [c.sensor_seed for c in sweep.chunks(long)[:3]]
 
 
 def test_outputs_have_the_right_shape(tiny, tmp_path):

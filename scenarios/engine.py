@@ -1,0 +1,211 @@
+"""The one execution layer of every batch command (sweep chunks, MAVLink flights, tuner trials): Dask distributed.
+
+    with Engine.open(jobs=None) as engine:          # a LocalCluster: one worker process per core, 1 thread each
+        for index, result in engine.map(fn, tasks):  # results as they complete; Failed(...) for a lost task
+            ...
+
+`Engine.open(cluster="tcp://host:8786")` or `Engine.open(scheduler_file="...")` uses an existing cluster;
+`Engine.open(jobs=1)` runs every task in this process, in order, with no cluster (debugging, tests). The local
+default is just a cluster this command started itself: the same submit / as-completed path as an external one.
+
+Rules a task function follows (docs/scaling.md): it is a module-level function of an installed module (nothing
+from `__main__`: a worker imports it by name), it takes one picklable task and returns a picklable result, and
+it is worth shipping (about a second of work or more). A worker that dies under a task has it rerun on another
+worker once (`ALLOWED_FAILURES`); a task that kills its worker twice comes back as `Failed`, not retried forever.
+"""
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+# Worker deaths a task may cause before it is reported failed: 1 = rerun once on another worker. Dask's own
+# default (3) would fly a flight that crashes its worker four times.
+ALLOWED_FAILURES = 1
+CONNECT_TIMEOUT_S = 10.0        # an external scheduler that does not answer within this is a usage error
+# Environment of local worker processes: one numba / BLAS thread each, since one worker runs per core.
+WORKER_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+class EngineError(Exception):
+    """The cluster cannot be used (unreachable address, unreadable scheduler file): one line, exit status 2."""
+
+
+@dataclass(frozen=True)
+class Failed:
+    """A task that did not return: its worker died ALLOWED_FAILURES + 1 times under it, or it was cancelled."""
+
+    reason: str
+
+
+def default_jobs() -> int:
+    """One worker per core this process may run on."""
+    return len(os.sched_getaffinity(0))
+
+
+def _set_allowed_failures(n: int, dask_scheduler=None) -> int:
+    """Run on the scheduler (client.run_on_scheduler): the retry bound holds for an external cluster too."""
+    dask_scheduler.allowed_failures = n
+    return n
+
+
+def _one_thread() -> None:
+    """Run on every worker: numba's thread pool to one thread (a worker per core already fills the machine)."""
+    with contextlib.suppress(ImportError, ValueError):
+        import numba
+        numba.set_num_threads(1)
+
+
+def _check_shippable(fn: Callable) -> None:
+    if getattr(fn, "__module__", None) == "__main__":
+        raise TypeError(f"engine: {fn.__qualname__} is defined in __main__: a worker cannot import it; "
+                        "move it into a module")
+
+
+class _WarmUp:
+    """A worker plugin: `fn()` once on every worker, also on one that joins later (a restarted worker)."""
+
+    def __init__(self, fn: Callable[[], object]) -> None:
+        self.fn = fn
+
+    def setup(self, worker) -> None:
+        _one_thread()
+        self.fn()
+
+
+class Engine:
+    """Runs tasks on a Dask cluster (or in this process when `client` is None). Use `Engine.open`."""
+
+    def __init__(self, client=None, cluster=None, description: str = "in-process") -> None:
+        self.client = client
+        self.cluster = cluster                # the LocalCluster this engine started, closed with it
+        self.description = description        # "in-process", "local cluster of 2 workers", "cluster tcp://..."
+        self.dashboard: str | None = None
+        self._warmed: set[str] = set()
+
+    # --- opening -------------------------------------------------------------------------------------------------
+    @classmethod
+    @contextlib.contextmanager
+    def open(cls, jobs: int | None = None, *, cluster: str | None = None, scheduler_file: Path | str | None = None,
+             dashboard: bool = True) -> Iterator["Engine"]:
+        """The engine for one command: in-process (jobs == 1 and no cluster named), an existing cluster, or a
+        LocalCluster of `jobs` workers (default: one per core) closed on exit."""
+        if cluster is None and scheduler_file is None and jobs == 1:
+            yield cls()
+            return
+        import dask
+        import distributed
+        with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES}):
+            if cluster is not None or scheduler_file is not None:
+                client = _connect(cluster, scheduler_file)
+                engine = cls(client, None, f"cluster {client.scheduler.address}")
+            else:
+                local = _local_cluster(jobs or default_jobs(), dashboard)
+                client = distributed.Client(local)
+                engine = cls(client, local, f"local cluster of {len(local.workers)} worker(s) at "
+                                            f"{local.scheduler_address}")
+            try:
+                client.run_on_scheduler(_set_allowed_failures, ALLOWED_FAILURES)
+                client.run(_one_thread)
+                engine.dashboard = _dashboard_link(client)
+                yield engine
+            finally:
+                engine.close()
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):      # closing after a Ctrl-C or a lost scheduler: nothing to keep
+            if self.client is not None:
+                self.client.close()
+            if self.cluster is not None:
+                self.cluster.close()
+
+    @property
+    def workers(self) -> int:
+        """Worker processes now (1 in-process)."""
+        if self.client is None:
+            return 1
+        return max(1, len(self.client.scheduler_info()["workers"]))
+
+    # --- running -------------------------------------------------------------------------------------------------
+    def warm(self, fn: Callable[[], object]) -> None:
+        """`fn()` once per worker process (numba kernels loaded once per worker, not once per task), including
+        workers that join later; once in this process when in-process."""
+        _check_shippable(fn)
+        key = f"{fn.__module__}.{fn.__qualname__}"
+        if key in self._warmed:
+            return
+        self._warmed.add(key)
+        if self.client is None:
+            fn()
+            return
+        from distributed.diagnostics.plugin import WorkerPlugin
+        plugin = type("WarmUp", (_WarmUp, WorkerPlugin), {})(fn)
+        self.client.register_plugin(plugin, name=f"warm-{key}")
+
+    def map(self, fn: Callable, tasks: Iterable, *, key: str | None = None) -> Iterator[tuple[int, object]]:
+        """(index into tasks, fn(task)) as each task completes; `Failed` for a task lost to worker deaths.
+        In-process: in order. An exception raised by fn itself propagates (a bug, not a lost worker). Leaving
+        the loop early (break, Ctrl-C) cancels what has not finished."""
+        _check_shippable(fn)
+        tasks = list(tasks)
+        if self.client is None:
+            for i, task in enumerate(tasks):
+                yield i, fn(task)
+            return
+        from distributed import as_completed
+        from distributed.scheduler import KilledWorker
+        prefix = key or fn.__name__
+        futures = [self.client.submit(fn, task, key=f"{prefix}-{i}-{os.urandom(4).hex()}", pure=False)
+                   for i, task in enumerate(tasks)]
+        index = {f.key: i for i, f in enumerate(futures)}
+        try:
+            for future in as_completed(futures):
+                try:
+                    result = future.result()
+                except KilledWorker as exc:
+                    result = Failed(f"its worker died {ALLOWED_FAILURES + 1} times while running it ({exc})")
+                yield index[future.key], result
+        finally:
+            self.client.cancel([f for f in futures if not f.done()], force=True)
+
+
+# --- clusters -----------------------------------------------------------------------------------------------------
+def _connect(address: str | None, scheduler_file: Path | str | None):
+    import distributed
+    what = f"--cluster {address}" if address is not None else f"--scheduler-file {scheduler_file}"
+    if scheduler_file is not None and not Path(scheduler_file).is_file():
+        raise EngineError(f"{what}: no such file")
+    try:
+        return distributed.Client(address, scheduler_file=None if address else str(scheduler_file),
+                                  timeout=CONNECT_TIMEOUT_S)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise EngineError(f"{what}: no Dask scheduler answered within {CONNECT_TIMEOUT_S:g} s "
+                          f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else 'no detail'})") from None
+
+
+def _local_cluster(jobs: int, dashboard: bool):
+    """A LocalCluster on loopback: scheduler and dashboard on ports the kernel picks (two runs at once do not
+    clash), `jobs` worker processes with one thread each."""
+    import distributed
+    # The dashboard needs bokeh, an optional Dask extra; without it the cluster starts without one.
+    with_dashboard = dashboard and _has_bokeh()
+    return distributed.LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                    scheduler_port=0, dashboard_address="127.0.0.1:0" if with_dashboard else None,
+                                    silence_logs=logging.ERROR, env=dict(WORKER_ENV))
+
+
+def _has_bokeh() -> bool:
+    try:
+        import bokeh  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _dashboard_link(client) -> str | None:
+    with contextlib.suppress(Exception):
+        return client.dashboard_link if "dashboard" in client.scheduler_info().get("services", {}) else None
+    return None

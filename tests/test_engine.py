@@ -1,0 +1,185 @@
+"""The execution engine (scenarios.engine) on real Dask clusters: the same sweep CSV bit for bit in this process
+(--jobs 1), on the default local cluster and on an external cluster started with Dask's own command-line tools
+(`dask scheduler`, two `dask worker`, loopback TCP, ports the kernel picks); MAVLink flights on that cluster with
+one worker SIGKILLed mid-run (every result there, equal to the serial one); a task that kills its worker twice
+reported failed; an unreachable cluster is one line and exit status 2."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from scenarios.engine import Engine, Failed
+
+REPO = Path(__file__).resolve().parent.parent
+DASK = str(Path(sys.executable).with_name("dask"))
+# a small sweep: 2 controllers x 2 levels x off/on x 2 seeds, 6 s each (one chunk per controller)
+SWEEP = ["sweep", "--controllers", "amrise,mrise", "--levels", "0,0.1", "--seeds", "2", "--duration", "6"]
+HOVER = """
+name = "{name}"
+description = "a short hover on the engine"
+seed = {seed}
+trajectory = "hover:z=1"
+duration_s = {duration}
+
+[uncertainty]
+level = 0.1
+
+[criteria]
+land_and_disarm = true
+diverged = false
+
+[[criteria.error]]
+signal = "position"
+window_s = [0.5, {duration}]
+max = 0.5
+"""
+
+
+def _cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "scenarios.cli", *args], capture_output=True, text=True, cwd=REPO,
+                          timeout=timeout)
+
+
+def _free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def dask_cluster(tmp_path_factory):
+    """`dask scheduler` and two `dask worker` (no nanny: a killed worker stays dead) on loopback TCP."""
+    d = tmp_path_factory.mktemp("cluster")
+    sched_file = d / "scheduler.json"
+    env = {**os.environ, "NUMBA_NUM_THREADS": "1"}
+    procs = [subprocess.Popen([DASK, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+                               "--scheduler-file", str(sched_file)], cwd=REPO, env=env,
+                              stdout=subprocess.DEVNULL, stderr=open(d / "scheduler.log", "wb"))]
+    try:
+        deadline = time.monotonic() + 60
+        while not sched_file.exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        address = json.loads(sched_file.read_text())["address"]
+        for k in range(2):
+            procs.append(subprocess.Popen(
+                [DASK, "worker", address, "--nthreads", "1", "--no-nanny", "--no-dashboard", "--host", "127.0.0.1",
+                 "--name", f"w{k}"], cwd=REPO, env=env, stdout=subprocess.DEVNULL,
+                stderr=open(d / f"worker{k}.log", "wb")))
+        from distributed import Client
+        with Client(address, timeout=60) as client:
+            client.wait_for_workers(2, timeout=120)
+        yield {"address": address, "scheduler_file": sched_file, "workers": procs[1:]}
+    finally:
+        for p in reversed(procs):
+            if p.poll() is None:
+                p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def test_the_sweep_csv_is_the_same_on_every_engine(tmp_path, dask_cluster):
+    outs = {"serial": ["--jobs", "1"], "local": [], "external": ["--cluster", dask_cluster["address"]]}
+    for name, engine_args in outs.items():
+        res = _cli(*SWEEP, "--out", str(tmp_path / name), *engine_args)
+        assert res.returncode == 0, res.stdout + res.stderr
+        assert "Traceback" not in res.stderr
+    assert "engine: in-process" in _cli("sweep", "--seeds", "1", "--duration", "1", "--controllers", "mrise",
+                                        "--levels", "0", "--out", str(tmp_path / "x"), "--jobs", "1").stdout
+    for table in ("sweep_vehicles.csv", "sweep.csv"):
+        serial = (tmp_path / "serial" / table).read_bytes()
+        assert serial.count(b"\n") > 8
+        assert (tmp_path / "local" / table).read_bytes() == serial, table
+        assert (tmp_path / "external" / table).read_bytes() == serial, table
+
+
+def _flight_pids(out: Path) -> dict[int, int]:
+    """{pid: parent pid} of the processes whose command line names the run folder (flight processes, plants)."""
+    pids = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if str(out).encode() in (entry / "cmdline").read_bytes():
+                    stat = (entry / "stat").read_text()
+                    pids[int(entry.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+    return pids
+
+
+def test_flights_survive_a_killed_worker(tmp_path, dask_cluster):
+    """Four short lockstep hovers on the external cluster; the worker running the first flight seen is SIGKILLed:
+    its flight is rerun on the other worker (its processes died with it), and every result equals the serial
+    run's to the digit (lockstep is deterministic)."""
+    files = []
+    for k in range(4):
+        path = tmp_path / f"hover{k}.toml"
+        path.write_text(HOVER.format(name=f"hover{k}", seed=k + 1, duration=2.0))
+        files.append(str(path))
+    serial = _cli("run", *files, "--out", str(tmp_path / "serial"), "--no-record", "--jobs", "1")
+    assert serial.returncode == 0, serial.stdout + serial.stderr
+    out = tmp_path / "cluster"
+    proc = subprocess.Popen([sys.executable, "-m", "scenarios.cli", "run", *files, "--out", str(out), "--no-record",
+                             "--scheduler-file", str(dask_cluster["scheduler_file"])],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    workers = {p.pid for p in dask_cluster["workers"]}
+    victim, deadline = None, time.monotonic() + 120
+    while victim is None and time.monotonic() < deadline and proc.poll() is None:
+        victim = next((ppid for ppid in _flight_pids(out).values() if ppid in workers), None)
+        time.sleep(0.05)
+    assert victim is not None, "no flight started on a worker"
+    os.kill(victim, signal.SIGKILL)
+    stdout, stderr = proc.communicate(timeout=600)
+    assert proc.returncode == 0, stdout + stderr
+    assert stdout.count("PASS in") == 4 and "Traceback" not in stderr
+    deadline = time.monotonic() + 10
+    while _flight_pids(out) and time.monotonic() < deadline:     # the killed worker's children: SIGTERM, exiting
+        time.sleep(0.1)
+    assert not _flight_pids(out)
+    for k in range(4):
+        a = json.loads((tmp_path / "serial" / f"hover{k}" / "result.json").read_text())
+        b = json.loads((out / f"hover{k}" / "result.json").read_text())
+        assert b["passed"] and [c["measured"] for c in b["criteria"]] == [c["measured"] for c in a["criteria"]]
+        assert b["flight"]["windows"] == a["flight"]["windows"]
+    index = (out / "summary.md").read_text()
+    assert all(f"| hover{k} | PASS |" in index for k in range(4))
+
+
+def test_a_task_that_kills_its_worker_twice_is_failed():
+    """os._exit takes the worker process down; the scheduler reruns the task once on a new worker, then gives
+    up: Failed, not retried forever; the cluster still runs the next batch."""
+    with Engine.open(2, dashboard=False) as engine:
+        (i, result), = list(engine.map(os._exit, [3]))
+        assert i == 0 and isinstance(result, Failed) and "died 2 times" in result.reason
+        assert sorted(engine.map(abs, [-2, 5, -7])) == [(0, 2), (1, 5), (2, 7)]
+
+
+def test_functions_of_main_are_refused():
+    def task(x):
+        return x
+    task.__module__ = "__main__"
+    with pytest.raises(TypeError, match="defined in __main__"):
+        list(Engine().map(task, [1]))
+
+
+def test_an_unreachable_cluster_is_one_line_and_exit_2(tmp_path):
+    port = _free_tcp_port()          # nothing listens there
+    res = _cli(*SWEEP, "--out", str(tmp_path / "a"), "--cluster", f"tcp://127.0.0.1:{port}", timeout=120)
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert res.stderr.strip().count("\n") == 0
+    assert res.stderr.startswith(f"scenarios: error: --cluster tcp://127.0.0.1:{port}: no Dask scheduler answered")
+    res = _cli(*SWEEP, "--out", str(tmp_path / "b"), "--scheduler-file", str(tmp_path / "missing.json"))
+    assert res.returncode == 2 and res.stderr == f"scenarios: error: --scheduler-file {tmp_path / 'missing.json'}: " \
+                                                 "no such file\n"
+    res = _cli(*SWEEP, "--jobs", "1", "--cluster", "tcp://127.0.0.1:1")
+    assert res.returncode == 2 and "not allowed with argument" in res.stderr
