@@ -8,8 +8,8 @@ checked equal, so the walls compare like with like. Printed:
 - serial: Engine(jobs=1), every chunk in this process;
 - 1 worker / 2 workers: LocalCluster start-up (with the per-worker kernel warm-up) apart, then the map's wall;
 - scaling: wall(1 worker) / wall(2 workers) (target >= 1.8 on 2 cores);
-- engine overhead: (wall(1 worker) - wall(serial)) / wall(serial), the cost of shipping tasks and results
-  (target < 5 %);
+- engine overhead: workers x wall against the seconds the workers spent inside the tasks (Dask's task stream),
+  in the same run, and (wall(1 worker) - wall(serial)) / wall(serial) across runs (target < 5 %);
 - --mavlink (long: about an hour on 2 loaded cores): `scenarios sweep --mavlink --jobs 2`, the 320 flights.
 The load average is printed: on a shared 2-core machine these are ratios within one run, not absolute speeds.
 """
@@ -26,6 +26,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
+
+from distributed import get_task_stream  # noqa: E402
 
 from scenarios import sweep  # noqa: E402
 from scenarios.engine import Engine  # noqa: E402
@@ -63,15 +65,26 @@ def bench_engines(vehicles: int, duration_s: float) -> None:
     walls = {}
     for workers in (1, 2):
         t0 = time.perf_counter()
-        with Engine.open(workers, dashboard=False) as engine:
+        with Engine.open(workers, dashboard=False, in_process=False) as engine:
             engine.warm(sweep.warm_kernels)
             start = time.perf_counter() - t0
-            walls[workers], rows = _timed_map(engine, grid)
+            with get_task_stream(engine.client) as stream:
+                walls[workers], rows = _timed_map(engine, grid)
+            busy = _compute_s(stream.data)
         assert repr(rows) == repr(reference), f"{workers} worker(s): rows differ from the serial run"   # NaN too
-        _line(f"local cluster, {workers} worker(s)", f"{walls[workers]:7.1f} s (+ {start:.1f} s start-up)")
+        _line(f"local cluster, {workers} worker(s)", f"{walls[workers]:7.1f} s (+ {start:.1f} s start-up); tasks "
+                                                     f"computing {busy:.1f} s, overhead "
+                                                     f"{100 * (workers * walls[workers] - busy) / busy:+.1f} %")
     _line("scaling 2 workers / 1 worker", f"{walls[1] / walls[2]:.2f}x (target >= 1.8x)")
-    _line("engine overhead (1 worker)", f"{100 * (walls[1] - t_serial) / t_serial:+.1f} % of the serial wall "
-                                        f"(target < 5 %)")
+    _line("engine vs serial (1 worker)", f"{100 * (walls[1] - t_serial) / t_serial:+.1f} % of the serial wall "
+                                         f"(target < 5 %)")
+
+
+def _compute_s(stream: list[dict]) -> float:
+    """Seconds the workers spent inside the chunk tasks (Dask's task stream): the rest of workers x wall is the
+    engine's overhead (shipping tasks and results, scheduling, idle workers at the end), measured in one run."""
+    return sum(ss["stop"] - ss["start"] for t in stream if str(t["key"]).startswith("sweep-chunk")
+               for ss in t["startstops"] if ss["action"] == "compute")
 
 
 def bench_mavlink_sweep(jobs: int) -> None:

@@ -90,10 +90,12 @@ class Engine:
     @classmethod
     @contextlib.contextmanager
     def open(cls, jobs: int | None = None, *, cluster: str | None = None, scheduler_file: Path | str | None = None,
-             dashboard: bool = True) -> Iterator["Engine"]:
-        """The engine for one command: in-process (jobs == 1 and no cluster named), an existing cluster, or a
-        LocalCluster of `jobs` workers (default: one per core) closed on exit."""
-        if cluster is None and scheduler_file is None and jobs == 1:
+             dashboard: bool = True, in_process: bool | None = None) -> Iterator["Engine"]:
+        """The engine for one command: in-process (`in_process`, by default jobs == 1 and no cluster named), an
+        existing cluster, or a LocalCluster of `jobs` workers (default: one per core) closed on exit."""
+        if in_process is None:
+            in_process = cluster is None and scheduler_file is None and jobs == 1
+        if in_process:
             yield cls()
             return
         import dask
