@@ -108,7 +108,7 @@ def warm_kernels() -> None:
     from offboard.controllers import make_controller
     from offboard.simulate import simulate
     from offboard.trajectories import from_spec
-    from sitl_plant.params import load_vehicle
+    from sitl_plant.vehicle.params import load_vehicle
     nominal = load_vehicle("os4")
     for name in CONTROLLER_LABELS:
         simulate(make_controller(name, nominal), from_spec("hover:z=1"), true_params=nominal, duration_s=0.01,
