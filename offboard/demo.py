@@ -40,6 +40,7 @@ from sitl_plant.vehicle import jit
 DEMO_LOG = "flight.rrd"            # the recording the demo writes unless --log says otherwise or --no-log
 PLANT_START_TIMEOUT_S = CONNECT_TIMEOUT_S   # its first HEARTBEAT; a fresh machine first compiles the kernels
 PLANT_STOP_TIMEOUT_S = 5.0        # SIGINT, then this long for the plant to close its sockets, then SIGKILL
+ORPHAN_EXIT_S = 60.0              # the plant exits by itself when the app has been gone this long, disarmed, landed
 PLANT_EXIT_GRACE_S = 2.0          # after the plant died, how long the flight gets to notice on its own
 
 
@@ -80,7 +81,7 @@ def add_demo_options(p: argparse.ArgumentParser) -> None:
 
 def plant_command(app_port: int, plant_port: int, gcs_port: int, lockstep: bool, extra: list[str]) -> list[str]:
     cmd = [sys.executable, "-m", "sitl_plant", "--port", str(plant_port), "--remote-port", str(app_port),
-           "--gcs-port", str(gcs_port)]
+           "--gcs-port", str(gcs_port), "--exit-when-orphaned", f"{ORPHAN_EXIT_S:g}"]
     return cmd + (["--lockstep"] if lockstep else []) + extra
 
 

@@ -8,10 +8,11 @@ Per scenario, in its run folder (default runs/<timestamp>/<scenario>/):
 4. the flight process flies and writes flight.json; the runner then waits until the ground station sees the
    vehicle landed and disarmed (or LANDING_TIMEOUT_S), stops the plant (its statistics go to plant-stats.json),
    lets the flight process merge the recording, and writes result.json and summary.md (atomically).
-Lockstep scenarios run `jobs` at a time, each pair of processes pinned to its own CPU (a lockstep
-request-response pair runs faster on one vCPU than across two: ../shared/reference/performance-notes.md);
-real-time ones are mostly idle and run alongside, unpinned. Ctrl-C terminates every child; the scenarios that
-finished keep their complete files.
+Many scenarios are tasks of the execution engine (scenarios.engine: in-process, a local or an external Dask
+cluster), one flight per task: the worker allocates its own ports, and a lockstep pair of processes is pinned to
+the worker's CPU (a lockstep request-response pair runs faster on one vCPU than across two:
+../shared/reference/performance-notes.md). Ctrl-C terminates every child (a worker that dies takes its flight's
+processes with it: PR_SET_PDEATHSIG); the scenarios that finished keep their complete files.
 """
 from __future__ import annotations
 
@@ -23,12 +24,14 @@ import math
 import os
 import signal
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from mavlink_bridge.transport import free_udp_ports
+from offboard.children import spawn_async
 from scenarios.criteria import evaluate
 from scenarios.flight import FlightPlan, flight_plan
 from scenarios.ground_station import GroundStation, VehicleWatch
@@ -40,6 +43,7 @@ READY_TIMEOUT_S = 60.0          # flight process: imports, numba cache, bind
 LANDING_TIMEOUT_S = 150.0       # wall time for the vehicle to be down and disarmed once the app is done
 STOP_TIMEOUT_S = 5.0            # SIGINT (SIGTERM for the flight process), then this long, then SIGKILL
 MERGE_TIMEOUT_S = 120.0         # the recording merge (rerun rrd merge)
+ORPHAN_EXIT_S = 60.0            # the plant exits by itself when its app has been gone this long, disarmed on the ground
 # Wall time without setpoints before a lockstep plant falls back to real time (plant default 0.5 s): a little
 # more, so that a loaded machine (a CI job, another run) does not turn a scheduling hiccup into real time.
 LOCKSTEP_TIMEOUT_S = 1.5
@@ -112,9 +116,11 @@ class RunProblem(Exception):
 
 
 async def _spawn(args: list[str], log: Path, *, stdin=None, stdout=None) -> asyncio.subprocess.Process:
+    """A child that dies with the thread that started it (offboard.children), so that a killed engine worker
+    (SIGKILL, a cancelled local cluster) leaves no flight or plant behind."""
     with open(log, "wb") as f:       # the child keeps its own descriptor
-        return await asyncio.create_subprocess_exec(*args, stdin=stdin, stdout=stdout if stdout else f, stderr=f,
-                                                    start_new_session=True)
+        return await spawn_async(args, stdin=stdin, stdout=stdout if stdout else f, stderr=f,
+                                 start_new_session=True)
 
 
 async def _stop(proc: asyncio.subprocess.Process | None, sig: int = signal.SIGINT) -> None:
@@ -187,7 +193,8 @@ class _Run:
                                    stdout=asyncio.subprocess.PIPE)
         _, ready = await _message(self.worker, READY_TIMEOUT_S, "ready line")
         self.plant = await _spawn([sys.executable, "-m", "sitl_plant", "--config", str(d / "plant.toml"),
-                                   "--stats", str(d / "plant-stats.json"), *ready["plant_args"]], d / "plant.log")
+                                   "--stats", str(d / "plant-stats.json"), "--exit-when-orphaned", f"{ORPHAN_EXIT_S:g}",
+                                   *ready["plant_args"]], d / "plant.log")
         await _message(self.worker, flight_timeout_s(s), "end of flight")
         self.flight = json.loads((d / "flight.json").read_text())
         await self._wait_landed()
@@ -249,6 +256,72 @@ async def run_one(s: Scenario, run_dir: Path, cpu: int | None, record: bool) -> 
 
 
 # --- many scenarios ------------------------------------------------------------------------------------------------
+MARKER = ".engine-token"        # in the client's run folder: a worker that reads the same token shares the folder
+
+
+@dataclass(frozen=True)
+class FlightTask:
+    """One engine task: a scenario flown on whichever worker gets it."""
+
+    scenario: Scenario
+    out_dir: str                # the client's run folder
+    token: str                  # the client's MARKER content
+    record: bool
+
+
+def fly(task: FlightTask) -> dict:
+    """Fly one scenario on this worker, on ports it allocates itself (Ports.free, the station's port 0): into the
+    client's run folder when this host sees it (a LocalCluster, a shared --out), else in a temporary folder
+    whose files come back in the reply. {"result": ..., "files": {relative path: bytes} | None}."""
+    s, out = task.scenario, Path(task.out_dir)
+    cpu = _worker_cpu() if s.clock == "lockstep" else None
+    if _shares(out, task.token):
+        return {"result": asyncio.run(run_one(s, out / s.name, cpu, task.record)), "files": None}
+    with tempfile.TemporaryDirectory(prefix=f"flight-{s.name}-") as tmp:
+        run_dir = Path(tmp) / s.name
+        result = asyncio.run(run_one(s, run_dir, cpu, task.record))
+        files = {p.relative_to(run_dir).as_posix(): p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
+    return {"result": result, "files": files}
+
+
+def _shares(out: Path, token: str) -> bool:
+    try:
+        return (out / MARKER).read_text() == token
+    except OSError:
+        return False
+
+
+def _worker_cpu() -> int | None:
+    """The CPU of this worker's lockstep pair (a pair runs faster on one vCPU than across two): worker k of a
+    LocalCluster takes CPU k; in-process CPU 0 of ours; a named worker of an external cluster none."""
+    cpus = sorted(os.sched_getaffinity(0))
+    try:
+        from distributed import get_worker
+        name = get_worker().name
+    except (ImportError, ValueError):
+        return cpus[0]
+    return cpus[name % len(cpus)] if isinstance(name, int) else None
+
+
+def _landed(reply, task: FlightTask, out_dir: Path) -> dict:
+    """The client's copy of a task's reply: its files written into the run folder; a lost task as a failed run."""
+    if isinstance(reply, dict):
+        for rel, data in (reply["files"] or {}).items():
+            path = out_dir / task.scenario.name / rel
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_atomic(path, data)
+        return reply["result"]
+    s = task.scenario                        # engine.Failed: the worker died under it twice
+    rows = evaluate(s.criteria, None, VehicleWatch(), f"not flown: {reply.reason}")
+    result = {"scenario": s.name, "description": s.description, "source": s.source, "passed": False,
+              "failed": [r["name"] for r in rows if not r["passed"]], "criteria": rows, "flight": None,
+              "wall_s": math.nan, "seed": s.seed, "clock": s.clock, "versions": versions(),
+              "scenario_resolved": s.to_dict()}
+    (out_dir / s.name).mkdir(parents=True, exist_ok=True)
+    write_flight_result(out_dir / s.name, result)
+    return result
+
+
 def progress_line(i: int, n: int, result: dict) -> str:
     verdict = "PASS" if result["passed"] else "FAIL"
     failed = [c for c in result["criteria"] if not c["passed"]]
@@ -260,34 +333,25 @@ def _short(value) -> str:
     return f"{value:.4g}" if isinstance(value, float) else str(value)
 
 
-async def run_all(scenarios: list[Scenario], out_dir: Path, *, jobs: int = 2, record: bool = True,
-                  progress: Callable[[str], None] = print) -> list[dict]:
-    """Run every scenario (lockstep ones `jobs` at a time on their own CPUs); results in the given order.
-    The run index out_dir/summary.md is rewritten after each scenario."""
+def run_all(scenarios: list[Scenario], out_dir: Path, engine, *, record: bool = True,
+            progress: Callable[[str], None] = print) -> list[dict]:
+    """Every scenario as one task of `engine` (scenarios.engine.Engine); results in the given order. The run
+    index out_dir/summary.md is rewritten (atomically) after each scenario, so an interrupted run keeps it."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    cpus = sorted(os.sched_getaffinity(0))
-    free_cpus = asyncio.Queue()
-    for k in range(max(1, jobs)):
-        free_cpus.put_nowait(cpus[k % len(cpus)] if jobs <= len(cpus) else None)
+    token = os.urandom(16).hex()
+    write_atomic(out_dir / MARKER, token)
     done: dict[str, dict] = {}
-
-    async def one(s: Scenario) -> None:
-        if s.clock == "lockstep":
-            cpu = await free_cpus.get()
-            try:
-                result = await run_one(s, out_dir / s.name, cpu, record)
-            finally:
-                free_cpus.put_nowait(cpu)
-        else:
-            result = await run_one(s, out_dir / s.name, None, record)
-        done[s.name] = result
-        progress(progress_line(len(done), len(scenarios), result))
-        write_atomic(out_dir / "summary.md", run_index_markdown(
-            [done[x.name] for x in scenarios if x.name in done], [x.name for x in scenarios if x.name not in done]))
-
     # real-time flights first (they mostly wait), then the lockstep ones in the given order
     order = sorted(scenarios, key=lambda s: s.clock == "lockstep")
-    async with asyncio.TaskGroup() as tg:
-        for s in order:
-            tg.create_task(one(s))
+    tasks = [FlightTask(s, str(out_dir.resolve()), token, record) for s in order]
+    try:
+        for j, reply in engine.map(fly, tasks, key="flight"):
+            result = _landed(reply, tasks[j], out_dir)
+            done[result["scenario"]] = result
+            progress(progress_line(len(done), len(scenarios), result))
+            write_atomic(out_dir / "summary.md", run_index_markdown(
+                [done[x.name] for x in scenarios if x.name in done],
+                [x.name for x in scenarios if x.name not in done]))
+    finally:
+        (out_dir / MARKER).unlink(missing_ok=True)
     return [done[s.name] for s in scenarios]

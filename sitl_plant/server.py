@@ -258,6 +258,7 @@ class PlantServer:
         (with the orphan watch when `exit_when_orphaned_s` is given). A bug in a handler stops the server and is
         raised here, once."""
         self._stop = stop
+        self._last_client_rx = time.monotonic()      # a cold start's compile (minutes) is not a client's absence
         async with asyncio.TaskGroup() as tg:
             tasks = [tg.create_task(self._lockstep_clock() if self.lockstep else self._realtime())]
             if exit_when_orphaned_s is not None:
