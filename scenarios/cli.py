@@ -172,6 +172,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_tune(args: argparse.Namespace) -> int:
+    """`scenarios tune`: the study in this process, its trials' flights on the engine (docs/scaling.md)."""
+    from scenarios import sweep, tune
+    with _engine(args) as engine:
+        engine.warm(sweep.warm_kernels)
+        return tune.cmd_tune(args, evaluate_many=tune.on_engine(engine))
+
+
 def _sweep_on(engine, grid, out: Path, mavlink: bool):
     """The sweep's rows and cells on `engine`, with a progress bar; sweep_vehicles.csv (or each flight's files)
     written as results arrive."""
@@ -244,7 +252,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--png", type=Path, default=None, help="also write the bar graph here (e.g. docs/img/...)")
     sw.set_defaults(func=cmd_sweep)
     from scenarios.tune import add_parser as add_tune_parser
-    add_tune_parser(sub, _positive_int)
+    tune = add_tune_parser(sub, _positive_int)
+    _add_engine_options(tune, "trials")
+    tune.set_defaults(func=cmd_tune)
     ls = sub.add_parser("list", help="the shipped scenarios")
     ls.set_defaults(func=cmd_list)
     check = sub.add_parser("check", help="validate scenario files without running them")

@@ -171,6 +171,22 @@ def evaluate_many(fn: Callable[[Task], dict], tasks: Sequence[Task]) -> list[dic
     return [fn(t) for t in tasks]
 
 
+def on_engine(engine) -> Callable[[Callable[[Task], dict], Sequence[Task]], list[dict]]:
+    """The seam on a scenarios.engine.Engine: a batch's trials as tasks, results put back in task order (the
+    sampler sees them in order, so the gains do not depend on the workers). A trial lost to worker deaths
+    stops the study (TuneError): a missing value would change what the sampler asks next."""
+    from scenarios.engine import Failed
+
+    def run(fn, tasks):
+        out: list = [None] * len(tasks)
+        for i, res in engine.map(fn, tasks, key="tune"):
+            if isinstance(res, Failed):
+                raise TuneError(f"trial {i} of the batch was not evaluated: {res.reason}")
+            out[i] = res
+        return out
+    return run
+
+
 @dataclass
 class TuneResult:
     controller: str
@@ -300,10 +316,10 @@ def add_parser(sub, positive_int) -> None:
     t.add_argument("--gains", default=None, help="start from this gain file (default: the shipped one)")
     t.add_argument("--out", type=Path, default=None,
                    help="tuned gain file (default offboard/gains/tuned/CONTROLLER.toml)")
-    t.set_defaults(func=cmd_tune)
+    return t
 
 
-def cmd_tune(args) -> int:
+def cmd_tune(args, evaluate_many: Callable = evaluate_many) -> int:
     import sys
     from offboard.gains import GainsError
     from offboard.protocol import ProtocolError, get_protocol
@@ -317,7 +333,7 @@ def cmd_tune(args) -> int:
         except ImportError:
             raise TuneError("optuna is not installed: pip install 'mrise-offboard[tune]'") from None
         result = tune(args.controller, budget=args.budget, batch=args.batch, seed=args.seed, protocol=args.protocol,
-                      gains=args.gains, log=lambda line: print(line, flush=True))
+                      gains=args.gains, evaluate_many=evaluate_many, log=lambda line: print(line, flush=True))
         write_tuned(result, out, args.gains)
     except (TuneError, GainsError, ProtocolError) as exc:
         sys.stderr.write(f"scenarios: error: {exc}\n")

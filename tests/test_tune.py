@@ -68,3 +68,15 @@ def test_cli_tune_refuses_bad_input_with_one_line_and_exit_2():
         assert proc.returncode == 2 and "Traceback" not in proc.stderr
         lines = proc.stderr.splitlines()
         assert len(lines) == 1 and lines[0].startswith("scenarios: error: ") and problem in lines[0]
+
+
+def test_a_study_on_a_local_dask_cluster_gives_the_serial_gains():
+    """The tuner's trials on the execution engine (scenarios.engine, two real worker processes) come back in task
+    order, so the sampler, and with it the gains, do not depend on where they were flown."""
+    from scenarios.engine import Engine
+    from scenarios.tune import on_engine
+    serial = _tiny(budget=4)
+    with Engine.open(2, dashboard=False) as engine:
+        spread = tune("se3", budget=4, batch=3, seed=0, protocol="idealised", start=BAD_SE3, seeds=(1001,),
+                      flights=TINY, evaluate_many=on_engine(engine))
+    assert spread.history == serial.history and spread.best_overrides == serial.best_overrides
