@@ -39,14 +39,16 @@ from mavlink_bridge.px4 import CLIENT_COMPID, CLIENT_SYSID, HEARTBEAT_PERIOD_S
 from offboard.control_step import (SHARED_KERNEL_MODULES, ControlStep, LoopStats, StepResult,  # noqa: F401
                                    kernel_modules, warm_up)
 from offboard.estimator import Estimator
+from offboard.outcome import OutcomeJudge
 from offboard.sequencer import (SETPOINT_OF_PHASE, FlightPlan, Phase, SetpointKind, ShutdownStep, VehicleStatus,
-                                shutdown_plan)
+                                shutdown_plan, start_refusal)
 from offboard.setpoints import SetpointMode
 from offboard.summary import FlightSummary, finish_summary
 from offboard.supervisor import (GROUND_SILENCE_S, SUPERVISOR_PERIOD_S, TELEMETRY_LOST_S, DeadlineWatch, Finding,
                                  LinkObservation, LinkSupervisor, Verdict)
 from offboard.flight_types import (CONNECT_NOTICE_PERIOD_S, CONNECT_TIMEOUT_S, EXIT_DIVERGED, EXIT_ERROR, EXIT_INTERRUPTED,  # noqa: F401
-                                   EXIT_LOST, EXIT_NO_VEHICLE, EXIT_OK, EXIT_REFUSED, EXIT_USAGE, Cause, FlightError,
+                                   EXIT_GROUND, EXIT_LOST, EXIT_NO_VEHICLE, EXIT_OK, EXIT_REFUSED, EXIT_USAGE, Cause,
+                                   FlightError,
                                    FlightHook, FlightOutcome, FlightSetup, NullHook)
 from offboard.ticker import Ticker
 from offboard.trajectories import TrajectoryError, WithTakeoff
@@ -114,6 +116,7 @@ class _Flight:
         self.target: tuple[int, int] | None = None
         self.phase = Phase.CONFIGURE
         self.plan: FlightPlan | None = None
+        self.judge: OutcomeJudge | None = None   # once the start position (the ground) is known
         self.loop_stats = LoopStats()
         self.summary = FlightSummary()
         self._vehicle_seen = asyncio.Event()
@@ -216,7 +219,7 @@ class _Flight:
         if self._cause is None:
             st = self.status
             controlling = self.phase in (Phase.TAKEOFF, Phase.TRACK)
-            self._act(self.supervisor.on_heartbeat(self._flight_time(), controlling, st.armed, st.mode,
+            self._act(self.supervisor.on_heartbeat(self._flight_time(), controlling, st.heartbeat_armed, st.mode,
                                                    st.custom_mode, self.phase.value))
 
     def _on_odometry(self, msg, now: float) -> None:
@@ -368,6 +371,8 @@ class _Flight:
                                        self.supervisor.stale)
             self._send(result.msg)
             self._after_step(result, t, est, time_usec)
+            self.judge.observe(self.phase, t, est.p_enu[0, 2], est.v_enu[0, 2], status.armed,
+                               None if result.ref is None else result.ref.p_enu[2])
         self.loop_stats.steps += 1
         waiter = self._waiter
         if waiter is not None and not waiter.future.done() and waiter.predicate(t):
@@ -504,6 +509,7 @@ class _Flight:
         self.plan = FlightPlan(takeoff_s=reference.takeoff_duration_s, track_s=self.setup.duration_s,
                                prestream_s=self.setup.prestream_s)
         self.control.start(reference, self.plan)
+        self.judge = OutcomeJudge(float(est.p_enu[0, 2]))
 
     async def fly(self) -> None:
         """Stream, OFFBOARD, arm, take off, fly the trajectory (the sequencer's table)."""
@@ -514,6 +520,8 @@ class _Flight:
                            "switching to OFFBOARD")
         self.phase = Phase.ARM
         await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1], "arming")
+        for change in self.status.on_arming_accepted(True):
+            self.event(change)
         self.phase = Phase.TAKEOFF
         self.event(f"take-off: {self.plan.takeoff_s:.2f} s onto {self.setup.trajectory.name}")
         control = self.control
@@ -548,6 +556,7 @@ class _Flight:
                 try:
                     await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [0], "disarming")
                     self.event("disarm accepted")
+                    self.status.on_arming_accepted(False)
                 except FlightError as exc:
                     if self.status.armed:
                         return str(exc)
@@ -592,6 +601,9 @@ class _Flight:
                 return
             await self.connect()
             await self.configure()
+            refusal = start_refusal(self.status)
+            if refusal is not None:
+                raise FlightError(Cause.REFUSED, refusal)
             self.prepare_reference()
             # What exists now (modules, numba dispatchers, numpy) lives for the whole flight: keep it out of the
             # collector's generations, so a full collection during the flight scans only the flight's own objects.
@@ -632,6 +644,24 @@ class _Flight:
             self._reason = f"interrupted ({self._signal}): landed and disarmed"
         elif cause is Cause.DIVERGED or self._taken_over:
             self._reason = f"{self._reason}; landed and disarmed"
+        self._judge(cause)
+
+    def _judge(self, cause: Cause) -> None:
+        """The outcome judge's word (offboard.outcome): a flight that did not happen as flown is not complete; a
+        ground strike is named whatever else ended the flight."""
+        judge = self.judge
+        if judge is None:
+            return
+        self.summary.touchdown_m_s = judge.touchdown_speed_m_s
+        verdict = judge.verdict()
+        if verdict is None:
+            return
+        self.summary.outcome = verdict
+        self.event(verdict, "WARN")
+        if cause is Cause.DONE and self._cause is None:
+            self._cause, self._reason = Cause.GROUND, verdict
+        elif judge.struck:
+            self._reason = f"{self._reason}; {verdict}"
 
     def finish_summary(self, wall_s: float) -> FlightSummary:
         track = self.control.track if self.control is not None else None

@@ -22,6 +22,7 @@ EXIT_NO_VEHICLE = 3       # no autopilot heartbeat, no telemetry, or not a multi
 EXIT_REFUSED = 4          # the vehicle refused or did not answer a step, or did not land / disarm in time
 EXIT_LOST = 5             # vehicle lost (no HEARTBEAT for 1.5 s, nothing at all for 0.5 s), or no ODOMETRY for 0.5 s
 EXIT_DIVERGED = 6         # the divergence guard (offboard.guard) stopped the flight: landed and disarmed
+EXIT_GROUND = 7           # not flown as reported: ground contact, a hard landing, or it never took off (offboard.outcome)
 EXIT_INTERRUPTED = 130    # Ctrl-C (128 + SIGINT): the vehicle was landed and disarmed
 
 # For the first autopilot HEARTBEAT. Generous: a cold `sitl-plant` compiles its numba kernels before its first
@@ -41,6 +42,7 @@ class Cause(enum.Enum):
     REFUSED = EXIT_REFUSED
     LOST = EXIT_LOST
     DIVERGED = EXIT_DIVERGED
+    GROUND = EXIT_GROUND           # the outcome judge (offboard.outcome) refused to call the flight complete
     INTERRUPTED = EXIT_INTERRUPTED
 
 

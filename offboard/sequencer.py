@@ -108,7 +108,8 @@ class VehicleStatus:
     """What the vehicle says about itself: HEARTBEAT, EXTENDED_SYS_STATE and STATUSTEXT, with arrival times [s]."""
 
     mav_type: int | None = None
-    armed: bool = False
+    armed: bool = False                   # confirmed (on_heartbeat); heartbeat_armed is the last heartbeat's word
+    heartbeat_armed: bool | None = None
     mode: Px4Mode | None = None           # None until a heartbeat, or for a custom mode PX4 does not define
     custom_mode: int = 0
     landed_state: int = mavlink.MAV_LANDED_STATE_UNDEFINED
@@ -116,17 +117,35 @@ class VehicleStatus:
     texts: deque[str] = field(default_factory=lambda: deque(maxlen=STATUSTEXT_KEPT))
 
     def on_heartbeat(self, msg, now_s: float) -> list[str]:
-        """Take a HEARTBEAT; returns one line per change worth reporting ("armed", "mode AUTO.LAND")."""
+        """Take a HEARTBEAT; returns one line per change worth reporting ("armed", "mode AUTO.LAND").
+
+        One heartbeat never changes `armed` (issue 17: a single forged or corrupted disarmed HEARTBEAT ended a
+        flight as "landed and disarmed" with the vehicle hovering): a change needs two consecutive heartbeats
+        saying it, or a disarm while the land detector says on ground, or the ACK of our own arm / disarm command
+        (`on_arming_accepted`). The first heartbeat is taken as it is. `heartbeat_armed` is the last one's word."""
         hb = decode_heartbeat(msg)
         first = self.last_heartbeat_s is None
         changes = []
-        if not first and hb.armed != self.armed:
-            changes.append("armed" if hb.armed else "disarmed")
+        if first:
+            self.armed = hb.armed
+        elif hb.armed != self.armed and self._confirms(hb.armed):
+            changes += self.on_arming_accepted(hb.armed)
         if first or hb.custom_mode != self.custom_mode:
             changes.append(f"mode {hb.mode.label if hb.mode else f'custom {hb.custom_mode:#x}'}")
         self.mode, self.custom_mode = hb.mode, hb.custom_mode
-        self.mav_type, self.armed, self.last_heartbeat_s = hb.mav_type, hb.armed, now_s
+        self.mav_type, self.heartbeat_armed, self.last_heartbeat_s = hb.mav_type, hb.armed, now_s
         return changes
+
+    def _confirms(self, armed: bool) -> bool:
+        landed = self.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+        return self.heartbeat_armed == armed or (not armed and landed)
+
+    def on_arming_accepted(self, armed: bool) -> list[str]:
+        """The vehicle ACKed COMPONENT_ARM_DISARM (or heartbeats confirmed the change): `armed` takes effect."""
+        if armed == self.armed:
+            return []
+        self.armed = armed
+        return ["armed" if armed else "disarmed"]
 
     def on_extended_sys_state(self, msg) -> None:
         self.landed_state = msg.landed_state
@@ -153,6 +172,21 @@ class VehicleStatus:
 
     def heartbeat_age_s(self, now_s: float) -> float:
         return math.inf if self.last_heartbeat_s is None else now_s - self.last_heartbeat_s
+
+
+def start_refusal(status: VehicleStatus) -> str | None:
+    """Why a flight must not start against this vehicle, or None: one already armed (landing by its failsafe, or
+    flown by another client) or in the air by its land detector is someone else's flight (issue 17: an app
+    started during a failsafe landing "completed" a flight the vehicle never flew)."""
+    mode = status.mode.label if status.mode else f"custom mode {status.custom_mode:#x}"
+    if status.armed:
+        return (f"the vehicle is already armed (mode {mode}): its failsafe or another client is flying it; "
+                f"refusing to start a flight (start again once it has landed and disarmed)")
+    if status.landed_state in _AIRBORNE_STATES:
+        state = mavlink.enums["MAV_LANDED_STATE"][status.landed_state].name
+        return (f"the vehicle's land detector says {state} (mode {mode}): refusing to start a flight (start again "
+                f"once it has landed and disarmed)")
+    return None
 
 
 class ShutdownStep(enum.Enum):

@@ -72,6 +72,8 @@ class FlightSummary:
     link_errors: int = 0                  # dropped frames: CRC, junk, signing refusals ... (Link stats)
     datagrams_received: int = 0           # every datagram that reached the app's MAVLink parser (Link stats)
     refused: dict[str, int] = field(default_factory=dict)   # telemetry samples refused, by reason (estimator)
+    touchdown_m_s: float = math.nan      # descent speed at the landing's touchdown (offboard.outcome) [m/s]
+    outcome: str = ""                     # the outcome judge's line when the flight was not complete
     texts_repeated: int = 0               # vehicle STATUSTEXTs not shown: the same text within a second
     wall_s: float = 0.0                   # wall time from connection to the end [s]
 
@@ -91,6 +93,10 @@ class FlightSummary:
                        f"nominal mixer saturated {m['saturated_s']:.2f} s of the flight")
         else:
             out.append("tracking (trajectory phase): not reached")
+        if self.outcome:
+            out.append(f"outcome: {self.outcome}")
+        elif math.isfinite(self.touchdown_m_s):
+            out.append(f"touchdown: {self.touchdown_m_s:.2f} m/s descent")
         if self.diverged_at_s is not None:
             out.append(f"diverged at t = {self.diverged_at_s:.2f} s under control (position error > "
                        f"{DIVERGENCE_M:g} m or tilt > 90 deg)")

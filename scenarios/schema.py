@@ -51,7 +51,8 @@ SIGNALS = {"position": ("pos", "m"), "velocity": ("vel", "m/s"), "attitude": ("a
            "rates": ("rate", "rad/s")}
 STATS = ("rms", "max")
 # how a MAVLink flight can end (scenarios.flight): the app's causes, plus the injected fault
-APP_OUTCOMES = ("done", "error", "usage", "no_vehicle", "refused", "lost", "diverged", "interrupted", "stream_stopped")
+APP_OUTCOMES = ("done", "error", "usage", "no_vehicle", "refused", "lost", "diverged", "ground", "interrupted",
+                "stream_stopped")
 SWEEP_STARTS = ("on_trajectory", "ground")
 DISTURBANCE_SETTINGS = ("off", "on")
 MAX_DURATION_S = 600.0

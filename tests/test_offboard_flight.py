@@ -1,8 +1,8 @@
 """The offboard app over real MAVLink: `offboard --udp PORT` and `sitl-plant` as real subprocesses on loopback UDP.
 
 Every test uses its own free ports. Synchronisation is on the processes' output lines and exits; the timeouts
-only bound a wait for a hung process. The plant lands at 3 m/s here (`MPC_LAND_SPEED`, PX4's own range allows up
-to 5) so the landing from the helix' top takes a fraction of the flight.
+only bound a wait for a hung process. The plant lands at 1 m/s here (`MPC_LAND_SPEED`; PX4's default is 0.7, and
+the app judges a touchdown above 1.5 m/s a hard landing, offboard/outcome.py) so the landing is short.
 """
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ RMS = re.compile(r"position RMS ([\d.]+) m")
 @pytest.fixture
 def fast_land(tmp_path) -> str:
     cfg = tmp_path / "plant.toml"
-    cfg.write_text("[params]\nMPC_LAND_SPEED = 3.0\n")
+    cfg.write_text("[params]\nMPC_LAND_SPEED = 1.0\n")
     return str(cfg)
 
 

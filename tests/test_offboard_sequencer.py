@@ -8,7 +8,7 @@ import pytest
 from mavlink_bridge import mavlink, messages, px4
 from mavlink_bridge.px4 import Px4Mode
 from offboard.sequencer import (SETPOINT_OF_PHASE, FlightPlan, Phase, SetpointKind, ShutdownStep, VehicleStatus,
-                                shutdown_plan)
+                                shutdown_plan, start_refusal)
 
 ON_GROUND, IN_AIR = mavlink.MAV_LANDED_STATE_ON_GROUND, mavlink.MAV_LANDED_STATE_IN_AIR
 
@@ -45,8 +45,10 @@ def test_heartbeats_report_arming_and_mode_changes_once():
     s = VehicleStatus()
     assert s.on_heartbeat(px4.heartbeat(Px4Mode.AUTO_LOITER, False), 1.0) == ["mode AUTO.LOITER"]
     assert s.on_heartbeat(px4.heartbeat(Px4Mode.AUTO_LOITER, False), 2.0) == []
-    assert s.on_heartbeat(px4.heartbeat(Px4Mode.OFFBOARD, True), 3.0) == ["armed", "mode OFFBOARD"]
-    assert s.armed and s.mode is Px4Mode.OFFBOARD and s.heartbeat_age_s(4.5) == pytest.approx(1.5)
+    assert s.on_heartbeat(px4.heartbeat(Px4Mode.OFFBOARD, True), 3.0) == ["mode OFFBOARD"]
+    assert not s.armed, "one heartbeat does not arm it"
+    assert s.on_heartbeat(px4.heartbeat(Px4Mode.OFFBOARD, True), 3.5) == ["armed"]
+    assert s.armed and s.mode is Px4Mode.OFFBOARD and s.heartbeat_age_s(5.0) == pytest.approx(1.5)
     unknown = px4.heartbeat(Px4Mode.OFFBOARD, True)
     unknown.custom_mode = 99 << 16
     assert s.on_heartbeat(unknown, 4.0) == ["mode custom 0x630000"] and s.mode is None
@@ -79,3 +81,33 @@ def test_shutdown_of_a_vehicle_already_landing_or_on_the_ground():
     assert shutdown_plan(status(armed=False, landed=ON_GROUND)) == ()
     assert status(armed=False).on_ground and status(landed=ON_GROUND).on_ground
     assert not status(landed=IN_AIR).on_ground
+
+
+def test_one_disarmed_heartbeat_never_ends_a_flight():
+    """Issue 17: a single disarmed HEARTBEAT (forged, or a corrupted one) made the app land nothing and report
+    "landed and disarmed" with the vehicle hovering: the change needs a second heartbeat or the land detector."""
+    s = status(landed=IN_AIR)
+    assert s.on_heartbeat(px4.heartbeat(Px4Mode.OFFBOARD, False), 1.0) == []
+    assert s.armed and s.airborne and not s.on_ground
+    assert shutdown_plan(s) == (ShutdownStep.LAND, ShutdownStep.WAIT_LANDED, ShutdownStep.DISARM)
+    assert s.on_heartbeat(px4.heartbeat(Px4Mode.OFFBOARD, True), 2.0) == []     # the genuine one overrules it
+    assert s.on_heartbeat(px4.heartbeat(Px4Mode.OFFBOARD, False), 3.0) == [] and s.armed
+    assert s.on_heartbeat(px4.heartbeat(Px4Mode.OFFBOARD, False), 4.0) == ["disarmed"] and not s.armed
+
+
+def test_a_disarm_on_the_ground_or_an_acked_arming_takes_effect_at_once():
+    s = status(landed=ON_GROUND)
+    assert s.on_heartbeat(px4.heartbeat(Px4Mode.AUTO_LAND, False), 1.0) == ["disarmed", "mode AUTO.LAND"]
+    assert s.on_arming_accepted(True) == ["armed"] and s.armed
+    assert s.on_heartbeat(px4.heartbeat(Px4Mode.AUTO_LAND, True), 2.0) == [], "already known from the ACK"
+    assert s.on_arming_accepted(False) == ["disarmed"] and s.on_ground
+
+
+def test_a_vehicle_armed_or_in_the_air_is_not_started_on():
+    """Issue 17: an app started while the plant finished a failsafe landing reported a flight it never flew."""
+    landing = start_refusal(status(mode=Px4Mode.AUTO_LAND, armed=True, landed=mavlink.MAV_LANDED_STATE_LANDING))
+    assert landing.startswith("the vehicle is already armed (mode AUTO.LAND)")
+    flying = start_refusal(status(mode=Px4Mode.POSCTL, armed=False, landed=IN_AIR))
+    assert "MAV_LANDED_STATE_IN_AIR" in flying and "refusing" in flying
+    assert start_refusal(status(mode=Px4Mode.AUTO_LAND, armed=False, landed=ON_GROUND)) is None
+    assert start_refusal(status(armed=False)) is None
