@@ -366,13 +366,12 @@ class _Flight:
         kind = SETPOINT_OF_PHASE[self.phase]
         if kind is not SetpointKind.NONE:
             est, status = self.estimator.estimate, self.status
-            result = self.control.step(kind, t, time_usec, est,
-                                       status.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
-                                       self.supervisor.stale)
+            landed = status.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+            result = self.control.step(kind, t, time_usec, est, landed, self.supervisor.stale)
             self._send(result.msg)
             self._after_step(result, t, est, time_usec)
             self.judge.observe(self.phase, t, est.p_enu[0, 2], est.v_enu[0, 2], status.armed,
-                               None if result.ref is None else result.ref.p_enu[2])
+                               None if result.ref is None else result.ref.p_enu[2], landed)
         self.loop_stats.steps += 1
         waiter = self._waiter
         if waiter is not None and not waiter.future.done() and waiter.predicate(t):

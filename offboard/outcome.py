@@ -24,6 +24,10 @@ TOUCHDOWN_SPEED_MAX_M_S = 1.5
 # Height above the start [m] at or below which the vehicle touches the ground: the plant's ground is exact
 # (z = 0, no position noise); 5 cm leaves room for an estimator's drift on the ground without reaching a hover.
 GROUND_CONTACT_M = 0.05
+# A real vehicle's height estimate drifts by decimetres, so its touchdown may never come within GROUND_CONTACT_M of
+# the start: then the land detector's ON_GROUND is the touchdown, and its speed the descent of the last sample that
+# still moved down faster than this [m/s] (a vehicle at rest reads a few cm/s of noise).
+MOVING_DOWN_M_S = 0.1
 _AIR_PHASES = (Phase.TAKEOFF, Phase.TRACK)
 _LANDING_PHASES = (Phase.LAND, Phase.DISARM, Phase.DONE)
 
@@ -48,12 +52,13 @@ class OutcomeJudge:
         self.touchdown: Contact | None = None    # the touchdown of the landing phase
         self.last_height_m = math.nan
         self._descent_m_s = 0.0                  # descent speed of the last sample above the ground [m/s]
+        self._moving_m_s = 0.0                   # of the last sample moving down faster than MOVING_DOWN_M_S
         self._t0: float | None = None
 
     def observe(self, phase: Phase, t_s: float, z_enu: float, vz_enu: float, armed: bool,
-                ref_z_enu: float | None = None) -> None:
+                ref_z_enu: float | None = None, landed: bool = False) -> None:
         """One sample at flight time t_s [s]: height z_enu [m] and vertical speed vz_enu [m/s] (ENU, up),
-        `ref_z_enu` the reference's height when the controller ran."""
+        `ref_z_enu` the reference's height when the controller ran, `landed` the land detector's ON_GROUND."""
         air, landing = phase in _AIR_PHASES, phase in _LANDING_PHASES
         if not (air or landing):
             return
@@ -64,9 +69,13 @@ class OutcomeJudge:
         h = z_enu - self.ground_z_enu
         self.last_height_m = h
         self.max_height_m = max(self.max_height_m, h)
+        if -vz_enu > MOVING_DOWN_M_S:
+            self._moving_m_s = -vz_enu
         if h > GROUND_CONTACT_M:
             self.lifted |= h > LIFTOFF_M
             self._descent_m_s = max(0.0, -vz_enu)
+            if landing and landed and self.lifted and self.touchdown is None:
+                self.touchdown = Contact(t_s, self._moving_m_s, phase)
             return
         if not self.lifted:
             return
@@ -92,7 +101,7 @@ class OutcomeJudge:
         if self.touchdown is None:
             return (f"no touchdown seen: the flight ended {self.last_height_m:.2f} m above the start")
         if self.touchdown.speed_m_s > TOUCHDOWN_SPEED_MAX_M_S:
-            return (f"hard landing: {self.touchdown.speed_m_s:.1f} m/s at touchdown (t = "
+            return (f"hard landing: {self.touchdown.speed_m_s:.2f} m/s at touchdown (t = "
                     f"{self.touchdown.t_s - self._t0:.1f} s; limit {TOUCHDOWN_SPEED_MAX_M_S:g} m/s)")
         return None
 

@@ -39,7 +39,9 @@ def test_a_normal_flight_is_complete_with_its_touchdown_speed():
 def test_a_landing_faster_than_the_limit_is_a_hard_landing():
     judge = OutcomeJudge(0.0)
     normal_flight(judge, land_speed=TOUCHDOWN_SPEED_MAX_M_S + 0.5)
-    assert judge.verdict().startswith(f"hard landing: {TOUCHDOWN_SPEED_MAX_M_S + 0.5:.1f} m/s at touchdown (t = ")
+    verdict = judge.verdict()
+    assert verdict.startswith("hard landing: ") and verdict.endswith(f"limit {TOUCHDOWN_SPEED_MAX_M_S:g} m/s)")
+    assert float(verdict.split()[2]) == pytest.approx(TOUCHDOWN_SPEED_MAX_M_S + 0.5, abs=0.02), verdict
     assert judge.struck
 
 
@@ -83,3 +85,12 @@ def test_no_verdict_for_a_flight_that_never_reached_the_take_off():
     judge = OutcomeJudge(0.0)
     judge.observe(Phase.PRESTREAM, 0.0, 0.0, 0.0, False, None)
     assert judge.verdict() is None
+
+
+def test_a_drifted_height_estimate_lands_by_the_land_detector():
+    """A real EKF's height may end decimetres above the start: the land detector's ON_GROUND is the touchdown."""
+    judge = OutcomeJudge(0.0)
+    t = fly(judge, 0.0, Phase.TAKEOFF, 0.0, 2.0, 4.0)
+    t = fly(judge, t, Phase.LAND, 2.0, 0.2, 1.8 / 0.7)               # the estimate stops at 0.2 m
+    judge.observe(Phase.LAND, t + DT, 0.2, 0.0, True, None, landed=True)
+    assert judge.verdict() is None and judge.touchdown_speed_m_s == pytest.approx(0.7, rel=0.02)
