@@ -62,9 +62,28 @@ def extended_sys_state(*, landed_state: int,
     return M.MAVLink_extended_sys_state_message(vtol_state, landed_state)
 
 
+STATUSTEXT_CHUNK = 50          # bytes of text per STATUSTEXT
+STATUSTEXT_MAX = 127           # PX4's mavlink_log limit (MAVLINK_LOG_MAXLEN): longer texts are cut there
+
+
 def statustext(text: str, *, severity: int = M.MAV_SEVERITY_INFO) -> M.MAVLink_statustext_message:
-    """STATUSTEXT, cut to the field's 50 bytes (longer texts would need chunking, which PX4 does not send)."""
-    return M.MAVLink_statustext_message(severity, _text(text, 50))
+    """One STATUSTEXT, cut to the field's 50 bytes (a text that fits; `statustexts` chunks longer ones)."""
+    return M.MAVLink_statustext_message(severity, _text(text, STATUSTEXT_CHUNK))
+
+
+def statustexts(text: str, *, severity: int = M.MAV_SEVERITY_INFO,
+                chunk_id: int = 1) -> list[M.MAVLink_statustext_message]:
+    """`text` as MAVLink 2 sends it: one STATUSTEXT (id 0) when it fits in 50 bytes, otherwise chunks of 50 bytes
+    sharing `chunk_id` (1..65535, a new one per text) with chunk_seq 0, 1, ...; the last chunk is shorter than 50
+    bytes, so a text of an exact multiple ends with an empty chunk, as the spec's receivers expect. Cut at 127
+    bytes as PX4 cuts (a cut may split a UTF-8 character; receivers replace it)."""
+    raw = _text(text, STATUSTEXT_MAX)
+    if len(raw) <= STATUSTEXT_CHUNK:
+        return [M.MAVLink_statustext_message(severity, raw)]
+    if not 1 <= chunk_id <= 0xFFFF:
+        raise ValueError(f"STATUSTEXT id: must be in [1, 65535], got {chunk_id}")
+    chunks = [raw[i:i + STATUSTEXT_CHUNK] for i in range(0, len(raw) + 1, STATUSTEXT_CHUNK)]
+    return [M.MAVLink_statustext_message(severity, c, chunk_id, k) for k, c in enumerate(chunks)]
 
 
 def radio_status(*, rssi: int = 255, remrssi: int = 255, txbuf: int = 100, noise: int = 255, remnoise: int = 255,

@@ -37,6 +37,7 @@ import math
 import os
 import selectors
 import signal
+import struct
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -48,6 +49,7 @@ from mavlink_bridge.signing import Signer, SigningStreams, load_key
 from mavlink_bridge.transport import Partner, UdpEndpoint
 from sitl_plant import commander as cmd
 from sitl_plant import setpoints, telemetry
+from sitl_plant.missions import MissionStore
 from sitl_plant.config import PlantConfig
 from sitl_plant.core import NO_SETPOINT, PlantHook, VehicleCore
 from sitl_plant.faults import FaultInjector
@@ -157,6 +159,8 @@ class PlantServer:
         self.sensors = Sensors(config.imu, seeds["sensors"])
         self._link_seed = seeds["link"]
         self.links: list[LinkState] = []
+        self._text_id = 0                            # the last chunked STATUSTEXT's id (1..65535, cycling)
+        self.missions = MissionStore()               # stored, never executed (docs/sitl-plant.md, "Missions")
         self._status_key = self.commander.status_key()
         self._last_client_rx = time.monotonic()      # the offboard link's last datagram (wall), or the start
         self.orphaned = False                        # stopped by the orphan watch
@@ -418,6 +422,11 @@ class PlantServer:
         if mode is not None:
             self._event(f"mode {mode.label}", "INFO")
 
+    def _texts(self, text: str, severity: int) -> list:
+        """The STATUSTEXT(s) of one text, chunked with a fresh id when longer than 50 bytes (MAVLink 2)."""
+        self._text_id = self._text_id % 0xFFFF + 1
+        return messages.statustexts(text, severity=severity, chunk_id=self._text_id)
+
     def _event(self, text: str, level: str) -> None:
         for hook in self.hooks:
             hook.on_event(self.plant.t, text, level)
@@ -425,7 +434,7 @@ class PlantServer:
     def _reply(self, reply: cmd.Reply) -> None:
         """STATUSTEXTs of a commander reply on every link, then the status heartbeat if anything changed."""
         if reply.texts:
-            self._broadcast([messages.statustext(s.text, severity=s.severity) for s in reply.texts])
+            self._broadcast([m for s in reply.texts for m in self._texts(s.text, s.severity)])
             for s in reply.texts:
                 self._event(s.text, _SEVERITY_LEVEL.get(s.severity, "INFO"))
         self._heartbeat_if_changed()
@@ -479,8 +488,8 @@ class PlantServer:
         now = time.monotonic()
         if now - ls.refusal_text_t.get("unclaimed", -math.inf) >= REFUSAL_TEXT_PERIOD_S:
             ls.refusal_text_t["unclaimed"] = now
-            text = f"Refused: {ls.name} link unclaimed ({what})"          # STATUSTEXT carries 50 characters
-            self._send(ls, [messages.statustext(text, severity=M.MAV_SEVERITY_WARNING)])
+            text = f"Refused: {ls.name} link unclaimed ({what})"
+            self._send(ls, self._texts(text, M.MAV_SEVERITY_WARNING))
             host, port = ls.endpoint.partner or ("?", 0)
             self._event(f"{text} from {host}:{port}, not its peer {ls.endpoint.remote[0]}:{ls.endpoint.remote[1]}",
                         "WARN")
@@ -578,6 +587,8 @@ class PlantServer:
             return M.MAV_RESULT_ACCEPTED, [telemetry.autopilot_version(self._uid)]
         if command == M.MAV_CMD_GET_HOME_POSITION:
             return M.MAV_RESULT_ACCEPTED, [telemetry.home_position(snap())]
+        if command == M.MAV_CMD_MISSION_START:
+            return M.MAV_RESULT_DENIED, self._texts(MISSION_START_TEXT, M.MAV_SEVERITY_WARNING)
         return M.MAV_RESULT_UNSUPPORTED, []
 
     # setpoints
@@ -589,7 +600,7 @@ class PlantServer:
             now = time.monotonic()
             if now - ls.refusal_text_t.get(decoded.reason, -math.inf) >= REFUSAL_TEXT_PERIOD_S:
                 ls.refusal_text_t[decoded.reason] = now
-                self._send(ls, [messages.statustext(decoded.reason, severity=M.MAV_SEVERITY_WARNING)])
+                self._send(ls, self._texts(decoded.reason, M.MAV_SEVERITY_WARNING))
             return
         self.stats.setpoints_accepted += 1
         self.core.accept_setpoint(decoded)
@@ -657,8 +668,32 @@ class PlantServer:
         name, refusal = self.param_store.handle_set(_param_id(msg.param_id), msg.param_value, msg.param_type)
         out = [] if name is None else [self.param_store.value_message(name)]
         if refusal is not None:
-            out.append(messages.statustext(refusal, severity=M.MAV_SEVERITY_WARNING))
+            out += self._texts(refusal, M.MAV_SEVERITY_WARNING)
         self._send(ls, out)
+
+    # missions (sitl_plant.missions: stored and returned, never executed)
+    def _on_mission(self, ls: LinkState, msg) -> None:
+        if not self._for_us(msg, msg.target_system, msg.target_component):
+            return
+        writes = msg.get_type() in ("MISSION_COUNT", "MISSION_CLEAR_ALL", "MISSION_ITEM_INT", "MISSION_ITEM")
+        if writes and not self._claimed(ls, msg.get_type()):
+            mission_type = getattr(msg, "mission_type", M.MAV_MISSION_TYPE_MISSION)
+            self._send(ls, [M.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                          M.MAV_MISSION_DENIED, mission_type)])
+            return
+        self._send(ls, self.missions.handle(msg))
+
+    # MAVLink FTP
+    def _on_file_transfer(self, ls: LinkState, msg) -> None:
+        """`ftp_reply`: a NAK for every file, so a ground station that asks for a component information or
+        parameter file falls back to PARAM_REQUEST_LIST at once instead of after its timeout."""
+        if msg.target_system not in (px4.PX4_SYSID, 0) or msg.target_component not in (px4.PX4_COMPID, 0):
+            self.stats.wrong_target += 1
+            return
+        reply = ftp_reply(bytes(msg.payload))
+        if reply is not None:
+            self._send(ls, [M.MAVLink_file_transfer_protocol_message(0, msg.get_srcSystem(), msg.get_srcComponent(),
+                                                                     list(reply))])
 
     # time sync
     def _on_timesync(self, ls: LinkState, msg) -> None:
@@ -691,6 +726,33 @@ class _SnapshotInvalidator:
         pass
 
 
+MISSION_START_TEXT = "Mission execution is not supported by sitl-plant"
+# MAVLink FTP (mavlink.io/en/services/ftp.html, PX4 mavlink_ftp.h): the payload's 12-byte header, its opcodes
+# and error codes. The plant has no file system: it answers as PX4 does for files that do not exist.
+FTP_HEADER = struct.Struct("<HBBBBBxI")      # seq, session, opcode, size, req_opcode, burst_complete, offset
+FTP_ACK, FTP_NAK = 128, 129
+FTP_SESSION_RESETS = (1, 2)                  # TerminateSession, ResetSessions: ACKed (there is nothing to end)
+FTP_READ_BY_NAME = (3, 4, 14)                # ListDirectory, OpenFileRO, CalcFileCRC32: FileNotFound
+FTP_BY_SESSION = (5, 7, 15)                  # ReadFile, WriteFile, BurstReadFile: InvalidSession (none is open)
+FTP_ERR_INVALID_SESSION, FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 4, 7, 10
+
+
+def ftp_reply(payload: bytes) -> bytes | None:
+    """The reply payload (251 bytes) to one FTP request, or None for a payload too short to hold a header or
+    one that is itself a reply. Writes (CreateFile, RemoveFile, ...) get UnknownCommand: nothing can be stored."""
+    if len(payload) < FTP_HEADER.size:
+        return None
+    seq, session, opcode, _, _, _, _ = FTP_HEADER.unpack_from(payload)
+    if opcode in (FTP_ACK, FTP_NAK):
+        return None
+    if opcode in FTP_SESSION_RESETS:
+        return FTP_HEADER.pack((seq + 1) & 0xFFFF, session, FTP_ACK, 0, opcode, 0, 0).ljust(251, b"\0")
+    error = (FTP_ERR_FILE_NOT_FOUND if opcode in FTP_READ_BY_NAME
+             else FTP_ERR_INVALID_SESSION if opcode in FTP_BY_SESSION else FTP_ERR_UNKNOWN_COMMAND)
+    head = FTP_HEADER.pack((seq + 1) & 0xFFFF, session, FTP_NAK, 1, opcode, 0, 0)
+    return (head + bytes([error])).ljust(251, b"\0")
+
+
 _HANDLERS = {
     M.MAVLINK_MSG_ID_COMMAND_LONG: PlantServer._on_command_long,
     M.MAVLINK_MSG_ID_COMMAND_INT: PlantServer._on_command_int,
@@ -702,6 +764,11 @@ _HANDLERS = {
     M.MAVLINK_MSG_ID_PARAM_REQUEST_READ: PlantServer._on_param_request_read,
     M.MAVLINK_MSG_ID_PARAM_SET: PlantServer._on_param_set,
     M.MAVLINK_MSG_ID_TIMESYNC: PlantServer._on_timesync,
+    M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL: PlantServer._on_file_transfer,
+    **{msgid: PlantServer._on_mission for msgid in (
+        M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST, M.MAVLINK_MSG_ID_MISSION_REQUEST_INT, M.MAVLINK_MSG_ID_MISSION_REQUEST,
+        M.MAVLINK_MSG_ID_MISSION_COUNT, M.MAVLINK_MSG_ID_MISSION_ITEM_INT, M.MAVLINK_MSG_ID_MISSION_ITEM,
+        M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL, M.MAVLINK_MSG_ID_MISSION_ACK)},
 }
 
 
