@@ -106,11 +106,17 @@ class VehicleCore:
         self.commander.handle(self.t, cmd.OffboardSetpoint(sp.kind))
         self.offboard_sp = sp
 
-    def takeoff_altitude(self, alt_amsl_m: float) -> None:
-        """NAV_TAKEOFF's param7 [m AMSL]: clamped to 0.5 .. 100 m above home, MIS_TAKEOFF_ALT if not finite."""
-        rel = alt_amsl_m - self.config.home.alt_amsl_m if math.isfinite(alt_amsl_m) else None
-        self.tasks.takeoff_altitude_m = (self.param_store.values["MIS_TAKEOFF_ALT"] if rel is None
-                                         else min(max(rel, 0.5), 100.0))
+    def takeoff_altitude(self, alt_amsl_m: float) -> str | None:
+        """NAV_TAKEOFF's param7 [m AMSL] as PX4's navigator takes it (takeoff.cpp): a target not above
+        home + MIS_TAKEOFF_ALT becomes MIS_TAKEOFF_ALT, with PX4's text when it was more than 0.1 m below; not
+        finite: MIS_TAKEOFF_ALT ("Using default ..."); at most 100 m above home. The text to send, or None."""
+        minimum = self.param_store.values["MIS_TAKEOFF_ALT"]
+        if not math.isfinite(alt_amsl_m):
+            self.tasks.takeoff_altitude_m = minimum
+            return f"Using default takeoff altitude: {minimum:.2f} m"
+        rel = alt_amsl_m - self.config.home.alt_amsl_m
+        self.tasks.takeoff_altitude_m = min(max(rel, minimum), 100.0)
+        return f"Using minimum takeoff altitude: {minimum:.2f} m" if rel < minimum - 0.1 else None
 
     def mode_changed(self) -> Px4Mode | None:
         """The new mode once after it changed (the plant's own modes forget their state on OFFBOARD), else None."""

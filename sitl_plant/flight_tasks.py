@@ -43,9 +43,15 @@ class FlightTasks:
     def setpoint(self, mode: Px4Mode, x: np.ndarray, landed: bool) -> tuple[int, np.ndarray, bool]:
         """(onboard control mode, setpoint vector, takeoff done) for an armed vehicle in `mode` (not OFFBOARD)."""
         if mode is not self._mode:
+            after_takeoff = self._mode is Px4Mode.AUTO_TAKEOFF and mode is Px4Mode.AUTO_LOITER
             self._mode = mode
-            self._entry_p = x[0:3].copy()
-            self._entry_yaw = _yaw_enu(x[6:10])
+            if after_takeoff:
+                # PX4's Loiter holds the take-off waypoint, not where the climb was declared done (0.1 m short and
+                # still rising): holding the latter left the vehicle at 2.38 m of 2.5 m.
+                self._entry_p = np.array([self._entry_p[0], self._entry_p[1], self.takeoff_altitude_m])
+            else:
+                self._entry_p = x[0:3].copy()
+                self._entry_yaw = _yaw_enu(x[6:10])
         sp = empty_setpoint()
         sp[SP_YAW] = self._entry_yaw
         if mode is Px4Mode.AUTO_TAKEOFF:

@@ -532,9 +532,12 @@ class PlantServer:
                 self._ack(ls, msg, command, event.result)
                 self._reply(event)
                 return
+            note = self.core.takeoff_altitude(p[6]) if isinstance(event, cmd.Takeoff) else None
             reply = self.core.handle(event)
             self._ack(ls, msg, command, reply.result)
             self._reply(reply)
+            if note is not None and reply.result == M.MAV_RESULT_ACCEPTED:     # PX4's navigator, after the switch
+                self._reply(cmd.Reply(reply.result, (cmd.StatusText(M.MAV_SEVERITY_INFO, note),)))
             return
         result, extra = self._mavlink_command(ls, command, p)
         if result == M.MAV_RESULT_UNSUPPORTED:
@@ -558,7 +561,6 @@ class PlantServer:
                 return cmd.Reply(M.MAV_RESULT_DENIED, (cmd.StatusText(M.MAV_SEVERITY_CRITICAL, "Unsupported mode"),))
             return cmd.SetMode(base & 0xFF, main & 0xFF, sub & 0xFF)
         if command == M.MAV_CMD_NAV_TAKEOFF:
-            self.core.takeoff_altitude(p[6])
             return cmd.Takeoff()
         if command == M.MAV_CMD_NAV_LAND:
             return cmd.Land()
