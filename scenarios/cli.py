@@ -96,8 +96,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         print("scenarios: compiling the plant's and the app's kernels in the first flight (first run only; "
               "progress in its plant.log and app.log)", flush=True)
     t0 = time.monotonic()
-    with _engine(args) as engine, Progress(len(scenarios), "flights") as progress:
-        results = run_all(scenarios, out, engine, record=not args.no_record, progress=progress.done)
+    try:
+        with _engine(args) as engine, Progress(len(scenarios), "flights") as progress:
+            results = run_all(scenarios, out, engine, record=not args.no_record, progress=progress.done)
+    except KeyboardInterrupt:       # the workers are gone; their flights stop on their parent-death signal
+        from scenarios.runner import reap_leftovers
+        reap_leftovers(out)
+        raise
     if args.ulog:
         from scenarios.flight import write_ulog
         for s in scenarios:

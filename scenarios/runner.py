@@ -123,6 +123,27 @@ async def _spawn(args: list[str], log: Path, *, stdin=None, stdout=None) -> asyn
                                  start_new_session=True)
 
 
+def reap_leftovers(run_dir: Path, timeout_s: float = STOP_TIMEOUT_S) -> list[int]:
+    """After an interrupt: wait for every process whose command line names `run_dir` (a flight process or a plant
+    that an engine worker started, told to stop by its parent-death signal) to exit, SIGKILL what is left after
+    `timeout_s`; the pids that had to be killed. This process and its ancestors are never touched."""
+    def leftovers() -> list[int]:
+        mine, pids = {os.getpid(), os.getppid()}, []
+        for entry in Path("/proc").iterdir():
+            if entry.name.isdigit() and int(entry.name) not in mine:
+                with contextlib.suppress(OSError):
+                    if str(run_dir).encode() in (entry / "cmdline").read_bytes():
+                        pids.append(int(entry.name))
+        return pids
+    deadline = time.monotonic() + timeout_s
+    while (left := leftovers()) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    for pid in left:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    return left
+
+
 async def _stop(proc: asyncio.subprocess.Process | None, sig: int = signal.SIGINT) -> None:
     if proc is None or proc.returncode is not None:
         return
