@@ -26,7 +26,7 @@ from sitl_plant.model import IDX_P, IDX_Q, IDX_U, IDX_V, Plant, hover_state
 from sitl_plant.params_protocol import INT32, PARAM_SPECS, ParamError
 from sitl_plant.server import run_process
 from sitl_plant.vehicle.params import ParamsError, VehicleParams
-from sitl_plant.vehicle.recording_plan import RecordingError, RecordingPlan
+from sitl_plant.vehicle.recording_plan import RecordingError, RecordingPlan, writable_file
 from sitl_plant.vehicle.rotations import euler_from_quat
 
 PROG = "sitl-plant"
@@ -170,12 +170,7 @@ def run_hover(params: VehicleParams, seconds: float, dt: float, out: TextIO) -> 
 
 def check_stats_path(path: str) -> str:
     """--stats: a file we can create in an existing, writable directory (checked before the sockets open)."""
-    p = Path(path)
-    if p.is_dir() or (p.exists() and not p.is_file()):
-        raise ConfigError(f"--stats {path}: is a directory or not a regular file")
-    parent = p.resolve().parent
-    if not parent.is_dir() or not os.access(parent, os.W_OK):
-        raise ConfigError(f"--stats {path}: directory {parent} does not exist or is not writable")
+    writable_file(path, "--stats", ConfigError)
     return path
 
 

@@ -36,11 +36,18 @@ def check_log_path(path: str | os.PathLike, suffix: str = ".rrd", option: str = 
     p = Path(path)
     if p.suffix != suffix:
         raise RecordingError(f"{option} {path}: expected a file name ending in {suffix}")
-    if p.is_dir() or (p.exists() and not p.is_file()):    # rerun would fail on it with a traceback, or block
-        raise RecordingError(f"{option} {path}: is a directory or not a regular file")
+    return writable_file(p, option)
+
+
+def writable_file(path: str | Path, option: str, error: type[Exception] = RecordingError) -> Path:
+    """An output file named by `option`: a regular file or none yet, in an existing, writable directory (`error`
+    with one line otherwise; a directory or a FIFO would fail later with a traceback, or block)."""
+    p = Path(path)
+    if p.is_dir() or (p.exists() and not p.is_file()):
+        raise error(f"{option} {path}: is a directory or not a regular file")
     parent = p.resolve().parent
     if not parent.is_dir() or not os.access(parent, os.W_OK):
-        raise RecordingError(f"{option} {path}: directory {parent} does not exist or is not writable")
+        raise error(f"{option} {path}: directory {parent} does not exist or is not writable")
     return p
 
 
