@@ -15,7 +15,6 @@ import math
 import os
 import signal
 import sys
-from pathlib import Path
 from typing import NoReturn, TextIO
 
 import numpy as np
