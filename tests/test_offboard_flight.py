@@ -181,8 +181,10 @@ def test_no_vehicle_on_the_port_times_out_clearly():
     (port,) = free_udp_ports(1)
     rc, out, err = finish(offboard("--udp", str(port), "--connect-timeout", "0.5"))
     assert rc == EXIT_NO_VEHICLE
-    assert err == (f"offboard: error: no vehicle on udpin:127.0.0.1:{port}: no HEARTBEAT from an autopilot within "
-                   f"0.5 s (expected PX4 or `sitl-plant` sending to this port) (exit 3)\n")
+    # A cold numba cache (a fresh clone running this file alone) adds the "compiling ..." notice lines first.
+    lines = [line for line in err.splitlines() if not line.startswith(("compiling ", "compiled "))]
+    assert lines == [f"offboard: error: no vehicle on udpin:127.0.0.1:{port}: no HEARTBEAT from an autopilot within "
+                     f"0.5 s (expected PX4 or `sitl-plant` sending to this port) (exit 3)"]
     assert "Traceback" not in out
 
 
