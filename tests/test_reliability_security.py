@@ -71,9 +71,13 @@ def test_both_processes_bind_loopback_unless_told_and_say_so_in_help(tmp_path, r
         app = App(app_spec, "--connect-timeout", "30").start()
         try:
             assert app.out.wait(r"vehicle \d+/\d+ on", timeout=HANG_S), app.text
-            found[f"plant offboard {bind or 'default'}"] = proc_udp_binds(plant.port) == [expected]
+            # A latched socket is connect()ed to its partner (mavlink_bridge.transport), which fixes its local
+            # address to the route to that partner: loopback. The app has latched the plant once it names the
+            # vehicle; the plant may not have heard the app yet (its bind address then). The ground-station
+            # socket has no partner here, so it always shows the bind address itself.
+            found[f"plant offboard {bind or 'default'}"] = proc_udp_binds(plant.port) in ([expected], ["127.0.0.1"])
             found[f"plant gcs {bind or 'default'}"] = proc_udp_binds(plant.gcs_port) == [expected]
-            found[f"app {bind or 'default'}"] = proc_udp_binds(plant.app_port) == [expected]
+            found[f"app {bind or 'default'}"] = proc_udp_binds(plant.app_port) == ["127.0.0.1"]
         finally:
             app.kill()
             plant.stop()
