@@ -192,5 +192,6 @@ def test_valid_frames_with_absurd_values_never_escape_a_handler():
 
     server = asyncio.run(main())
     st = server.stats
-    assert st.commands > 200 and st.setpoints_accepted > 0 and st.setpoints_refused > 100
+    # > 150 of 3000 draws: the handler table grew with the mission and FTP messages (issue 18), so fewer are commands
+    assert st.commands > 150 and st.setpoints_accepted > 0 and st.setpoints_refused > 100
     assert st.handler_errors == 0                  # every value is checked before use
