@@ -1,8 +1,8 @@
 """The PX4 parameters the plant really has, and the MAVLink parameter protocol over them (pure, no I/O).
 
 Every parameter here changes what the plant does: the commander's timers and failsafe action, the flight tasks'
-speeds, and every gain of the on-board position / attitude / rate loops (`sitl_plant.vehicle.px4_control`, whose field
-names are the PX4 names in lower case). MAV_SYS_ID and MAV_TYPE are read-only (PX4 applies them after a reboot).
+speeds, every gain of the on-board position / attitude / rate loops (`sitl_plant.vehicle.px4_control`, whose field
+names are the PX4 names in lower case) and the simulated battery (BAT1_*, sitl_plant.battery). MAV_SYS_ID and MAV_TYPE are read-only (PX4 applies them after a reboot).
 
 Protocol (https://mavlink.io/en/services/parameter.html, PX4 `mavlink_parameters.cpp`):
 - PARAM_REQUEST_LIST: one PARAM_VALUE per parameter, param_index 0..param_count-1 in name order;
@@ -65,6 +65,13 @@ MPC_LAND_ALT1 = 10.0        # [m] above this height Land descends at MPC_Z_VEL_M
 MPC_LAND_ALT2 = 5.0         # [m] below this height Land descends at MPC_LAND_SPEED
 MPC_TKO_SPEED = 1.5         # [m/s] takeoff climb speed
 MIS_TAKEOFF_ALT = 2.5       # [m] takeoff altitude above home when NAV_TAKEOFF gives none
+# The simulated battery (sitl_plant.battery): a 3S 2200 mAh pack, PX4 v1.13's cell voltages. PX4's own defaults
+# for capacity and resistance are -1 ("unknown", "estimate"); a simulation needs the true values.
+BAT1_N_CELLS = 3
+BAT1_CAPACITY = 2200.0      # [mAh]
+BAT1_V_CHARGED = 4.05       # [V] per cell, full
+BAT1_V_EMPTY = 3.5          # [V] per cell, empty (under no load)
+BAT1_R_INTERNAL = 0.05      # [Ohm] the whole pack
 
 
 def _gain_specs(cls) -> list[ParamSpec]:
@@ -93,6 +100,11 @@ def _all_specs() -> dict[str, ParamSpec]:
         ParamSpec("MIS_TAKEOFF_ALT", MIS_TAKEOFF_ALT, minimum=0.0, maximum=100.0, unit="m"),
         # PX4's hover thrust estimator converges to the true value; the plant's position loop starts there.
         ParamSpec("MPC_THR_HOVER", 0.5, minimum=0.05, maximum=0.95),
+        ParamSpec("BAT1_N_CELLS", BAT1_N_CELLS, INT32, minimum=1, maximum=16),
+        ParamSpec("BAT1_CAPACITY", BAT1_CAPACITY, minimum=1.0, maximum=100000.0, unit="mAh"),
+        ParamSpec("BAT1_V_CHARGED", BAT1_V_CHARGED, minimum=2.5, maximum=5.0, unit="V"),
+        ParamSpec("BAT1_V_EMPTY", BAT1_V_EMPTY, minimum=2.5, maximum=4.5, unit="V"),
+        ParamSpec("BAT1_R_INTERNAL", BAT1_R_INTERNAL, minimum=0.0, maximum=0.2, unit="Ohm"),
         ParamSpec("MAV_SYS_ID", px4.PX4_SYSID, INT32, minimum=1, maximum=250, read_only=True),
         ParamSpec("MAV_TYPE", mavlink.MAV_TYPE_QUADROTOR, INT32, minimum=0, maximum=255, read_only=True),
     ]
@@ -145,8 +157,11 @@ class ParamStore:
         return None
 
     def _gains_problem(self, name: str, value: float) -> str | None:
-        """Cross-field rules of the loops (e.g. MPC_THR_MIN < MPC_THR_MAX), checked by packing the candidate."""
+        """Cross-field rules of the loops (e.g. MPC_THR_MIN < MPC_THR_MAX), checked by packing the candidate, and
+        of the battery's cell voltages."""
         trial = dict(self.values, **{name: float(value)})
+        if trial["BAT1_V_CHARGED"] <= trial["BAT1_V_EMPTY"]:
+            return "BAT1_V_CHARGED must be above BAT1_V_EMPTY"
         try:
             pack_position_gains(gains(PositionGains, trial))
             pack_attitude_gains(gains(AttitudeGains, trial))
