@@ -143,3 +143,12 @@ def command_name(command: int) -> str:
     """'MAV_CMD_COMPONENT_ARM_DISARM' for 400; 'MAV_CMD 12345' for a value the dialect does not define."""
     entry = mavlink.enums["MAV_CMD"].get(command)
     return entry.name if entry is not None else f"MAV_CMD {command}"
+
+
+def register_message(cls: type) -> MessageSpec:
+    """Add a message class the generated dialect lacks (same class attributes as pymavlink's generated ones), so
+    that Link encodes and decodes it like any other; returns its spec."""
+    spec = _spec(cls)
+    SPECS[spec.msgid] = spec
+    SPECS_BY_CLASS[cls] = spec
+    return spec

@@ -9,9 +9,11 @@ and cut to the field's length. Field meanings: common.xml; PX4 usage: ../shared/
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Sequence
 
 from mavlink_bridge.codec import mavlink as M
+from mavlink_bridge.codec import register_message
 
 NAN = math.nan
 _NAN21 = (NAN,) * 21
@@ -279,3 +281,58 @@ def set_actuator_control_target(*, target_system: int, target_component: int, co
     """SET_ACTUATOR_CONTROL_TARGET: 8 normalized controls (PX4 <= v1.13 only; v1.14+ ignores it)."""
     return M.MAVLink_set_actuator_control_target_message(time_usec, group_mlx, target_system, target_component,
                                                          _vec(controls, 8, "controls"))
+
+
+# --- PROTOCOL_VERSION (300) ------------------------------------------------------------------------------------
+# Not in any dialect pymavlink 2.4.50 ships (common, all, development: its common.xml has no message 300), so
+# defined here from the MAVLink definition (common.xml, mavlink.io "MAVLink Versions") and registered with the
+# codec, which then frames, signs and parses it like a generated message. CRC_EXTRA 217 is the definition's
+# (mavgen's hash of "PROTOCOL_VERSION" and its fields); a pymavlink peer without the message skips the frame.
+MAVLINK_MSG_ID_PROTOCOL_VERSION = 300
+PROTOCOL_VERSION_CRC_EXTRA = 217
+
+
+class MAVLink_protocol_version_message(M.MAVLink_message):
+    """PROTOCOL_VERSION: version, min_version, max_version (100 x MAVLink major version; uint16), then the first 8
+    bytes of the git hashes of the message definitions and of the C library (uint8[8] each, zeros: unknown)."""
+
+    id = MAVLINK_MSG_ID_PROTOCOL_VERSION
+    msgname = "PROTOCOL_VERSION"
+    fieldnames = ["version", "min_version", "max_version", "spec_version_hash", "library_version_hash"]
+    ordered_fieldnames = fieldnames            # the uint16 fields first: already in wire order
+    fieldtypes = ["uint16_t", "uint16_t", "uint16_t", "uint8_t", "uint8_t"]
+    fielddisplays_by_name: dict = {}
+    fieldenums_by_name: dict = {}
+    fieldunits_by_name: dict = {}
+    native_format = bytearray(b"<HHHBB")
+    orders = [0, 1, 2, 3, 4]
+    lengths = [1, 1, 1, 8, 8]
+    array_lengths = [0, 0, 0, 8, 8]
+    crc_extra = PROTOCOL_VERSION_CRC_EXTRA
+    unpacker = struct.Struct("<HHH8B8B")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, version: int, min_version: int, max_version: int, spec_version_hash: Sequence[int],
+                 library_version_hash: Sequence[int]) -> None:
+        M.MAVLink_message.__init__(self, MAVLINK_MSG_ID_PROTOCOL_VERSION, "PROTOCOL_VERSION")
+        self._fieldnames = self.fieldnames
+        self.version = version
+        self.min_version = min_version
+        self.max_version = max_version
+        self.spec_version_hash = list(spec_version_hash)
+        self.library_version_hash = list(library_version_hash)
+
+
+register_message(MAVLink_protocol_version_message)
+
+
+def protocol_version(*, version: int = 200, min_version: int = 100, max_version: int = 200,
+                     spec_version_hash: bytes = bytes(8),
+                     library_version_hash: bytes = bytes(8)) -> MAVLink_protocol_version_message:
+    """PROTOCOL_VERSION as PX4 answers it on a MAVLink 2 link (Mavlink::send_protocol_version: version 200,
+    min 100, max 200)."""
+    if len(spec_version_hash) != 8 or len(library_version_hash) != 8:
+        raise ValueError("PROTOCOL_VERSION hashes are 8 bytes each")
+    return MAVLink_protocol_version_message(version, min_version, max_version, list(spec_version_hash),
+                                            list(library_version_hash))

@@ -49,12 +49,13 @@ from mavlink_bridge.signing import Signer, SigningStreams, load_key
 from mavlink_bridge.transport import Partner, UdpEndpoint
 from sitl_plant import commander as cmd
 from sitl_plant import setpoints, telemetry
+from sitl_plant.battery import Battery
 from sitl_plant.missions import MissionStore
 from sitl_plant.config import PlantConfig
 from sitl_plant.core import NO_SETPOINT, PlantHook, VehicleCore
 from sitl_plant.faults import FaultInjector
 from sitl_plant.impairments import Impairer
-from sitl_plant.model import IDX_P, IDX_Q, IDX_V, IDX_W, Plant, resting_state
+from sitl_plant.model import IDX_P, IDX_Q, IDX_U, IDX_V, IDX_W, Plant, resting_state
 from sitl_plant.onboard import IDLE
 from sitl_plant.sensors import Sensors
 from sitl_plant.vehicle import jit
@@ -154,6 +155,11 @@ class PlantServer:
         self.core = VehicleCore(config, self._reply, hooks=(_SnapshotInvalidator(self),) + tuple(hooks))
         self.params, self.plant, self.commander = self.core.params, self.core.plant, self.core.commander
         self.param_store = self.core.param_store
+        self.battery = Battery(self.param_store.values, self.params)     # advanced by _SnapshotInvalidator
+        for hook in hooks:                                              # the ground-truth logger records it
+            if hasattr(hook, "attach_battery"):
+                hook.attach_battery(self.battery)
+        self._u_max = self.params.motor_speed_max_rad_s
         self.faults = FaultInjector(config.faults.sensor) if config.faults.sensor else None
         self.steps_per_tick, self.tick_s = self.core.steps_per_tick, self.core.tick_s
         self.sensors = Sensors(config.imu, seeds["sensors"])
@@ -242,7 +248,8 @@ class PlantServer:
         snap = telemetry.Snapshot(plant.t, x, cmd.Commander(), cfg.home,
                                   lambda: sensors.sample(plant.t, plant.specific_force_flu()[0], x[IDX_W], x[IDX_Q],
                                                          cfg.home.alt_amsl_m + x[2]),
-                                  onboard.attitude_sp, lambda: 0, 0)
+                                  onboard.attitude_sp, lambda: 0, 0,
+                                  battery=Battery(dict(self.param_store.values), self.params).state())
         for build in telemetry.BUILDERS.values():
             build(snap)
         plant.set_state(resting_state(1))
@@ -359,7 +366,8 @@ class PlantServer:
         if self._snapshot is None:
             self._snapshot = telemetry.Snapshot(self.plant.t, self.plant.x[0], self.commander, self.config.home,
                                                 self._imu_sample, self.core.onboard.attitude_sp, self._errors_comm,
-                                                self._load_permille)
+                                                self._load_permille, self.battery.state(),
+                                                self.plant.u_cmd_rad_s[0] / self._u_max)
         return self._snapshot
 
     def _errors_comm(self) -> int:
@@ -582,9 +590,13 @@ class PlantServer:
             msgid = _as_int(p[0])
             if msgid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
                 return M.MAV_RESULT_ACCEPTED, [telemetry.autopilot_version(self._uid)]
+            if msgid == messages.MAVLINK_MSG_ID_PROTOCOL_VERSION:
+                return M.MAV_RESULT_ACCEPTED, [messages.protocol_version()]
             if msgid in telemetry.BUILDERS:
                 return M.MAV_RESULT_ACCEPTED, [telemetry.BUILDERS[msgid](snap())]
             return M.MAV_RESULT_FAILED, []
+        if command == M.MAV_CMD_REQUEST_PROTOCOL_VERSION:      # QGroundControl asks on connect
+            return M.MAV_RESULT_ACCEPTED, [messages.protocol_version()]
         if command == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             return M.MAV_RESULT_ACCEPTED, [telemetry.autopilot_version(self._uid)]
         if command == M.MAV_CMD_GET_HOME_POSITION:
@@ -716,13 +728,15 @@ def _param_id(raw) -> str:
 
 
 class _SnapshotInvalidator:
-    """The core's first hook: a physics advance makes the server's telemetry snapshot stale."""
+    """The core's first hook: a physics advance makes the server's telemetry snapshot stale and moves the
+    battery on (before the other hooks, so a recorder sees the battery at the same instant)."""
 
     def __init__(self, server: PlantServer) -> None:
         self._server = server
 
     def on_step(self, t: float, plant: Plant) -> None:
         self._server._snapshot = None
+        self._server.battery.update(t, plant.x[0, IDX_U])
 
     def on_event(self, t: float, text: str, level: str = "INFO") -> None:
         pass

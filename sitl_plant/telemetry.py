@@ -21,6 +21,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_bridge import frames, messages
+from sitl_plant.battery import NO_BATTERY, BatteryState
 from sitl_plant.config import Home
 from sitl_plant.vehicle.rotations import euler_from_quat
 from sitl_plant.sensors import ImuSample
@@ -35,6 +36,9 @@ ONBOARD_RATES_HZ = {
     M.MAVLINK_MSG_ID_ALTITUDE: 10.0, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0, M.MAVLINK_MSG_ID_SYS_STATUS: 5.0,
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0, M.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0,
     M.MAVLINK_MSG_ID_HOME_POSITION: 0.5, M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+    # GPS_RAW_INT is "unlimited" (every new fix): PX4 SITL's simulated GPS (SensorGpsSim) updates at 8 Hz.
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5, M.MAVLINK_MSG_ID_GPS_RAW_INT: 8.0, M.MAVLINK_MSG_ID_VFR_HUD: 10.0,
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 10.0,
 }
 # Normal-mode rates with the SITL boosts (px4-rc.mavlink raises ATTITUDE and LOCAL_POSITION_NED to 50 Hz).
 GCS_RATES_HZ = {
@@ -42,7 +46,11 @@ GCS_RATES_HZ = {
     M.MAVLINK_MSG_ID_ATTITUDE: 50.0, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
     M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0, M.MAVLINK_MSG_ID_ALTITUDE: 1.0, M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
     M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0, M.MAVLINK_MSG_ID_TIMESYNC: 10.0,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5, M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0, M.MAVLINK_MSG_ID_VFR_HUD: 4.0,
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 1.0,
 }
+# ACTUATOR_OUTPUT_STATUS is in neither default set (PX4 streams it only on request); SET_MESSAGE_INTERVAL or
+# REQUEST_MESSAGE gets it on either link.
 
 # Variances of the (ideal) estimate in ODOMETRY: small but honest about being an estimate.
 POSITION_VARIANCE_M2 = 1e-4
@@ -109,10 +117,11 @@ class Snapshot:
     only when HIGHRES_IMU is sent)."""
 
     __slots__ = ("t_s", "time_usec", "time_boot_ms", "p_ned", "v_ned", "q_ned_frd", "rates_frd", "commander", "home",
-                 "imu", "_attitude_sp", "errors_comm", "load_permille")
+                 "imu", "_attitude_sp", "errors_comm", "load_permille", "battery", "outputs")
 
     def __init__(self, t_s: float, x: np.ndarray, commander, home: Home, imu: Callable[[], ImuSample],
-                 attitude_sp_enu_flu: np.ndarray, errors_comm: Callable[[], int], load_permille: int) -> None:
+                 attitude_sp_enu_flu: np.ndarray, errors_comm: Callable[[], int], load_permille: int,
+                 battery: BatteryState = NO_BATTERY, outputs: np.ndarray = np.zeros(4)) -> None:
         self.t_s = t_s
         self.time_usec = round(t_s * 1e6)
         self.time_boot_ms = int(t_s * 1e3 + 1e-6)
@@ -126,6 +135,8 @@ class Snapshot:
         self._attitude_sp = attitude_sp_enu_flu.copy()
         self.errors_comm = errors_comm
         self.load_permille = load_permille
+        self.battery = battery
+        self.outputs = outputs           # (4,) motor outputs [0, 1] as commanded (rotor speed / u_max, PX4 SITL's)
 
     def attitude_sp_ned_frd(self) -> np.ndarray:
         """(5,): q of the on-board attitude setpoint (NED <- FRD), normalised thrust."""
@@ -230,14 +241,109 @@ def altitude(s: Snapshot):
     return messages.altitude(time_usec=s.time_usec, monotonic_m=amsl, amsl_m=amsl, local_m=local, relative_m=local)
 
 
+SENSORS_PRESENT = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+                   | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_GPS
+                   | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+                   | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+                   | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+                   | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_SENSOR_BATTERY | M.MAV_SYS_STATUS_PREARM_CHECK)
+# PX4 (streams/SYS_STATUS.hpp) sets a component's health bit unless it reports an error, present or not: a
+# vehicle without a fence has GEOFENCE healthy but neither present nor enabled. MAVProxy's fence module announces
+# "fence breach" whenever that health bit is clear, which is what the plant sent before.
+SENSORS_HEALTH = SENSORS_PRESENT | M.MAV_SYS_STATUS_GEOFENCE
+UINT8_MAX, INT8 = 255, (-128, 127)
+
+
+def _battery_fields(b: BatteryState) -> tuple[int, int, int]:
+    """(voltage [mV], current [cA], remaining [%]) with MAVLink's "unknown" values for a missing battery."""
+    return (_int(b.voltage_v * 1000, (0, UINT16_MAX - 1), UINT16_MAX), _int(b.current_a * 100, INT16, -1),
+            _int(b.remaining * 100, (0, 100), -1))
+
+
 def sys_status(s: Snapshot):
-    sensors = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
-               | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-               | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-               | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-               | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_PREARM_CHECK)
-    return messages.sys_status(sensors_present=sensors, sensors_enabled=sensors, sensors_health=sensors,
-                               load_permille=s.load_permille, errors_comm=min(s.errors_comm(), 0xFFFF))
+    voltage_mv, current_ca, remaining_pct = _battery_fields(s.battery)
+    return messages.sys_status(sensors_present=SENSORS_PRESENT, sensors_enabled=SENSORS_PRESENT,
+                               sensors_health=SENSORS_HEALTH, load_permille=s.load_permille,
+                               voltage_mv=voltage_mv, current_ca=current_ca, battery_remaining_pct=remaining_pct,
+                               errors_comm=min(s.errors_comm(), 0xFFFF))
+
+
+# PX4's battery warning thresholds (BAT_LOW_THR, BAT_CRIT_THR, BAT_EMERGEN_THR defaults) on the remaining charge.
+CHARGE_STATES = ((0.05, M.MAV_BATTERY_CHARGE_STATE_EMERGENCY), (0.07, M.MAV_BATTERY_CHARGE_STATE_CRITICAL),
+                 (0.15, M.MAV_BATTERY_CHARGE_STATE_LOW))
+
+
+def battery_status(s: Snapshot):
+    """BATTERY_STATUS as PX4 sends it without cell voltages: the pack voltage in voltages[0], the other cells
+    UINT16_MAX; temperature unknown (INT16_MAX), energy and time remaining unknown."""
+    b = s.battery
+    voltage_mv, current_ca, remaining_pct = _battery_fields(b)
+    state = next((st for limit, st in CHARGE_STATES if b.remaining <= limit), M.MAV_BATTERY_CHARGE_STATE_OK)
+    return M.MAVLink_battery_status_message(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, INT16[1],
+                                            [voltage_mv] + [UINT16_MAX] * 9, current_ca,
+                                            _int(b.used_mah, INT32, -1), -1, remaining_pct, 0, state,
+                                            [0, 0, 0, 0], 0, 0)
+
+
+def _ground_speed(s: Snapshot) -> float:
+    return math.hypot(float(s.v_ned[0]), float(s.v_ned[1]))
+
+
+def vfr_hud(s: Snapshot):
+    """VFR_HUD: no airspeed sensor, so airspeed = groundspeed (PX4 does the same without one); heading [deg]
+    0..359; throttle [%] the mean motor output; alt AMSL [m]; climb = -vz_ned [m/s]."""
+    _, _, yaw = _euler(s)
+    heading = _int(math.degrees(yaw) % 360.0, (0, 360)) % 360 if math.isfinite(yaw) else 0
+    throttle = _int(float(np.mean(s.outputs)) * 100, (0, 100))
+    speed = _ground_speed(s)
+    return M.MAVLink_vfr_hud_message(speed, speed, heading, throttle, s.home.alt_amsl_m - float(s.p_ned[2]),
+                                     -float(s.v_ned[2]))
+
+
+# PX4 SITL's simulated GPS (SensorGpsSim): 3D fix with SIM_GPS_USED = 10 satellites, eph 0.9 m, epv 1.78 m,
+# hdop 0.7, vdop 1.1, speed accuracy 0.4 m/s. GPS_RAW_INT carries hdop / vdop x 100 in eph / epv, the accuracies
+# in h_acc / v_acc [mm] and vel_acc [mm/s] (streams/GPS_RAW_INT.hpp). The position is exact (no GPS noise).
+GPS_SATELLITES, GPS_HDOP, GPS_VDOP, GPS_EPH_M, GPS_EPV_M, GPS_SPEED_ACC_M_S = 10, 0.7, 1.1, 0.9, 1.78, 0.4
+
+
+def gps_raw_int(s: Snapshot):
+    lat, lon, alt = global_position(s)
+    speed = _ground_speed(s)
+    cog = math.degrees(math.atan2(float(s.v_ned[1]), float(s.v_ned[0]))) % 360.0 if speed > 0 else 0.0
+    alt_mm = _int(alt * 1000, INT32)
+    return M.MAVLink_gps_raw_int_message(s.time_usec, M.GPS_FIX_TYPE_3D_FIX, _int(lat * 1e7, INT32),
+                                         _int(lon * 1e7, INT32), alt_mm, round(GPS_HDOP * 100), round(GPS_VDOP * 100),
+                                         _int(speed * 100, (0, UINT16_MAX - 1), UINT16_MAX),
+                                         _int(cog * 100, (0, 35999), UINT16_MAX) if math.isfinite(cog) else UINT16_MAX,
+                                         GPS_SATELLITES, alt_mm, round(GPS_EPH_M * 1000), round(GPS_EPV_M * 1000),
+                                         round(GPS_SPEED_ACC_M_S * 1000), 0, 0)
+
+
+# PX4's PWM outputs (PWM_MAIN_MIN / MAX / DISARM defaults) [us]: output 0..1 maps to MIN..MAX when armed.
+PWM_MIN_US, PWM_MAX_US, PWM_DISARMED_US = 1000, 2000, 900
+UINT32_MAX = 2 ** 32 - 1
+
+
+def pwm_us(s: Snapshot) -> list[int]:
+    """The four motors' PWM [us]: PWM_DISARMED_US while disarmed, else MIN + output * (MAX - MIN)."""
+    if not s.commander.armed:
+        return [PWM_DISARMED_US] * 4
+    span = PWM_MAX_US - PWM_MIN_US
+    return [_int(PWM_MIN_US + min(max(o, 0.0), 1.0) * span, (PWM_MIN_US, PWM_MAX_US), PWM_MIN_US)
+            for o in s.outputs.tolist()]
+
+
+def servo_output_raw(s: Snapshot):
+    """SERVO_OUTPUT_RAW port 0: motors 1-4 on channels 1-4, channels 5-16 unused (0); time_usec is a uint32."""
+    return M.MAVLink_servo_output_raw_message(s.time_usec & UINT32_MAX, 0, *pwm_us(s), 0, 0, 0, 0,
+                                              *([0] * 8))
+
+
+def actuator_output_status(s: Snapshot):
+    """ACTUATOR_OUTPUT_STATUS: the four motor outputs [0, 1] as commanded, `active` the number of outputs (PX4's
+    stream sets it from actuator_outputs.noutputs)."""
+    outputs = [o if math.isfinite(o) else 0.0 for o in s.outputs.tolist()] if s.commander.armed else [0.0] * 4
+    return M.MAVLink_actuator_output_status_message(s.time_usec, 4, outputs + [0.0] * 28)
 
 
 def extended_sys_state(s: Snapshot):
@@ -279,4 +385,7 @@ BUILDERS: dict[int, Callable[[Snapshot], object]] = {
     M.MAVLINK_MSG_ID_SYS_STATUS: sys_status, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: extended_sys_state,
     M.MAVLINK_MSG_ID_HOME_POSITION: home_position, M.MAVLINK_MSG_ID_ATTITUDE_TARGET: attitude_target,
     M.MAVLINK_MSG_ID_TIMESYNC: timesync_request, M.MAVLINK_MSG_ID_SYSTEM_TIME: system_time,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: battery_status, M.MAVLINK_MSG_ID_VFR_HUD: vfr_hud,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: gps_raw_int, M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: servo_output_raw,
+    M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: actuator_output_status,
 }

@@ -1,7 +1,9 @@
 """MAVProxy (from PyPI, headless: its commands on stdin, its console on stdout) against a real `sitl-plant`
 process on the ground-station link, the flow a PX4 SITL user runs (issue 18 item 2): connect, parameters with
 no FTP wait, `wp list` answers 0, arm, `takeoff 3` (AMSL, below home: PX4 takes MIS_TAKEOFF_ALT and says so),
-Land, auto-disarm. Real time: in lockstep the plant's time stands still without an offboard client."""
+Land, auto-disarm; on the way it shows the HUD, GPS and battery streams and never a false "fence breach" (its
+fence module reads SYS_STATUS's GEOFENCE health bit). Real time: in lockstep the plant's time stands still
+without an offboard client."""
 from __future__ import annotations
 
 import math
@@ -54,14 +56,14 @@ class Console:
 def test_mavproxy_connect_params_wp_list_takeoff_land(tmp_path):
     with PlantProcess(tmp_path, gcs=True) as plant:
         proc = subprocess.Popen([MAVPROXY, f"--master=udpin:127.0.0.1:{plant.gcs_remote_port}", "--source-system=255",
-                                 "--default-modules=cmdlong,param,wp,mode,arm,misc", f"--state-basedir={tmp_path}",
+                                 "--default-modules=cmdlong,param,wp,mode,arm,misc,fence", f"--state-basedir={tmp_path}",
                                  "--nowait"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
         try:
             con = Console(proc)
             con.expect(r"Detected vehicle 1:1", 20.0)
             t0 = time.monotonic()
-            con.expect(r"Received 53 parameters", 20.0)
+            con.expect(r"Received 58 parameters", 20.0)
             assert time.monotonic() - t0 < 5.0, "parameter download waited (MAVProxy's FTP timeout is 6 s)"
             con.send("wp list")
             con.expect(r"Requesting 0 waypoints", 10.0)
@@ -76,9 +78,38 @@ def test_mavproxy_connect_params_wp_list_takeoff_land(tmp_path):
                 con.send("status LOCAL_POSITION_NED")
                 height_m = -float(con.expect(r"LOCAL_POSITION_NED .*?z : (-?[\d.]+)", 10.0).group(1))
             assert abs(height_m - 2.5) < 0.05, f"holds at {height_m:.2f} m, not MIS_TAKEOFF_ALT 2.5 m"
+            _check_ground_station_streams(con)
             con.send("long NAV_LAND 0 0 0 0 0 0 0")
             con.expect(r"Landing at current position", 10.0)
             con.expect(r"DISARMED", 40.0)                           # landed, then COM_DISARM_LAND
         finally:
             proc.kill()                  # MAVProxy ignores SIGTERM while its module threads run
             proc.wait(timeout=10)
+    # SYS_STATUS came at 1 Hz all along: the fence module would have said "fence breach" at the first one
+    seen = "".join(con.seen) + "".join(iter_queue(con.lines))
+    assert "SYS_STATUS" in seen and "fence breach" not in seen and "fence present" not in seen
+
+
+def iter_queue(q: queue.Queue):
+    while True:
+        try:
+            yield q.get_nowait()
+        except queue.Empty:
+            return
+
+
+def _check_ground_station_streams(con: Console) -> None:
+    """What a HUD, a GPS panel and a battery panel read, hovering at 2.5 m above home (488 m AMSL)."""
+    con.send("status VFR_HUD")
+    hud = con.expect(r"VFR_HUD .*?alt : ([\d.]+).*?climb : (-?[\d.e-]+)", 10.0)
+    assert abs(float(hud.group(1)) - 490.5) < 0.1 and abs(float(hud.group(2))) < 0.2
+    con.send("status GPS_RAW_INT")
+    gps = con.expect(r"GPS_RAW_INT .*?fix_type : (\d+).*?satellites_visible : (\d+)", 10.0)
+    assert (gps.group(1), gps.group(2)) == ("3", "10")
+    con.send("status BATTERY_STATUS")
+    bat = con.expect(r"BATTERY_STATUS .*?voltages : \[(\d+),.*?current_battery : (\d+).*?battery_remaining : (\d+)",
+                     10.0)
+    volts, amps, pct = int(bat.group(1)) / 1000, int(bat.group(2)) / 100, int(bat.group(3))
+    assert 11.0 < volts < 12.2 and 2.0 < amps < 8.0 and 95 <= pct <= 100     # a 3S pack, hovering
+    con.send("status SYS_STATUS")
+    con.expect(r"SYS_STATUS .*?voltage_battery : (\d+)", 10.0)

@@ -43,7 +43,7 @@ def test_scheduler_rates_and_intervals():
     assert s.set_interval(M.MAVLINK_MSG_ID_ODOMETRY, 0, 13.0) == M.MAV_RESULT_ACCEPTED
     assert s.interval_us(M.MAVLINK_MSG_ID_ODOMETRY) == 33333
     assert s.set_interval(M.MAVLINK_MSG_ID_HEARTBEAT, 10_000, 0.0) == M.MAV_RESULT_FAILED
-    assert s.set_interval(M.MAVLINK_MSG_ID_GPS_RAW_INT, 10_000, 0.0) == M.MAV_RESULT_FAILED   # cannot build it
+    assert s.set_interval(M.MAVLINK_MSG_ID_RC_CHANNELS, 10_000, 0.0) == M.MAV_RESULT_FAILED   # cannot build it
     assert s.set_interval(M.MAVLINK_MSG_ID_ODOMETRY, -7, 0.0) == M.MAV_RESULT_DENIED
 
 
