@@ -13,9 +13,9 @@ import rerun as rr
 
 from sitl_plant.model import O_D2, O_THRUST, Plant
 from sitl_plant.vehicle.params import VehicleParams
-from sitl_plant.vehicle.recording import (DEFAULT_PLANT_RATE_HZ, PLANT_EVENTS, PLANT_WIDTH, Decimator, RowBuffer,
-                                          Send, log_event, log_plant_statics, open_stream, plant_sends,
-                                          time_columns)
+from sitl_plant.vehicle.recording import (DEFAULT_PLANT_RATE_HZ, PLANT_BATTERY, PLANT_EVENTS, PLANT_WIDTH, Decimator,
+                                          RowBuffer, Send, log_event, log_plant_statics, log_series_names,
+                                          open_stream, plant_sends, send_scalar, time_columns)
 from sitl_plant.vehicle.recording_plan import RecordingError
 
 
@@ -42,7 +42,8 @@ class PlantRecorder:
         self._decimator = Decimator(rate_hz)
         self.rec = rec
         self._vehicle = vehicle
-        self._buf = RowBuffer(PLANT_WIDTH)
+        self._buf = RowBuffer(PLANT_WIDTH + PLANT_BATTERY.width)     # battery columns NaN until attached
+        self._battery = None
         self.label = "the plant's part"        # for messages: `open` names the file
         log_plant_statics(rec, params, nominal)
 
@@ -54,17 +55,30 @@ class PlantRecorder:
         recorder.label = f"--log {path}" if path is not None else "--connect"
         return recorder
 
+    def attach_battery(self, battery) -> None:
+        """Record `battery` (a sitl_plant.battery.Battery, advanced before this hook) under plant/battery."""
+        self._battery = battery
+        log_series_names(self.rec, (PLANT_BATTERY,))
+
     def on_step(self, t: float, plant: Plant) -> None:
         if not self._decimator.due(t):
             return
-        fill_plant_row(self._buf.row(t), plant, self._vehicle)
+        row = self._buf.row(t)
+        fill_plant_row(row, plant, self._vehicle)
+        if self._battery is not None:
+            b = self._battery.state()
+            row[PLANT_WIDTH:] = (b.voltage_v, b.current_a, b.used_mah, b.remaining)
         self._buf.step(self._sends)
 
     def on_event(self, t: float, text: str, level: str = "INFO") -> None:
         log_event(self.rec, PLANT_EVENTS, t, text, level)
 
     def _sends(self, sim_s: np.ndarray, wall_s: np.ndarray, values: np.ndarray) -> list[Send]:
-        return plant_sends(self.rec, time_columns(sim_s, wall_s), values)
+        index = time_columns(sim_s, wall_s)
+        sends = plant_sends(self.rec, index, values[:, :PLANT_WIDTH])
+        if self._battery is not None:
+            sends.append(lambda: send_scalar(self.rec, PLANT_BATTERY.path, index, values[:, PLANT_WIDTH:]))
+        return sends
 
     def flush(self) -> None:
         """Send every buffered row now."""

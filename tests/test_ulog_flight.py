@@ -57,7 +57,7 @@ def _field(ulog: ULog, topic: str, name: str, n: int = 0) -> np.ndarray:
 
 def test_the_flight_writes_the_ulog_and_its_recording(flight):
     ulg, rrd, stdout = flight
-    assert re.search(r"ulog: .*flight\.ulg \(15 topics, \d+ samples, \d+ log messages; no battery_status", stdout)
+    assert re.search(r"ulog: .*flight\.ulg \(16 topics, \d+ samples, \d+ log messages\)", stdout)
     assert sorted(p.name for p in ulg.parent.iterdir()) == ["flight.rrd", "flight.ulg"]
     assert verify(rrd) is None
 
@@ -131,6 +131,19 @@ def test_ground_truth_is_the_plants_part(flight):
                                frames.rates_flu_to_frd(w), **F32)
 
 
+def test_battery_status_is_the_plants_battery(flight):
+    ulg, rrd, _ = flight
+    ulog = ULog(str(ulg))
+    t, b = _rrd(rrd, "plant/battery")
+    np.testing.assert_array_equal(_field(ulog, "battery_status", "timestamp"), t)
+    fields = np.column_stack([_field(ulog, "battery_status", n) for n in ("voltage_v", "current_a", "discharged_mah",
+                                                                           "remaining")])
+    np.testing.assert_allclose(fields, b, **F32)
+    assert np.all(_field(ulog, "battery_status", "connected") == 1)
+    assert 10.5 < fields[:, 0].min() < fields[:, 0].max() < 12.2 and fields[-1, 2] > 0.0    # 3S, charge drawn
+    assert np.all(np.diff(fields[:, 2]) >= 0) and fields[:, 1].max() > 2.0
+
+
 def test_status_messages_and_parameters(flight):
     ulog = ULog(str(flight[0]))
     status = ulog.get_dataset("vehicle_status").data
@@ -153,7 +166,7 @@ def test_the_ulog_imports_back_onto_the_same_entities(flight, tmp_path):
     assert res.returncode == 0, res.stderr
     assert "not in the log" not in res.stdout
     assert verify(out) is None
-    for entity in ("estimate/position", "plant/position", "reference/position"):
+    for entity in ("estimate/position", "plant/position", "reference/position", "plant/battery"):
         t0, v0 = _rrd(rrd, entity)
         t1, v1 = _rrd(out, entity)
         np.testing.assert_array_equal(t1, t0)
@@ -206,7 +219,7 @@ def test_a_killed_plant_or_ctrl_c_still_leaves_a_valid_ulog(tmp_path, victim, co
     finally:
         if app.poll() is None:
             app.kill()
-    assert part in rest and f"ulog: {ulg} (15 topics" in rest
+    assert part in rest and f"ulog: {ulg} (16 topics" in rest
     ulog = ULog(str(ulg))
     assert not ulog.file_corruption and {d.name for d in ulog.data_list} == {t.name for t in FLIGHT_TOPICS}
     truth = ulog.get_dataset("vehicle_local_position_groundtruth").data["timestamp"].astype(np.int64)
@@ -224,7 +237,7 @@ def test_scenarios_run_writes_a_ulog_per_run(tmp_path):
     res = subprocess.run([sys.executable, "-m", "scenarios.cli", "run", str(scenario), "--out", str(out),
                           "--ulog"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout + res.stderr
-    assert f"scenarios: short: ulog: {out / 'short' / 'flight.ulg'} (15 topics" in res.stdout
+    assert f"scenarios: short: ulog: {out / 'short' / 'flight.ulg'} (16 topics" in res.stdout
     ulog = ULog(str(out / "short" / "flight.ulg"))
     assert {d.name for d in ulog.data_list} == {t.name for t in FLIGHT_TOPICS}
     refused = subprocess.run([sys.executable, "-m", "scenarios.cli", "run", str(scenario), "--out", str(out),
@@ -260,8 +273,10 @@ def test_a_recording_without_the_plants_part_gives_a_ulog_without_ground_truth(t
             rec.on_event("armed")
     assert rec.close().plant_part == "missing"
     line = export_ulog(tmp_path / "app.rrd", tmp_path / "app.ulg", params)
-    assert line.endswith("; no *_groundtruth: the recording has no plant part)") and "(12 topics" in line
+    assert line.endswith("; no battery_status: the recording has no plant/battery; no *_groundtruth: the recording "
+                         "has no plant part)") and "(12 topics" in line
     ulog = ULog(str(tmp_path / "app.ulg"))
-    assert {d.name for d in ulog.data_list} == {t.name for t in FLIGHT_TOPICS if "groundtruth" not in t.name}
+    assert {d.name for d in ulog.data_list} == {t.name for t in FLIGHT_TOPICS
+                                                if "groundtruth" not in t.name and t.name != "battery_status"}
     status = ulog.get_dataset("vehicle_status").data
     assert list(status["nav_state"]) == [4, 14, 14] and list(status["arming_state"]) == [1, 1, 2]

@@ -27,7 +27,8 @@ from offboard.ulog.rrd_tables import RrdTables
 from offboard.ulog.writer import Topic, ULogWriter
 from sitl_plant.vehicle.mixer import Mixer
 from sitl_plant.vehicle.params import VehicleParams
-from sitl_plant.vehicle.recording import APP_EVENTS, PLANT_EVENTS, PLANT_PARAMETERS, STATUSTEXT, euler_zyx
+from sitl_plant.vehicle.recording import (APP_EVENTS, PLANT_BATTERY, PLANT_EVENTS, PLANT_PARAMETERS, STATUSTEXT,
+                                          euler_zyx)
 from sitl_plant.vehicle.recording_plan import RecordingError
 
 
@@ -153,6 +154,16 @@ def _groundtruth(rec: RrdTables) -> list[tuple[Topic, np.ndarray]]:
              angular_velocity(tp.VEHICLE_ANGULAR_VELOCITY_GROUNDTRUTH, t, w, nan))]
 
 
+def battery_status(rec: RrdTables) -> np.ndarray:
+    """battery_status from the plant's plant/battery rows (voltage [V], current [A], used [mAh], remaining)."""
+    t, b = rec.scalars(PLANT_BATTERY.path)
+    r = _rows(tp.BATTERY_STATUS, t)
+    r["connected"] = 1
+    for k, name in enumerate(("voltage_v", "current_a", "discharged_mah", "remaining")):
+        r[name] = b[:, k]
+    return r
+
+
 _MODE = re.compile(r"^mode (\S+)$")
 _ARMED = ("Armed", "armed")                        # the plant's events; the app's "armed"
 _DISARMED = ("Disarmed", "disarm accepted")        # the plant's; the app's answer to its disarm command
@@ -211,6 +222,9 @@ def export_ulog(rrd: str | os.PathLike, out: str | os.PathLike, nominal: Vehicle
     if truth:
         topics += _groundtruth(rec)
         first_t = min(first_t, rec.scalars("plant/position")[0][0])
+    battery = rec.has(PLANT_BATTERY.path)
+    if battery:
+        topics.append((tp.BATTERY_STATUS, battery_status(rec)))
     events = rec.texts(PLANT_EVENTS) or rec.texts(APP_EVENTS)
     topics.append((tp.VEHICLE_STATUS, vehicle_status(events, first_t)))
     w = ULogWriter(start_us=0)
@@ -228,6 +242,7 @@ def export_ulog(rrd: str | os.PathLike, out: str | os.PathLike, nominal: Vehicle
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     w.write(out)
     return (f"ulog: {out} ({len(topics)} topics, {sum(len(r) for _, r in topics)} samples, "
-            f"{w.messages} log messages; no battery_status: the plant simulates no battery"
+            f"{w.messages} log messages"
+            + ("" if battery else "; no battery_status: the recording has no plant/battery")
             + ("" if truth else "; no *_groundtruth: the recording has no plant part") + ")")
 

@@ -23,7 +23,7 @@ from offboard.rerun_blueprint import default_blueprint
 from offboard.ulog import topics as tp
 from offboard.ulog.reading import columns, has_topic, open_ulog, topic, vector
 from sitl_plant.vehicle.recording import (APP_CHANNELS, DESIRED, ESTIMATE_AXES, ESTIMATE_POSE, FLOWN_PATH,
-                                          PLANT_CHANNELS, PLANT_EULER, PLANT_EVENTS, PLANT_PARAMETERS, SIM_TIMELINE,
+                                          PLANT_BATTERY, PLANT_CHANNELS, PLANT_EULER, PLANT_EVENTS, PLANT_PARAMETERS, SIM_TIMELINE,
                                           STATUSTEXT, VEHICLE, euler_zyx, log_series_names, open_stream, pose_send,
                                           send_scalar, time_columns)
 
@@ -115,6 +115,13 @@ class _Importer:
             self.scalar("command/rates_sp", _time(self.log, rates),
                         frames.rates_frd_to_flu(columns(rates, "roll", "pitch", "yaw")))
 
+    def battery(self) -> None:
+        """battery_status (PX4's, or this project's export) as plant/battery: V, A, mAh, remaining [0, 1]."""
+        bat = self.get("battery_status")
+        if bat is not None and all(f in bat for f in ("voltage_v", "current_a", "discharged_mah", "remaining")):
+            self.scalar(PLANT_BATTERY.path, _time(self.log, bat),
+                        columns(bat, "voltage_v", "current_a", "discharged_mah", "remaining"))
+
     def status(self) -> None:
         st = self.get("vehicle_status")
         if st is None:
@@ -148,7 +155,7 @@ def import_ulog(ulg: str | os.PathLike, out: str | os.PathLike) -> str:
     log = open_ulog(ulg)
     topic(log, ulg, REQUIRED)           # the one topic without which there is nothing to show
     rec = open_stream(uuid.uuid4().hex, out, blueprint=default_blueprint())
-    log_series_names(rec, PLANT_CHANNELS + APP_CHANNELS + (PLANT_EULER,))
+    log_series_names(rec, PLANT_CHANNELS + APP_CHANNELS + (PLANT_EULER, PLANT_BATTERY))
     log_desired_styles(rec)
     rec.log(ESTIMATE_AXES, rr.TransformAxes3D(0.25), static=True)
     imp = _Importer(log, ulg, rec)
@@ -157,6 +164,7 @@ def import_ulog(ulg: str | os.PathLike, out: str | os.PathLike) -> str:
     t_path, p_path = truth or (t, p)       # a real flight has no truth: the flown path is the estimate's
     rec.send_columns(FLOWN_PATH, indexes=time_columns(t_path), columns=rr.Points3D.columns(positions=p_path))
     imp.setpoints()
+    imp.battery()
     imp.status()
     imp.messages()
     rec.flush()

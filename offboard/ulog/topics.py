@@ -54,6 +54,11 @@ VEHICLE_STATUS = Topic("vehicle_status", (T, ("uint8_t", "arming_state", 0), ("u
                                           ("uint8_t", "vehicle_type", 0), ("uint8_t", "system_type", 0),
                                           ("uint8_t", "system_id", 0), ("uint8_t", "component_id", 0)))
 
+# The plant's simulated battery (its part of the recording, plant/battery): PX4 v1.14 battery_status's fields for
+# what the plant simulates, in PX4's order (remaining in [0, 1], discharged_mah [mAh]).
+BATTERY_STATUS = Topic("battery_status", (T, ("bool", "connected", 0), *_f("voltage_v", "current_a"),
+                                          *_f("discharged_mah", "remaining")))
+
 # vehicle_status.arming_state (PX4 v1.14) and vehicle_status.nav_state of each PX4 mode (uORB's NAVIGATION_STATE_*).
 ARMING_STATE_DISARMED, ARMING_STATE_ARMED = 1, 2
 NAV_STATE = {Px4Mode.MANUAL: 0, Px4Mode.ALTCTL: 1, Px4Mode.POSCTL: 2, Px4Mode.AUTO_MISSION: 3,
@@ -68,5 +73,5 @@ VEHICLE_TYPE_ROTARY_WING, MAV_TYPE_QUADROTOR = 1, 2
 FLIGHT_TOPICS = (VEHICLE_LOCAL_POSITION, VEHICLE_ATTITUDE, VEHICLE_ANGULAR_VELOCITY, SENSOR_COMBINED,
                  TRAJECTORY_SETPOINT, VEHICLE_LOCAL_POSITION_SETPOINT, VEHICLE_ATTITUDE_SETPOINT,
                  VEHICLE_RATES_SETPOINT, VEHICLE_THRUST_SETPOINT, VEHICLE_TORQUE_SETPOINT, ACTUATOR_MOTORS,
-                 VEHICLE_STATUS, VEHICLE_LOCAL_POSITION_GROUNDTRUTH, VEHICLE_ATTITUDE_GROUNDTRUTH,
+                 VEHICLE_STATUS, BATTERY_STATUS, VEHICLE_LOCAL_POSITION_GROUNDTRUTH, VEHICLE_ATTITUDE_GROUNDTRUTH,
                  VEHICLE_ANGULAR_VELOCITY_GROUNDTRUTH)

@@ -82,6 +82,9 @@ PLANT_CHANNELS: tuple[Channel, ...] = (
     Channel("plant/d2", XYZ, "N m", "body FLU", _PLANT),
 )
 PLANT_EULER = Channel("plant/euler", RPY, "rad", "ZYX of plant/quaternion", _PLANT)
+# The simulated battery (sitl_plant.battery), only in the plant process's part: simulate mode has no battery.
+PLANT_BATTERY = Channel("plant/battery", ("voltage", "current", "used", "remaining"), "V, A, mAh, 1",
+                        "pack terminals; current > 0 discharging", _PLANT)
 
 # --- the app's entities (offboard.recording logs them; here so that the blueprint and docs have one source)
 ESTIMATE_POSE = "world/estimate"            # Transform3D: the estimate the controller used
@@ -230,6 +233,7 @@ def entity_table() -> list[tuple[str, str, str, str, str, str, str]]:
         return (ch.path, "Scalars", ", ".join(ch.series), ch.unit, ch.frame, rate, ch.source)
 
     rows = [scalar(ch, PLANT_RATE) for ch in PLANT_CHANNELS + (PLANT_EULER,)]
+    rows.append(scalar(PLANT_BATTERY, f"plant log rate (250 Hz); {NOT_IN_SIMULATE}"))
     rows += [scalar(ch, APP_ONLY_RATE) for ch in ESTIMATE_CHANNELS + (ESTIMATE_EULER,)]
     rows += [scalar(ch, TICK_RATE) for ch in REFERENCE_CHANNELS + COMMAND_CHANNELS]
     rows += [scalar(ch, SIGNAL_RATE) for ch in controller_channels(
