@@ -34,7 +34,7 @@ from mavlink_bridge.signing import Signer, Verdict
 # reach its parser whole; we count them as `oversized` and drop them.
 MAX_DATAGRAM_LEN = 8000
 # The most frames handled from one datagram. The largest one either side sends is the plant's burst of every
-# telemetry stream at once (14 frames, sitl_plant.telemetry.BUILDERS); 32 leaves room for that, while one 7,994-byte
+# telemetry stream at once (19 frames, sitl_plant.telemetry.BUILDERS); 32 leaves room for that, while one 7,994-byte
 # datagram of 571 PARAM_REQUEST_LIST frames (issue 17) costs at most 32 requests.
 MAX_FRAMES_PER_DATAGRAM = 32
 # A copy the network (or the plant's link impairments: delay jitter plus reordering, tens of ms) delivers twice

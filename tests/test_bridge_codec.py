@@ -155,7 +155,8 @@ def test_bad_messages_raise_encode_error_and_leave_the_link_as_it_was():
 
 
 def test_every_dialect_message_has_a_spec():
-    assert set(SPECS) == set(M.mavlink_map)
+    # plus PROTOCOL_VERSION (300), which no pymavlink dialect has: mavlink_bridge.messages registers it
+    assert set(SPECS) == set(M.mavlink_map) | {mm.MAVLINK_MSG_ID_PROTOCOL_VERSION}
 
 
 # --- fuzzing -----------------------------------------------------------------------------------------------------

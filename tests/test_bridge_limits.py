@@ -37,8 +37,10 @@ def test_the_cap_counts_refused_frames_too():
 
 
 def test_the_plant_largest_burst_fits_under_the_cap():
+    # the largest datagram the plant sends holds each stream at most once (server._send_set): 19 builders since
+    # the ground-station streams of issue 18; the factor 2 this had before left no room for them under 32
     from sitl_plant import telemetry
-    assert 2 * len(telemetry.BUILDERS) <= MAX_FRAMES_PER_DATAGRAM
+    assert len(telemetry.BUILDERS) + 8 <= MAX_FRAMES_PER_DATAGRAM
 
 
 class Clock:
