@@ -62,6 +62,9 @@ from sitl_plant.vehicle import jit
 
 M = mavlink
 MAX_REALTIME_LAG_S = 0.1          # a real-time tick later than this drops the lost time instead of catching up
+# --exit-when-orphaned before any client came: a cold first run compiles the client's kernels for minutes on a busy
+# machine (370 s measured once at load 10), and a runner that died is covered by PR_SET_PDEATHSIG (offboard.children).
+NO_CLIENT_YET_S = 900.0
 REFUSAL_TEXT_PERIOD_S = 1.0       # at most one STATUSTEXT per second per refusal reason (wall time)
 # PARAM_REQUEST_LIST is streamed, as PX4's MavlinkParametersManager does (one parameter per send() call, at the
 # link's pace), not answered at once: PARAM_LIST_BURST PARAM_VALUEs every PARAM_LIST_PERIOD_S of wall time (500/s,
@@ -169,6 +172,7 @@ class PlantServer:
         self.missions = MissionStore()               # stored, never executed (docs/sitl-plant.md, "Missions")
         self._status_key = self.commander.status_key()
         self._last_client_rx = time.monotonic()      # the offboard link's last datagram (wall), or the start
+        self._client_seen = False                    # a datagram came in on the offboard link
         self.orphaned = False                        # stopped by the orphan watch
         self._snapshot: telemetry.Snapshot | None = None
         self._imu_cache: tuple[float, object] | None = None
@@ -281,13 +285,14 @@ class PlantServer:
             raise self._fatal
 
     async def _orphan_watch(self, seconds: float) -> None:
-        """Stop once nothing has come in on the offboard link for `seconds` of wall time (counted from the start
-        when no client ever came) while the vehicle is disarmed on the ground: the runner that started this
+        """Stop once nothing has come in on the offboard link for `seconds` of wall time (counted from the start,
+        and at least NO_CLIENT_YET_S, when no client ever came) while the vehicle is disarmed on the ground: the runner that started this
         plant and its client are gone (`sitl-plant --exit-when-orphaned`)."""
         while True:
             await asyncio.sleep(min(1.0, seconds / 4))
             c = self.commander
-            if not c.armed and c.landed and time.monotonic() - self._last_client_rx >= seconds:
+            limit = seconds if self._client_seen else max(seconds, NO_CLIENT_YET_S)
+            if not c.armed and c.landed and time.monotonic() - self._last_client_rx >= limit:
                 self.orphaned = True
                 self._event(f"no client for {seconds:g} s, disarmed on the ground: exiting", "WARN")
                 self._stop.set()
@@ -452,6 +457,7 @@ class PlantServer:
         """Every datagram an endpoint accepted, in arrival order (impaired: delivered when due)."""
         if ls.name == "offboard":
             self._last_client_rx = time.monotonic()
+            self._client_seen = True
         try:
             if ls.impair_in is None:
                 self._datagram(ls, data)

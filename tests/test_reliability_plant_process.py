@@ -113,3 +113,34 @@ def test_a_plant_whose_client_is_gone_exits_by_itself_when_asked(tmp_path, relia
           and "no client for 2 s, disarmed on the ground: exiting" in plant.err.text)
     reliability.run(case, ok, after_s, plant.err.text.strip().splitlines()[-1][:120])
     assert ok, (alive_while_talking, rc, after_s, plant.err.text)
+
+
+def test_a_plant_waits_for_its_first_client_longer_than_the_orphan_limit(tmp_path, reliability):
+    """A cold first run compiles the client's kernels for minutes: a plant no client has talked to yet is not an
+    orphan after SECONDS (sitl_plant.server.NO_CLIENT_YET_S), only after its client came and went."""
+    case = "process/plant-waits-for-first-client"
+    reliability.case(case, family="process", title="sitl-plant --exit-when-orphaned 1: no client for 4 s, then a "
+                                                   "client talks for 1 s and goes away",
+                     expectation="alive while no client came; exits 0 about 1 s after the client went",
+                     figure="exit after the client went", unit="s")
+    plant = Plant(tmp_path, {}, "--exit-when-orphaned", "1").start()
+    client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    client.bind(("127.0.0.1", plant.app_port))
+    link = Link(245, 190)
+    try:
+        time.sleep(4.0)
+        alive_before_client = plant.alive
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            client.sendto(link.encode(mm.heartbeat()), ("127.0.0.1", plant.port))
+            time.sleep(0.2)
+        gone = time.monotonic()
+        rc = plant.proc.wait(timeout=HANG_S)
+        after_s = time.monotonic() - gone
+    finally:
+        client.close()
+        if plant.alive:
+            plant.kill()
+    ok = alive_before_client and rc == 0 and 0.5 <= after_s <= HANG_S and "no client for 1 s" in plant.err.text
+    reliability.run(case, ok, after_s, plant.err.text.strip().splitlines()[-1][:120])
+    assert ok, (alive_before_client, rc, after_s, plant.err.text)
