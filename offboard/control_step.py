@@ -73,10 +73,7 @@ class ControlStep:
         # (offboard.guard) and the controller is told its torque is not applied.
         actuator = mode is SetpointMode.ACTUATOR
         self.guard = DivergenceGuard(guard, LAMBDA_SIGNALS if actuator else ("lambda_hat_1",))
-        torque_applied = getattr(controller, "set_torque_applied", None)
-        if torque_applied is not None:
-            torque_applied(actuator)
-        self._ground_hold = getattr(controller, "set_ground_hold", None)
+        controller.set_torque_applied(actuator)
         self.reference: Trajectory | None = None
         self.plan: FlightPlan | None = None
         self.track: TrackLog | None = None
@@ -105,9 +102,9 @@ class ControlStep:
             self.t_control0 = t
             self.controller.reset(1, 0.0, est, self.reference.sample(0.0))
             self.guard.reset()
-        if self._ground_hold is not None and on_ground != self._held:
+        if on_ground != self._held:
             self._held = on_ground                      # integrators held while resting (AdaptiveMrise)
-            self._ground_hold(np.array([on_ground]))
+            self.controller.set_ground_hold(np.array([on_ground]))
         tc = t - self.t_control0
         phase = self.plan.phase_after_arming(tc)
         entered = None
@@ -118,7 +115,7 @@ class ControlStep:
             self._hold_gap = True
             return StepResult(self.encoder.hold(time_usec), phase=entered)
         ref = self.reference.sample(tc)
-        diverged = self.guard.check(tc, est, ref, self.controller.signals)
+        diverged = self.guard.check(tc, est, ref, self.controller.lambda_hat)
         if diverged is not None:                        # the shutdown lands; until then the last command holds
             return StepResult(self.encoder.repeat(time_usec), phase=entered, diverged=diverged)
         try:

@@ -83,7 +83,7 @@ class DivergenceGuard:
 
     def check(self, t: float, est: Estimate, ref: Reference,
               signals: Callable[[], Mapping[str, np.ndarray]]) -> str | None:
-        """t [s] controller time; `signals` is the controller's signals method (called only for lambda-hat)."""
+        """t [s] controller time; `signals` gives the watched lambda-hats by name (the controller's `lambda_hat`)."""
         if self.tripped is not None:
             return self.tripped
         q = est.q_enu_flu[0]

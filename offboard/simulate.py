@@ -161,9 +161,9 @@ def simulate(controller: Controller, trajectory: Trajectory, *, true_params: Veh
     est = sens.reset(plant)
     controller.reset(n, 0.0, est, ref)
     series = _Series(steps, n, record_every)
-    # Controllers with integrators may offer a ground hold (AdaptiveMrise.set_ground_hold); fed from the plant's
-    # contact state, as the MAVLink app would feed it from the landed state.
-    hold = getattr(controller, "set_ground_hold", None) if start == "ground" else None
+    # The ground hold (a no-op for laws without integrators) from the plant's contact state, as the MAVLink app
+    # feeds it from the landed state.
+    hold = controller.set_ground_hold if start == "ground" else None
     for k in range(steps + 1):
         t = k * control_dt
         if k > 0:

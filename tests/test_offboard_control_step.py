@@ -9,7 +9,7 @@ import pytest
 
 from offboard.control_step import CONTROL_DT_MAX_S, ControlStep, warm_up
 from offboard.controllers import CONTROLLERS, make_controller
-from offboard.controllers.base import Estimate
+from offboard.controllers.base import Controller, Estimate
 from offboard.guard import GuardLimits
 from offboard.sequencer import FlightPlan, Phase, SetpointKind
 from offboard.setpoints import SetpointMode
@@ -26,7 +26,7 @@ def resting(z: float = 0.0, tilt_rad: float = 0.0) -> Estimate:
                     q_enu_flu=q, omega_flu=np.zeros((1, 3)), omega_dot_flu=np.zeros((1, 3)))
 
 
-class Recording:
+class Recording(Controller):
     """A controller wrapper that records the times it was updated at (what the dt bookkeeping hands it)."""
 
     def __init__(self, inner):
@@ -41,6 +41,9 @@ class Recording:
 
     def signals(self):
         return self.inner.signals()
+
+    def lambda_hat(self):
+        return self.inner.lambda_hat()
 
 
 def control_step(controller="amrise", mode=SetpointMode.ACTUATOR, guard=GuardLimits(), lockstep=False):

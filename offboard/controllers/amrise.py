@@ -33,7 +33,7 @@ import math
 import numpy as np
 from numba import njit
 
-from offboard.controllers.base import Command, Estimate, Reference
+from offboard.controllers.base import Command, Controller, Estimate, Reference
 from offboard.controllers.rate_path import rate_lag_coefficients
 from offboard.filters import second_order_step
 from offboard.gain_checks import Finding, check_gains
@@ -308,7 +308,7 @@ def pack_gains(gains: AmriseGains, nominal: VehicleParams, mixer: Mixer) -> np.n
 _RESET_FD_S = 1e-4
 
 
-class AdaptiveMrise:
+class AdaptiveMrise(Controller):
     """Adaptive MRISE for N vehicles, with the nominal parameters and mixer it was built with.
 
     States (N, ...) are the columns S_* of `state`: F_V, tau_Omega, lambda-hat 1 and 2, the command filter and
@@ -378,13 +378,11 @@ class AdaptiveMrise:
     def set_torque_applied(self, applied: bool, rate_gains: RateGains = RateGains()) -> None:
         """False on the body-rate path (MAVLink SET_ATTITUDE_TARGET rates + thrust, PX4 >= 1.14): the vehicle's
         rate loop makes the torque, so the nominal mixer allocates the thrust alone for the F_V back-calculation
-        and tau_Omega gets none (measured, lockstep helix in rates mode: 6.5 cm RMS with the torque counted, the
-        nominal mixer lowering thrust for a torque nobody applies for 21 s of the flight; 3.1 cm without).
-        Command.motor_speed_cmd_rad_s then carries zero torque, and rates_sp_flu leads the vehicle's rate loop,
-        modelled with `rate_gains` (its MC_*RATE_* parameters; default PX4's) on the nominal vehicle
-        (`rate_path`): without the lead the loop lags the attitude reference by 46 ms and the position loop
-        around it oscillates at 2 Hz (docs/control-law-choices.md section 5). Default True (the actuator path,
-        in-process)."""
+        and tau_Omega gets none (a torque counted that nobody applies would lower the thrust: why, measured, in
+        docs/control-law-choices.md). Command.motor_speed_cmd_rad_s then carries zero torque, and rates_sp_flu
+        leads the vehicle's rate loop, modelled with `rate_gains` (its MC_*RATE_* parameters; default PX4's) on
+        the nominal vehicle (`rate_path`; docs/control-law-choices.md section 5). Default True (the actuator
+        path, in-process)."""
         self._g[G_TORQUE_APPLIED] = 1.0 if applied else 0.0
         lag = rate_lag_coefficients(self.nominal, rate_gains)
         self._g[G_LAG_A:G_LAG_A + 3], self._g[G_LAG_B:G_LAG_B + 3] = lag
@@ -402,6 +400,11 @@ class AdaptiveMrise:
             x = src[array][:, c] if width == 1 else src[array][:, c:c + width]
             out[name] = x != 0.0 if flag else x
         return out
+
+    def lambda_hat(self) -> dict[str, np.ndarray]:
+        """lambda-hat 1 [m/s^3] and 2 [rad/s^3], (N, 3) each: signals()'s values without its other 18 copies."""
+        return {"lambda_hat_1": self.state[:, S_LAM1:S_LAM1 + 3].copy(),
+                "lambda_hat_2": self.state[:, S_LAM2:S_LAM2 + 3].copy()}
 
     def signal_layout(self) -> tuple[int, dict[str, tuple[int, int, bool]]]:
         """For a recorder (`Controller` docstring): the width of the row `signal_row` fills, and signals()'s keys

@@ -64,6 +64,11 @@ class Command:
 class Controller(Protocol):
     """One class per control law; gains are a frozen dataclass, internal states are attributes.
 
+    Every controller class inherits this protocol, so the optional features below have a default (a no-op) and
+    callers call them plainly: `set_ground_hold` (integrators held while resting), `set_torque_applied` (the
+    body-rate path, where the vehicle's rate loop makes the torque) and `lambda_hat` (the adaptive gains the
+    divergence guard watches).
+
     Optional, for a recorder that logs every step (`offboard.recording.FlightRecorder` uses them when the
     controller has both, else it calls `signals()`): `signal_layout() -> (width, {key: (start, stop, is_flag)})`,
     signals()'s keys in order with their columns in a raw row of `width` values (is_flag: a 0/1 signal, bool in
@@ -82,6 +87,16 @@ class Controller(Protocol):
 
     def signals(self) -> dict[str, np.ndarray]:
         """Internal signals for logging, name -> batch-first array (e.g. 'xi1', 'eta1', 'F_V', 'lambda_hat_1')."""
+
+    def set_ground_hold(self, on_ground: np.ndarray) -> None:
+        """(N,) bool: vehicles resting on the ground, from the next update. Default: nothing to hold."""
+
+    def set_torque_applied(self, applied: bool) -> None:
+        """False on the body-rate path: the vehicle's rate loop makes the torque. Default: the law ignores it."""
+
+    def lambda_hat(self) -> dict[str, np.ndarray]:
+        """The adaptive gains, signals()'s name -> batch-first array ('lambda_hat_1', ...). Default: none."""
+        return {}
 
 
 class Trajectory(Protocol):

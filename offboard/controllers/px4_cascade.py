@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from offboard.controllers.base import Command, Estimate, Reference
+from offboard.controllers.base import Command, Controller, Estimate, Reference
 from offboard.controllers.gain_io import check_sections, numbers_from_table, read_gain_file
 from offboard.gains import GainsError
 from sitl_plant.vehicle.mixer import Mixer, mix_one, realised_one
@@ -117,7 +117,7 @@ def _cascade_kernel(gp, ga, gr, nom, p, v, a, q, omega, omega_dot, ref_p, ref_v,
         o[O_SAT] = 1.0 if sat else 0.0
 
 
-class Px4Cascade:
+class Px4Cascade(Controller):
     """PX4 v1.13 multicopter cascade (position -> attitude -> rates -> mixer) with nominal parameters."""
 
     name = "px4"

@@ -59,7 +59,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from offboard.controllers.base import Command, Estimate, Reference
+from offboard.controllers.base import Command, Controller, Estimate, Reference
 from offboard.controllers.gain_io import check_sections, numbers_from_table, read_gain_file
 from offboard.gains import GainsError
 from sitl_plant.vehicle.mixer import Mixer, mix_one, speed_from_s
@@ -268,7 +268,7 @@ def _se3_kernel(c, p, v, a, q, omega, ref_p, ref_v, ref_a, ref_j, ref_s, yaw, ya
         o[O_QSP:O_QSP + 4] = quat_from_rotmat(rd)
 
 
-class Se3:
+class Se3(Controller):
     """Lee-Leok-McClamroch geometric controller with nominal m, J and mixer; stateless apart from its outputs."""
 
     name = "se3"
