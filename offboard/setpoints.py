@@ -2,10 +2,10 @@
 
 Two modes (`--mode`):
 - "actuator": SET_ACTUATOR_CONTROL_TARGET, group 0 = [roll, pitch, yaw, thrust, 0, 0, 0, 0] (PX4 <= v1.13 and our
-  plant). The physical thrust [N] and torque [N m, FLU] are normalised by the *nominal* mixer (`Mixer.normalise`,
-  PX4 SITL output semantics: the nominal motor speeds u_i of the physical allocation, outputs out_i = u_i / u_max,
-  controls = their linear geometric inverse, so that the vehicle's mixer, out_i = t + p + y, ..., and its motors,
-  u_i = u_max out_i, reproduce u_i), and the vehicle's true K_T, K_D, l turn them into the actuator uncertainty
+  plant). The physical thrust [N] and torque [N m, FLU] were mixed once, by the controller's *nominal* mixer, into
+  `Command.motor_speed_cmd_rad_s` u_i; PX4 SITL output semantics: outputs out_i = u_i / u_max, controls = their
+  linear geometric inverse (`Mixer.realised_normalised`), so that the vehicle's mixer, out_i = t + p + y, ..., and
+  its motors, u_i = u_max out_i, reproduce u_i), and the vehicle's true K_T, K_D, l turn them into the actuator uncertainty
   of the paper's (x2)/(x4). PX4's group-0
   torques are about the body FRD axes, so the torque part goes through `frames.vec_flu_to_frd` (pitch and yaw
   change sign); thrust is 0..1 along -z FRD. The values are clipped to the message's ranges (roll, pitch, yaw in
@@ -66,7 +66,7 @@ class SetpointEncoder:
         wrench = [float(cmd.thrust_n[0]), *cmd.torque_flu_nm[0].tolist()]
         if not _finite(wrench):              # the mixer would clamp an inf into a valid-looking command
             raise NonFiniteCommand(f"thrust {wrench[0]} N, torque {wrench[1:]} N m")
-        c = self.mixer.normalise(cmd.thrust_n[:1], cmd.torque_flu_nm[:1])[0]
+        c = self.mixer.realised_normalised(cmd.motor_speed_cmd_rad_s[:1])[0]   # the controller's own mix
         roll, pitch, yaw = frames.vec_flu_to_frd(c[:3]).tolist()
         controls = [_clip(roll, -1.0), _clip(pitch, -1.0), _clip(yaw, -1.0), _clip(float(c[3]), 0.0),
                     *_UNUSED_CONTROLS]
@@ -99,9 +99,8 @@ class SetpointEncoder:
 
     def hold(self, time_usec: int) -> MAVLinkMessage:
         """What to send while the telemetry is stale: in rates mode the last setpoint again (the vehicle's rate
-        loop holds it); in actuator mode the last thrust with zero torques. A torque held open loop keeps
-        accelerating the vehicle's rotation for the whole hold (measured, 300 ms ODOMETRY faults at hover: up to
-        20 deg of tilt); zero torque leaves the rotation rates it had."""
+        loop holds it); in actuator mode the last thrust with zero torques: a torque held open loop keeps
+        accelerating the rotation, zero torque leaves the rates it had (docs/offboard-app.md, "Why it is so")."""
         if self.mode is not SetpointMode.ACTUATOR or self._last is None:
             return self.repeat(time_usec)
         controls = [0.0, 0.0, 0.0, *self._last["controls"][3:]]

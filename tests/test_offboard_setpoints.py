@@ -18,8 +18,10 @@ NOMINAL = load_vehicle("os4")
 
 
 def command(thrust=6.4, torque=(0.01, -0.02, 0.003), rates=(0.3, -0.2, 0.1)) -> Command:
+    """A command as a controller builds it: the wrench and its mix by the nominal mixer (the encoder sends the mix)."""
+    u, sat = Mixer(NOMINAL).motor_speeds(np.array([thrust]), np.array([torque]))
     return Command(thrust_n=np.array([thrust]), torque_flu_nm=np.array([torque]),
-                   motor_speed_cmd_rad_s=np.zeros((1, 4)), saturated=np.array([False]),
+                   motor_speed_cmd_rad_s=u, saturated=sat,
                    q_sp_enu_flu=np.array([[1.0, 0.0, 0.0, 0.0]]), rates_sp_flu=np.array([rates]))
 
 
