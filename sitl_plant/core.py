@@ -35,6 +35,7 @@ from sitl_plant.onboard import CONTROL_PERIOD_S, IDLE, OnboardController
 from sitl_plant.params_protocol import ParamStore, commander_params, gains
 from sitl_plant.vehicle.px4_control import (AttitudeGains, PositionGains, Px4ControlError, RateGains,
                                             hover_thrust_normalised)
+from sitl_plant.vehicle.rotations import yaw_from_quat
 
 # A state beyond float32 (MAVLink's float fields) is as broken as a NaN: MAVLink could not even carry it.
 FLOAT32_MAX = float(np.finfo(np.float32).max)
@@ -174,8 +175,7 @@ class VehicleCore:
         self.non_finite_states += 1
         last, initial = self._x_before, self.config.initial
         p = last[IDX_P] if np.isfinite(last[IDX_P]).all() else np.asarray(initial.position_enu_m)
-        qw, qx, qy, qz = last[IDX_Q]
-        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        yaw = float(yaw_from_quat(last[IDX_Q]))
         yaw = yaw if math.isfinite(yaw) else initial.yaw_rad
         self.plant.set_state(resting_state(1, (p[0], p[1], 0.0), yaw))
         self._u_cmd = np.zeros(4)

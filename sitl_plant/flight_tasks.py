@@ -19,13 +19,12 @@ import numpy as np
 
 from mavlink_bridge.px4 import Px4Mode
 from sitl_plant.onboard import IDLE, POSITION, SP_P, SP_V, SP_YAW, empty_setpoint
+from sitl_plant.vehicle.rotations import yaw_from_quat
 
 TAKEOFF_ACCEPTANCE_M = 0.1       # altitude error at which the takeoff counts as done
 TAKEOFF_SLOWDOWN_M = 0.3         # below the target: switch from the climb speed to the position loop
 
 
-def _yaw_enu(q: np.ndarray) -> float:
-    return math.atan2(2.0 * (q[0] * q[3] + q[1] * q[2]), 1.0 - 2.0 * (q[2] * q[2] + q[3] * q[3]))
 
 
 @dataclass
@@ -51,7 +50,7 @@ class FlightTasks:
                 self._entry_p = np.array([self._entry_p[0], self._entry_p[1], self.takeoff_altitude_m])
             else:
                 self._entry_p = x[0:3].copy()
-                self._entry_yaw = _yaw_enu(x[6:10])
+                self._entry_yaw = float(yaw_from_quat(x[6:10]))
         sp = empty_setpoint()
         sp[SP_YAW] = self._entry_yaw
         if mode is Px4Mode.AUTO_TAKEOFF:

@@ -23,6 +23,7 @@ from numba import njit
 
 from sitl_plant.disturbances import Disturbance, evaluate_packed, pack_terms
 from sitl_plant.vehicle.params import VehicleParams
+from sitl_plant.vehicle.rotations import yaw_from_quat_one
 
 STATE_DIM = 17
 IDX_P = slice(0, 3)
@@ -147,10 +148,9 @@ def _clip_command(u_in, row, prm, uc):
 @njit(cache=True, inline="always")
 def _level(x):
     """Make the attitude level keeping its ZYX yaw (unchanged if already level, so resting is a fixed point)."""
-    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
-    if qx == 0.0 and qy == 0.0:
+    if x[7] == 0.0 and x[8] == 0.0:
         return
-    yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    yaw = yaw_from_quat_one(x[6:10])
     x[6], x[7], x[8], x[9] = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
 
 

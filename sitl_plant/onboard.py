@@ -26,6 +26,7 @@ from numba import njit
 
 from sitl_plant.vehicle.mixer import Mixer, mix_one, realised_one
 from sitl_plant.vehicle.params import VehicleParams
+from sitl_plant.vehicle.rotations import yaw_from_quat_one
 from sitl_plant.vehicle.px4_control import (AttitudeGains, PositionGains, RateGains, attitude_step, axis_saturation,
                                             pack_attitude_gains, pack_position_gains, pack_rate_gains, position_step,
                                             rate_step)
@@ -80,7 +81,7 @@ def _control(mode, sp, x, state, pos_g, att_g, rate_g, hover, gravity, vel_int, 
         thr = np.empty(3)
         v_sp = np.empty(3)
         a_sp = np.empty(3)
-        yaw_now = math.atan2(2.0 * (q[0] * q[3] + q[1] * q[2]), 1.0 - 2.0 * (q[2] * q[2] + q[3] * q[3]))
+        yaw_now = yaw_from_quat_one(q)
         position_step(pos_g, hover, gravity, p, v, a_meas, sp[0:3], sp[3:6], sp[6:9], sp[17], yaw_now, vel_int, dt,
                       thr, q_sp, v_sp, a_sp)
         thrust = math.sqrt(thr[0] * thr[0] + thr[1] * thr[1] + thr[2] * thr[2])

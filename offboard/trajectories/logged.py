@@ -24,6 +24,7 @@ from mavlink_bridge import frames
 from offboard.controllers.base import Reference
 from offboard.trajectories.analytic import STANDARD_GRAVITY_M_S2
 from offboard.trajectories.common import N_DERIVATIVES, TrajectoryError, derivative_rows, make_reference
+from sitl_plant.vehicle.rotations import yaw_from_quat
 
 DEGREE = 7
 KNOT_S = 0.5                 # [s] knot spacing: PX4 logs vehicle_local_position at 10-100 Hz
@@ -66,8 +67,7 @@ def fit_pspline(t: np.ndarray, y: np.ndarray, t0: float, t1: float, knot_s: floa
 
 def yaw_enu_of(q_ned_frd: np.ndarray) -> np.ndarray:
     """Unwrapped ENU yaw [rad] of (n, 4) attitudes q_NED<-FRD (w, x, y, z)."""
-    w, x, y, z = q_ned_frd.T
-    return np.unwrap(frames.yaw_ned_to_enu(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))))
+    return np.unwrap(frames.yaw_ned_to_enu(yaw_from_quat(q_ned_frd)))
 
 
 @dataclass(frozen=True)

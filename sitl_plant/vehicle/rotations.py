@@ -8,7 +8,7 @@ Conventions, used everywhere in the project:
   with its typo fixed (control-law.md section 3, item 1).
 
 Every function takes and returns float64 numpy arrays and works both from Python and inside numba kernels, but
-`yaw_from_quat`, the vectorised yaw of a batch (Python only; kernels use `euler_from_quat`).
+`yaw_from_quat`, the vectorised yaw of a batch (Python only; kernels use `yaw_from_quat_one`).
 """
 from __future__ import annotations
 
@@ -86,6 +86,12 @@ def euler_from_quat(q: np.ndarray) -> np.ndarray:
     out[1] = math.asin(min(1.0, max(-1.0, s)))
     out[2] = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     return out
+
+
+@njit(cache=True)
+def yaw_from_quat_one(q: np.ndarray) -> float:
+    """`yaw_from_quat` of one quaternion (4,), for kernels: the same expression, so the same bits."""
+    return math.atan2(2.0 * (q[0] * q[3] + q[1] * q[2]), 1.0 - 2.0 * (q[2] * q[2] + q[3] * q[3]))
 
 
 def yaw_from_quat(q: np.ndarray) -> np.ndarray:
