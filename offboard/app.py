@@ -31,61 +31,35 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from mavlink_bridge import (CommandDenied, CommandError, CommandSender, EndpointClosed, MavConnection,
                             Partner, Px4Mode, Signer, mavlink, messages)
 from mavlink_bridge.px4 import CLIENT_COMPID, CLIENT_SYSID, HEARTBEAT_PERIOD_S
 from offboard.control_step import (SHARED_KERNEL_MODULES, ControlStep, LoopStats, StepResult,  # noqa: F401
                                    kernel_modules, warm_up)
+from offboard.ending import Ending
 from offboard.estimator import Estimator
+from offboard.intake import Sample, TelemetryIntake
+from offboard.link_setup import (KICK_PERIOD_S, TELEMETRY_TIMEOUT_S, UNUSED_STREAMS, command_attempts, kick_after_s,
+                                 telemetry_requests)
+from offboard.link_stats import link_stats
 from offboard.outcome import OutcomeJudge
 from offboard.sequencer import (SETPOINT_OF_PHASE, FlightPlan, Phase, SetpointKind, ShutdownStep, VehicleStatus,
                                 shutdown_plan, start_refusal)
 from offboard.setpoints import SetpointMode
 from offboard.summary import FlightSummary, finish_summary
-from offboard.supervisor import (GROUND_SILENCE_S, SUPERVISOR_PERIOD_S, TELEMETRY_LOST_S, DeadlineWatch, Finding,
-                                 LinkObservation, LinkSupervisor, Verdict)
+from offboard.supervisor import (SUPERVISOR_PERIOD_S, TELEMETRY_LOST_S, DeadlineWatch, Finding, LinkObservation,
+                                 LinkSupervisor, Verdict)
 from offboard.flight_types import (CONNECT_NOTICE_PERIOD_S, CONNECT_TIMEOUT_S, EXIT_DIVERGED, EXIT_ERROR, EXIT_INTERRUPTED,  # noqa: F401
                                    EXIT_GROUND, EXIT_LOST, EXIT_NO_VEHICLE, EXIT_OK, EXIT_REFUSED, EXIT_USAGE, Cause,
                                    FlightError,
                                    FlightHook, FlightOutcome, FlightSetup, NullHook)
+from offboard.takeoff import prepare_reference
+from offboard.texts import TextFilter
 from offboard.ticker import Ticker
-from offboard.trajectories import TrajectoryError, WithTakeoff
 from sitl_plant.vehicle import jit
-from sitl_plant.vehicle.rotations import yaw_from_quat
 
-# --- timing (what each number protects) --------------------------------------------------------------------------
-# Attempts per command of the flight sequence (stream rates, OFFBOARD, arm, Land, disarm), 0.5 s each. MAVSDK
-# gives up after 3: at 30 % loss each way an attempt fails with probability 1 - 0.7^2 = 0.51, so 3 attempts fail
-# 13 % of the time and a flight of four such commands failed before take-off in 4 of 4 runs once (measured,
-# tests/test_reliability_link.py's loss-30pct). 10 attempts: 0.12 % per command, 5 s at most on a dead link. The
-# commands are idempotent at PX4 (a repeated arm or mode change is ACCEPTED again). Real time only: a lockstep
-# link loses nothing (a lost datagram would stall both sides), and there the command timeout is what notices a
-# dead plant during a command (no setpoint is unanswered then), so it keeps MAVSDK's 3 x 0.5 s, inside the 2 s in
-# which the app must stop after losing the plant (tests/test_reliability_kill.py).
-COMMAND_ATTEMPTS = 10
-LOCKSTEP_COMMAND_ATTEMPTS = 3
-TELEMETRY_TIMEOUT_S = GROUND_SILENCE_S   # for ODOMETRY + HIGHRES_IMU after requesting them
-KICK_PERIOD_S = 0.1             # idle setpoint while waiting for telemetry (starts a lockstep plant's clock) ...
-# ... in lockstep only once the plant's first telemetry set, which it repeats every wall second until the first
-# setpoint (docs/lockstep.md 1), has had time to arrive: so every flight starts from simulated time 0.
-LOCKSTEP_KICK_AFTER_S = 1.2
-STATUS_RATE_HZ = 10.0           # EXTENDED_SYS_STATE (landed state), PX4 onboard default is 5 Hz
-# The same vehicle STATUSTEXT is shown and logged at most once per this long: a vehicle answering a flood of bad
-# commands repeats one line thousands of times a second, which would make the app slower than its input.
-TEXT_REPEAT_S = 1.0
-TEXTS_TRACKED = 256             # distinct texts remembered for that (then forgotten all at once)
 BASE_MODE_CUSTOM = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 INTERRUPTS = ((signal.SIGINT, "Ctrl-C"), (signal.SIGTERM, "SIGTERM"), (signal.SIGHUP, "SIGHUP"))
-# Streams of PX4's onboard link (px4-mavlink.md section 5) the app does not use; switched off (interval -1) because
-# every message costs both sides a pack or a parse per control step, and lockstep runs them in series.
-UNUSED_STREAMS = (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
-                  mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-                  mavlink.MAVLINK_MSG_ID_ALTITUDE, mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,
-                  mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, mavlink.MAVLINK_MSG_ID_TIMESYNC,
-                  mavlink.MAVLINK_MSG_ID_BATTERY_STATUS, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
-                  mavlink.MAVLINK_MSG_ID_VFR_HUD, mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW)
 
 
 @dataclass
@@ -109,8 +83,11 @@ class _Flight:
         self.clock = time.monotonic
         self.status = VehicleStatus()
         self.estimator = Estimator(setup.nominal.gravity_m_s2)
+        self.intake = TelemetryIntake(self.estimator, self.event)
+        self.texts = TextFilter()
+        self.ending = Ending()
         self.commands = CommandSender(conn.send, own_sysid=CLIENT_SYSID, own_compid=CLIENT_COMPID,
-                                      attempts=LOCKSTEP_COMMAND_ATTEMPTS if setup.lockstep else COMMAND_ATTEMPTS)
+                                      attempts=command_attempts(setup.lockstep))
         self.quick_commands = CommandSender(conn.send, own_sysid=CLIENT_SYSID, own_compid=CLIENT_COMPID, attempts=1)
         held = "the last thrust, zero torques" if setup.mode is SetpointMode.ACTUATOR else "the last setpoint"
         self.supervisor = LinkSupervisor(setup.lockstep, held)
@@ -120,6 +97,7 @@ class _Flight:
         self.plan: FlightPlan | None = None
         self.judge: OutcomeJudge | None = None   # once the start position (the ground) is known
         self.loop_stats = LoopStats()
+        self._link_stats = lambda: link_stats(conn.link.stats, self.loop_stats)   # read only for logged steps
         self.summary = FlightSummary()
         self._vehicle_seen = asyncio.Event()
         self._telemetry = asyncio.Event()
@@ -127,14 +105,11 @@ class _Flight:
         self._gate = asyncio.Event()            # lockstep: open = the control loop may send the next setpoint
         self._gate.set()
         self._waiter: _Waiter | None = None
-        self._pending_usec = -1                 # ODOMETRY time waiting for its HIGHRES_IMU (lockstep)
         self._stepped_usec = -1                 # telemetry time of the last step
         self._t_stream0: float | None = None
         self._t_land: float | None = None
         self._last_tx_s = -math.inf             # when the last setpoint went out [s, monotonic]
         self._last_rx_s = -math.inf             # when the last datagram came in
-        self._cause: Cause | None = None
-        self._reason = ""
         self._fly_task: asyncio.Task | None = None
         self._mission_task: asyncio.Task | None = None
         self._heartbeat_usec = -1               # telemetry time when the last HEARTBEAT came (lockstep)
@@ -143,9 +118,6 @@ class _Flight:
         self.loops: list[asyncio.Task] = []     # every task of the group but the mission's
         self._inline_steps = False              # lockstep loop running: complete samples step at once
         self._taken_over = False                # its failsafe or another client took the vehicle
-        self._refusing: dict[str, bool] = {}    # message kind -> samples of it are being refused (logged once)
-        self._imu_fallback = False              # the estimator flies on ODOMETRY alone (logged on each change)
-        self._texts_seen: dict[str, float] = {} # STATUSTEXT -> when it was last shown
 
     # --- events ----------------------------------------------------------------------------------------------------
     def event(self, text: str, level: str = "INFO") -> None:
@@ -154,9 +126,8 @@ class _Flight:
 
     def abort(self, cause: Cause, reason: str) -> None:
         """End the flight sequence for `cause` (the first cause wins) and go to the shutdown."""
-        if self._cause is not None:
+        if not self.ending.first(cause, reason):
             return
-        self._cause, self._reason = cause, reason
         self.event(reason, "WARN")
         if self._fly_task is not None and not self._fly_task.done():
             self._fly_task.cancel()
@@ -174,8 +145,8 @@ class _Flight:
         elif self._interrupts == 1:
             self.abort(Cause.INTERRUPTED, f"interrupted ({name}): landing; Ctrl-C again to stop without landing")
         else:
-            self._reason = "interrupted twice: stopped without landing, the vehicle's failsafe is in charge"
-            self.event(self._reason, "WARN")
+            self.ending.reason = "interrupted twice: stopped without landing, the vehicle's failsafe is in charge"
+            self.event(self.ending.reason, "WARN")
             for task in (*self.loops, self._mission_task):
                 task.cancel()
 
@@ -218,54 +189,24 @@ class _Flight:
             self.event(change)
         self._heartbeat_usec = self.estimator.odometry_time_usec
         self._vehicle_seen.set()
-        if self._cause is None:
+        if self.ending.cause is None:
             st = self.status
             controlling = self.phase in (Phase.TAKEOFF, Phase.TRACK)
             self._act(self.supervisor.on_heartbeat(self._flight_time(), controlling, st.heartbeat_armed, st.mode,
                                                    st.custom_mode, self.phase.value))
 
     def _on_odometry(self, msg, now: float) -> None:
-        est = self.estimator
-        faults = est.stats.faults
-        if not est.on_odometry(msg, now):
-            self._refusal("ODOMETRY", est.stats.faults > faults)
-            return
-        self._refusal("ODOMETRY", False)
-        if est.imu_fallback is not self._imu_fallback:
-            self._imu_fallback = est.imu_fallback
-            self.event("no usable HIGHRES_IMU: angular acceleration and acceleration from ODOMETRY"
-                       if est.imu_fallback else "HIGHRES_IMU in use again", "WARN" if est.imu_fallback else "INFO")
-        if self._last_tx_s > -math.inf and self.setup.lockstep:
+        sample = self.intake.on_odometry(msg, now)
+        if sample is not Sample.REFUSED and self._last_tx_s > -math.inf and self.setup.lockstep:
             self.loop_stats.rtt_s.append(now - self._last_tx_s)
-        if self._pending_usec >= 0 or est.imu_time_usec >= msg.time_usec:
-            self._sample_ready()                     # complete, or a newer sample supersedes the waiting one
-        else:
-            self._pending_usec = msg.time_usec       # wait for its HIGHRES_IMU
-
-    def _on_imu(self, msg, now: float) -> None:
-        est = self.estimator
-        faults = est.stats.faults
-        accepted = est.on_highres_imu(msg, now)
-        self._refusal("HIGHRES_IMU", not accepted and est.stats.faults > faults)
-        if accepted and 0 <= self._pending_usec <= msg.time_usec:
+        if sample is Sample.COMPLETE:
             self._sample_ready()
 
-    def _refusal(self, kind: str, refused: bool) -> None:
-        """Log the first sample of `kind` refused for what it said (non-finite, frozen, out of range: a sensor
-        fault), and the first valid one after; refused samples never reach the controller, and do not count as
-        telemetry, so a long run of them is a telemetry loss (the supervisor)."""
-        if refused and not self._refusing.get(kind):
-            self._refusing[kind] = True
-            then = "flying on ODOMETRY" if kind == "HIGHRES_IMU" else "flying on the last valid sample"
-            self.event(f"telemetry refused: {self.estimator.last_refusal}; {then}", "WARN")
-        elif not refused and self._refusing.get(kind):
-            self._refusing[kind] = False
-            self.event(f"{kind} valid again ({self.estimator.stats.faults} samples refused so far)")
+    def _on_imu(self, msg, now: float) -> None:
+        if self.intake.on_imu(msg, now) is Sample.COMPLETE:
+            self._sample_ready()
 
     def _sample_ready(self) -> None:
-        self._pending_usec = -1
-        if not self.estimator.ready:
-            return
         self._telemetry.set()
         if self._inline_steps and self._gate.is_set():
             self._lockstep_step()      # in the receive path: no task switch between a sample and its setpoint
@@ -281,12 +222,9 @@ class _Flight:
 
     def _on_statustext(self, msg, now: float) -> None:
         text = self.status.on_statustext(msg)
-        if now - self._texts_seen.get(text, -math.inf) < TEXT_REPEAT_S:
+        if not self.texts.show(text, now):
             self.summary.texts_repeated += 1
             return
-        if len(self._texts_seen) >= TEXTS_TRACKED:
-            self._texts_seen.clear()
-        self._texts_seen[text] = now
         level = "WARN" if msg.severity <= mavlink.MAV_SEVERITY_WARNING else "INFO"
         self.hook.on_statustext(text, level)
         self.event(f"vehicle: {text}", level)
@@ -304,7 +242,7 @@ class _Flight:
                                heartbeat_rx_s=self.status.last_heartbeat_s, heartbeat_usec=self._heartbeat_usec,
                                odometry_usec=est.odometry_time_usec, odometry_rx_s=est.odometry_rx_s,
                                imu_rx_s=est.imu_rx_s, last_refusal=est.last_refusal,
-                               refusing=frozenset(kind for kind, on in self._refusing.items() if on))
+                               refusing=self.intake.refused_kinds())
 
     async def supervise(self) -> None:
         while True:
@@ -392,19 +330,11 @@ class _Flight:
         elif result.cmd is not None and self._tick_hook is not None:
             # callables: a hook that logs at a lower rate builds them only for the steps it keeps
             self._tick_hook(time_usec * 1e-6, est, result.ref, result.cmd, self.setup.controller.signals,
-                            self.link_stats)
+                            self._link_stats)
 
     def _send(self, msg) -> None:
         self.conn.send(msg)
         self._last_tx_s = self.clock()
-
-    def link_stats(self) -> dict[str, float]:
-        s, ls = self.conn.link.stats, self.loop_stats
-        return {"messages_received": s.messages_received, "messages_sent": s.messages_sent, "lost": s.lost,
-                "signature_failures": s.signing_refusals,
-                "latency_s": ls.rtt_s[-1] if ls.rtt_s else math.nan,
-                "loop_compute_s": ls.compute_s[-1] if ls.compute_s else math.nan,
-                "deadline_misses": ls.deadline_misses}
 
     # --- mission -----------------------------------------------------------------------------------------------------
     async def _step_until(self, predicate: Callable[[float], bool], timeout_s: float | None = None) -> bool:
@@ -468,24 +398,20 @@ class _Flight:
 
     async def configure(self) -> None:
         """Telemetry at the control rate, then wait for the first complete sample (kicking a lockstep plant)."""
-        interval_us = 1e6 / self.setup.rate_hz
-        for msg_id, name in ((mavlink.MAVLINK_MSG_ID_ODOMETRY, "ODOMETRY"),
-                             (mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, "HIGHRES_IMU")):
-            await self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [msg_id, interval_us],
-                               f"requesting {name} at {self.setup.rate_hz:g} Hz")
-        try:
-            await self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                               [mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 1e6 / STATUS_RATE_HZ],
-                               "requesting EXTENDED_SYS_STATE")
-        except FlightError as exc:
-            self.event(f"{exc}; landing is detected from the disarm instead", "WARN")
+        for params, what, required in telemetry_requests(self.setup.rate_hz):
+            try:
+                await self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, params, what)
+            except FlightError as exc:
+                if required:
+                    raise
+                self.event(f"{exc}; landing is detected from the disarm instead", "WARN")
         for msg_id in UNUSED_STREAMS:
             try:
                 await self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [msg_id, -1], "")
             except FlightError:
                 pass                                  # a stream this vehicle does not have: nothing to stop
         start = self.clock()
-        kick_from = start + (LOCKSTEP_KICK_AFTER_S if self.setup.lockstep else 0.0)
+        kick_from = start + kick_after_s(self.setup.lockstep)
         while not self._telemetry.is_set():
             if self.clock() > start + TELEMETRY_TIMEOUT_S:
                 raise FlightError(Cause.NO_VEHICLE, f"no telemetry: ODOMETRY and HIGHRES_IMU not received within "
@@ -497,20 +423,6 @@ class _Flight:
                     await self._telemetry.wait()
             except TimeoutError:
                 pass
-
-    def prepare_reference(self) -> None:
-        """Take-off from where the vehicle stands onto the trajectory, then the trajectory (WithTakeoff)."""
-        est = self.estimator.estimate
-        yaw = float(yaw_from_quat(est.q_enu_flu[0]))
-        try:
-            reference = WithTakeoff(self.setup.trajectory, start_position_enu=tuple(est.p_enu[0]),
-                                         start_yaw=yaw)
-        except TrajectoryError as exc:
-            raise FlightError(Cause.ERROR, f"take-off from {np.round(est.p_enu[0], 2)} m: {exc}") from None
-        self.plan = FlightPlan(takeoff_s=reference.takeoff_duration_s, track_s=self.setup.duration_s,
-                               prestream_s=self.setup.prestream_s)
-        self.control.start(reference, self.plan)
-        self.judge = OutcomeJudge(float(est.p_enu[0, 2]))
 
     async def fly(self) -> None:
         """Stream, OFFBOARD, arm, take off, fly the trajectory (the sequencer's table)."""
@@ -598,14 +510,15 @@ class _Flight:
         """Connect, configure, fly, shut down; then stop the other loops so the group can end."""
         self._mission_task = asyncio.current_task()
         try:
-            if self._cause is not None:                # Ctrl-C during the warm-up: nothing was sent yet
+            if self.ending.cause is not None:          # Ctrl-C during the warm-up: nothing was sent yet
                 return
             await self.connect()
             await self.configure()
             refusal = start_refusal(self.status)
             if refusal is not None:
                 raise FlightError(Cause.REFUSED, refusal)
-            self.prepare_reference()
+            reference, self.plan, self.judge = prepare_reference(self.setup, self.estimator.estimate)
+            self.control.start(reference, self.plan)
             # What exists now (modules, numba dispatchers, numpy) lives for the whole flight: keep it out of the
             # collector's generations, so a full collection during the flight scans only the flight's own objects.
             gc.collect()
@@ -628,41 +541,24 @@ class _Flight:
                 raise                                 # the mission itself is cancelled (second Ctrl-C)
         except FlightError as exc:
             self.abort(exc.cause, str(exc))
-        cause = self._cause or Cause.DONE
+        cause = self.ending.cause or Cause.DONE
         problem = await self.shutdown(cause)
-        if cause is Cause.DONE and self._cause is not None:
-            cause = self._cause                       # lost during the landing: that is the cause
+        if cause is Cause.DONE and self.ending.cause is not None:
+            cause = self.ending.cause                 # lost during the landing: that is the cause
         self.phase = Phase.DONE
         self._gate.set()
         self.hook.flush()
         if problem:
             self.event(problem, "WARN")
-            if cause is Cause.DONE:
-                self._cause, self._reason = Cause.REFUSED, problem
-            else:
-                self._reason = f"{self._reason}; {problem}"
-        elif cause is Cause.INTERRUPTED and self._interrupts == 1:
-            self._reason = f"interrupted ({self._signal}): landed and disarmed"
-        elif cause is Cause.DIVERGED or self._taken_over:
-            self._reason = f"{self._reason}; landed and disarmed"
-        self._judge(cause)
-
-    def _judge(self, cause: Cause) -> None:
-        """The outcome judge's word (offboard.outcome): a flight that did not happen as flown is not complete; a
-        ground strike is named whatever else ended the flight."""
-        judge = self.judge
-        if judge is None:
-            return
-        self.summary.touchdown_m_s = judge.touchdown_speed_m_s
-        verdict = judge.verdict()
-        if verdict is None:
-            return
-        self.summary.outcome = verdict
-        self.event(verdict, "WARN")
-        if cause is Cause.DONE and self._cause is None:
-            self._cause, self._reason = Cause.GROUND, verdict
-        elif judge.struck:
-            self._reason = f"{self._reason}; {verdict}"
+        self.ending.after_shutdown(cause, problem, interrupts=self._interrupts, signal=self._signal,
+                                   taken_over=self._taken_over)
+        if self.judge is not None:                    # the outcome judge's word (offboard.outcome)
+            self.summary.touchdown_m_s = self.judge.touchdown_speed_m_s
+            verdict = self.judge.verdict()
+            if verdict is not None:
+                self.summary.outcome = verdict
+                self.event(verdict, "WARN")
+                self.ending.after_judge(cause, verdict, self.judge.struck)
 
     def finish_summary(self, wall_s: float) -> FlightSummary:
         track = self.control.track if self.control is not None else None
@@ -715,15 +611,14 @@ async def fly(setup: FlightSetup, hook: FlightHook | None = None, report: Callab
         await _run_tasks(flight)
     except* FlightError as group:
         exc = group.exceptions[0]
-        flight._cause, flight._reason = exc.cause, str(exc)
+        flight.ending.cause, flight.ending.reason = exc.cause, str(exc)
     except* Exception as group:                      # a bug: one line saying where, and a best-effort Land
-        flight._cause, flight._reason = Cause.ERROR, _internal_error(group.exceptions[0])
+        flight.ending.cause, flight.ending.reason = Cause.ERROR, _internal_error(group.exceptions[0])
         flight.emergency_land()
     finally:
         for sig, _ in INTERRUPTS:
             loop.remove_signal_handler(sig)
         conn.close()
     summary = flight.finish_summary(time.monotonic() - t_wall)
-    cause = flight._cause or Cause.DONE
-    reason = flight._reason or ("flight complete: landed and disarmed" if cause is Cause.DONE else cause.name)
+    cause, reason = flight.ending.result()
     return FlightOutcome(cause.value, reason, summary, flight.loop_stats)

@@ -12,9 +12,8 @@ Without a usable HIGHRES_IMU (its last sample refused, or none for IMU_FALLBACK_
 ODOMETRY) the estimate falls back on ODOMETRY alone: the angular acceleration is the dirty derivative of
 ODOMETRY's body rates and the acceleration that of its velocity, on ODOMETRY's time stamps (`imu_fallback`,
 counted in `stats.imu_fallback`). A controller then keeps flying on a state it can trust instead of holding an
-open-loop command: holding the last torque for the 100-300 ms of an IMU fault tilted a hovering vehicle 2-12 deg
-(once 61 deg, which the divergence guard landed) before this fallback. When the IMU comes back, its derivative
-restarts from the ODOMETRY one, bumplessly.
+open-loop command (docs/offboard-app.md, "Why it is so"). When the IMU comes back, its derivative restarts from
+the ODOMETRY one, bumplessly.
 
 Every NED/FRD -> ENU/FLU conversion goes through `mavlink_bridge.frames`. A sample with a non-finite field, a
 degenerate quaternion or an unknown frame is refused and counted; so is one not newer than the last accepted
@@ -110,11 +109,6 @@ class Estimator:
         self._last_odometry: tuple | None = None             # the fields of the last sample seen (frozen check)
         self._last_imu: tuple | None = None
         self.last_refusal = ""                                # "ODOMETRY: non-finite field" etc., for the app
-
-    @property
-    def ready(self) -> bool:
-        """Both kinds have arrived at least once."""
-        return self.odometry_time_usec >= 0 and self.imu_time_usec >= 0
 
     def odometry_age_s(self, now_s: float) -> float:
         return now_s - self.odometry_rx_s

@@ -93,7 +93,7 @@ def test_a_sample_not_newer_than_the_last_is_not_fresh_telemetry():
     assert not est.on_odometry(odometry(10), 2.0) and not est.on_odometry(odometry(9), 2.0)
     assert not est.on_highres_imu(imu(10), 2.0)
     assert est.stats.not_newer == 3 and est.odometry_age_s(2.0) == pytest.approx(1.0)
-    assert est.ready
+    assert (est.odometry_time_usec, est.imu_time_usec) == (10, 10)      # the repeats left the sample as it was
 
 
 def _ramp(est, n, t0_us=0, dt_us=4000, imu_ok=True, rate_slope=2.0, acc=1.5):
