@@ -1,19 +1,19 @@
 """The offboard app: fly a controller over MAVLink against PX4 or `sitl-plant` (issue 6; docs/offboard-app.md).
 
-One asyncio `TaskGroup` holds the concurrent loops, each with one job:
-- receive: datagrams -> messages -> estimator, vehicle status, command ACKs (one reader of the socket);
+What stays here is the connection, the flight sequence, the lockstep gate and the receive dispatch; the rules they
+apply live in modules without I/O (docs/architecture.md, "The app's rooms"). One asyncio `TaskGroup` holds the
+concurrent loops, each with one job:
+- receive: datagrams -> messages -> the telemetry intake (`offboard.intake`), vehicle status, command ACKs;
 - heartbeat: our HEARTBEAT at 1 Hz of wall time (px4-mavlink.md section 1: a GCS-type client);
 - control: one `offboard.control_step.ControlStep` and one setpoint per step, either at a fixed rate on a monotonic
-  schedule
-  (deadline misses counted, no sleep drift) or, in lockstep, once per new telemetry sample (docs/lockstep.md);
-- supervisor: the rules of `offboard.supervisor` (vehicle and telemetry loss, heartbeat gaps, stale telemetry,
-  take-over) every 20 ms on what the app observed; refused samples, e.g. a sensor fault, do not count as
-  telemetry;
+  schedule (deadline misses counted, no sleep drift) or, in lockstep, once per complete telemetry sample
+  (docs/lockstep.md);
+- supervisor: the rules of `offboard.supervisor` every 20 ms on what the app observed;
 - mission: the flight sequence of `offboard.sequencer`, then the shutdown.
-Before anything is sent, `warm_up` runs every numba kernel of the flight once (their first call loads or compiles
-them). The shutdown is one path for every cause (flight done, Ctrl-C, vehicle or telemetry lost, refusal, controller
-failure, the divergence guard of `offboard.guard`, the vehicle leaving OFFBOARD by itself): Land if airborne, wait for
-the ground, disarm, then the caller flushes the recording and the socket closes.
+Before anything is sent, `warm_up` runs every numba kernel of the flight once. The shutdown is one path for every
+cause (flight done, Ctrl-C, vehicle or telemetry lost, refusal, controller failure, the divergence guard, the
+vehicle leaving OFFBOARD by itself): Land if airborne, wait for the ground, disarm, then the caller flushes the
+recording and the socket closes.
 
 Lockstep determinism: a command the sequence sends is placed between two setpoints. The mission waits on a
 condition the control loop evaluates after each step; the step that fulfils it closes a gate, and the control
