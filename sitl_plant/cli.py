@@ -91,7 +91,8 @@ def _parser() -> _Parser:
     p.add_argument("--rt-priority", type=_number(True, integer=True), metavar="P",
                    help="run under SCHED_FIFO priority P (1-99, needs CAP_SYS_NICE): steadier real-time ticks on a "
                         "busy machine")
-    p.add_argument("--stats", metavar="FILE", help="write link and server statistics (JSON) here on exit")
+    p.add_argument("--stats", metavar="FILE", help="write link and server statistics (JSON) here on exit, "
+                                                   "replacing FILE (written beside it, then renamed)")
     p.add_argument("--exit-when-orphaned", type=_number(True), metavar="SECONDS",
                    help="for runners: exit when nothing has come in on the offboard link for SECONDS (from the "
                         "start if no client came) while disarmed on the ground")
@@ -101,7 +102,9 @@ def _parser() -> _Parser:
                         "print the state every second and the final drift")
     p.add_argument("--dt", type=_number(True), metavar="S", help="RK4 step [s], default 0.001")
     rec = p.add_argument_group("recording (rerun, docs/recording.md)")
-    rec.add_argument("--log", metavar="FILE.rrd", help="write the plant's part of the flight's recording here")
+    rec.add_argument("--log", metavar="FILE.rrd", help="write the plant's part of the flight's recording here; an "
+                                                       "existing FILE is replaced at exit, and only if the plant "
+                                                       "served (written beside it until then)")
     rec.add_argument("--recording-id", metavar="ID", help="the flight's recording id, shared with the app "
                                                           "(default: a new one)")
     rec.add_argument("--connect", metavar="URL", help="stream the recording to a viewer, e.g. "
@@ -220,16 +223,18 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         config.true_params()                       # fail here, before the sockets, on a bad vehicle
         recorder = open_recorder(args, config)     # before run() pins the process to its CPU
+        served = False                             # an existing --log file is replaced only if the plant served
         try:
             orphaned = run_process(config, hooks=() if recorder is None else (recorder,),
                                    banner=lambda line: print(line, file=sys.stderr, flush=True),
                                    stats_path=args.stats, exit_when_orphaned_s=args.exit_when_orphaned)
+            served = True
             if orphaned:
                 print(f"{PROG}: no client for {args.exit_when_orphaned:g} s, disarmed on the ground: exiting",
                       file=sys.stderr)
         finally:
             if recorder is not None:
-                recorder.close()
+                recorder.close(keep=served)
     except (ConfigError, ParamsError, ParamError, SigningKeyError, RecordingError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2

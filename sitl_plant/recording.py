@@ -7,6 +7,7 @@ docs/recording.md has the table of every entity path.
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numpy as np
 import rerun as rr
@@ -16,7 +17,7 @@ from sitl_plant.vehicle.params import VehicleParams
 from sitl_plant.vehicle.recording import (DEFAULT_PLANT_RATE_HZ, PLANT_BATTERY, PLANT_EVENTS, PLANT_WIDTH, Decimator,
                                           RowBuffer, Send, log_event, log_plant_statics, log_series_names,
                                           open_stream, plant_sends, send_scalar, time_columns)
-from sitl_plant.vehicle.recording_plan import RecordingError
+from sitl_plant.vehicle.recording_plan import RecordingError, staging_path
 
 
 def fill_plant_row(r: np.ndarray, plant: Plant, i: int = 0) -> None:
@@ -45,14 +46,23 @@ class PlantRecorder:
         self._buf = RowBuffer(PLANT_WIDTH + PLANT_BATTERY.width)     # battery columns NaN until attached
         self._battery = None
         self.label = "the plant's part"        # for messages: `open` names the file
+        self._staged: tuple[Path, Path] | None = None   # (written, replaced at the end): see `open`
         log_plant_statics(rec, params, nominal)
 
     @classmethod
     def open(cls, path: str | os.PathLike | None, recording_id: str, params: VehicleParams, *,
              connect_url: str | None = None, **kwargs) -> "PlantRecorder":
-        """Open the plant's part of recording `recording_id` (the `sitl-plant --log/--recording-id` flags)."""
-        recorder = cls(open_stream(recording_id, path, connect_url), params, **kwargs)
+        """Open the plant's part of recording `recording_id` (the `sitl-plant --log/--recording-id` flags).
+
+        An existing file at `path` is never written into: the part goes to `staging_path(path)` and replaces it in
+        `close(keep=True)` only. A new file is written in place, so that a killed plant leaves its partial part
+        where the app looks for it (offboard.recording.part_state)."""
+        target = None if path is None else Path(path)
+        staged = target is not None and target.exists()
+        written = staging_path(target) if staged else target
+        recorder = cls(open_stream(recording_id, written, connect_url), params, **kwargs)
         recorder.label = f"--log {path}" if path is not None else "--connect"
+        recorder._staged = (written, target) if staged else None
         return recorder
 
     def attach_battery(self, battery) -> None:
@@ -84,12 +94,21 @@ class PlantRecorder:
         """Send every buffered row now."""
         self._buf.drain(self._sends)
 
-    def close(self) -> None:
-        """Flush, write the footer and close the file; the part is then complete."""
-        self.flush()
+    def close(self, keep: bool = True) -> None:
+        """Flush, write the footer and close the file; the part is then complete. A part written beside an
+        existing file replaces it when `keep` (the plant served), and is deleted otherwise or on an error."""
+        staged, ok = self._staged, False
         try:
+            self.flush()
             self.rec.flush()
-        except RuntimeError as exc:        # rerun's file writer has stopped: the disk filled up, or the file went
+            self.rec.disconnect()
+            if staged is not None and keep:
+                os.replace(*staged)
+            ok = True
+        except (RuntimeError, OSError) as exc:   # rerun's writer stopped (a full disk, the file gone), or the rename
             raise RecordingError(f"{self.label}: the plant's part could not be written: {exc} (disk full?)") from None
         finally:
-            self.rec.disconnect()
+            if not ok:
+                self.rec.disconnect()
+            if staged is not None and not (ok and keep):
+                Path(staged[0]).unlink(missing_ok=True)

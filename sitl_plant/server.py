@@ -59,6 +59,7 @@ from sitl_plant.model import IDX_P, IDX_Q, IDX_U, IDX_V, IDX_W, Plant, resting_s
 from sitl_plant.onboard import IDLE
 from sitl_plant.sensors import Sensors
 from sitl_plant.vehicle import jit
+from sitl_plant.vehicle.recording_plan import staging_path
 
 M = mavlink
 MAX_REALTIME_LAG_S = 0.1          # a real-time tick later than this drops the lost time instead of catching up
@@ -834,9 +835,9 @@ async def run(config: PlantConfig, *, hooks: tuple[PlantHook, ...] = (), banner=
 
 
 def write_stats(path: str, stats: dict) -> None:
-    """The --stats file, written next to its place and renamed over it, so that a reader never sees half of it;
-    OSError names the path."""
-    tmp = f"{path}.{os.getpid()}.tmp"
+    """The --stats file, written next to its place and renamed over it, so that a reader never sees half of it
+    and an existing file is replaced only by a complete one; OSError names the path."""
+    tmp = staging_path(path)
     try:
         with open(tmp, "w") as f:
             json.dump(stats, f, indent=1)

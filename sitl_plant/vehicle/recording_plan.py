@@ -51,6 +51,14 @@ def writable_file(path: str | Path, option: str, error: type[Exception] = Record
     return p
 
 
+def staging_path(path: str | Path) -> Path:
+    """Where an output file is written while its command runs, to be renamed over `path` at the end: beside it
+    (the same file system, so the rename is atomic), hidden, named by the process, with `path`'s suffix (so an .rrd
+    stays one for rerun). An existing file is then replaced whole or not at all."""
+    p = Path(path)
+    return p.with_name(f".{p.name}.{os.getpid()}.tmp{p.suffix}")
+
+
 def check_recording_id(recording_id: str) -> str:
     if not (isinstance(recording_id, str) and recording_id):
         raise RecordingError(f"--recording-id: expected a non-empty string, got {recording_id!r}")
