@@ -47,8 +47,8 @@ from offboard.sequencer import (SETPOINT_OF_PHASE, FlightPlan, Phase, SetpointKi
                                 shutdown_plan, start_refusal)
 from offboard.setpoints import SetpointMode
 from offboard.summary import FlightSummary, finish_summary
-from offboard.supervisor import (SUPERVISOR_PERIOD_S, TELEMETRY_LOST_S, DeadlineWatch, Finding, LinkObservation,
-                                 LinkSupervisor, Verdict)
+from offboard.supervisor import (SUPERVISOR_PERIOD_S, TELEMETRY_LOST_S, DeadlineWatch, Finding, HeartbeatGate,
+                                 LinkObservation, LinkSupervisor, Verdict)
 from offboard.flight_types import (CONNECT_NOTICE_PERIOD_S, CONNECT_TIMEOUT_S, EXIT_DIVERGED, EXIT_ERROR, EXIT_INTERRUPTED,  # noqa: F401
                                    EXIT_GROUND, EXIT_LOST, EXIT_NO_VEHICLE, EXIT_OK, EXIT_REFUSED, EXIT_USAGE, Cause,
                                    FlightError,
@@ -91,6 +91,7 @@ class _Flight:
         self.quick_commands = CommandSender(conn.send, own_sysid=CLIENT_SYSID, own_compid=CLIENT_COMPID, attempts=1)
         held = "the last thrust, zero torques" if setup.mode is SetpointMode.ACTUATOR else "the last setpoint"
         self.supervisor = LinkSupervisor(setup.lockstep, held)
+        self.heartbeats = HeartbeatGate()
         self.control: ControlStep | None = None   # once the vehicle is known (its ids address the setpoints)
         self.target: tuple[int, int] | None = None
         self.phase = Phase.CONFIGURE
@@ -175,6 +176,10 @@ class _Flight:
     def _from_target(self, msg) -> bool:
         if self.target is None:
             return type(msg) is mavlink.MAVLink_heartbeat_message
+        if type(msg) is mavlink.MAVLink_heartbeat_message:
+            admitted = self.heartbeats.admit(self.target, msg.get_srcSystem(), msg.get_srcComponent(), self.clock())
+            self._act(self.heartbeats.notice)
+            return admitted
         return msg.get_srcSystem() == self.target[0] and msg.get_srcComponent() == self.target[1]
 
     def _on_heartbeat(self, msg, now: float) -> None:
@@ -185,8 +190,9 @@ class _Flight:
             if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
                 return                               # a GCS or companion, not a vehicle
             self.target = (msg.get_srcSystem(), msg.get_srcComponent())
-        for change in self.status.on_heartbeat(msg, now):
+        for change in self.status.on_heartbeat(msg, now, self.heartbeats.mode):
             self.event(change)
+        self._act(self.heartbeats.notice)
         self._heartbeat_usec = self.estimator.odometry_time_usec
         self._vehicle_seen.set()
         if self.ending.cause is None:

@@ -116,23 +116,26 @@ class VehicleStatus:
     last_heartbeat_s: float | None = None
     texts: deque[str] = field(default_factory=lambda: deque(maxlen=STATUSTEXT_KEPT))
 
-    def on_heartbeat(self, msg, now_s: float) -> list[str]:
+    def on_heartbeat(self, msg, now_s: float, mode_gate=None) -> list[str]:
         """Take a HEARTBEAT; returns one line per change worth reporting ("armed", "mode AUTO.LAND").
 
         One heartbeat never changes `armed` (issue 17: a single forged or corrupted disarmed HEARTBEAT ended a
         flight as "landed and disarmed" with the vehicle hovering): a change needs two consecutive heartbeats
         saying it, or a disarm while the land detector says on ground, or the ACK of our own arm / disarm command
-        (`on_arming_accepted`). The first heartbeat is taken as it is. `heartbeat_armed` is the last one's word."""
+        (`on_arming_accepted`). The first heartbeat is taken as it is. `heartbeat_armed` is the last one's word.
+        `mode_gate(now_s, mode, custom_mode)` gives the mode to take (offboard.supervisor.HeartbeatGate.mode)."""
         hb = decode_heartbeat(msg)
+        mode, custom_mode = (hb.mode, hb.custom_mode) if mode_gate is None else mode_gate(now_s, hb.mode,
+                                                                                            hb.custom_mode)
         first = self.last_heartbeat_s is None
         changes = []
         if first:
             self.armed = hb.armed
         elif hb.armed != self.armed and self._confirms(hb.armed):
             changes += self.on_arming_accepted(hb.armed)
-        if first or hb.custom_mode != self.custom_mode:
-            changes.append(f"mode {hb.mode.label if hb.mode else f'custom {hb.custom_mode:#x}'}")
-        self.mode, self.custom_mode = hb.mode, hb.custom_mode
+        if first or custom_mode != self.custom_mode:
+            changes.append(f"mode {mode.label if mode else f'custom {custom_mode:#x}'}")
+        self.mode, self.custom_mode = mode, custom_mode
         self.mav_type, self.heartbeat_armed, self.last_heartbeat_s = hb.mav_type, hb.armed, now_s
         return changes
 

@@ -13,6 +13,9 @@ The numbers and what each protects:
 | telemetry stale     | STALE / FRESH  | no valid ODOMETRY for TELEMETRY_STALE_S: hold the last command; and back    |
 | taken over          | TAKEN_OVER     | in OFFBOARD and armed since the take-off began, then every HEARTBEAT for    |
 |                     |                | TAKEOVER_CONFIRM_S says otherwise (one heartbeat is not enough)             |
+| heartbeat identity  | HEARTBEAT_IGNORED | the vehicle's system id from another component: ignored (HeartbeatGate)  |
+| mode change         | HEARTBEAT_IGNORED | a new mode in one HEARTBEAT only: taken once the next, within           |
+|                     |                | MODE_CONFIRM_S, says it too (HeartbeatGate)                                 |
 
 Disarmed before any telemetry every limit is GROUND_SILENCE_S (a plant compiling its kernels). In lockstep the
 plant only answers setpoints: silence and telemetry age count from the last setpoint still unanswered, and the
@@ -54,6 +57,7 @@ class Verdict(enum.Enum):
     FRESH = "fresh"                  # telemetry back: control again
     TAKEN_OVER = "taken over"        # the vehicle's failsafe or another client has it (exit 4)
     DEADLINES = "deadlines"          # real time: the control loop misses its slots (a warning)
+    HEARTBEAT_IGNORED = "heartbeat ignored"   # an impostor's, or an unconfirmed mode change (a warning)
 
 
 @dataclass(frozen=True)
@@ -181,6 +185,67 @@ class LinkSupervisor:
         what = "disarmed" if not armed else f"left OFFBOARD for {left}"
         return Finding(Verdict.TAKEN_OVER, f"the vehicle {what} during the {phase}: its failsafe or another client "
                                            f"took over")
+
+
+# One HEARTBEAT never changes the app's view of the vehicle's mode either (the armed state has the same rule in
+# offboard.sequencer.VehicleStatus): a new mode takes effect when the next heartbeat, within MODE_CONFIRM_S, says it
+# too. PX4 sends one at once on a change and then one a second, so a genuine change is seen within about a second;
+# a forged one between two genuine heartbeats never is.
+MODE_CONFIRM_S = 1.5
+HEARTBEAT_NOTICE_PERIOD_S = 1.0  # at most one line a second per kind of heartbeat set aside
+
+
+class HeartbeatGate:
+    """Which vehicle HEARTBEATs the app believes, and the mode they confirm (pure: ids, modes and times in).
+
+    - `admit(target, sysid, compid, now)`: a HEARTBEAT with the vehicle's system id from another component claims
+      the autopilot's identity without being it (a camera, a gimbal or a forger): ignored, counted in `impostors`.
+      The source address is the transport's rule: the app's socket is connected to its latched partner, so the
+      kernel drops other senders (mavlink_bridge.transport).
+    - `mode(now, mode, custom_mode)`: the confirmed (mode, custom_mode) after a heartbeat saying (mode,
+      custom_mode) at `now` [s]; a change that the next heartbeat does not repeat (in time) is ignored and counted
+      in `unconfirmed`.
+    Each returns, besides, a Finding to report (at most one a second per kind) or None, in `notice`.
+    """
+
+    def __init__(self) -> None:
+        self.confirmed: tuple | None = None          # (Px4Mode | None, custom_mode)
+        self._pending: tuple | None = None           # (mode key, first heard at [s])
+        self.impostors = 0
+        self.unconfirmed = 0
+        self.notice: Finding | None = None
+        self._noticed: dict[str, float] = {}
+
+    def admit(self, target: tuple[int, int] | None, sysid: int, compid: int, now: float) -> bool:
+        self.notice = None
+        if target is None or (sysid, compid) == target:
+            return True
+        if sysid == target[0]:
+            self.impostors += 1
+            self._notice("impostor", now, f"ignored a HEARTBEAT from {sysid}/{compid}: the vehicle's autopilot is "
+                                          f"{target[0]}/{target[1]} ({self.impostors} so far)")
+        return False
+
+    def mode(self, now: float, mode, custom_mode: int) -> tuple:
+        self.notice = None
+        key = (mode, custom_mode)
+        pending, self._pending = self._pending, None
+        if self.confirmed is None or (pending is not None and pending[0] == key
+                                      and now - pending[1] <= MODE_CONFIRM_S):
+            self.confirmed = key
+        elif key != self.confirmed:
+            self._pending = (key, now)              # the first word of a change: wait for the second
+        if pending is not None and self.confirmed != pending[0]:     # a change that the next heartbeat overruled
+            self.unconfirmed += 1
+            label = pending[0][0].label if pending[0][0] else f"custom mode {pending[0][1]:#x}"
+            self._notice("unconfirmed", now, f"one HEARTBEAT said mode {label}, the next did not: ignored "
+                                             f"({self.unconfirmed} so far)")
+        return self.confirmed
+
+    def _notice(self, kind: str, now: float, text: str) -> None:
+        if now - self._noticed.get(kind, -math.inf) >= HEARTBEAT_NOTICE_PERIOD_S:
+            self._noticed[kind] = now
+            self.notice = Finding(Verdict.HEARTBEAT_IGNORED, text)
 
 
 # A real-time flight on a busy machine misses control slots; say so while it flies, not only in the summary.

@@ -7,8 +7,9 @@ import dataclasses
 import pytest
 
 from mavlink_bridge.px4 import Px4Mode
-from offboard.supervisor import (GROUND_SILENCE_S, HEARTBEAT_LOST_S, SILENCE_LOST_S, TAKEOVER_CONFIRM_S,
-                                 TELEMETRY_LOST_S, TELEMETRY_STALE_S, LinkObservation, LinkSupervisor, Verdict)
+from offboard.supervisor import (GROUND_SILENCE_S, HEARTBEAT_LOST_S, MODE_CONFIRM_S, SILENCE_LOST_S,
+                                 TAKEOVER_CONFIRM_S, TELEMETRY_LOST_S, TELEMETRY_STALE_S, HeartbeatGate,
+                                 LinkObservation, LinkSupervisor, Verdict)
 
 
 def seen(now: float, armed: bool = True, **changes) -> LinkObservation:
@@ -144,3 +145,41 @@ def test_missed_deadlines_are_warned_about_once_within_two_seconds():
     assert found[1].text.startswith("missing control deadlines: 16% of the slots at t = 1.5 s; the machine is too "
                                     "busy for 250 Hz in real time: fly in lockstep (--lockstep)")
     assert watch.observe(2.1, 100) is None                                       # said once
+
+
+# --- the heartbeat gate: one heartbeat never changes the mode, an impostor's is ignored --------------------------
+OFFBOARD = (Px4Mode.OFFBOARD, Px4Mode.OFFBOARD.custom_mode)
+LAND = (Px4Mode.AUTO_LAND, Px4Mode.AUTO_LAND.custom_mode)
+
+
+def test_one_heartbeat_with_another_mode_changes_nothing_two_in_a_row_do():
+    gate = HeartbeatGate()
+    assert gate.mode(0.0, *OFFBOARD) == OFFBOARD and gate.notice is None       # the first is taken as it is
+    assert gate.mode(0.5, *LAND) == OFFBOARD and gate.notice is None           # one forged or corrupted ...
+    assert gate.mode(1.0, *OFFBOARD) == OFFBOARD                                # ... overruled by the next
+    assert gate.notice.verdict is Verdict.HEARTBEAT_IGNORED
+    assert gate.notice.text == "one HEARTBEAT said mode AUTO.LAND, the next did not: ignored (1 so far)"
+    assert gate.mode(2.0, *LAND) == OFFBOARD
+    assert gate.mode(2.0 + MODE_CONFIRM_S, *LAND) == LAND and gate.notice is None   # two in a row, in the window
+    assert gate.unconfirmed == 1
+
+
+def test_a_mode_change_confirmed_only_within_the_window():
+    gate = HeartbeatGate()
+    gate.mode(0.0, *OFFBOARD)
+    assert gate.mode(1.0, *LAND) == OFFBOARD
+    assert gate.mode(1.0 + MODE_CONFIRM_S + 0.1, *LAND) == OFFBOARD            # too late: a new first word
+    assert gate.mode(1.0 + MODE_CONFIRM_S + 0.2, *LAND) == LAND
+    assert gate.mode(10.0, None, 0x1234) == LAND                               # an undefined mode: the same rule
+    assert gate.mode(10.5, None, 0x1234) == (None, 0x1234) and gate.unconfirmed == 1
+
+
+def test_a_heartbeat_of_the_vehicles_system_from_another_component_is_ignored_and_counted():
+    gate = HeartbeatGate()
+    assert gate.admit(None, 1, 7, 0.0)                                          # before the vehicle is known
+    assert gate.admit((1, 1), 1, 1, 0.1) and gate.notice is None
+    assert not gate.admit((1, 1), 1, 2, 0.2) and gate.impostors == 1
+    assert gate.notice.text == "ignored a HEARTBEAT from 1/2: the vehicle's autopilot is 1/1 (1 so far)"
+    assert not gate.admit((1, 1), 1, 2, 0.3) and gate.notice is None           # one line a second at most
+    assert not gate.admit((1, 1), 1, 2, 1.3) and gate.notice is not None and gate.impostors == 3
+    assert not gate.admit((1, 1), 255, 190, 1.4) and gate.impostors == 3       # another system: not an impostor
