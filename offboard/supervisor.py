@@ -14,8 +14,8 @@ The numbers and what each protects:
 | taken over          | TAKEN_OVER     | in OFFBOARD and armed since the take-off began, then every HEARTBEAT for    |
 |                     |                | TAKEOVER_CONFIRM_S says otherwise (one heartbeat is not enough)             |
 | heartbeat identity  | HEARTBEAT_IGNORED | the vehicle's system id from another component: ignored (HeartbeatGate)  |
-| mode change         | HEARTBEAT_IGNORED | a new mode in one HEARTBEAT only: taken once the next, within           |
-|                     |                | MODE_CONFIRM_S, says it too (HeartbeatGate)                                 |
+| mode change         | HEARTBEAT_IGNORED | a new mode in one HEARTBEAT only: taken once the next one says it too   |
+|                     |                | (HeartbeatGate; the ignored ones are reported)                              |
 
 Disarmed before any telemetry every limit is GROUND_SILENCE_S (a plant compiling its kernels). In lockstep the
 plant only answers setpoints: silence and telemetry age count from the last setpoint still unanswered, and the
@@ -188,10 +188,10 @@ class LinkSupervisor:
 
 
 # One HEARTBEAT never changes the app's view of the vehicle's mode either (the armed state has the same rule in
-# offboard.sequencer.VehicleStatus): a new mode takes effect when the next heartbeat, within MODE_CONFIRM_S, says it
-# too. PX4 sends one at once on a change and then one a second, so a genuine change is seen within about a second;
-# a forged one between two genuine heartbeats never is.
-MODE_CONFIRM_S = 1.5
+# offboard.sequencer.VehicleStatus): a new mode takes effect when the next heartbeat says it too. PX4 sends one at
+# once on a change and then one a second, so a genuine change is seen within about a second (of the plant's clock:
+# counting heartbeats rather than wall seconds keeps the rule right in a slow lockstep); a forged one between two
+# genuine heartbeats never is.
 HEARTBEAT_NOTICE_PERIOD_S = 1.0  # at most one line a second per kind of heartbeat set aside
 
 
@@ -203,14 +203,14 @@ class HeartbeatGate:
       The source address is the transport's rule: the app's socket is connected to its latched partner, so the
       kernel drops other senders (mavlink_bridge.transport).
     - `mode(now, mode, custom_mode)`: the confirmed (mode, custom_mode) after a heartbeat saying (mode,
-      custom_mode) at `now` [s]; a change that the next heartbeat does not repeat (in time) is ignored and counted
-      in `unconfirmed`.
+      custom_mode) at `now` [s]; a change that the next heartbeat does not repeat is ignored and counted in
+      `unconfirmed`.
     Each returns, besides, a Finding to report (at most one a second per kind) or None, in `notice`.
     """
 
     def __init__(self) -> None:
         self.confirmed: tuple | None = None          # (Px4Mode | None, custom_mode)
-        self._pending: tuple | None = None           # (mode key, first heard at [s])
+        self._pending: tuple | None = None           # (mode key, first heard at [s]) of a change said once
         self.impostors = 0
         self.unconfirmed = 0
         self.notice: Finding | None = None
@@ -230,8 +230,7 @@ class HeartbeatGate:
         self.notice = None
         key = (mode, custom_mode)
         pending, self._pending = self._pending, None
-        if self.confirmed is None or (pending is not None and pending[0] == key
-                                      and now - pending[1] <= MODE_CONFIRM_S):
+        if self.confirmed is None or (pending is not None and pending[0] == key):
             self.confirmed = key
         elif key != self.confirmed:
             self._pending = (key, now)              # the first word of a change: wait for the second

@@ -4,8 +4,8 @@
   target, RATE per second per target for SECONDS of wall time (paced in 1 ms batches; a busy machine sends fewer),
   then one JSON line on stdout with the datagrams sent per target, the send errors and the wall time the loop took
   (the rate actually reached).
-- `spin SECONDS`: burn one CPU (pure Python arithmetic) for at most SECONDS, for `pytest --cpu-hog N`
-  (tests/conftest.py); the session stops it earlier.
+- `spin SECONDS`: burn one CPU (pure Python arithmetic) at nice 0 (where permitted) for at most SECONDS, for
+  `pytest --cpu-hog N` (tests/conftest.py); the session stops it earlier.
 """
 from __future__ import annotations
 
@@ -43,6 +43,10 @@ def flood(targets: list[tuple[str, int]], rate_hz: float, seconds: float) -> dic
 
 
 def spin(seconds: float) -> None:
+    try:                                  # nice 0 even under a niced pytest (lowering it needs root)
+        os.setpriority(os.PRIO_PROCESS, 0, 0)
+    except PermissionError:
+        pass
     end = time.monotonic() + seconds
     x = 0
     while time.monotonic() < end:

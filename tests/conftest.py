@@ -4,6 +4,9 @@
   its cases (the tests that take the `reliability` fixture; the unit checks in the same files always run); they run
   with `--reliability`, with `--reliability-results DIR`, or when its files are named on the command
   line (`pytest tests/test_reliability_kill.py`).
+- `--cpu-hog N` starts N CPU burners (tests/burners.py spin, nice 0) for the whole session and stops them at its
+  end, to run the timing-sensitive tests (marker `timing`: `pytest -m timing --cpu-hog 2`) on a busy machine
+  (issue 17, item 9). They die with the session even if it is killed (PR_SET_PDEATHSIG).
 - The `reliability` fixture collects one record per run of each case (passed, the case's figure, a note); with
   `--reliability-results DIR` they are written to DIR/reliability-results.json at the end of the session, and
   `scripts/reliability_report.py` turns that file into docs/reliability.md. A run is recorded before the test's
@@ -15,6 +18,7 @@ import json
 import math
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -22,6 +26,7 @@ import pytest
 
 RESULTS_FILE = "reliability-results.json"
 SUITE_PREFIX = "test_reliability_"
+HOG_MAX_S = 6 * 3600            # a burner's own bound, should the session fail to stop it
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -30,6 +35,28 @@ def pytest_addoption(parser: pytest.Parser) -> None:
                     help="run tests/test_reliability_*.py (skipped by default: about 4 minutes)")
     group.addoption("--reliability-results", metavar="DIR", default=None,
                     help=f"write DIR/{RESULTS_FILE} (the figures of docs/reliability.md); implies --reliability")
+    parser.addoption("--cpu-hog", type=int, default=0, metavar="N",
+                     help="load the machine with N CPU burner processes (nice 0) for the session (`-m timing`)")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "timing: wall-clock sensitive; run under load with `-m timing --cpu-hog 2`")
+    n = config.getoption("--cpu-hog")
+    if n:
+        from offboard.children import spawn
+        burner = Path(__file__).with_name("burners.py")
+        config._cpu_hogs = [spawn([sys.executable, str(burner), "spin", str(HOG_MAX_S)]) for _ in range(n)]
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    for proc in getattr(config, "_cpu_hogs", ()):
+        proc.kill()
+        proc.wait()
+
+
+def pytest_report_header(config: pytest.Config) -> str | None:
+    n = config.getoption("--cpu-hog")
+    return f"cpu-hog: {n} burner processes at nice 0 for the session" if n else None
 
 
 def _suite_requested(config: pytest.Config) -> bool:

@@ -299,6 +299,7 @@ def test_a_flight_that_never_started_leaves_an_existing_recording_as_it_was(tmp_
     assert f"not written: nothing flew: {log} left as it was" in out
 
 
+@pytest.mark.timing
 def test_a_real_time_flight_that_misses_deadlines_says_so_within_two_seconds(tmp_path, fast_land):
     """The app descheduled for 300 ms (SIGSTOP, as a loaded machine does) right after OFFBOARD, about 1 s into
     its control loop: the warning names the fixes while it flies (issue 17)."""

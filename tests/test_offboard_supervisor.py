@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 
 from mavlink_bridge.px4 import Px4Mode
-from offboard.supervisor import (GROUND_SILENCE_S, HEARTBEAT_LOST_S, MODE_CONFIRM_S, SILENCE_LOST_S,
+from offboard.supervisor import (GROUND_SILENCE_S, HEARTBEAT_LOST_S, SILENCE_LOST_S,
                                  TAKEOVER_CONFIRM_S, TELEMETRY_LOST_S, TELEMETRY_STALE_S, HeartbeatGate,
                                  LinkObservation, LinkSupervisor, Verdict)
 
@@ -160,18 +160,18 @@ def test_one_heartbeat_with_another_mode_changes_nothing_two_in_a_row_do():
     assert gate.notice.verdict is Verdict.HEARTBEAT_IGNORED
     assert gate.notice.text == "one HEARTBEAT said mode AUTO.LAND, the next did not: ignored (1 so far)"
     assert gate.mode(2.0, *LAND) == OFFBOARD
-    assert gate.mode(2.0 + MODE_CONFIRM_S, *LAND) == LAND and gate.notice is None   # two in a row, in the window
+    assert gate.mode(3.0, *LAND) == LAND and gate.notice is None               # two in a row
     assert gate.unconfirmed == 1
 
 
-def test_a_mode_change_confirmed_only_within_the_window():
+def test_a_mode_change_is_confirmed_by_the_next_heartbeat_whenever_it_comes():
     gate = HeartbeatGate()
     gate.mode(0.0, *OFFBOARD)
     assert gate.mode(1.0, *LAND) == OFFBOARD
-    assert gate.mode(1.0 + MODE_CONFIRM_S + 0.1, *LAND) == OFFBOARD            # too late: a new first word
-    assert gate.mode(1.0 + MODE_CONFIRM_S + 0.2, *LAND) == LAND
-    assert gate.mode(10.0, None, 0x1234) == LAND                               # an undefined mode: the same rule
-    assert gate.mode(10.5, None, 0x1234) == (None, 0x1234) and gate.unconfirmed == 1
+    assert gate.mode(4.0, *LAND) == LAND and gate.unconfirmed == 0      # a slow lockstep: seconds of wall time
+    assert gate.mode(10.0, None, 0x1234) == LAND                        # an undefined mode: the same rule
+    assert gate.mode(10.5, *OFFBOARD) == LAND and gate.unconfirmed == 1  # neither said twice: LAND stands
+    assert gate.mode(11.0, *OFFBOARD) == OFFBOARD
 
 
 def test_a_heartbeat_of_the_vehicles_system_from_another_component_is_ignored_and_counted():
@@ -183,3 +183,22 @@ def test_a_heartbeat_of_the_vehicles_system_from_another_component_is_ignored_an
     assert not gate.admit((1, 1), 1, 2, 0.3) and gate.notice is None           # one line a second at most
     assert not gate.admit((1, 1), 1, 2, 1.3) and gate.notice is not None and gate.impostors == 3
     assert not gate.admit((1, 1), 255, 190, 1.4) and gate.impostors == 3       # another system: not an impostor
+
+
+@pytest.mark.parametrize("share", [0.1, 0.47, 1.0])
+def test_deadline_misses_from_any_moment_are_warned_about_within_two_seconds(share):
+    """The rule, at 250 Hz with one wake-up per slot: misses that begin at any moment T and go on at `share` of the
+    slots (issue 17 measured 47 % under a load of 2-7) are warned about by T + 2 s."""
+    from offboard.supervisor import DeadlineWatch
+    period = 0.004
+    for start in (0.0, 0.37, 1.9, 12.26):
+        watch, t, owed, warned_at = DeadlineWatch(period), 0.0, 0.0, None
+        while warned_at is None and t < start + 5.0:
+            t += period
+            missed = 0
+            if t >= start:
+                owed += share
+                missed, owed = int(owed), owed - int(owed)
+            if watch.observe(t, missed) is not None:
+                warned_at = t
+        assert warned_at is not None and warned_at - start <= 2.0, (start, share, warned_at)

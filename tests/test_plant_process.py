@@ -191,6 +191,26 @@ def test_offboard_arming_rules_and_climb(tmp_path):
     assert rc == 0 and stats["final_state"]["p_enu_m"][2] > alt.altitude_local   # ENU z up, still climbing
 
 
+TIMESYNC_MARK_NS = 0x5E7_0000_0001
+
+
+def plant_time_ms_of_last_setpoint(c, hover_ned) -> float:
+    """Send one position setpoint and a TIMESYNC request in one datagram; the plant handles a datagram's frames
+    at one plant time, and answers the request with it (tc1 [ns]): the plant time [ms] of that setpoint."""
+    frames = [c.mav.set_position_target_local_ned_encode(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x9F8, *hover_ned, 0, 0,
+                                                         0, 0, 0, 0, 0, 0),
+              c.mav.timesync_encode(0, TIMESYNC_MARK_NS)]
+    data = b""
+    for msg in frames:
+        data += msg.pack(c.mav)
+        c.mav.seq = (c.mav.seq + 1) % 256
+    c.write(data)
+    reply = wait_for(c, lambda m: m.ts1 == TIMESYNC_MARK_NS and m.tc1 != 0, "TIMESYNC", 2.0)
+    assert reply is not None, "no TIMESYNC answer"
+    return reply.tc1 * 1e-6
+
+
+@pytest.mark.timing
 def test_setpoint_stream_stopped_failsafe_lands_and_disarms(tmp_path):
     with PlantProcess(tmp_path) as plant:
         c = plant.client()
@@ -206,12 +226,13 @@ def test_setpoint_stream_stopped_failsafe_lands_and_disarms(tmp_path):
             c.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x9F8, *hover, 0, 0, 0,
                                                      0, 0, 0, 0, 0)
             time.sleep(0.02)
-        drain(c)
-        # plant time just after the last setpoint arrived (an upper bound on it, by the drain's few ms)
-        last_sp = wait_for(c, lambda m: True, "ATTITUDE", 1.0).time_boot_ms
+        # The failsafe runs on the plant's clock, so both ends are measured in plant time, not by when this
+        # process got round to reading (under load that was hundreds of ms late, and the interval 700-860 ms):
+        # the last setpoint shares a datagram with a TIMESYNC, answered with the plant time it was handled at.
+        last_sp = plant_time_ms_of_last_setpoint(c, hover)
         assert wait_for(c, lambda m: True, "ODOMETRY", 1.0).z == pytest.approx(-1.0, abs=0.3)
         hb = heartbeat(c, lambda m: m.custom_mode != OFFBOARD, timeout=3.0)
-        after = wait_for(c, lambda m: True, "ATTITUDE", 1.0).time_boot_ms
+        after = wait_for(c, lambda m: True, "ATTITUDE", 1.0).time_boot_ms    # the next one sent: plant time
         assert hb.custom_mode == LAND and hb.system_status == M.MAV_STATE_CRITICAL
         assert 900 <= after - last_sp <= 1200                     # COM_OF_LOSS_T = 1 s, within 0.2 s
         texts = []

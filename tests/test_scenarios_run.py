@@ -85,6 +85,7 @@ def test_short_scenarios_end_to_end(tmp_path):
     assert not list(out.rglob(".*.tmp")) and not _children_of(out)
 
 
+@pytest.mark.timing
 def test_interrupt_stops_children_and_keeps_finished_results(tmp_path):
     short, long = _scenario(tmp_path, "first"), _scenario(tmp_path, "second", duration=300.0)
     out = tmp_path / "runs"

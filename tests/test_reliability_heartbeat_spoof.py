@@ -1,0 +1,77 @@
+"""One heartbeat never ends a flight (issue 17): single forged HEARTBEATs injected into a lockstep hover, each
+saying "disarmed, AUTO.LOITER", change neither the app's armed state nor its mode, and a HEARTBEAT claiming the
+vehicle's system id from another component is ignored and counted (offboard.supervisor.HeartbeatGate).
+
+- From another local port: the app's socket is connected to the plant (mavlink_bridge.transport), so the kernel
+  drops it before the app sees it.
+- From the plant's own address and port (a raw socket: needs root; without it that part skips with the reason):
+  it reaches the app's parser, one as the autopilot (1/1), one as component 1/2.
+"""
+from __future__ import annotations
+
+import re
+import socket
+import time
+
+import pytest
+
+from mavlink_bridge import messages as mm
+from mavlink_bridge.codec import mavlink as C
+from mavlink_bridge.link import Link
+from reliability_harness import FAST_LAND, start_flight
+from test_reliability_security import _can_raw, spoof
+
+LOITER = (3 << 24) | (4 << 16)         # AUTO.LOITER
+
+
+def forged_heartbeat(compid: int) -> bytes:
+    """A HEARTBEAT of system 1 / `compid`: a PX4 quadrotor, disarmed, in AUTO.LOITER."""
+    msg = mm.heartbeat(mav_type=C.MAV_TYPE_QUADROTOR, autopilot=C.MAV_AUTOPILOT_PX4,
+                       base_mode=C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode=LOITER,
+                       system_status=C.MAV_STATE_STANDBY)
+    return Link(1, compid).encode(msg)
+
+
+def test_single_forged_heartbeats_mid_flight_change_nothing(tmp_path, reliability):
+    case = "security/heartbeat-spoof"
+    raw_reason = _can_raw()
+    reliability.case(case, family="security", title="single forged HEARTBEATs (disarmed, AUTO.LOITER) mid-hover, "
+                                                    "from another local port and from the plant's own port, as "
+                                                    "1/1 and as 1/2, lockstep",
+                     expectation="no armed or mode change in the app; the 1/2 one ignored and counted; the flight "
+                                 "completes", figure="forged heartbeats that reached the app", unit="count")
+    flight = start_flight(tmp_path, {"params": FAST_LAND}, ["--trajectory", "hover:z=1", "--duration", "12"],
+                          lockstep=True)
+    plant, sent_raw = flight.plant, 0
+    stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    stranger.bind(("127.0.0.1", 0))
+    raw = None if raw_reason else socket.socket(socket.AF_INET, socket.SOCK_RAW, socket.IPPROTO_RAW)
+    try:
+        assert flight.app.out.wait(r"\] track: "), flight.app.text
+        stranger.sendto(forged_heartbeat(1), ("127.0.0.1", plant.app_port))
+        if raw is not None:
+            for compid in (1, 2):
+                time.sleep(1.0)            # a genuine heartbeat comes between the two forgeries
+                spoof(raw, plant.port, plant.app_port, forged_heartbeat(compid))
+                sent_raw += 1
+        rc, down, prc, _ = flight.fly_to_end()
+    finally:
+        stranger.close()
+        if raw is not None:
+            raw.close()
+        flight.close()
+    out = flight.app.out.text
+    flown = out.split("landing (AUTO.LAND)")[0]
+    checks = {
+        "flight complete": rc == 0 and down and prc == 0 and "flight complete" in out,
+        "no armed or mode change while flying": not re.search(r"\] (disarmed|mode AUTO\.LOITER)", flown),
+    }
+    if raw is not None:
+        checks["the 1/1 one reported as ignored"] = "one HEARTBEAT said mode AUTO.LOITER, the next did not" in out
+        checks["the 1/2 one ignored and counted"] = "ignored a HEARTBEAT from 1/2: the vehicle's autopilot is 1/1" in out
+    failed = [k for k, v in checks.items() if not v]
+    note = f"exit {rc}; raw-socket part: {'sent 2' if raw is not None else raw_reason}"
+    reliability.run(case, not failed, sent_raw, note + (f"; failed: {failed}" if failed else ""))
+    assert not failed, (failed, out[-1500:])
+    if raw is None:
+        pytest.skip(f"the spoofed-source part: {raw_reason}")
