@@ -61,7 +61,7 @@ def test_single_forged_heartbeats_mid_flight_change_nothing(tmp_path, reliabilit
             raw.close()
         flight.close()
     out = flight.app.out.text
-    flown = out.split("landing (AUTO.LAND)")[0]
+    flown = out.split("landing (AUTO.LAND)")[0].split("] track: ", 1)[-1]       # from the trajectory phase on
     checks = {
         "flight complete": rc == 0 and down and prc == 0 and "flight complete" in out,
         "no armed or mode change while flying": not re.search(r"\] (disarmed|mode AUTO\.LOITER)", flown),

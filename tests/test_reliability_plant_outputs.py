@@ -53,7 +53,9 @@ def _staged(folder: Path) -> list[str]:
     return sorted(p.name for p in folder.iterdir() if ".tmp" in p.name)
 
 
-def _old_files(folder: Path) -> tuple[Path, Path]:
+def _old_files(folder: Path, reliability, case: str, title: str, expectation: str) -> tuple[Path, Path]:
+    """Describe the case (files counted), and an earlier --log and --stats file in `folder`."""
+    reliability.case(case, family="files", title=title, expectation=expectation, figure="files", unit="count")
     log, stats = folder / "plant.rrd", folder / "stats.json"
     log.write_bytes(OLD_LOG)
     stats.write_bytes(OLD_STATS)
@@ -62,10 +64,9 @@ def _old_files(folder: Path) -> tuple[Path, Path]:
 
 def test_a_plant_that_never_served_leaves_existing_files_as_they_were(tmp_path, reliability):
     case = "files/plant-outputs-kept"
-    reliability.case(case, family="files", title="sitl-plant --log and --stats onto existing files, its port in use",
-                     expectation="exit 2, one line; both files byte for byte as they were, no temporary left",
-                     figure="files kept", unit="count")
-    log, stats = _old_files(tmp_path)
+    log, stats = _old_files(tmp_path, reliability, case, "sitl-plant --log and --stats onto existing files, its "
+                                                         "port in use", "exit 2, one line; both files byte for "
+                                                                        "byte as they were, no temporary left")
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
         busy.bind(("127.0.0.1", 0))
         res = subprocess.run([sys.executable, "-m", "sitl_plant", "--port", str(busy.getsockname()[1]),
@@ -81,10 +82,9 @@ def test_a_plant_that_never_served_leaves_existing_files_as_they_were(tmp_path, 
 
 def test_a_plant_that_served_replaces_them_whole(tmp_path, reliability):
     case = "files/plant-outputs-replaced"
-    reliability.case(case, family="files", title="sitl-plant --log and --stats onto existing files, served, SIGINT",
-                     expectation="exit 0; the recording verifies, the statistics are JSON; no temporary left",
-                     figure="files replaced", unit="count")
-    log, stats = _old_files(tmp_path)
+    log, stats = _old_files(tmp_path, reliability, case, "sitl-plant --log and --stats onto existing files, "
+                                                         "served, SIGINT", "exit 0; the recording verifies, the "
+                                                                           "statistics are JSON; no temporary left")
     rc, err = _serve_and_stop("--log", str(log), "--stats", str(stats))
     replaced = (verify(log) is None) + ("links" in json.loads(stats.read_text() or "{}"))
     ok = rc == 0 and replaced == 2 and not _staged(tmp_path)
