@@ -221,11 +221,14 @@ def test_setpoint_stream_stopped_failsafe_lands_and_disarms(tmp_path):
             time.sleep(0.02)
         assert command(c, M.MAV_CMD_DO_SET_MODE, 1, 6, 0) == 0
         assert command(c, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-        t_end = time.monotonic() + 3.0
-        while time.monotonic() < t_end:    # fly to 1 m and hold
+        t_min, t_end = time.monotonic() + 3.0, time.monotonic() + 30.0
+        z_ned = 0.0
+        while time.monotonic() < t_min or (abs(z_ned - hover[2]) > 0.2 and time.monotonic() < t_end):
             c.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x9F8, *hover, 0, 0, 0,
-                                                     0, 0, 0, 0, 0)
-            time.sleep(0.02)
+                                                     0, 0, 0, 0, 0)    # fly to 1 m and hold (a busy plant's
+            time.sleep(0.02)                                           # clock runs slow: until it is there)
+            while (odo := c.recv_match(type="ODOMETRY", blocking=False)) is not None:
+                z_ned = odo.z
         # The failsafe runs on the plant's clock, so both ends are measured in plant time, not by when this
         # process got round to reading (under load that was hundreds of ms late, and the interval 700-860 ms):
         # the last setpoint shares a datagram with a TIMESYNC, answered with the plant time it was handled at.
