@@ -5,6 +5,9 @@
                     [--seeds 10] [--duration 30] [--out DIR] [ENGINE] [--mavlink] [--png FILE]
     ENGINE: [--jobs N | --cluster tcp://HOST:8786 | --scheduler-file FILE] [--no-dashboard] (scenarios.engine:
     default a local Dask cluster of one worker per core; --jobs 1 in this process)
+    scenarios tune CONTROLLER [--budget 48] [--seed 0] [ENGINE]
+    scenarios compare [--rows KEYS] [--levels 0,0.1,0.2,0.3] [--settings off,step,ramp] [--vehicles 30]
+                      [--protocol realistic] [--out DIR] [--docs] [ENGINE]
     scenarios list
     scenarios check FILE|NAME...
 
@@ -185,6 +188,28 @@ def cmd_tune(args: argparse.Namespace) -> int:
         return tune.cmd_tune(args, evaluate_many=tune.on_engine(engine))
 
 
+def cmd_compare(args: argparse.Namespace) -> int:
+    """`scenarios compare`: every row's flights on the engine, then the tables (and with --docs the docs)."""
+    from scenarios import compare, compare_report
+    from scenarios.progress import Progress
+    try:
+        grid = compare.grid_from_args(args)
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
+    out = _out_dir(args.out or _timestamp_dir() / "compare")
+    tasks = compare.chunks(grid)
+    print(f"scenarios: compare: {len(grid.rows)} rows x {len(grid.cases)} flights under protocol {grid.protocol} "
+          f"({len(tasks)} batches) -> {out}", flush=True)
+    with _engine(args) as engine, Progress(len(tasks), "chunks") as progress:
+        result = compare.run_comparison(grid, engine, progress.done, "scenarios " + " ".join(sys.argv[1:]))
+    for line in compare_report.write_outputs(result, out) + (compare_report.write_docs(result) if args.docs else []):
+        print(f"scenarios: {line}", flush=True)
+    diverged = sum(c["diverged"] for c in result.cells)
+    print(f"scenarios: compare done in {result.wall_s:.1f} s; {diverged} of {len(result.flights)} flights "
+          "diverged (shown in the tables)", flush=True)
+    return EXIT_OK
+
+
 def _sweep_on(engine, grid, out: Path, mavlink: bool):
     """The sweep's rows and cells on `engine`, with a progress bar; sweep_vehicles.csv (or each flight's files)
     written as results arrive."""
@@ -260,6 +285,10 @@ def build_parser() -> argparse.ArgumentParser:
     tune = add_tune_parser(sub, _positive_int)
     _add_engine_options(tune, "trials")
     tune.set_defaults(func=cmd_tune)
+    from scenarios.compare import add_parser as add_compare_parser
+    compare = add_compare_parser(sub, _positive_int, _list(float), _list(str))
+    _add_engine_options(compare, "batches")
+    compare.set_defaults(func=cmd_compare)
     ls = sub.add_parser("list", help="the shipped scenarios")
     ls.set_defaults(func=cmd_list)
     check = sub.add_parser("check", help="validate scenario files without running them")
