@@ -253,7 +253,8 @@ def tune(controller: str, *, budget: int = 48, batch: int = 8, seed: int = 0, pr
                           f"{len(seeds)} vehicles +-{TRAIN_LEVEL * 100:g} %, {DISTURBANCE_N:g} N paper sinusoid "
                           f"from {DISTURBANCE_T0_S:g} s; diverged = {DIVERGED_M:g} m; + {SATURATION_M_PER_S:g} m "
                           f"per s saturated; infeasible = {INFEASIBLE_M:g} m"),
-            "training_seeds": f"{min(seeds)}-{max(seeds)}", "start_objective_m": results[0]["objective"],
+            "training_seeds": f"{min(seeds)}-{max(seeds)}",
+            "feasible_trials": sum(r["feasible"] for r in results), "start_objective_m": results[0]["objective"],
             "final_objective_m": best.value, "wall_s": round(time.perf_counter() - t0, 1)}
     return TuneResult(controller, dict(best.params), results[best.number], results[0], prov,
                       [r["objective"] for r in results])
@@ -334,6 +335,8 @@ def cmd_tune(args, evaluate_many: Callable = evaluate_many) -> int:
             raise TuneError("optuna is not installed: pip install 'mrise-offboard[tune]'") from None
         result = tune(args.controller, budget=args.budget, batch=args.batch, seed=args.seed, protocol=args.protocol,
                       gains=args.gains, evaluate_many=evaluate_many, log=lambda line: print(line, flush=True))
+        result.provenance.update(command="scenarios " + " ".join(sys.argv[1:]),
+                                 date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()))
         write_tuned(result, out, args.gains)
     except (TuneError, GainsError, ProtocolError) as exc:
         sys.stderr.write(f"scenarios: error: {exc}\n")
