@@ -13,6 +13,8 @@
 
 Exit status: 0 every criterion passed; 1 a criterion failed (named on stderr); 2 a bad file, key or option (one
 line, before anything runs); 130 interrupted (Ctrl-C: the children are stopped, finished scenarios are written).
+`scenarios compare` has no pass criteria: a diverged flight is a measured result (counted in every table and on
+its last line; the paper gains always diverge), so it exits 0 once the comparison ran.
 """
 from __future__ import annotations
 

@@ -138,7 +138,7 @@ def markdown_body(comp, heading: str = "##") -> list[str]:
     if iso:
         lines += [f"{heading} Adaptation isolated (shipped gains, lambda1(0) and alpha_F varied)", ""]
         for s in g.settings:
-            lines += [f"{SETTING_TEXT[s].capitalize()}:", "", *cell_table(comp, iso, s), ""]
+            lines += [f"{SETTING_TEXT[s][0].upper()}{SETTING_TEXT[s][1:]}:", "", *cell_table(comp, iso, s), ""]
     if comp.tests:
         lines += [f"{heading} Paired t-tests, adaptive against frozen MRISE (same vehicles, same noise)", "",
                   "Negative differences: adaptive better. One-sided p of H0 \"adaptive is not better\".", "",
