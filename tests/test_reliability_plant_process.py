@@ -84,19 +84,16 @@ def test_list_params_into_a_closed_pipe_exits_quietly():
     assert r.returncode == 0 and r.stderr == "" and r.stdout.count("\n") == 1, (r.returncode, r.stderr)
 
 
-def test_a_plant_whose_client_is_gone_exits_by_itself_when_asked(tmp_path, reliability):
-    case = "process/plant-orphaned"
-    reliability.case(case, family="process", title="sitl-plant --exit-when-orphaned 2: the client talks for 3 s, "
-                                                   "then goes away; the vehicle is disarmed on the ground",
-                     expectation="alive while the client talks; exits 0 by itself about 2 s after it went, "
-                                 "statistics written",
-                     figure="exit after the client went", unit="s")
-    plant = Plant(tmp_path, {}, "--exit-when-orphaned", "2").start()
+def _client_comes_and_goes(plant, *, silent_s: float, talk_s: float) -> tuple[bool, bool, int | None, float]:
+    """No client for `silent_s`, then a client on the plant's remote port sends HEARTBEATs for `talk_s` and goes:
+    (alive while it talked, alive before it came, the plant's exit code, seconds from its going to the exit)."""
     client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     client.bind(("127.0.0.1", plant.app_port))          # where the plant's offboard link sends: its client
     link = Link(245, 190)
     try:
-        end = time.monotonic() + 3.0
+        time.sleep(silent_s)
+        alive_before = plant.alive
+        end = time.monotonic() + talk_s
         while time.monotonic() < end:
             client.sendto(link.encode(mm.heartbeat()), ("127.0.0.1", plant.port))
             time.sleep(0.2)
@@ -108,6 +105,18 @@ def test_a_plant_whose_client_is_gone_exits_by_itself_when_asked(tmp_path, relia
         client.close()
         if plant.alive:
             plant.kill()
+    return alive_while_talking, alive_before, rc, after_s
+
+
+def test_a_plant_whose_client_is_gone_exits_by_itself_when_asked(tmp_path, reliability):
+    case = "process/plant-orphaned"
+    reliability.case(case, family="process", title="sitl-plant --exit-when-orphaned 2: the client talks for 3 s, "
+                                                   "then goes away; the vehicle is disarmed on the ground",
+                     expectation="alive while the client talks; exits 0 by itself about 2 s after it went, "
+                                 "statistics written",
+                     figure="exit after the client went", unit="s")
+    plant = Plant(tmp_path, {}, "--exit-when-orphaned", "2").start()
+    alive_while_talking, _, rc, after_s = _client_comes_and_goes(plant, silent_s=0.0, talk_s=3.0)
     stats = json.loads(plant.stats_path.read_text()) if plant.stats_path.exists() else {}
     ok = (alive_while_talking and rc == 0 and 1.5 <= after_s <= HANG_S and "server" in stats
           and "no client for 2 s, disarmed on the ground: exiting" in plant.err.text)
@@ -124,23 +133,7 @@ def test_a_plant_waits_for_its_first_client_longer_than_the_orphan_limit(tmp_pat
                      expectation="alive while no client came; exits 0 about 1 s after the client went",
                      figure="exit after the client went", unit="s")
     plant = Plant(tmp_path, {}, "--exit-when-orphaned", "1").start()
-    client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    client.bind(("127.0.0.1", plant.app_port))
-    link = Link(245, 190)
-    try:
-        time.sleep(4.0)
-        alive_before_client = plant.alive
-        end = time.monotonic() + 1.0
-        while time.monotonic() < end:
-            client.sendto(link.encode(mm.heartbeat()), ("127.0.0.1", plant.port))
-            time.sleep(0.2)
-        gone = time.monotonic()
-        rc = plant.proc.wait(timeout=HANG_S)
-        after_s = time.monotonic() - gone
-    finally:
-        client.close()
-        if plant.alive:
-            plant.kill()
+    _, alive_before_client, rc, after_s = _client_comes_and_goes(plant, silent_s=4.0, talk_s=1.0)
     ok = alive_before_client and rc == 0 and 0.5 <= after_s <= HANG_S and "no client for 1 s" in plant.err.text
     reliability.run(case, ok, after_s, plant.err.text.strip().splitlines()[-1][:120])
     assert ok, (alive_before_client, rc, after_s, plant.err.text)

@@ -133,11 +133,12 @@ def _fly(workdir, fault: dict) -> dict:
             "err": flight.app.err.text, "tracking": flight.app.tracking()}
 
 
-# KNOWN REGRESSION (session 4, found after the merges, not yet bisected): in real time a refused or frozen sample
-# now tilts the hovering vehicle past the guard's 60 deg in many runs (quiet machine: 22 of 33 runs failed, the
-# rest as before); every case's figures stay in docs/reliability.md as FAILED. Marked xfail so that the rest of
-# the suite guards the tree meanwhile; not strict, and to be removed with the fix (issue 17).
-@pytest.mark.xfail(reason="known regression: sensor-fault hold tilts the vehicle in real time (issue 17)",
+# KNOWN WEAKNESS (issue 17; measured session 5, quiet machine, 4 real-time pairs on 2 cores as below): 17 of 33 runs
+# pass on the tree of session 4's merges against 29 of 33 on 90f5ffb, run the same way; most failures tilt past the
+# guard's 60 deg about 1.5 s into the take-off, before any fault, so the take-off of concurrent real-time flights is
+# the lead, not the refusal rules. Under load (9-26) both trees fail alike (1 and 0 of 33). Every case's figures
+# stay in docs/reliability.md as FAILED; marked xfail (not strict) so that the rest of the suite guards the tree.
+@pytest.mark.xfail(reason="known weakness: concurrent real-time take-offs tilt past the guard (issue 17)",
                    strict=False)
 def test_sensor_faults_are_refused_held_or_landed_and_logged(tmp_path, reliability):
     runs = [(name, k) for k in range(RUNS) for name in CASES]
