@@ -134,9 +134,9 @@ def _fly(workdir, fault: dict) -> dict:
 
 
 # KNOWN WEAKNESS (issue 17; measured session 5, quiet machine, 4 real-time pairs on 2 cores as below): 17 of 33 runs
-# pass on the tree of session 4's merges against 29 of 33 on 90f5ffb, run the same way; most failures tilt past the
-# guard's 60 deg about 1.5 s into the take-off, before any fault, so the take-off of concurrent real-time flights is
-# the lead, not the refusal rules. Under load (9-26) both trees fail alike (1 and 0 of 33). Every case's figures
+# pass on the tree of session 4's merges against 29 of 33 on 90f5ffb, run the same way; 6 of the 17 failures tilt
+# past the guard's 60 deg about 1.5 s into the take-off, before any fault, so the take-off of concurrent real-time
+# flights is one lead, the refusal rules another (not bisected). Under load (9-26) both trees fail alike (1 and 0 of 33). Every case's figures
 # stay in docs/reliability.md as FAILED; marked xfail (not strict) so that the rest of the suite guards the tree.
 @pytest.mark.xfail(reason="known weakness: concurrent real-time take-offs tilt past the guard (issue 17)",
                    strict=False)
