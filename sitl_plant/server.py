@@ -287,15 +287,15 @@ class PlantServer:
 
     async def _orphan_watch(self, seconds: float) -> None:
         """Stop once nothing has come in on the offboard link for `seconds` of wall time (counted from the start,
-        and at least NO_CLIENT_YET_S, when no client ever came) while the vehicle is disarmed on the ground: the runner that started this
-        plant and its client are gone (`sitl-plant --exit-when-orphaned`)."""
+        and at least NO_CLIENT_YET_S, when no client ever came) while the vehicle is disarmed on the ground: the
+        runner that started this plant and its client are gone (`sitl-plant --exit-when-orphaned`)."""
         while True:
             await asyncio.sleep(min(1.0, seconds / 4))
             c = self.commander
             limit = seconds if self._client_seen else max(seconds, NO_CLIENT_YET_S)
             if not c.armed and c.landed and time.monotonic() - self._last_client_rx >= limit:
                 self.orphaned = True
-                self._event(f"no client for {seconds:g} s, disarmed on the ground: exiting", "WARN")
+                self._event(f"no client for {limit:g} s, disarmed on the ground: exiting", "WARN")
                 self._stop.set()
                 return
 
