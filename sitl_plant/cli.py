@@ -230,8 +230,7 @@ def main(argv: list[str] | None = None) -> int:
                                    stats_path=args.stats, exit_when_orphaned_s=args.exit_when_orphaned)
             served = True
             if orphaned:
-                print(f"{PROG}: no client for {args.exit_when_orphaned:g} s, disarmed on the ground: exiting",
-                      file=sys.stderr)
+                print(f"{PROG}: {orphaned}", file=sys.stderr)
         finally:
             if recorder is not None:
                 recorder.close(keep=served)

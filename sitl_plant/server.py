@@ -174,7 +174,7 @@ class PlantServer:
         self._status_key = self.commander.status_key()
         self._last_client_rx = time.monotonic()      # the offboard link's last datagram (wall), or the start
         self._client_seen = False                    # a datagram came in on the offboard link
-        self.orphaned = False                        # stopped by the orphan watch
+        self.orphaned: str | None = None             # why the orphan watch stopped the plant
         self._snapshot: telemetry.Snapshot | None = None
         self._imu_cache: tuple[float, object] | None = None
         self._last_odometry_t = -1.0
@@ -294,8 +294,8 @@ class PlantServer:
             c = self.commander
             limit = seconds if self._client_seen else max(seconds, NO_CLIENT_YET_S)
             if not c.armed and c.landed and time.monotonic() - self._last_client_rx >= limit:
-                self.orphaned = True
-                self._event(f"no client for {limit:g} s, disarmed on the ground: exiting", "WARN")
+                self.orphaned = f"no client for {limit:g} s, disarmed on the ground: exiting"
+                self._event(self.orphaned, "WARN")
                 self._stop.set()
                 return
 
@@ -796,7 +796,7 @@ _HANDLERS = {
 
 
 def run_process(config: PlantConfig, *, hooks: tuple[PlantHook, ...] = (), banner=None,
-                stats_path: str | None = None, exit_when_orphaned_s: float | None = None) -> bool:
+                stats_path: str | None = None, exit_when_orphaned_s: float | None = None) -> str | None:
     """`run` on an event loop whose selector is select(): its timeout has microsecond resolution where epoll
     rounds up to whole milliseconds, which would put up to 1 ms of jitter on every real-time tick (with two or
     three sockets select() costs nothing)."""
@@ -806,9 +806,9 @@ def run_process(config: PlantConfig, *, hooks: tuple[PlantHook, ...] = (), banne
 
 
 async def run(config: PlantConfig, *, hooks: tuple[PlantHook, ...] = (), banner=None,
-              stats_path: str | None = None, exit_when_orphaned_s: float | None = None) -> bool:
+              stats_path: str | None = None, exit_when_orphaned_s: float | None = None) -> str | None:
     """The whole process: open, banner, serve until SIGINT/SIGTERM/SIGHUP (or orphaned), close, write the
-    statistics file. True when the orphan watch ended it."""
+    statistics file. The orphan watch's reason when it ended it, else None."""
     if config.rt_priority is not None:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(config.rt_priority))
