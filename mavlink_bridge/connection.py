@@ -1,10 +1,11 @@
 """A Link over a UdpEndpoint: what the plant server and the offboard app hold. Still thin: no tasks inside."""
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable
 
 from mavlink_bridge.codec import MAVLinkMessage
-from mavlink_bridge.link import Link, LinkEvent
+from mavlink_bridge.link import Link, LinkEvent, starts_with_frame
 from mavlink_bridge.signing import Signer
 from mavlink_bridge.transport import Address, EndpointSpec, Partner, UdpEndpoint
 
@@ -18,9 +19,15 @@ class MavConnection:
 
     @classmethod
     async def open(cls, endpoint: str | EndpointSpec, *, sysid: int, compid: int, remote: Address | str | None = None,
-                   partner: Partner = Partner.PX4, signer: Signer | None = None) -> "MavConnection":
+                   partner: Partner = Partner.PX4, signer: Signer | None = None,
+                   latch_on_frame: bool = False) -> "MavConnection":
+        """`latch_on_frame`: latch a partner only on a datagram that opens with a whole MAVLink frame (signed with
+        `signer`'s key when there is one), so junk sent before the peer speaks cannot take the link."""
         link = Link(sysid, compid, signer=signer)
-        return cls(link, await UdpEndpoint.open(endpoint, remote=remote, partner=partner))
+        latch_when = None
+        if latch_on_frame:
+            latch_when = functools.partial(starts_with_frame, key=None if signer is None else signer.key)
+        return cls(link, await UdpEndpoint.open(endpoint, remote=remote, partner=partner, latch_when=latch_when))
 
     def send(self, msg: MAVLinkMessage) -> bool:
         """Encode and send `msg` alone in a datagram; False when there is nobody to send to (see UdpEndpoint)."""

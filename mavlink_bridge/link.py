@@ -20,6 +20,7 @@ sequence 0 and the same COMMAND_LONG every run) and is delivered (`restarts`). T
 """
 from __future__ import annotations
 
+import hashlib
 import struct
 import time
 from collections.abc import Callable
@@ -43,6 +44,25 @@ MAX_FRAMES_PER_DATAGRAM = 32
 DUPLICATE_WINDOW_S = 0.1
 _HEADER_V1_PLUS_CRC = HEADER_LEN_V1 + CRC_LEN
 _MAVLinkHeader = mavlink.MAVLink_header
+
+
+def starts_with_frame(data: bytes, key: bytes | None = None) -> bool:
+    """True if `data` opens with a whole MAVLink 2 frame of a known message whose CRC checks (and, given the
+    signing `key`, whose signature does): what a MAVLink peer's datagram looks like, unlike junk. An endpoint
+    latches its partner only on such a datagram (UdpEndpoint `latch_when`), so junk sent before the vehicle
+    speaks cannot take the link. Replay and sequence rules are Link's, once a partner is latched."""
+    n = len(data)
+    if n < HEADER_LEN + CRC_LEN or data[0] != MAGIC_V2 or data[2] & ~IFLAG_SIGNED:
+        return False
+    crc_at = HEADER_LEN + data[1]
+    signed = bool(data[2] & IFLAG_SIGNED)
+    end = crc_at + CRC_LEN + (SIGNATURE_LEN if signed else 0)
+    spec = SPECS.get(data[7] | data[8] << 8 | data[9] << 16)
+    if end > n or spec is None or frame_crc(data[1:crc_at], spec.crc_extra) != (data[crc_at] | data[crc_at + 1] << 8):
+        return False
+    if key is None:
+        return True
+    return signed and hashlib.sha256(key + data[:end - 6]).digest()[:6] == data[end - 6:end]
 
 
 @dataclass(frozen=True, slots=True)

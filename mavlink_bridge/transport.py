@@ -43,6 +43,7 @@ import re
 import socket
 import threading
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 
 from mavlink_bridge.px4 import PARTNER_LATCH_ANY_HOST_S
@@ -162,7 +163,8 @@ class EndpointStats:
     datagrams_out: int = 0
     bytes_out: int = 0
     foreign_ignored: int = 0        # from an address other than the latched partner
-    unlatched_ignored: int = 0      # before a partner was latched, from an address not yet eligible (PX4 rule)
+    unlatched_ignored: int = 0      # before a partner was latched: an address not yet eligible (PX4 rule), or
+                                    # a datagram `latch_when` refused (junk)
     no_destination: int = 0         # send() with neither a partner nor a remote
     send_errors: int = 0            # OSError from the socket (ECONNREFUSED, ENETUNREACH, ...)
     rx_overflow: int = 0            # dropped because the reader fell RX_QUEUE_LEN datagrams behind
@@ -192,8 +194,10 @@ class UdpEndpoint(asyncio.DatagramProtocol):
     """One UDP socket, its partner and a receive queue. Make one with `await UdpEndpoint.open(...)`."""
 
     def __init__(self, spec: EndpointSpec, remote: Address | None, partner: Partner, queue_len: int,
-                 latch_any_host_after_s: float, rx_rate_hz: float = RX_RATE_HZ):
+                 latch_any_host_after_s: float, rx_rate_hz: float = RX_RATE_HZ,
+                 latch_when: Callable[[bytes], bool] | None = None):
         self.spec = spec
+        self.latch_when = latch_when
         self.remote = remote
         self.policy = partner
         self.latch_any_host_after_s = latch_any_host_after_s
@@ -214,10 +218,12 @@ class UdpEndpoint(asyncio.DatagramProtocol):
     async def open(cls, endpoint: str | EndpointSpec, *, remote: Address | str | None = None,
                    partner: Partner = Partner.PX4, queue_len: int = RX_QUEUE_LEN,
                    latch_any_host_after_s: float = PARTNER_LATCH_ANY_HOST_S,
-                   rx_rate_hz: float = RX_RATE_HZ) -> "UdpEndpoint":
+                   rx_rate_hz: float = RX_RATE_HZ,
+                   latch_when: Callable[[bytes], bool] | None = None) -> "UdpEndpoint":
         """Bind or connect as `endpoint` says. `remote` ("HOST:PORT" or a tuple) is where a bound endpoint sends
         before it has a partner; `latch_any_host_after_s` is PX4's 3 s for non-loopback partners; `rx_rate_hz` the
-        partner's datagram rate, which sizes the receive buffer (rcvbuf_request)."""
+        partner's datagram rate, which sizes the receive buffer (rcvbuf_request); `latch_when(datagram)`, if given,
+        must hold for the datagram that latches a partner (the app's: a whole MAVLink frame, link.starts_with_frame)."""
         spec = parse_endpoint(endpoint) if isinstance(endpoint, str) else endpoint
         if isinstance(remote, str):
             r = parse_endpoint(f"udpout:{remote}")
@@ -225,7 +231,7 @@ class UdpEndpoint(asyncio.DatagramProtocol):
         if spec.mode == "connect":
             remote = (spec.host, spec.port)
         loop = asyncio.get_running_loop()
-        self = cls(spec, remote, partner, queue_len, latch_any_host_after_s, rx_rate_hz)
+        self = cls(spec, remote, partner, queue_len, latch_any_host_after_s, rx_rate_hz, latch_when)
         try:
             if spec.mode == "connect":
                 await loop.create_datagram_endpoint(lambda: self, remote_addr=remote)
@@ -256,7 +262,7 @@ class UdpEndpoint(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: tuple) -> None:
         source = (addr[0], addr[1])
-        if self._filter and source != self.partner and not self._accept_new_partner(source):
+        if self._filter and source != self.partner and not self._accept_new_partner(source, data):
             return
         stats = self.stats
         stats.datagrams_in += 1
@@ -269,8 +275,8 @@ class UdpEndpoint(asyncio.DatagramProtocol):
         if waiter is not None and not waiter.done():
             waiter.set_result(None)
 
-    def _accept_new_partner(self, source: Address) -> bool:
-        """Apply the partner policy to a datagram from `source`, which is not the current partner."""
+    def _accept_new_partner(self, source: Address, data: bytes) -> bool:
+        """Apply the partner policy to a datagram `data` from `source`, which is not the current partner."""
         if self.policy is Partner.LAST:
             self.partner = source
             return True
@@ -282,6 +288,9 @@ class UdpEndpoint(asyncio.DatagramProtocol):
             if waited <= self.latch_any_host_after_s:
                 self.stats.unlatched_ignored += 1
                 return False
+        if self.latch_when is not None and not self.latch_when(data):
+            self.stats.unlatched_ignored += 1
+            return False
         self.partner = source
         self._connect(source)
         return True

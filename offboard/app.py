@@ -589,7 +589,7 @@ async def open_connection(setup: FlightSetup) -> MavConnection:
     """The app's end of the link (OSError, e.g. AddressInUseError, with a one-line message)."""
     signer = Signer(setup.signing_key) if setup.signing_key is not None else None
     return await MavConnection.open(setup.endpoint, sysid=CLIENT_SYSID, compid=CLIENT_COMPID,
-                                    partner=Partner.FIRST, signer=signer)
+                                    partner=Partner.FIRST, signer=signer, latch_on_frame=True)
 
 
 async def fly(setup: FlightSetup, hook: FlightHook | None = None, report: Callable[[str], None] | None = None,

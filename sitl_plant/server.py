@@ -114,12 +114,12 @@ class _DispatchingEndpoint(UdpEndpoint):
     on_datagram = None                 # the server's handler, set after open()
     peer_reclaims = False              # the configured remote takes the link back from a stranger (GCS link)
 
-    def _accept_new_partner(self, source: tuple) -> bool:
+    def _accept_new_partner(self, source: tuple, data: bytes) -> bool:
         if self.peer_reclaims and source == self.remote:     # docs/security.md, "Plant links"
             self.partner = source
             self._connect(source)
             return True
-        return super()._accept_new_partner(source)
+        return super()._accept_new_partner(source, data)
 
     def _connect(self, partner: tuple) -> None:
         # A stranger's latch leaves the socket unconnected: the configured peer must still get through to reclaim.

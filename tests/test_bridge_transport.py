@@ -117,6 +117,38 @@ def test_first_policy_latches_any_host_at_once():
     run(main())
 
 
+@pytest.mark.parametrize("signed", [False, True])
+def test_an_app_endpoint_latches_only_a_whole_mavlink_frame_not_junk_sent_first(signed):
+    """The app's end (FIRST, latch_on_frame): a local process that sends junk, a corrupted frame or (with signing)
+    an unsigned heartbeat before the vehicle speaks does not take the link; the vehicle's first frame latches it."""
+    key = bytes(range(32))
+    from mavlink_bridge.link import Link
+    from mavlink_bridge.signing import Signer
+    vehicle = Link(1, 1, signer=Signer(key) if signed else None)
+    forger = Link(1, 1)                                               # no key
+    good = vehicle.encode(mm.heartbeat())
+    corrupted = bytearray(forger.encode(mm.heartbeat()))
+    corrupted[-1] ^= 0xFF                                             # CRC no longer checks
+
+    async def main():
+        conn = await MavConnection.open("udpin:127.0.0.1:0", sysid=255, compid=190, partner=Partner.FIRST,
+                                        signer=Signer(key) if signed else None, latch_on_frame=True)
+        async with conn:
+            attacker, plant = client_socket(), client_socket()
+            addr = conn.endpoint.local_address
+            refused = [b"\xfd junk" * 20, bytes(corrupted)] + ([forger.encode(mm.heartbeat())] if signed else [])
+            for data in refused:
+                attacker.sendto(data, addr)
+            plant.sendto(good, addr)
+            msgs = await asyncio.wait_for(conn.recv(), WAIT_S)
+            assert [type(m).__name__ for m in msgs] == ["MAVLink_heartbeat_message"]
+            assert conn.endpoint.partner == plant.getsockname()
+            assert conn.endpoint.stats.unlatched_ignored == len(refused)
+            attacker.close()
+            plant.close()
+    run(main())
+
+
 def test_last_policy_replies_to_the_latest_sender():
     async def main():
         async with await UdpEndpoint.open("udpin:127.0.0.1:0", partner=Partner.LAST) as ep:
