@@ -570,7 +570,8 @@ class _Flight:
         track = self.control.track if self.control is not None else None
         return finish_summary(self.summary, plan=self.plan, track=track, loop=self.loop_stats,
                               link=self.conn.link.stats, refused=self.estimator.stats.faults_by_reason(),
-                              heartbeat_gaps=self.supervisor.heartbeat_gaps, wall_s=wall_s)
+                              heartbeat_gaps=self.supervisor.heartbeat_gaps, wall_s=wall_s,
+                              heartbeats=self.heartbeats)
 
 
 async def _run_tasks(flight: _Flight) -> None:

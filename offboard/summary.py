@@ -62,6 +62,8 @@ class FlightSummary:
     tracking: dict[str, float] = field(default_factory=dict)   # TrackLog.metrics() names -> value, trajectory window
     diverged_at_s: float | None = None    # controller time of the first divergence (simulate's rule), if any
     heartbeat_gaps: int = 0               # HEARTBEAT gaps > 1.5 s while other messages kept arriving
+    heartbeats_ignored: int = 0           # HEARTBEATs of the vehicle's system from another component (HeartbeatGate)
+    heartbeats_unconfirmed: int = 0       # mode changes one HEARTBEAT said and the next did not (HeartbeatGate)
     control_steps: int = 0
     deadline_misses: int = 0              # fixed-rate slots with no setpoint (0 in lockstep)
     stale_steps: int = 0                  # steps that held the last command for stale telemetry
@@ -109,15 +111,20 @@ class FlightSummary:
                    f"{f' ({detail})' if detail else ''}; {self.texts_repeated} repeated vehicle messages not shown")
         out.append(f"link: {self.messages_received} received, {self.messages_sent} sent, {self.messages_lost} lost "
                    f"({self.loss_pct:.2f} %), {self.link_errors} dropped as invalid, {self.heartbeat_gaps} heartbeat "
-                   f"gaps")
+                   f"gaps"
+                   + (f"; {self.heartbeats_ignored} HEARTBEATs from another component ignored"
+                      if self.heartbeats_ignored else "")
+                   + (f"; {self.heartbeats_unconfirmed} unconfirmed mode changes ignored"
+                      if self.heartbeats_unconfirmed else ""))
         return out
 
 
 def finish_summary(s: FlightSummary, *, plan, track: TrackLog | None, loop, link, refused: dict[str, int],
-                   heartbeat_gaps: int, wall_s: float) -> FlightSummary:
+                   heartbeat_gaps: int, wall_s: float, heartbeats=None) -> FlightSummary:
     """Fill `s` at the end of a flight: the phases flown and the tracking metrics from `track` (the plan's
     windows), the control loop's counts (`offboard.control_step.LoopStats`), the link's
-    (`mavlink_bridge.link.LinkStats`), the estimator's refusals by reason."""
+    (`mavlink_bridge.link.LinkStats`), the estimator's refusals by reason, the heartbeat gate's counts
+    (`offboard.supervisor.HeartbeatGate`, when given)."""
     if plan is not None and track is not None and track.k:
         s.controlled_s = track.last_t
         s.takeoff_s = min(plan.takeoff_s, s.controlled_s)
@@ -129,4 +136,6 @@ def finish_summary(s: FlightSummary, *, plan, track: TrackLog | None, loop, link
     s.messages_received, s.messages_sent, s.messages_lost = link.messages_received, link.messages_sent, link.lost
     s.link_errors, s.datagrams_received, s.wall_s = link.errors, link.datagrams_in, wall_s
     s.refused, s.heartbeat_gaps = refused, heartbeat_gaps
+    if heartbeats is not None:
+        s.heartbeats_ignored, s.heartbeats_unconfirmed = heartbeats.impostors, heartbeats.unconfirmed
     return s

@@ -5,11 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mavlink_bridge.link import LinkStats
+from offboard.control_step import LoopStats
 from offboard.controllers import make_controller
 from offboard.controllers.base import Command, Estimate
 from offboard.metrics import TrackingMetrics
 from offboard.simulate import SimulationError, simulate
-from offboard.summary import FlightSummary, TrackLog
+from offboard.summary import FlightSummary, TrackLog, finish_summary
 from offboard.trajectories import from_spec
 from sitl_plant.vehicle.params import load_vehicle
 
@@ -76,3 +78,16 @@ def test_summary_lines_name_divergence_and_heartbeat_gaps():
     lines = s.lines()
     assert "diverged at t = 3.25 s under control (position error > 10 m or tilt > 90 deg)" in lines
     assert lines[-1] == "link: 90 received, 0 sent, 10 lost (10.00 %), 0 dropped as invalid, 2 heartbeat gaps"
+
+
+def test_summary_counts_the_heartbeats_the_gate_ignored():
+    from offboard.supervisor import HeartbeatGate
+    gate = HeartbeatGate()
+    assert not gate.admit((1, 1), 1, 2, 0.0)                 # the vehicle's system, another component
+    gate.mode(0.0, None, 1)
+    gate.mode(1.0, None, 2)                                  # said once ...
+    gate.mode(2.0, None, 1)                                  # ... and not repeated
+    s = finish_summary(FlightSummary(), plan=None, track=None, loop=LoopStats(), link=LinkStats(), refused={},
+                       heartbeat_gaps=0, wall_s=1.0, heartbeats=gate)
+    assert s.lines()[-1].endswith("0 heartbeat gaps; 1 HEARTBEATs from another component ignored; 1 unconfirmed "
+                                  "mode changes ignored")

@@ -69,6 +69,8 @@ def test_single_forged_heartbeats_mid_flight_change_nothing(tmp_path, reliabilit
     if raw is not None:
         checks["the 1/1 one reported as ignored"] = "one HEARTBEAT said mode AUTO.LOITER, the next did not" in out
         checks["the 1/2 one ignored and counted"] = "ignored a HEARTBEAT from 1/2: the vehicle's autopilot is 1/1" in out
+        checks["both counted in the summary"] = ("1 HEARTBEATs from another component ignored; 1 unconfirmed mode "
+                                                 "changes ignored") in out
     failed = [k for k, v in checks.items() if not v]
     note = f"exit {rc}; raw-socket part: {'sent 2' if raw is not None else raw_reason}"
     reliability.run(case, not failed, sent_raw, note + (f"; failed: {failed}" if failed else ""))
