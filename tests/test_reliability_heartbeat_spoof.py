@@ -40,7 +40,7 @@ def test_single_forged_heartbeats_mid_flight_change_nothing(tmp_path, reliabilit
                                                     "1/1 and as 1/2, lockstep",
                      expectation="no armed or mode change in the app; the 1/2 one ignored and counted; the flight "
                                  "completes", figure="forged heartbeats that reached the app", unit="count")
-    flight = start_flight(tmp_path, {"params": FAST_LAND}, ["--trajectory", "hover:z=1", "--duration", "12"],
+    flight = start_flight(tmp_path, {"params": FAST_LAND}, ["--trajectory", "hover:z=1", "--duration", "30"],
                           lockstep=True)
     plant, sent_raw = flight.plant, 0
     stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -51,7 +51,8 @@ def test_single_forged_heartbeats_mid_flight_change_nothing(tmp_path, reliabilit
         stranger.sendto(forged_heartbeat(1), ("127.0.0.1", plant.app_port))
         if raw is not None:
             for compid in (1, 2):
-                time.sleep(1.0)            # a genuine heartbeat comes between the two forgeries
+                time.sleep(0.5)            # both inside the trajectory phase: a quiet machine flies a lockstep
+                                           # hover at about 7x real time (30 s in about 4 s of wall time)
                 spoof(raw, plant.port, plant.app_port, forged_heartbeat(compid))
                 sent_raw += 1
         rc, down, prc, _ = flight.fly_to_end()
