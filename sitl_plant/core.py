@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import common as M
@@ -37,15 +37,27 @@ from sitl_plant.vehicle.px4_control import (AttitudeGains, PositionGains, Px4Con
                                             hover_thrust_normalised)
 from sitl_plant.vehicle.rotations import yaw_from_quat
 
+if TYPE_CHECKING:
+    from sitl_plant.battery import Battery
+
 # A state beyond float32 (MAVLink's float fields) is as broken as a NaN: MAVLink could not even carry it.
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 NON_FINITE_TEXT = "Simulation: vehicle state not finite"
 
 
 class PlantHook(Protocol):
-    def on_step(self, t: float, plant: Plant) -> None: ...
+    """What the core and the server call on a hook (the ground-truth logger, tests). Every hook class inherits
+    this protocol, so the optional part has a default (a no-op) and the server calls it plainly."""
 
-    def on_event(self, t: float, text: str, level: str = "INFO") -> None: ...
+    def on_step(self, t: float, plant: Plant) -> None:
+        """After every physics advance, at simulated time t [s]."""
+
+    def on_event(self, t: float, text: str, level: str = "INFO") -> None:
+        """Every STATUSTEXT and mode change."""
+
+    def attach_battery(self, battery: Battery) -> None:
+        """Once, before the first step: the server's battery, advanced before the hooks' `on_step`. Default:
+        not recorded."""
 
 
 class VehicleCore:

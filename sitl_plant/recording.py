@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from sitl_plant.core import PlantHook
 from sitl_plant.model import O_D2, O_THRUST, Plant
 from sitl_plant.vehicle.params import VehicleParams
 from sitl_plant.vehicle.recording import (DEFAULT_PLANT_RATE_HZ, PLANT_BATTERY, PLANT_EVENTS, PLANT_WIDTH, Decimator,
@@ -30,7 +31,7 @@ def fill_plant_row(r: np.ndarray, plant: Plant, i: int = 0) -> None:
 
 
 # --- the plant's logger ----------------------------------------------------------------------------------------
-class PlantRecorder:
+class PlantRecorder(PlantHook):
     """Ground truth of one vehicle of a `Plant`, rows at `rate_hz` of simulated time, for the server's hook.
 
     `on_step(t, plant)` after every advance of the plant (extra calls inside one period are skipped),

@@ -161,8 +161,7 @@ class PlantServer:
         self.param_store = self.core.param_store
         self.battery = Battery(self.param_store.values, self.params)     # advanced by _SnapshotInvalidator
         for hook in hooks:                                              # the ground-truth logger records it
-            if hasattr(hook, "attach_battery"):
-                hook.attach_battery(self.battery)
+            hook.attach_battery(self.battery)
         self._u_max = self.params.motor_speed_max_rad_s
         self.faults = FaultInjector(config.faults.sensor) if config.faults.sensor else None
         self.steps_per_tick, self.tick_s = self.core.steps_per_tick, self.core.tick_s
@@ -734,7 +733,7 @@ def _param_id(raw) -> str:
     return text.split("\0", 1)[0]
 
 
-class _SnapshotInvalidator:
+class _SnapshotInvalidator(PlantHook):
     """The core's first hook: a physics advance makes the server's telemetry snapshot stale and moves the
     battery on (before the other hooks, so a recorder sees the battery at the same instant)."""
 
@@ -744,9 +743,6 @@ class _SnapshotInvalidator:
     def on_step(self, t: float, plant: Plant) -> None:
         self._server._snapshot = None
         self._server.battery.update(t, plant.x[0, IDX_U])
-
-    def on_event(self, t: float, text: str, level: str = "INFO") -> None:
-        pass
 
 
 MISSION_START_TEXT = "Mission execution is not supported by sitl-plant"

@@ -13,7 +13,7 @@ from mavlink_bridge.px4 import Px4Mode
 from sitl_plant import commander as cmd
 from sitl_plant import setpoints
 from sitl_plant.config import config_from_dict
-from sitl_plant.core import VehicleCore
+from sitl_plant.core import PlantHook, VehicleCore
 
 
 def rates_setpoint(thrust: float) -> setpoints.Setpoint:
@@ -21,7 +21,7 @@ def rates_setpoint(thrust: float) -> setpoints.Setpoint:
         0, 1, 1, messages.ATTITUDE_MASK_RATES_THRUST, [1, 0, 0, 0], 0.0, 0.0, 0.0, thrust))
 
 
-class Recorder:
+class Recorder(PlantHook):
     """A hook that can break the state once, and keeps every event."""
 
     def __init__(self) -> None:

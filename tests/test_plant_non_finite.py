@@ -23,7 +23,7 @@ from sitl_plant import commander as cmd
 from sitl_plant import telemetry
 from sitl_plant.commander import Commander
 from sitl_plant.config import Home, config_from_dict
-from sitl_plant.core import NON_FINITE_TEXT
+from sitl_plant.core import NON_FINITE_TEXT, PlantHook
 from sitl_plant.model import IDX_P, IDX_Q, IDX_V
 from sitl_plant.sensors import ImuNoise, Sensors
 from sitl_plant.server import PlantServer
@@ -83,7 +83,7 @@ def test_after_a_reset_the_vehicle_arms_again_and_the_critical_status_clears():
     assert core.commander.system_status == M.MAV_STATE_ACTIVE
 
 
-class BreakVelocityOnce:
+class BreakVelocityOnce(PlantHook):
     """After `at_m` of climb, once: the velocity becomes NaN (position and attitude stay finite)."""
 
     def __init__(self, at_m: float) -> None:
@@ -93,9 +93,6 @@ class BreakVelocityOnce:
         if self.p_enu is None and plant.x[0, 2] > self.at_m:
             self.p_enu = plant.x[0, IDX_P].copy()
             plant.x[0, 3:6] = np.nan
-
-    def on_event(self, t, text, level="INFO") -> None:
-        pass
 
 
 class InProcessPlant:
