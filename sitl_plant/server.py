@@ -253,7 +253,7 @@ class PlantServer:
                                   lambda: sensors.sample(plant.t, plant.specific_force_flu()[0], x[IDX_W], x[IDX_Q],
                                                          cfg.home.alt_amsl_m + x[2]),
                                   onboard.attitude_sp, lambda: 0, 0,
-                                  battery=Battery(dict(self.param_store.values), self.params).state())
+                                  battery=self.battery.state())     # only read: the vehicle's battery is untouched
         for build in telemetry.BUILDERS.values():
             build(snap)
         plant.set_state(resting_state(1))
