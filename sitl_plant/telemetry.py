@@ -111,6 +111,11 @@ class StreamScheduler:
         return out
 
 
+# The default of `Snapshot.outputs`: every motor off, read-only, so that no snapshot can change another's.
+MOTORS_OFF = np.zeros(4)
+MOTORS_OFF.flags.writeable = False
+
+
 class Snapshot:
     """The vehicle at one instant in MAVLink frames (converted by mavlink_bridge.frames), built once per send.
     `commander` is read as it is when a builder runs; the IMU is sampled on demand (its noise generator advances
@@ -121,7 +126,7 @@ class Snapshot:
 
     def __init__(self, t_s: float, x: np.ndarray, commander, home: Home, imu: Callable[[], ImuSample],
                  attitude_sp_enu_flu: np.ndarray, errors_comm: Callable[[], int], load_permille: int,
-                 battery: BatteryState = NO_BATTERY, outputs: np.ndarray = np.zeros(4)) -> None:
+                 battery: BatteryState = NO_BATTERY, outputs: np.ndarray = MOTORS_OFF) -> None:
         self.t_s = t_s
         self.time_usec = round(t_s * 1e6)
         self.time_boot_ms = int(t_s * 1e3 + 1e-6)

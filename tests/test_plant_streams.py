@@ -28,7 +28,7 @@ M = mavlink
 OS4 = load_vehicle("os4")
 
 
-def _snapshot(x, outputs=np.zeros(4), armed=False, battery=None):
+def _snapshot(x, outputs=telemetry.MOTORS_OFF, armed=False, battery=None):
     c = Commander()
     c.armed = armed
     return telemetry.Snapshot(2.5, x, c, Home(), lambda: None, np.array([1.0, 0, 0, 0, 0.5]), lambda: 0, 0,
@@ -49,6 +49,16 @@ def test_gps_vfr_hud_and_global_position_agree():
     assert hud.groundspeed == pytest.approx(5.0) and hud.airspeed == hud.groundspeed
     assert hud.climb == pytest.approx(1.5) and hud.alt == pytest.approx(Home().alt_amsl_m + 12.0)
     assert hud.heading == 90 and hud.throttle == 75                                       # nose East
+
+
+def test_no_snapshot_can_change_the_default_outputs_of_another():
+    x = hover_state(OS4)[0]
+    first, second = (telemetry.Snapshot(2.5, x, Commander(), Home(), lambda: None, np.array([1.0, 0, 0, 0, 0.5]),
+                                        lambda: 0, 0) for _ in range(2))
+    with pytest.raises(ValueError, match="read-only"):
+        first.outputs[0] = 1.0
+    assert second.outputs.tolist() == [0.0] * 4
+    assert telemetry.actuator_output_status(second).actuator[:4] == [0.0] * 4
 
 
 def test_pwm_follows_the_outputs_and_idles_disarmed():
