@@ -15,6 +15,7 @@ well as) the file.
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 import os
 import subprocess
@@ -209,11 +210,13 @@ def _signal_source(signals: Signals) -> tuple[Callable[[np.ndarray], None] | Non
                                              dict[str, tuple[int, int, bool]], Mapping[str, np.ndarray] | None]:
     """Where the hook's controller signals come from: (the controller's `signal_row` or None, the row width, key
     -> (start, stop, 0/1 flag) in that row, the signals() called to find out or None). The raw row (see
-    `Controller`) when the controller has one: one copy per step instead of signals()'s 20 arrays and their
-    20 copies (15-25 us per step); else signals()'s arrays one after the other."""
-    controller = getattr(signals, "__self__", None)
-    if hasattr(controller, "signal_row") and hasattr(controller, "signal_layout"):
-        width, cols = controller.signal_layout()
+    `Controller`) when `signals` is a controller's own method and the controller has one: one copy per step
+    instead of signals()'s 20 arrays and their 20 copies (15-25 us per step); else signals()'s arrays one after
+    the other."""
+    controller = signals.__self__ if inspect.ismethod(signals) else None    # the Controller of `ctl.signals`
+    layout = controller.signal_layout() if controller is not None else None
+    if layout is not None:
+        width, cols = layout
         return controller.signal_row, width, cols, None
     sig = signals() if callable(signals) else signals
     start, cols = 0, {}

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
+from offboard.controllers import make_controller
 from offboard.controllers.amrise import AdaptiveMrise
 from offboard.gains import load_gains
 from offboard.recording import FlightRecorder, sample_path, timed_rows, verify
@@ -21,13 +22,14 @@ TICKS = FLUSH_ROWS + 60        # one block sent entity by entity during the flig
 DT = 0.004
 
 
-def fly(folder, ticks=TICKS, plant_log=True, rate_hz=None, signals_dict=False):
+def fly(folder, ticks=TICKS, plant_log=True, rate_hz=None, signals_dict=False, controller=None):
     """A 250 Hz in-process flight with both hooks, as the app and the plant server call them: the controller's
     signals method and a link statistics callable (with `signals_dict`, the signals() dict and the link dict of
-    each step instead); with `rate_hz` both log at that rate. The log has (position, thrust, signals()) per step."""
+    each step instead); with `rate_hz` both log at that rate. The log has (position, thrust, signals()) per step.
+    `controller` replaces the adaptive MRISE (on a mass-scaled model) flown otherwise."""
     params = load_vehicle("os4")
     traj = Helix(centre_enu=(0.0, 0.0, 2.0))
-    ctl = AdaptiveMrise(params.scaled(mass=0.1), load_gains("amrise"))
+    ctl = controller or AdaptiveMrise(params.scaled(mass=0.1), load_gains("amrise"))
     ref = traj.sample(0.0)
     plant = Plant(params, x0=initial_state([params], ref, "on_trajectory"), ground=False)
     sensors = Sensors(SensorConfig(), 1)
@@ -164,3 +166,13 @@ def test_spawn_without_a_display_is_refused(tmp_path, monkeypatch):
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     with pytest.raises(RecordingError, match=r"^--spawn: no display"):
         FlightRecorder(tmp_path / "f.rrd", spawn=True)
+
+
+@pytest.mark.parametrize("name", ["se3", "px4"])
+def test_a_controller_without_a_raw_row_is_logged_from_its_signals_method(tmp_path, name):
+    # `Controller.signal_layout()` is None for these (the protocol's default): the hook calls `signals` instead.
+    controller = make_controller(name, load_vehicle("os4"))
+    assert controller.signal_layout() is None
+    summary, log = fly(tmp_path, ticks=30, plant_log=False, controller=controller)
+    assert summary.app_rows == 30
+    _assert_signals_logged(tmp_path / "flight.rrd", log)

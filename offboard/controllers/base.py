@@ -66,15 +66,15 @@ class Controller(Protocol):
 
     Every controller class inherits this protocol, so the optional features below have a default (a no-op) and
     callers call them plainly: `set_ground_hold` (integrators held while resting), `set_torque_applied` (the
-    body-rate path, where the vehicle's rate loop makes the torque) and `lambda_hat` (the adaptive gains the
-    divergence guard watches).
+    body-rate path, where the vehicle's rate loop makes the torque), `lambda_hat` (the adaptive gains the
+    divergence guard watches) and the raw signal row.
 
-    Optional, for a recorder that logs every step (`offboard.recording.FlightRecorder` uses them when the
-    controller has both, else it calls `signals()`): `signal_layout() -> (width, {key: (start, stop, is_flag)})`,
-    signals()'s keys in order with their columns in a raw row of `width` values (is_flag: a 0/1 signal, bool in
-    signals()), and `signal_row(row)`, which copies vehicle 0's raw row into `row`. Column start:stop of that row
-    holds exactly `signals()[key][0]` (flattened; flags as 0.0 / 1.0), so a recorder copies one row per step and
-    slices the columns once per block. See `AdaptiveMrise`.
+    The raw signal row, for a recorder that logs every step (`offboard.recording.FlightRecorder` uses it when
+    `signal_layout()` is not None, else it calls `signals()`): `signal_layout() -> (width, {key: (start, stop,
+    is_flag)})`, signals()'s keys in order with their columns in a raw row of `width` values (is_flag: a 0/1
+    signal, bool in signals()), and `signal_row(row)`, which copies vehicle 0's raw row into `row`. Column
+    start:stop of that row holds exactly `signals()[key][0]` (flattened; flags as 0.0 / 1.0), so a recorder copies
+    one row per step and slices the columns once per block. See `AdaptiveMrise`.
     """
 
     name: str
@@ -97,6 +97,14 @@ class Controller(Protocol):
     def lambda_hat(self) -> dict[str, np.ndarray]:
         """The adaptive gains, signals()'s name -> batch-first array ('lambda_hat_1', ...). Default: none."""
         return {}
+
+    def signal_layout(self) -> tuple[int, dict[str, tuple[int, int, bool]]] | None:
+        """The raw row's width and signals()'s columns in it (class docstring). Default: None, no raw row."""
+        return None
+
+    def signal_row(self, row: np.ndarray) -> None:
+        """Vehicle 0's raw signal row into `row`; only a controller with a `signal_layout` has one."""
+        raise NotImplementedError(f"{type(self).__name__} has no raw signal row (signal_layout() is None)")
 
 
 class Trajectory(Protocol):
