@@ -1,19 +1,16 @@
 """The offboard app: fly a controller over MAVLink against PX4 or `sitl-plant` (issue 6; docs/offboard-app.md).
 
-What stays here is the connection, the flight sequence, the lockstep gate and the receive dispatch; the rules they
-apply live in modules without I/O (docs/architecture.md, "The app's rooms"). One asyncio `TaskGroup` holds the
-concurrent loops, each with one job:
+What stays here is the connection, the flight sequence, the lockstep gate and the receive dispatch; everything they
+apply lives in a room of its own, most without I/O (docs/architecture.md, "The app's rooms"). One asyncio
+`TaskGroup` holds the concurrent loops, each with one job:
 - receive: datagrams -> messages -> the telemetry intake (`offboard.intake`), vehicle status, command ACKs;
 - heartbeat: our HEARTBEAT at 1 Hz of wall time (px4-mavlink.md section 1: a GCS-type client);
 - control: one `offboard.control_step.ControlStep` and one setpoint per step, either at a fixed rate on a monotonic
-  schedule (deadline misses counted, no sleep drift) or, in lockstep, once per complete telemetry sample
-  (docs/lockstep.md);
-- supervisor: the rules of `offboard.supervisor` every 20 ms on what the app observed;
-- mission: the flight sequence of `offboard.sequencer`, then the shutdown.
-Before anything is sent, `warm_up` runs every numba kernel of the flight once. The shutdown is one path for every
-cause (flight done, Ctrl-C, vehicle or telemetry lost, refusal, controller failure, the divergence guard, the
-vehicle leaving OFFBOARD by itself): Land if airborne, wait for the ground, disarm, then the caller flushes the
-recording and the socket closes.
+  schedule (`offboard.realtime_loop`) or, in lockstep, once per complete telemetry sample (docs/lockstep.md);
+- link watch: the rules of `offboard.supervisor` every 20 ms on what the app observed (`offboard.link_watch`);
+- mission: the flight sequence of `offboard.sequencer`, then the shutdown (`offboard.shutdown`: one path for
+  every cause), after which the caller flushes the recording and the socket closes.
+Before anything is sent, `warm_up` runs every numba kernel of the flight once.
 
 Lockstep determinism: a command the sequence sends is placed between two setpoints. The mission waits on a
 condition the control loop evaluates after each step; the step that fulfils it closes a gate, and the control
@@ -38,33 +35,31 @@ from offboard.control_step import (SHARED_KERNEL_MODULES, ControlStep, LoopStats
                                    kernel_modules, warm_up)
 from offboard.ending import Ending
 from offboard.estimator import Estimator
+from offboard.flight_types import (CONNECT_NOTICE_PERIOD_S, CONNECT_TIMEOUT_S, EXIT_DIVERGED, EXIT_ERROR, EXIT_GROUND,  # noqa: F401
+                                   EXIT_INTERRUPTED, EXIT_LOST, EXIT_NO_VEHICLE, EXIT_OK, EXIT_REFUSED, EXIT_USAGE,
+                                   Cause, FlightError, FlightHook, FlightOutcome, FlightSetup, NullHook)
 from offboard.intake import Sample, TelemetryIntake
 from offboard.link_setup import (KICK_PERIOD_S, TELEMETRY_TIMEOUT_S, UNUSED_STREAMS, command_attempts, kick_after_s,
                                  telemetry_requests)
 from offboard.link_stats import link_stats
+from offboard.link_watch import LinkTimes, LinkWatch
 from offboard.outcome import OutcomeJudge
-from offboard.sequencer import (SETPOINT_OF_PHASE, FlightPlan, Phase, SetpointKind, ShutdownStep, VehicleStatus,
-                                shutdown_plan, start_refusal)
+from offboard.realtime_loop import fixed_rate_loop
+from offboard.sequencer import SETPOINT_OF_PHASE, FlightPlan, Phase, SetpointKind, VehicleStatus, start_refusal
 from offboard.setpoints import SetpointMode
+from offboard.shutdown import BASE_MODE_CUSTOM, Shutdown, emergency_land
 from offboard.summary import FlightSummary, finish_summary
-from offboard.supervisor import (SUPERVISOR_PERIOD_S, TELEMETRY_LOST_S, DeadlineWatch, Finding, HeartbeatGate,
-                                 LinkObservation, LinkSupervisor, Verdict)
-from offboard.flight_types import (CONNECT_NOTICE_PERIOD_S, CONNECT_TIMEOUT_S, EXIT_DIVERGED, EXIT_ERROR, EXIT_INTERRUPTED,  # noqa: F401
-                                   EXIT_GROUND, EXIT_LOST, EXIT_NO_VEHICLE, EXIT_OK, EXIT_REFUSED, EXIT_USAGE, Cause,
-                                   FlightError,
-                                   FlightHook, FlightOutcome, FlightSetup, NullHook)
+from offboard.supervisor import TELEMETRY_LOST_S, LinkSupervisor
 from offboard.takeoff import prepare_reference
 from offboard.texts import TextFilter
-from offboard.ticker import Ticker
 from sitl_plant.vehicle import jit
 
-BASE_MODE_CUSTOM = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 INTERRUPTS = ((signal.SIGINT, "Ctrl-C"), (signal.SIGTERM, "SIGTERM"), (signal.SIGHUP, "SIGHUP"))
 
 
 @dataclass
 class _Waiter:
-    """A condition on the control loop's steps that the mission waits for (`_Flight._step_until`)."""
+    """A condition on the control loop's steps that the mission waits for (`_Flight.step_until`)."""
 
     predicate: Callable[[float], bool]
     future: asyncio.Future
@@ -91,7 +86,10 @@ class _Flight:
         self.quick_commands = CommandSender(conn.send, own_sysid=CLIENT_SYSID, own_compid=CLIENT_COMPID, attempts=1)
         held = "the last thrust, zero torques" if setup.mode is SetpointMode.ACTUATOR else "the last setpoint"
         self.supervisor = LinkSupervisor(setup.lockstep, held)
-        self.heartbeats = HeartbeatGate()
+        self.times = LinkTimes()                # stamped here, read by the link watch and the shutdown
+        self.watch = LinkWatch(self.supervisor, self.times, self.status, self.intake, self.abort, self.event,
+                               self.clock)
+        self.shutdown = Shutdown(self)
         self.control: ControlStep | None = None   # once the vehicle is known (its ids address the setpoints)
         self.target: tuple[int, int] | None = None
         self.phase = Phase.CONFIGURE
@@ -108,17 +106,12 @@ class _Flight:
         self._waiter: _Waiter | None = None
         self._stepped_usec = -1                 # telemetry time of the last step
         self._t_stream0: float | None = None
-        self._t_land: float | None = None
-        self._last_tx_s = -math.inf             # when the last setpoint went out [s, monotonic]
-        self._last_rx_s = -math.inf             # when the last datagram came in
         self._fly_task: asyncio.Task | None = None
         self._mission_task: asyncio.Task | None = None
-        self._heartbeat_usec = -1               # telemetry time when the last HEARTBEAT came (lockstep)
         self._interrupts = 0
         self._signal = "Ctrl-C"                 # the interrupting signal, for the lines
         self.loops: list[asyncio.Task] = []     # every task of the group but the mission's
         self._inline_steps = False              # lockstep loop running: complete samples step at once
-        self._taken_over = False                # its failsafe or another client took the vehicle
 
     # --- events ----------------------------------------------------------------------------------------------------
     def event(self, text: str, level: str = "INFO") -> None:
@@ -159,14 +152,14 @@ class _Flight:
                     mavlink.MAVLink_command_ack_message: self._on_ack,
                     mavlink.MAVLink_extended_sys_state_message: self._on_ext_state,
                     mavlink.MAVLink_statustext_message: self._on_statustext}
-        conn = self.conn
+        conn, times, clock = self.conn, self.times, self.clock
         while True:
             try:
                 items = await conn.recv()
             except EndpointClosed:
                 return
             while items is not None:
-                now = self._last_rx_s = self.clock()
+                now = times.last_rx_s = clock()
                 for msg in items:
                     handler = handlers.get(type(msg))
                     if handler is not None and self._from_target(msg):
@@ -177,9 +170,7 @@ class _Flight:
         if self.target is None:
             return type(msg) is mavlink.MAVLink_heartbeat_message
         if type(msg) is mavlink.MAVLink_heartbeat_message:
-            admitted = self.heartbeats.admit(self.target, msg.get_srcSystem(), msg.get_srcComponent(), self.clock())
-            self._act(self.heartbeats.notice)
-            return admitted
+            return self.watch.admit(self.target, msg)
         return msg.get_srcSystem() == self.target[0] and msg.get_srcComponent() == self.target[1]
 
     def _on_heartbeat(self, msg, now: float) -> None:
@@ -190,21 +181,15 @@ class _Flight:
             if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
                 return                               # a GCS or companion, not a vehicle
             self.target = (msg.get_srcSystem(), msg.get_srcComponent())
-        for change in self.status.on_heartbeat(msg, now, self.heartbeats.mode):
-            self.event(change)
-        self._act(self.heartbeats.notice)
-        self._heartbeat_usec = self.estimator.odometry_time_usec
+        self.watch.on_heartbeat(msg, now, self.estimator.odometry_time_usec)
         self._vehicle_seen.set()
         if self.ending.cause is None:
-            st = self.status
-            controlling = self.phase in (Phase.TAKEOFF, Phase.TRACK)
-            self._act(self.supervisor.on_heartbeat(self._flight_time(), controlling, st.heartbeat_armed, st.mode,
-                                                   st.custom_mode, self.phase.value))
+            self.watch.check_take_over(self.flight_time(), self.phase)
 
     def _on_odometry(self, msg, now: float) -> None:
         sample = self.intake.on_odometry(msg, now)
-        if sample is not Sample.REFUSED and self._last_tx_s > -math.inf and self.setup.lockstep:
-            self.loop_stats.rtt_s.append(now - self._last_tx_s)
+        if sample is not Sample.REFUSED and self.times.last_tx_s > -math.inf and self.setup.lockstep:
+            self.loop_stats.rtt_s.append(now - self.times.last_tx_s)
         if sample is Sample.COMPLETE:
             self._sample_ready()
 
@@ -235,38 +220,12 @@ class _Flight:
         self.hook.on_statustext(text, level)
         self.event(f"vehicle: {text}", level)
 
-    # --- heartbeat and supervisor ------------------------------------------------------------------------------------
+    # --- heartbeat ---------------------------------------------------------------------------------------------------
     async def heartbeat_loop(self) -> None:
         beat = messages.heartbeat(mav_type=mavlink.MAV_TYPE_ONBOARD_CONTROLLER)
         while True:
             self.conn.send(beat)
             await asyncio.sleep(HEARTBEAT_PERIOD_S)
-
-    def observation(self) -> LinkObservation:
-        est = self.estimator
-        return LinkObservation(armed=self.status.armed, last_rx_s=self._last_rx_s, last_tx_s=self._last_tx_s,
-                               heartbeat_rx_s=self.status.last_heartbeat_s, heartbeat_usec=self._heartbeat_usec,
-                               odometry_usec=est.odometry_time_usec, odometry_rx_s=est.odometry_rx_s,
-                               imu_rx_s=est.imu_rx_s, last_refusal=est.last_refusal,
-                               refusing=self.intake.refused_kinds())
-
-    async def supervise(self) -> None:
-        while True:
-            await asyncio.sleep(SUPERVISOR_PERIOD_S)
-            for finding in self.supervisor.check(self.clock(), self.observation()):
-                self._act(finding)
-
-    def _act(self, finding: Finding | None) -> None:
-        """Act on a supervisor's verdict: the vehicle lost or taken over ends the flight, the rest is a line."""
-        if finding is None:
-            return
-        if finding.verdict is Verdict.LOST:
-            self.abort(Cause.LOST, finding.text)
-        elif finding.verdict is Verdict.TAKEN_OVER:
-            self._taken_over = True
-            self.abort(Cause.REFUSED, finding.text)
-        else:
-            self.event(finding.text, "INFO" if finding.verdict is Verdict.FRESH else "WARN")
 
     # --- control -----------------------------------------------------------------------------------------------------
     async def lockstep_loop(self) -> None:
@@ -287,23 +246,9 @@ class _Flight:
             self._stepped_usec = usec
             self.step(usec * 1e-6, usec)
 
-    async def fixed_rate_loop(self) -> None:
-        """Steps at `rate_hz` on a monotonic schedule (offboard.ticker: slot k at t0 + k / rate, never re-based on a
-        late wake-up); a wake-up after more than one slot has expired skips the missed ones and counts them."""
-        stats, clock = self.loop_stats, self.clock
-        ticker = Ticker(1.0 / self.setup.rate_hz)
-        deadlines = DeadlineWatch(1.0 / self.setup.rate_hz)
-        try:
-            while True:
-                expired = await ticker.wait()
-                now = clock()
-                stats.deadline_misses += expired - 1
-                self._act(deadlines.observe(now - ticker.t0, expired - 1))
-                stats.lateness_s.append(now - ticker.slot_time(ticker.k))
-                self.step(now - ticker.t0, max(self.estimator.odometry_time_usec, 0))
-                stats.compute_s.append(clock() - now)
-        finally:
-            ticker.close()
+    def _realtime_step(self, t: float) -> None:
+        """A fixed-rate step (offboard.realtime_loop) at t [s] since the loop started, on the latest telemetry."""
+        self.step(t, max(self.estimator.odometry_time_usec, 0))
 
     def step(self, t: float, time_usec: int) -> None:
         """One control step at flight time t [s]: the phase's setpoint, echoing telemetry time `time_usec`."""
@@ -340,10 +285,10 @@ class _Flight:
 
     def _send(self, msg) -> None:
         self.conn.send(msg)
-        self._last_tx_s = self.clock()
+        self.times.last_tx_s = self.clock()
 
     # --- mission -----------------------------------------------------------------------------------------------------
-    async def _step_until(self, predicate: Callable[[float], bool], timeout_s: float | None = None) -> bool:
+    async def step_until(self, predicate: Callable[[float], bool], timeout_s: float | None = None) -> bool:
         """Let the control loop run until a step satisfies `predicate(t)`; False on a wall-clock timeout."""
         waiter = _Waiter(predicate, asyncio.get_running_loop().create_future())
         self._waiter = waiter
@@ -433,7 +378,7 @@ class _Flight:
     async def fly(self) -> None:
         """Stream, OFFBOARD, arm, take off, fly the trajectory (the sequencer's table)."""
         self.phase = Phase.PRESTREAM
-        await self._step_until(lambda t: t >= self._t_stream0 + self.plan.prestream_s)
+        await self.step_until(lambda t: t >= self._t_stream0 + self.plan.prestream_s)
         self.phase = Phase.OFFBOARD
         await self.command(mavlink.MAV_CMD_DO_SET_MODE, [BASE_MODE_CUSTOM, Px4Mode.OFFBOARD.main, 0],
                            "switching to OFFBOARD")
@@ -444,71 +389,11 @@ class _Flight:
         self.phase = Phase.TAKEOFF
         self.event(f"take-off: {self.plan.takeoff_s:.2f} s onto {self.setup.trajectory.name}")
         control = self.control
-        await self._step_until(lambda t: control.t_control0 is not None
+        await self.step_until(lambda t: control.t_control0 is not None
                                and t - control.t_control0 >= self.plan.controlled_s)
         self.event("trajectory done")
 
-    async def shutdown(self, cause: Cause) -> str:
-        """Land if airborne, wait for the ground, disarm: one path for every cause. Returns a problem or ''."""
-        lost = cause is Cause.LOST
-        silent = self.clock() - self._last_rx_s > TELEMETRY_LOST_S
-        for step in shutdown_plan(self.status):
-            if step is ShutdownStep.LAND and lost and silent:
-                return "the vehicle is silent: its own failsafe is in charge"   # nothing would reach it
-            if step is ShutdownStep.LAND:
-                problem = await self._land(quick=lost)
-                if problem:
-                    return problem
-            elif step is ShutdownStep.WAIT_LANDED and not lost:
-                if self._t_land is None:          # landing already (its failsafe, another client): no Land sent
-                    self.phase, self._t_land = Phase.LAND, self._flight_time()
-                    self.event("following the vehicle's own landing")
-                try:
-                    landed = await self._step_until(lambda t: self.status.on_ground, self.plan.land_timeout_s)
-                except FlightError:
-                    return "the landing could not be followed: the vehicle's own failsafe is in charge"
-                if not landed:
-                    return f"not landed {self.plan.land_timeout_s:g} s after the Land command"
-                self.summary.landing_s = self._flight_time() - self._t_land
-            elif step is ShutdownStep.DISARM and self.status.armed and not lost:
-                self.phase = Phase.DISARM
-                try:
-                    await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [0], "disarming")
-                    self.event("disarm accepted")
-                    self.status.on_arming_accepted(False)
-                except FlightError as exc:
-                    if self.status.armed:
-                        return str(exc)
-        return ""
-
-    async def _land(self, quick: bool) -> str:
-        self.phase = Phase.LAND
-        self._t_land = self._flight_time()
-        self.event("landing (AUTO.LAND)")
-        try:
-            await self.command(mavlink.MAV_CMD_DO_SET_MODE,
-                               [BASE_MODE_CUSTOM, Px4Mode.AUTO_LAND.main, Px4Mode.AUTO_LAND.sub],
-                               "switching to AUTO.LAND", quick=quick)
-            return ""
-        except FlightError as first:
-            if quick:
-                return f"{first}; the vehicle's own failsafe is in charge"
-            self.event(f"{first}; trying NAV_LAND", "WARN")
-        try:
-            await self.command(mavlink.MAV_CMD_NAV_LAND, [0, 0, 0, math.nan, math.nan, math.nan, math.nan],
-                               "NAV_LAND")
-            return ""
-        except FlightError as exc:
-            return str(exc)
-
-    def emergency_land(self) -> None:
-        """After an internal error stopped the loops: one unacknowledged Land command if the vehicle is armed."""
-        if self.status.armed and self.target is not None:
-            self.conn.send(messages.command_long(
-                mavlink.MAV_CMD_DO_SET_MODE, [BASE_MODE_CUSTOM, Px4Mode.AUTO_LAND.main, Px4Mode.AUTO_LAND.sub],
-                target_system=self.target[0], target_component=self.target[1]))
-
-    def _flight_time(self) -> float:
+    def flight_time(self) -> float:
         usec = self.estimator.odometry_time_usec
         return usec * 1e-6 if self.setup.lockstep else self.clock()
 
@@ -529,9 +414,9 @@ class _Flight:
             # collector's generations, so a full collection during the flight scans only the flight's own objects.
             gc.collect()
             gc.freeze()
-            self.loops.append(tg.create_task(self.lockstep_loop() if self.setup.lockstep
-                                             else self.fixed_rate_loop()))
-            self.loops.append(tg.create_task(self.supervise()))
+            self.loops.append(tg.create_task(self.lockstep_loop() if self.setup.lockstep else fixed_rate_loop(
+                self.setup.rate_hz, self._realtime_step, self.loop_stats, self.watch.act, self.clock)))
+            self.loops.append(tg.create_task(self.watch.run()))
             await self._fly_then_shutdown()
         finally:
             gc.unfreeze()
@@ -548,30 +433,22 @@ class _Flight:
         except FlightError as exc:
             self.abort(exc.cause, str(exc))
         cause = self.ending.cause or Cause.DONE
-        problem = await self.shutdown(cause)
+        silent = self.clock() - self.times.last_rx_s > TELEMETRY_LOST_S
+        problem = await self.shutdown.run(cause, silent, self.plan.land_timeout_s)
         if cause is Cause.DONE and self.ending.cause is not None:
             cause = self.ending.cause                 # lost during the landing: that is the cause
         self.phase = Phase.DONE
         self._gate.set()
         self.hook.flush()
-        if problem:
-            self.event(problem, "WARN")
-        self.ending.after_shutdown(cause, problem, interrupts=self._interrupts, signal=self._signal,
-                                   taken_over=self._taken_over)
-        if self.judge is not None:                    # the outcome judge's word (offboard.outcome)
-            self.summary.touchdown_m_s = self.judge.touchdown_speed_m_s
-            verdict = self.judge.verdict()
-            if verdict is not None:
-                self.summary.outcome = verdict
-                self.event(verdict, "WARN")
-                self.ending.after_judge(cause, verdict, self.judge.struck)
+        self.shutdown.conclude(cause, problem, self.ending, self.judge, interrupts=self._interrupts,
+                               signal=self._signal, taken_over=self.watch.taken_over)
 
     def finish_summary(self, wall_s: float) -> FlightSummary:
         track = self.control.track if self.control is not None else None
         return finish_summary(self.summary, plan=self.plan, track=track, loop=self.loop_stats,
                               link=self.conn.link.stats, refused=self.estimator.stats.faults_by_reason(),
                               heartbeat_gaps=self.supervisor.heartbeat_gaps, wall_s=wall_s,
-                              heartbeats=self.heartbeats)
+                              heartbeats=self.watch.heartbeats)
 
 
 async def _run_tasks(flight: _Flight) -> None:
@@ -621,7 +498,7 @@ async def fly(setup: FlightSetup, hook: FlightHook | None = None, report: Callab
         flight.ending.cause, flight.ending.reason = exc.cause, str(exc)
     except* Exception as group:                      # a bug: one line saying where, and a best-effort Land
         flight.ending.cause, flight.ending.reason = Cause.ERROR, _internal_error(group.exceptions[0])
-        flight.emergency_land()
+        emergency_land(flight.conn.send, flight.status.armed, flight.target)
     finally:
         for sig, _ in INTERRUPTS:
             loop.remove_signal_handler(sig)

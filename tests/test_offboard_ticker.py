@@ -1,4 +1,5 @@
-"""The fixed-rate schedule of the offboard app's control loop (offboard.ticker)."""
+"""The fixed-rate schedule of the offboard app's control loop (offboard.ticker) and the real-time loop on it
+(offboard.realtime_loop)."""
 from __future__ import annotations
 
 import asyncio
@@ -6,6 +7,8 @@ import time
 
 import pytest
 
+from offboard.control_step import LoopStats
+from offboard.realtime_loop import fixed_rate_loop
 from offboard.ticker import Ticker
 
 PERIOD_S = 0.004
@@ -46,3 +49,28 @@ def test_the_schedule_does_not_drift():
             ticker.close()
     t0, k, now = run(main())
     assert now >= t0 + k * PERIOD_S and k >= 50
+
+
+def test_the_real_time_loop_steps_once_per_wake_up_and_counts_the_slots_it_skipped():
+    stats, times, found = LoopStats(), [], []
+
+    async def main():
+        ten = asyncio.Event()
+
+        def step(t: float) -> None:
+            times.append(t)
+            if len(times) == 3:
+                time.sleep(3.5 * PERIOD_S)        # one step blocks the loop for three and a half periods
+            if len(times) == 10:
+                ten.set()
+        loop = asyncio.create_task(fixed_rate_loop(1.0 / PERIOD_S, step, stats, found.append))
+        await ten.wait()
+        loop.cancel()                             # as the app does at the end of the flight
+        with pytest.raises(asyncio.CancelledError):
+            await loop
+    run(main())
+    assert len(times) == 10 and times == sorted(times) and times[0] > 0.0
+    assert stats.deadline_misses >= 2, "of the 3 or more slots that expired in the stall, all but the one stepped"
+    assert len(stats.lateness_s) == len(stats.compute_s) == 10 and min(stats.lateness_s) >= 0.0
+    assert max(stats.compute_s) >= 3.5 * PERIOD_S
+    assert len(found) == 10                       # the deadline watch is asked at every wake-up
