@@ -23,35 +23,33 @@ import gc
 import math
 import signal
 import time
-import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
-from mavlink_bridge import (CommandDenied, CommandError, CommandSender, EndpointClosed, MavConnection,
-                            Partner, Px4Mode, Signer, mavlink, messages)
+from mavlink_bridge import EndpointClosed, MavConnection, Partner, Px4Mode, Signer, mavlink, messages
 from mavlink_bridge.px4 import CLIENT_COMPID, CLIENT_SYSID, HEARTBEAT_PERIOD_S
 from offboard.control_step import (SHARED_KERNEL_MODULES, ControlStep, LoopStats, StepResult,  # noqa: F401
                                    kernel_modules, warm_up)
-from offboard.ending import Ending
+from offboard.ending import Ending, internal_error
 from offboard.estimator import Estimator
-from offboard.flight_types import (CONNECT_NOTICE_PERIOD_S, CONNECT_TIMEOUT_S, EXIT_DIVERGED, EXIT_ERROR, EXIT_GROUND,  # noqa: F401
+from offboard.flight_types import (CONNECT_TIMEOUT_S, EXIT_DIVERGED, EXIT_ERROR, EXIT_GROUND,  # noqa: F401
                                    EXIT_INTERRUPTED, EXIT_LOST, EXIT_NO_VEHICLE, EXIT_OK, EXIT_REFUSED, EXIT_USAGE,
                                    Cause, FlightError, FlightHook, FlightOutcome, FlightSetup, NullHook)
 from offboard.intake import Sample, TelemetryIntake
-from offboard.link_setup import (KICK_PERIOD_S, TELEMETRY_TIMEOUT_S, UNUSED_STREAMS, command_attempts, kick_after_s,
-                                 telemetry_requests)
+from offboard.link_setup import request_telemetry, wait_for_telemetry, wait_for_vehicle
 from offboard.link_stats import link_stats
 from offboard.link_watch import LinkTimes, LinkWatch
 from offboard.outcome import OutcomeJudge
 from offboard.realtime_loop import fixed_rate_loop
-from offboard.sequencer import SETPOINT_OF_PHASE, FlightPlan, Phase, SetpointKind, VehicleStatus, start_refusal
+from offboard.sequencer import (SETPOINT_OF_PHASE, FlightPlan, Phase, SetpointKind, VehicleStatus, start_refusal,
+                                type_refusal)
 from offboard.setpoints import SetpointMode
 from offboard.shutdown import BASE_MODE_CUSTOM, Shutdown, emergency_land
 from offboard.summary import FlightSummary, finish_summary
 from offboard.supervisor import TELEMETRY_LOST_S, LinkSupervisor
 from offboard.takeoff import prepare_reference
 from offboard.texts import TextFilter
+from offboard.vehicle_commands import VehicleCommands
 from sitl_plant.vehicle import jit
 
 INTERRUPTS = ((signal.SIGINT, "Ctrl-C"), (signal.SIGTERM, "SIGTERM"), (signal.SIGHUP, "SIGHUP"))
@@ -81,9 +79,7 @@ class _Flight:
         self.intake = TelemetryIntake(self.estimator, self.event)
         self.texts = TextFilter()
         self.ending = Ending()
-        self.commands = CommandSender(conn.send, own_sysid=CLIENT_SYSID, own_compid=CLIENT_COMPID,
-                                      attempts=command_attempts(setup.lockstep))
-        self.quick_commands = CommandSender(conn.send, own_sysid=CLIENT_SYSID, own_compid=CLIENT_COMPID, attempts=1)
+        self.commands = VehicleCommands(conn.send, setup.lockstep, self.status)
         held = "the last thrust, zero torques" if setup.mode is SetpointMode.ACTUATOR else "the last setpoint"
         self.supervisor = LinkSupervisor(setup.lockstep, held)
         self.times = LinkTimes()                # stamped here, read by the link watch and the shutdown
@@ -205,8 +201,7 @@ class _Flight:
             self._sample.set()
 
     def _on_ack(self, msg, now: float) -> None:
-        if not self.commands.deliver(msg):
-            self.quick_commands.deliver(msg)
+        self.commands.deliver(msg)
 
     def _on_ext_state(self, msg, now: float) -> None:
         self.status.on_extended_sys_state(msg)
@@ -302,78 +297,28 @@ class _Flight:
         finally:
             self._waiter = None
 
-    async def command(self, command: int, params: list[float], what: str, *, quick: bool = False) -> None:
+    async def command(self, command: int, params: Sequence[float], what: str, *, quick: bool = False) -> None:
         """Send a command and wait for ACCEPTED; FlightError(REFUSED) quoting the vehicle's last STATUSTEXT."""
         if self.setup.lockstep:
             self._gate.clear()                      # between two setpoints (docs/lockstep.md 5)
-        sender = self.quick_commands if quick else self.commands
-        try:
-            await sender.send_command(command, params, target_system=self.target[0],
-                                      target_component=self.target[1])
-        except CommandError as exc:
-            code = f" = {exc.result}" if isinstance(exc, CommandDenied) else ""
-            said = f" (vehicle: {self.status.texts[-1]})" if self.status.texts else ""
-            raise FlightError(Cause.REFUSED, f"{what} failed: {exc}{code}{said}") from None
+        await self.commands.send(self.target, command, params, what, quick=quick)
 
     async def connect(self) -> None:
-        timeout = self.setup.connect_timeout_s
-        try:
-            async with asyncio.timeout(timeout):
-                await self._wait_for_vehicle()
-        except TimeoutError:
-            raise FlightError(Cause.NO_VEHICLE, (
-                f"no vehicle on {self.setup.endpoint}: no HEARTBEAT from an autopilot within {timeout:g} s "
-                f"(expected PX4 or `sitl-plant` sending to this port)")) from None
-        if not self.status.is_multicopter:
-            kind = mavlink.enums["MAV_TYPE"].get(self.status.mav_type)
-            name = kind.name if kind is not None else f"MAV_TYPE {self.status.mav_type}"
-            raise FlightError(Cause.NO_VEHICLE, f"vehicle {self.target[0]}/{self.target[1]} is {name}, not a "
-                                                f"multicopter: refusing to fly it")
+        """Until the vehicle's first HEARTBEAT; then its control step, addressed to it."""
+        await wait_for_vehicle(self._vehicle_seen, self.setup.endpoint, self.setup.connect_timeout_s, self.event)
+        refusal = type_refusal(self.status, self.target)
+        if refusal is not None:
+            raise FlightError(Cause.NO_VEHICLE, refusal)
         self.control = ControlStep(self.setup.controller, self.setup.nominal, self.setup.mode, self.setup.rate_hz,
                                    self.setup.guard, target=self.target, lockstep=self.setup.lockstep,
                                    stats=self.loop_stats)
         self.event(f"vehicle {self.target[0]}/{self.target[1]} on {self.setup.endpoint}")
 
-    async def _wait_for_vehicle(self) -> None:
-        """Until the first autopilot HEARTBEAT, a line every CONNECT_NOTICE_PERIOD_S (a cold plant compiles)."""
-        waited = 0.0
-        while True:
-            try:
-                async with asyncio.timeout(CONNECT_NOTICE_PERIOD_S):
-                    await self._vehicle_seen.wait()
-                return
-            except TimeoutError:
-                waited += CONNECT_NOTICE_PERIOD_S
-                self.event(f"waiting for the vehicle's heartbeat on {self.setup.endpoint} (sitl-plant may still "
-                           f"be compiling) ... {waited:.0f} s of {self.setup.connect_timeout_s:g} s; Ctrl-C stops")
-
     async def configure(self) -> None:
         """Telemetry at the control rate, then wait for the first complete sample (kicking a lockstep plant)."""
-        for params, what, required in telemetry_requests(self.setup.rate_hz):
-            try:
-                await self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, params, what)
-            except FlightError as exc:
-                if required:
-                    raise
-                self.event(f"{exc}; landing is detected from the disarm instead", "WARN")
-        for msg_id in UNUSED_STREAMS:
-            try:
-                await self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [msg_id, -1], "")
-            except FlightError:
-                pass                                  # a stream this vehicle does not have: nothing to stop
-        start = self.clock()
-        kick_from = start + kick_after_s(self.setup.lockstep)
-        while not self._telemetry.is_set():
-            if self.clock() > start + TELEMETRY_TIMEOUT_S:
-                raise FlightError(Cause.NO_VEHICLE, f"no telemetry: ODOMETRY and HIGHRES_IMU not received within "
-                                                    f"{TELEMETRY_TIMEOUT_S:g} s of requesting them")
-            if self.clock() >= kick_from:
-                self._send(self.control.encoder.idle(max(self.estimator.odometry_time_usec, 0)))
-            try:
-                async with asyncio.timeout(KICK_PERIOD_S):
-                    await self._telemetry.wait()
-            except TimeoutError:
-                pass
+        await request_telemetry(self.command, self.event, self.setup.rate_hz)
+        await wait_for_telemetry(self._telemetry, lambda: self._send(self.control.encoder.idle(
+            max(self.estimator.odometry_time_usec, 0))), self.setup.lockstep, self.clock)
 
     async def fly(self) -> None:
         """Stream, OFFBOARD, arm, take off, fly the trajectory (the sequencer's table)."""
@@ -457,12 +402,6 @@ async def _run_tasks(flight: _Flight) -> None:
         tg.create_task(flight.mission(tg))
 
 
-def _internal_error(exc: BaseException) -> str:
-    where = traceback.extract_tb(exc.__traceback__)[-1] if exc.__traceback__ else None
-    at = f" at {Path(where.filename).name}:{where.lineno}" if where else ""
-    return f"internal error{at}: {type(exc).__name__}: {exc}"
-
-
 async def open_connection(setup: FlightSetup) -> MavConnection:
     """The app's end of the link (OSError, e.g. AddressInUseError, with a one-line message)."""
     signer = Signer(setup.signing_key) if setup.signing_key is not None else None
@@ -497,7 +436,7 @@ async def fly(setup: FlightSetup, hook: FlightHook | None = None, report: Callab
         exc = group.exceptions[0]
         flight.ending.cause, flight.ending.reason = exc.cause, str(exc)
     except* Exception as group:                      # a bug: one line saying where, and a best-effort Land
-        flight.ending.cause, flight.ending.reason = Cause.ERROR, _internal_error(group.exceptions[0])
+        flight.ending.cause, flight.ending.reason = Cause.ERROR, internal_error(group.exceptions[0])
         emergency_land(flight.conn.send, flight.status.armed, flight.target)
     finally:
         for sig, _ in INTERRUPTS:

@@ -2,6 +2,9 @@
 amend its one-line reason (docs/offboard-app.md, "Failures and the shutdown")."""
 from __future__ import annotations
 
+import traceback
+from pathlib import Path
+
 from offboard.flight_types import Cause
 
 
@@ -43,3 +46,10 @@ class Ending:
     def result(self) -> tuple[Cause, str]:
         cause = self.cause or Cause.DONE
         return cause, self.reason or ("flight complete: landed and disarmed" if cause is Cause.DONE else cause.name)
+
+
+def internal_error(exc: BaseException) -> str:
+    """The reason line of a flight a bug ended (Cause.ERROR): where it was raised, its type and message."""
+    where = traceback.extract_tb(exc.__traceback__)[-1] if exc.__traceback__ else None
+    at = f" at {Path(where.filename).name}:{where.lineno}" if where else ""
+    return f"internal error{at}: {type(exc).__name__}: {exc}"

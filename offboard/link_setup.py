@@ -1,9 +1,20 @@
 """What the app asks of the link before and around the flight, each number beside the rule it protects: command
-retries, the telemetry it requests and the streams it switches off, the wait for the first telemetry."""
+retries, the telemetry it requests and the streams it switches off (`request_telemetry`), the wait for the first
+telemetry (`wait_for_telemetry`), and before all that the wait for the vehicle's first heartbeat
+(`wait_for_vehicle`). They send and hear through what the app passes (its commands, its idle setpoint, the events
+its receive loop sets), so they run here without a socket."""
 from __future__ import annotations
 
+import asyncio
+import time
+from collections.abc import Awaitable, Callable, Sequence
+
 from mavlink_bridge import mavlink
+from offboard.flight_types import CONNECT_NOTICE_PERIOD_S, Cause, FlightError
 from offboard.supervisor import GROUND_SILENCE_S
+
+# The app's `command(command, params, what)`: sends and waits for ACCEPTED, FlightError(REFUSED) otherwise.
+SendCommand = Callable[[int, Sequence[float], str], Awaitable[None]]
 
 # Attempts per command of the flight sequence (stream rates, OFFBOARD, arm, Land, disarm), 0.5 s each: 10 in real
 # time (0.12 % failures per command at 30 % loss each way, 5 s at most on a dead link; the commands are idempotent
@@ -49,3 +60,67 @@ def telemetry_requests(rate_hz: float) -> list[tuple[list[float], str, bool]]:
             ([mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, interval_us], f"requesting HIGHRES_IMU at {rate_hz:g} Hz", True),
             ([mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 1e6 / STATUS_RATE_HZ], "requesting EXTENDED_SYS_STATE",
              False)]
+
+
+async def wait_for_vehicle(seen: asyncio.Event, endpoint: str, timeout_s: float,
+                           event: Callable[[str], None]) -> None:
+    """Until `seen` (the first autopilot HEARTBEAT on `endpoint`) is set, a line every CONNECT_NOTICE_PERIOD_S
+    (a cold plant compiles its kernels first); FlightError(NO_VEHICLE) after `timeout_s`."""
+    try:
+        async with asyncio.timeout(timeout_s):
+            await _say_while_waiting(seen, endpoint, timeout_s, event)
+    except TimeoutError:
+        raise FlightError(Cause.NO_VEHICLE, (
+            f"no vehicle on {endpoint}: no HEARTBEAT from an autopilot within {timeout_s:g} s "
+            f"(expected PX4 or `sitl-plant` sending to this port)")) from None
+
+
+async def _say_while_waiting(seen: asyncio.Event, endpoint: str, timeout_s: float,
+                             event: Callable[[str], None]) -> None:
+    waited = 0.0
+    while True:
+        try:
+            async with asyncio.timeout(CONNECT_NOTICE_PERIOD_S):
+                await seen.wait()
+            return
+        except TimeoutError:
+            waited += CONNECT_NOTICE_PERIOD_S
+            event(f"waiting for the vehicle's heartbeat on {endpoint} (sitl-plant may still be compiling) ... "
+                  f"{waited:.0f} s of {timeout_s:g} s; Ctrl-C stops")
+
+
+async def request_telemetry(command: SendCommand, event: Callable[[str, str], None], rate_hz: float) -> None:
+    """`telemetry_requests(rate_hz)`, then every UNUSED_STREAMS off; FlightError(REFUSED) when a required stream
+    is refused, a warning line (`event`) for the optional one."""
+    for params, what, required in telemetry_requests(rate_hz):
+        try:
+            await command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, params, what)
+        except FlightError as exc:
+            if required:
+                raise
+            event(f"{exc}; landing is detected from the disarm instead", "WARN")
+    for msg_id in UNUSED_STREAMS:
+        try:
+            await command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [msg_id, -1], "")
+        except FlightError:
+            pass                                  # a stream this vehicle does not have: nothing to stop
+
+
+async def wait_for_telemetry(arrived: asyncio.Event, kick: Callable[[], None], lockstep: bool,
+                             clock: Callable[[], float] = time.monotonic) -> None:
+    """Until `arrived` (the first complete sample) is set, calling `kick()` (send an idle setpoint) every
+    KICK_PERIOD_S from `kick_after_s(lockstep)` on; FlightError(NO_VEHICLE) after TELEMETRY_TIMEOUT_S [s of
+    `clock`]."""
+    start = clock()
+    kick_from = start + kick_after_s(lockstep)
+    while not arrived.is_set():
+        if clock() > start + TELEMETRY_TIMEOUT_S:
+            raise FlightError(Cause.NO_VEHICLE, f"no telemetry: ODOMETRY and HIGHRES_IMU not received within "
+                                                f"{TELEMETRY_TIMEOUT_S:g} s of requesting them")
+        if clock() >= kick_from:
+            kick()
+        try:
+            async with asyncio.timeout(KICK_PERIOD_S):
+                await arrived.wait()
+        except TimeoutError:
+            pass

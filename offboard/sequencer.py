@@ -177,6 +177,15 @@ class VehicleStatus:
         return math.inf if self.last_heartbeat_s is None else now_s - self.last_heartbeat_s
 
 
+def type_refusal(status: VehicleStatus, target: tuple[int, int]) -> str | None:
+    """Why the vehicle `target` (system, component) is not flown at all, or None: it is not a multicopter."""
+    if status.is_multicopter:
+        return None
+    kind = mavlink.enums["MAV_TYPE"].get(status.mav_type)
+    name = kind.name if kind is not None else f"MAV_TYPE {status.mav_type}"
+    return f"vehicle {target[0]}/{target[1]} is {name}, not a multicopter: refusing to fly it"
+
+
 def start_refusal(status: VehicleStatus) -> str | None:
     """Why a flight must not start against this vehicle, or None: one already armed (landing by its failsafe, or
     flown by another client) or in the air by its land detector is someone else's flight (issue 17: an app

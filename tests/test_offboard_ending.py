@@ -8,7 +8,7 @@ import pytest
 from mavlink_bridge import mavlink
 from offboard.controllers import make_controller
 from offboard.controllers.base import Estimate
-from offboard.ending import Ending
+from offboard.ending import Ending, internal_error
 from offboard.flight_types import Cause, FlightError, FlightSetup
 from offboard.link_setup import COMMAND_ATTEMPTS, LOCKSTEP_COMMAND_ATTEMPTS, command_attempts, telemetry_requests
 from offboard.takeoff import prepare_reference
@@ -93,3 +93,12 @@ def test_the_link_requests_and_command_attempts():
         (mavlink.MAVLINK_MSG_ID_ODOMETRY, 4000.0, True), (mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, 4000.0, True),
         (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 1e5, False)]
     assert requests[0][1] == "requesting ODOMETRY at 250 Hz"
+
+
+def test_a_bug_is_one_line_saying_where():
+    try:
+        {}["missing"]
+    except KeyError as exc:
+        line = internal_error(exc)
+    assert line.startswith("internal error at test_offboard_ending.py:") and line.endswith(": KeyError: 'missing'")
+    assert internal_error(ValueError("never raised")) == "internal error: ValueError: never raised"

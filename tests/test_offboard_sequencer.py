@@ -8,7 +8,7 @@ import pytest
 from mavlink_bridge import mavlink, messages, px4
 from mavlink_bridge.px4 import Px4Mode
 from offboard.sequencer import (SETPOINT_OF_PHASE, FlightPlan, Phase, SetpointKind, ShutdownStep, VehicleStatus,
-                                shutdown_plan, start_refusal)
+                                shutdown_plan, start_refusal, type_refusal)
 
 ON_GROUND, IN_AIR = mavlink.MAV_LANDED_STATE_ON_GROUND, mavlink.MAV_LANDED_STATE_IN_AIR
 
@@ -58,6 +58,11 @@ def test_only_multicopters_are_flown():
     assert status().is_multicopter and status(mav_type=mavlink.MAV_TYPE_HEXAROTOR).is_multicopter
     assert not status(mav_type=mavlink.MAV_TYPE_FIXED_WING).is_multicopter
     assert not VehicleStatus().is_multicopter
+    assert type_refusal(status(), (1, 1)) is None
+    assert type_refusal(status(mav_type=mavlink.MAV_TYPE_FIXED_WING), (1, 1)) == \
+        "vehicle 1/1 is MAV_TYPE_FIXED_WING, not a multicopter: refusing to fly it"
+    assert type_refusal(status(mav_type=200), (3, 1)) == \
+        "vehicle 3/1 is MAV_TYPE 200, not a multicopter: refusing to fly it"
 
 
 def test_statustext_is_kept_for_refusal_messages():
