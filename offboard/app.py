@@ -64,7 +64,7 @@ class _Waiter:
 
 
 class _Flight:
-    """One flight: the tasks of the module docstring around one connection."""
+    """One flight: the tasks of the module docstring around one connection; the shutdown's `FlightPort`."""
 
     def __init__(self, setup: FlightSetup, conn: MavConnection, hook: FlightHook | None,
                  report: Callable[[str], None] | None) -> None:

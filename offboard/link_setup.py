@@ -77,6 +77,7 @@ async def wait_for_vehicle(seen: asyncio.Event, endpoint: str, timeout_s: float,
 
 async def _say_while_waiting(seen: asyncio.Event, endpoint: str, timeout_s: float,
                              event: Callable[[str], None]) -> None:
+    """A line every CONNECT_NOTICE_PERIOD_S until `seen`; the caller's timeout is what ends the wait."""
     waited = 0.0
     while True:
         try:
