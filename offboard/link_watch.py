@@ -13,7 +13,7 @@ import asyncio
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from offboard.flight_types import Cause
 from offboard.intake import TelemetryIntake
@@ -33,22 +33,19 @@ class LinkTimes:
     heartbeat_usec: int = -1         # telemetry time when the last HEARTBEAT came [us] (lockstep), -1 before
 
 
+@dataclass(eq=False)
 class LinkWatch:
-    """`supervisor`'s rules applied to one flight (module docstring); `abort(cause, reason)` ends the flight,
-    `event(text, level)` says a line."""
+    """`supervisor`'s rules applied to one flight (module docstring)."""
 
-    def __init__(self, supervisor: LinkSupervisor, times: LinkTimes, status: VehicleStatus, intake: TelemetryIntake,
-                 abort: Callable[[Cause, str], None], event: Callable[..., None],
-                 clock: Callable[[], float] = time.monotonic) -> None:
-        self.supervisor = supervisor
-        self.heartbeats = HeartbeatGate()
-        self.times = times
-        self.status = status
-        self.intake = intake
-        self.abort = abort
-        self.event = event
-        self.clock = clock
-        self.taken_over = False          # its failsafe or another client took the vehicle
+    supervisor: LinkSupervisor
+    times: LinkTimes                             # the app writes them, the watch reads them
+    status: VehicleStatus
+    intake: TelemetryIntake                      # and through it the estimator
+    abort: Callable[[Cause, str], None]          # ends the flight (the first cause wins)
+    event: Callable[..., None]                   # says a line: event(text, level="INFO")
+    clock: Callable[[], float] = time.monotonic  # the monotonic clock of the times [s]
+    heartbeats: HeartbeatGate = field(default_factory=HeartbeatGate, init=False)
+    taken_over: bool = field(default=False, init=False)   # its failsafe or another client took the vehicle
 
     def observation(self) -> LinkObservation:
         est, times = self.intake.estimator, self.times
