@@ -369,10 +369,10 @@ def run_all(scenarios: list[Scenario], out_dir: Path, engine, *, record: bool = 
         for j, reply in engine.map(fly, tasks, key="flight"):
             result = _landed(reply, tasks[j], out_dir)
             done[result["scenario"]] = result
-            progress(progress_line(len(done), len(scenarios), result))
             write_atomic(out_dir / "summary.md", run_index_markdown(
                 [done[x.name] for x in scenarios if x.name in done],
                 [x.name for x in scenarios if x.name not in done]))
+            progress(progress_line(len(done), len(scenarios), result))   # after: a line seen is a result kept
     finally:
         (out_dir / MARKER).unlink(missing_ok=True)
     return [done[s.name] for s in scenarios]
