@@ -55,15 +55,31 @@ def check_gains(gains: AmriseGains, nominal: VehicleParams, *, uncertainty: floa
     tau_m = nominal.motor_time_constant_s
     return [*_condition2(gains, uncertainty),
             _routh("position_linear", "position", gains.alpha1, gains.k1, gains.k2),
-            _lagged("position_lag", "alpha1", gains.alpha1, gains.k1, gains.k2,
-                    _series(_second_order(gains.omega_n_rad_s, gains.zeta), _lag(tau_m)), (P.polyone, P.polyone),
+            _lagged("position_lag", "alpha1", gains.alpha1, gains.k1, gains.k2, *position_loop(gains, nominal),
                     f"command filter {gains.omega_n_rad_s:g} rad/s and motor lag {tau_m * 1e3:g} ms"),
             _routh("attitude_linear", "attitude", gains.alpha2, gains.k3, gains.k4),
             _lagged("attitude_lag", "alpha2", gains.alpha2, gains.k3, gains.k4,
-                    _series(_lag(tau_m), _pade(delay_s)), _lag(omega_dot_tau_s),
+                    *attitude_loop(nominal, omega_dot_tau_s, delay_s),
                     f"motor lag {tau_m * 1e3:g} ms, gyro derivative filter {omega_dot_tau_s * 1e3:g} ms, "
                     f"delay {delay_s * 1e3:g} ms"),
             _tanh_slope(gains, tau_m, omega_dot_tau_s, delay_s)]
+
+
+def position_loop(gains: AmriseGains, nominal: VehicleParams):
+    """(plant, measurement) of check 2's position loop: the command filter times the motor lag, no filter on the
+    measured acceleration."""
+    plant = _series(_second_order(gains.omega_n_rad_s, gains.zeta), _lag(nominal.motor_time_constant_s))
+    return plant, (P.polyone, P.polyone)
+
+
+def attitude_loop(nominal: VehicleParams, omega_dot_tau_s: float, delay_s: float):
+    """(plant, measurement) of check 2's attitude loop: motor lag and Pade delay, the gyro's dirty derivative."""
+    return _series(_lag(nominal.motor_time_constant_s), _pade(delay_s)), _lag(omega_dot_tau_s)
+
+
+def routh_min(ka: float, kb: float) -> float:
+    """The lag-free (Routh) bound of check 2: alpha + 1 must exceed k k' / (k + k')."""
+    return ka * kb / (ka + kb)
 
 
 def violations(findings: list[Finding]) -> list[Finding]:
@@ -86,7 +102,7 @@ def _condition2(g: AmriseGains, u: float) -> list[Finding]:
 
 
 def _routh(name: str, loop: str, alpha: float, ka: float, kb: float) -> Finding:
-    need = ka * kb / (ka + kb)
+    need = routh_min(ka, kb)
     a = "alpha1" if loop == "position" else "alpha2"
     return Finding(name, alpha + 1.0 > need,
                    f"{loop} loop, linear part without lag (Routh): {a} + 1 = {alpha + 1:g} must exceed "
@@ -95,8 +111,8 @@ def _routh(name: str, loop: str, alpha: float, ka: float, kb: float) -> Finding:
 
 def _lagged(name, symbol, alpha, ka, kb, plant, meas, what) -> Finding:
     worst = _max_real(alpha + 1.0, ka, kb, plant, meas)
-    stable = [a for a in _ALPHA_GRID if _max_real(a, ka, kb, plant, meas) < 0.0]
-    span = (f"stable for {symbol} in [{stable[0] - 1:.3g}, {stable[-1] - 1:.3g}]" if stable
+    stable = _stable_grid(ka, kb, plant, meas)
+    span = (f"stable for {symbol} in [{stable[0] - 1:.3g}, {stable[-1] - 1:.3g}]" if len(stable)
             else f"no {symbol} in [0, {_ALPHA_GRID[-1]:g}] is stable")
     loop = "position" if name.startswith("position") else "attitude"
     return Finding(name, worst < 0.0, f"{loop} loop, linearised with {what}: {symbol} = {alpha:g} gives largest "
@@ -112,28 +128,37 @@ def lambda_max_lag_limited(g: AmriseGains, nominal: VehicleParams, *, omega_dot_
     alpha + 1. Above it the loop is unstable inside the boundary layer |eta| < 1 / kappa: it settles into a limit
     cycle whose amplitude grows with lambda, and since beta eta tanh(kappa eta) >= 0 that cycle feeds lambda-hat,
     the run-away docs/control-law-choices.md section 7 describes. Negative: no lambda is small-signal stable."""
-    tau_m = nominal.motor_time_constant_s
-    pos = _stable_edge(g.k1, g.k2, _series(_second_order(g.omega_n_rad_s, g.zeta), _lag(tau_m)),
-                       (P.polyone, P.polyone))
-    att = _stable_edge(g.k3, g.k4, _series(_lag(tau_m), _pade(delay_s)), _lag(omega_dot_tau_s))
+    pos = stable_range(g.k1, g.k2, *position_loop(g, nominal))[1]
+    att = stable_range(g.k3, g.k4, *attitude_loop(nominal, omega_dot_tau_s, delay_s))[1]
     lam1 = (pos - g.alpha1 - 1.0 - g.alpha_f * nominal.gravity_m_s2 * g.kappa1) / g.kappa1
     return lam1, (att - g.alpha2 - 1.0) / g.kappa2
 
 
-def _stable_edge(ka: float, kb: float, plant, meas) -> float:
-    """The top of the stable range of the loop gain alpha + 1 (on _ALPHA_GRID, then bisected to 1e-6); nan if no
-    gain on the grid is stable."""
-    stable = [a for a in _ALPHA_GRID if _max_real(a, ka, kb, plant, meas) < 0.0]
-    if not stable:
-        return math.nan
-    lo = stable[-1]
-    hi = lo * (_ALPHA_GRID[1] / _ALPHA_GRID[0])
-    if _max_real(hi, ka, kb, plant, meas) < 0.0:
-        return hi                  # stable to the end of the grid
-    while hi - lo > 1e-6 * lo:
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if _max_real(mid, ka, kb, plant, meas) < 0.0 else (lo, mid)
-    return lo
+def stable_range(ka: float, kb: float, plant, meas, *, bisect: bool = True,
+                 grid: np.ndarray = _ALPHA_GRID) -> tuple[float, float]:
+    """(lowest, highest) stable loop gain alpha + 1 of check 2's loop: the stable points of `grid` (default
+    _ALPHA_GRID), each end bisected to 1e-6 towards its unstable neighbour on _ALPHA_GRID unless `bisect` is False;
+    (nan, nan) if none is stable."""
+    poly = _char_poly(ka, kb, plant, meas)
+    stable = grid[_roots_max_real(*poly, grid) < 0.0]
+    if not len(stable):
+        return math.nan, math.nan
+    if not bisect:
+        return float(stable[0]), float(stable[-1])
+    step = _ALPHA_GRID[1] / _ALPHA_GRID[0]
+    return _edge(stable[0], stable[0] / step, poly), _edge(stable[-1], stable[-1] * step, poly)
+
+
+def _edge(inside: float, outside: float, poly) -> float:
+    """The stable end of [inside, outside] (inside stable), bisected until they are 1e-6 apart (relative)."""
+    def stable(gain: float) -> bool:
+        return _roots_max_real(*poly, np.array([gain]))[0] < 0.0
+    if stable(outside):
+        return outside             # stable to the end of the grid
+    while abs(outside - inside) > 1e-6 * inside:
+        mid = 0.5 * (inside + outside)
+        inside, outside = (mid, outside) if stable(mid) else (inside, mid)
+    return inside
 
 
 def _tanh_slope(g: AmriseGains, tau_m: float, tau_f: float, delay: float) -> Finding:
@@ -163,11 +188,43 @@ def _series(a, b):
 
 def _max_real(gain: float, ka: float, kb: float, plant, meas) -> float:
     """Largest real part of the roots of s^3 Dg Dh + gain Ng (Nh s^2 + Dh (c1 s + c0))."""
+    return float(_roots_max_real(*_char_poly(ka, kb, plant, meas), np.array([float(gain)]))[0])
+
+
+def _stable_grid(ka: float, kb: float, plant, meas) -> np.ndarray:
+    """The points of _ALPHA_GRID (alpha + 1) at which the loop is stable."""
+    return _ALPHA_GRID[_roots_max_real(*_char_poly(ka, kb, plant, meas), _ALPHA_GRID) < 0.0]
+
+
+def _char_poly(ka: float, kb: float, plant, meas) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B), the characteristic polynomial being A + gain B (ascending powers of s, padded to one length)."""
     (ng, dg), (nh, dh) = plant, meas
     s3 = np.array([0.0, 0.0, 0.0, 1.0])
     s2 = np.array([0.0, 0.0, 1.0])
     c = np.array([ka * kb, ka + kb])
-    poly = P.polyadd(P.polymul(s3, P.polymul(dg, dh)),
-                     gain * P.polymul(ng, P.polyadd(P.polymul(nh, s2), P.polymul(dh, c))))
-    poly = np.trim_zeros(poly, "b")
-    return float(np.max(P.polyroots(poly).real)) if len(poly) > 1 else -math.inf
+    a = P.polymul(s3, P.polymul(dg, dh))
+    b = P.polymul(ng, P.polyadd(P.polymul(nh, s2), P.polymul(dh, c)))
+    n = max(len(a), len(b))
+    return np.pad(a, (0, n - len(a))), np.pad(b, (0, n - len(b)))
+
+
+def _roots_max_real(a: np.ndarray, b: np.ndarray, gains: np.ndarray) -> np.ndarray:
+    """The largest real root part of A + gain B for each gain: the eigenvalues of each polynomial's companion
+    matrix (P.polyroots' own matrix, trailing zeros trimmed as it trims them), stacked into one eigvals call, so
+    the same numbers as one polyroots per gain, many times faster over a grid."""
+    polys = a[None, :] + gains[:, None] * b[None, :]
+    n = polys.shape[1]
+    nonzero = polys != 0.0
+    lengths = np.where(nonzero.any(axis=1), n - np.argmax(nonzero[:, ::-1], axis=1), 0)
+    out = np.full(len(gains), -math.inf)
+    for length in np.unique(lengths):
+        rows = np.flatnonzero(lengths == length)
+        if length == 2:
+            out[rows] = -polys[rows, 0] / polys[rows, 1]
+        elif length > 2:
+            cc = polys[rows, :length]
+            mat = np.zeros((len(rows), length - 1, length - 1))
+            mat[:, np.arange(1, length - 1), np.arange(length - 2)] = 1.0
+            mat[:, :, -1] -= cc[:, :-1] / cc[:, -1:]
+            out[rows] = np.linalg.eigvals(mat).real.max(axis=1)
+    return out
