@@ -105,6 +105,7 @@ class Engine:
                 client = _connect(cluster, scheduler_file)
                 engine = cls(client, None, f"cluster {client.scheduler.address}")
             else:
+                dashboard = dashboard and _has_bokeh()
                 local = _local_cluster(jobs or default_jobs(), dashboard)
                 client = distributed.Client(local)
                 engine = cls(client, local, f"local cluster of {len(local.workers)} worker(s) at "
@@ -112,7 +113,7 @@ class Engine:
             try:
                 client.run_on_scheduler(_set_allowed_failures, ALLOWED_FAILURES)
                 client.run(_one_thread)
-                engine.dashboard = _dashboard_link(client)
+                engine.dashboard = _dashboard_link(client) if dashboard else None
                 yield engine
             finally:
                 engine.close()
@@ -190,13 +191,16 @@ def _connect(address: str | None, scheduler_file: Path | str | None):
 
 def _local_cluster(jobs: int, dashboard: bool):
     """A LocalCluster on loopback: scheduler and dashboard on ports the kernel picks (two runs at once do not
-    clash), `jobs` worker processes with one thread each."""
+    clash), `jobs` worker processes with one thread each; `dashboard` False: no dashboard (the caller checks that
+    bokeh, an optional Dask extra it needs, is there)."""
     import distributed
-    # The dashboard needs bokeh, an optional Dask extra; without it the cluster starts without one.
-    with_dashboard = dashboard and _has_bokeh()
+    # The scheduler serves HTTP (health, metrics) even without a dashboard, on distributed's default port 8787
+    # when dashboard_address is None (a second run warns "Port 8787 is already in use"): so always port 0, and
+    # the dashboard itself switched off by the scheduler's own flag.
     return distributed.LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                    scheduler_port=0, dashboard_address="127.0.0.1:0" if with_dashboard else None,
-                                    silence_logs=logging.ERROR, env=dict(WORKER_ENV))
+                                    scheduler_port=0, dashboard_address="127.0.0.1:0",
+                                    scheduler_kwargs={"dashboard": dashboard}, silence_logs=logging.ERROR,
+                                    env=dict(WORKER_ENV))
 
 
 def _has_bokeh() -> bool:

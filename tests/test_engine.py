@@ -164,6 +164,20 @@ def test_a_task_that_kills_its_worker_twice_is_failed():
         assert sorted(engine.map(abs, [-2, 5, -7])) == [(0, 2), (1, 5), (2, 7)]
 
 
+def test_without_a_dashboard_none_is_printed_and_no_fixed_http_port_is_taken():
+    """dashboard=False (--no-dashboard): no dashboard address, and the scheduler's HTTP server (health and metrics
+    routes; it runs without a dashboard too) on a port the kernel picks, not distributed's default 8787 (which a
+    second run found taken: "Port 8787 is already in use"). Linux's ephemeral ports (32768 and up) never give 8787."""
+    import warnings
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with Engine.open(1, in_process=False, dashboard=False) as engine:
+            assert engine.dashboard is None
+            port = engine.client.scheduler_info()["services"].get("dashboard")
+            assert port is not None and port != 8787
+    assert not [w for w in caught if "already in use" in str(w.message)]
+
+
 def test_functions_of_main_are_refused():
     def task(x):
         return x
