@@ -11,7 +11,9 @@ Search: optuna's TPE sampler (seeded, multivariate), `budget` trials asked in ba
 each trial one batch of flights (the training vehicles x the two trajectories, every vehicle of a trajectory in
 one `offboard.simulate` batch). The first trial is the controller's shipped (or given) starting gains, so the
 result is never worse than the start on the training set. Each controller searches only its documented ranges
-(SPACES, with their sources). Training seeds (TRAIN_SEEDS) are disjoint from the comparison's evaluation seeds
+(SPACES, with their sources); the MRISE variants draw each constrained gain as a fraction of the interval their
+own stability conditions leave it (scenarios.mrise_space), since a box of their gains is almost all infeasible,
+and `space_overrides` maps a point of the space to gains. Training seeds (TRAIN_SEEDS) are disjoint from the comparison's evaluation seeds
 (1-999 by convention: the sweeps use seeds from 1).
 
 The seam for parallel execution: `evaluate_many(fn, tasks)` maps the plain, picklable function `evaluate(task)`
@@ -29,6 +31,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from scenarios import mrise_space
 
 TRAIN_SEEDS = tuple(range(1001, 1009))    # 8 training vehicles, disjoint from evaluation seeds (< 1000)
 TRAIN_LEVEL = 0.10                        # +-10 % uniform on every parameter (the paper's level)
@@ -51,6 +55,7 @@ class Param:
     low: float
     high: float
     log: bool = False
+    fraction: bool = False   # the value is a fraction of the gain's stable interval (scenarios.mrise_space)
 
 
 # PX4 parameter metadata ranges (PX4-Autopilot src/modules/mc_pos_control/
@@ -65,12 +70,10 @@ _PX4 = (Param("position__mpc_xy_p", 0.0, 2.0), Param("position__mpc_z_p", 0.1, 1
         Param("rate__mc_rollrate_d", 0.0, 0.01))
 _PX4_TIED = {"attitude__mc_roll_p": "attitude__mc_pitch_p", "rate__mc_rollrate_p": "rate__mc_pitchrate_p",
              "rate__mc_rollrate_i": "rate__mc_pitchrate_i", "rate__mc_rollrate_d": "rate__mc_pitchrate_d"}
-# MRISE: positive gains around the shipped ones (a decade either way where it is a rate); feasibility is the
-# controller's own conditions (offboard.gain_checks), checked before flying.
-_MRISE = (Param("k1", 1.0, 10.0), Param("k2", 0.5, 10.0), Param("alpha1", 0.0, 20.0), Param("alpha_f", 0.0, 1.0),
-          Param("kappa1", 0.5, 20.0, True), Param("lambda1_0", 0.0, 5.0), Param("k3", 2.0, 30.0),
-          Param("k4", 2.0, 30.0), Param("alpha2", 0.0, 100.0), Param("alpha_tau", 0.0, 1.0),
-          Param("kappa2", 1.0, 60.0, True), Param("lambda2_0", 0.0, 5.0))
+# MRISE: every constrained gain as a fraction of the interval its own stability conditions (offboard.gain_checks)
+# leave it given the gains before it, inside a box of positive gains around the shipped ones (a decade either way
+# where it is a rate): scenarios.mrise_space, feasible by construction; feasible_overrides still gates every trial.
+_MRISE = tuple(Param(name, 0.0, 1.0, fraction=True) for name in mrise_space.ORDER)
 _ADAPT = (Param("beta1", 0.01, 10.0, True), Param("beta2", 0.01, 10.0, True))
 # SE(3): per-unit gains a factor 4 either side of Lee et al.'s bandwidths (se3.toml); se3i adds the integrators,
 # feasible only inside their Routh bounds (Se3IGains).
@@ -149,9 +152,10 @@ def feasible_overrides(controller: str, overrides: dict, nominal, gains=None) ->
         from offboard.gains import load_gains
         base = load_gains(controller if gains is None else gains)
         g = base.with_overrides(**out, lambda1_max=math.inf, lambda2_max=math.inf)
-        if violations(check_gains(g, nominal, uncertainty=0.1, omega_dot_tau_s=0.005, delay_s=0.001)):
+        if violations(check_gains(g, nominal, **mrise_space.CHECKS)):
             return None
-        cap1, cap2 = lambda_max_lag_limited(g, nominal)
+        cap1, cap2 = lambda_max_lag_limited(g, nominal, omega_dot_tau_s=mrise_space.CHECKS["omega_dot_tau_s"],
+                                            delay_s=mrise_space.CHECKS["delay_s"])
         if not (max(g.lambda1_0) <= cap1 and max(g.lambda2_0) <= cap2):
             return None
         out.update(lambda1_max=math.floor(cap1 * 100) / 100, lambda2_max=math.floor(cap2 * 100) / 100)
@@ -197,12 +201,13 @@ class TuneResult:
     history: list[float] = field(default_factory=list)   # objective per trial, in order
 
 
-def start_point(controller: str, gains: str | None = None) -> dict:
-    """The starting gains as search-space values: the gain file's (default: the controller's shipped one)."""
+def start_point(controller: str, gains: str | None = None, start: dict | None = None) -> dict:
+    """The starting gains as search-space values: the gain file's (default: the controller's shipped one) with
+    `start` (gain values, make_controller names) on top."""
     from offboard.controllers import make_controller
     from sitl_plant.vehicle.params import load_vehicle
-    ctrl = make_controller(controller, load_vehicle("os4"), gains)
-    g = ctrl.gains
+    nominal = load_vehicle("os4")
+    g = make_controller(controller, nominal, gains, **(start or {})).gains
     out = {}
     for p in SPACES[controller]:
         if controller == "px4":
@@ -211,8 +216,24 @@ def start_point(controller: str, gains: str | None = None) -> dict:
         else:
             value = getattr(g, p.name)
             value = max(value) if isinstance(value, tuple) else value
-        out[p.name] = float(min(max(value, p.low), p.high))
-    return out
+        out[p.name] = float(value)
+    if any(p.fraction for p in SPACES[controller]):
+        out.update(mrise_space.fractions_from_gains(out, g, nominal))
+    return {p.name: min(max(out[p.name], p.low), p.high) for p in SPACES[controller]}
+
+
+def space_overrides(controller: str, values: dict, gains: str | None = None) -> dict:
+    """The make_controller overrides of a point of SPACES[controller]: fractions mapped to gains
+    (mrise_space.gains_from_fractions, on the base gain file), the other values as they are."""
+    space = SPACES[controller]
+    if not any(p.fraction for p in space):
+        return dict(values)
+    from offboard.gains import load_gains
+    from sitl_plant.vehicle.params import load_vehicle
+    fractions = {p.name: values[p.name] for p in space if p.fraction}
+    plain = {p.name: values[p.name] for p in space if not p.fraction}
+    base = load_gains(controller if gains is None else gains)
+    return {**mrise_space.gains_from_fractions(fractions, base, load_vehicle("os4")), **plain}
 
 
 def tune(controller: str, *, budget: int = 48, batch: int = 8, seed: int = 0, protocol: str = "realistic",
@@ -229,15 +250,15 @@ def tune(controller: str, *, budget: int = 48, batch: int = 8, seed: int = 0, pr
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     sampler = optuna.samplers.TPESampler(seed=seed, multivariate=True, n_startup_trials=min(10, budget))
     study = optuna.create_study(direction="minimize", sampler=sampler)
-    study.enqueue_trial({**start_point(controller, gains), **(start or {})})
+    study.enqueue_trial(start_point(controller, gains, start))
     space = SPACES[controller]
     results: list[dict] = []
     t0 = time.perf_counter()
     while len(results) < budget:
         trials = [study.ask() for _ in range(min(batch, budget - len(results)))]
         values = [{p.name: t.suggest_float(p.name, p.low, p.high, log=p.log) for p in space} for t in trials]
-        tasks = [Task(controller, tuple(sorted(v.items())), seeds, TRAIN_LEVEL, protocol, gains=gains,
-                      **(flights or {})) for v in values]
+        tasks = [Task(controller, tuple(sorted(space_overrides(controller, v, gains).items())), seeds, TRAIN_LEVEL,
+                      protocol, gains=gains, **(flights or {})) for v in values]
         for trial, res in zip(trials, evaluate_many(evaluate, tasks)):
             study.tell(trial, res["objective"])
             results.append(res)
@@ -256,8 +277,11 @@ def tune(controller: str, *, budget: int = 48, batch: int = 8, seed: int = 0, pr
             "training_seeds": f"{min(seeds)}-{max(seeds)}",
             "feasible_trials": sum(r["feasible"] for r in results), "start_objective_m": results[0]["objective"],
             "final_objective_m": best.value, "wall_s": round(time.perf_counter() - t0, 1)}
-    return TuneResult(controller, dict(best.params), results[best.number], results[0], prov,
-                      [r["objective"] for r in results])
+    if any(p.fraction for p in space):
+        prov["search_space"] = ("each constrained gain a fraction of its stable interval given the gains before it "
+                                "(scenarios/mrise_space.py)")
+    return TuneResult(controller, space_overrides(controller, best.params, gains), results[best.number], results[0],
+                      prov, [r["objective"] for r in results])
 
 
 def gain_file_text(result: TuneResult, gains: str | None = None) -> str:

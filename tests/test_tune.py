@@ -1,28 +1,34 @@
 """`scenarios tune`: one tuner for every controller (scenarios/tune.py)."""
 import math
 
+import numpy as np
 import pytest
 
 from offboard.controllers import make_controller
-from scenarios.tune import (SPACES, TRAIN_SEEDS, Task, evaluate, feasible_overrides, start_point, tune,
-                            write_tuned)
+from scenarios import mrise_space
+from scenarios.tune import (SPACES, TRAIN_SEEDS, Task, evaluate, feasible_overrides, space_overrides, start_point,
+                            tune, write_tuned)
 from sitl_plant.vehicle.params import load_vehicle
 
 NOMINAL = load_vehicle("os4")
 TINY = dict(trajectories=("helix",), duration_s=6.0, window_s=(2.0, 6.0))
 BAD_SE3 = {"kx_per_kg": 4.0, "kv_per_kg": 1.4, "kr_per_inertia": 27.0, "komega_per_inertia": 7.8}
+# a sluggish but feasible MRISE position loop (the attitude loop as shipped)
+BAD_MRISE = {"k1": 1.0, "k2": 0.5, "alpha1": 0.0, "kappa1": 0.5, "alpha_f": 0.25, "lambda1_0": 0.0}
+BAD = {"se3": BAD_SE3, "mrise": BAD_MRISE}
 
 
-def _tiny(seed=0, budget=6):
-    return tune("se3", budget=budget, batch=3, seed=seed, protocol="idealised", start=BAD_SE3, seeds=(1001,),
-                flights=TINY)
+def _tiny(controller="se3", seed=0, budget=6):
+    return tune(controller, budget=budget, batch=3, seed=seed, protocol="idealised", start=BAD[controller],
+                seeds=(1001,), flights=TINY)
 
 
-def test_tuner_improves_a_deliberately_bad_start_and_same_seed_gives_same_gains():
-    a = _tiny()
+@pytest.mark.parametrize("controller", ["se3", "mrise"])
+def test_tuner_improves_a_deliberately_bad_start_and_same_seed_gives_same_gains(controller):
+    a = _tiny(controller)
     assert a.history[0] == pytest.approx(a.start["objective"])   # trial 0 is the bad start
     assert a.best["objective"] < 0.5 * a.start["objective"], (a.start["objective"], a.best["objective"])
-    b = _tiny()
+    b = _tiny(controller)
     assert a.best_overrides == b.best_overrides and a.history == b.history
     assert a.provenance["seed"] == 0 and a.provenance["library"].startswith("optuna ")
 
@@ -33,6 +39,32 @@ def test_every_search_space_contains_the_shipped_start_and_training_seeds_are_no
         assert set(start) == {p.name for p in space}
         assert all(p.low <= start[p.name] <= p.high for p in space)
     assert min(TRAIN_SEEDS) > 999
+
+
+@pytest.mark.parametrize("controller", ["amrise", "mrise"])
+def test_the_mrise_start_point_maps_back_to_the_shipped_gains(controller):
+    gains = space_overrides(controller, start_point(controller))
+    shipped = make_controller(controller, NOMINAL).gains
+    for name, value in gains.items():
+        want = getattr(shipped, name)
+        assert value == pytest.approx(max(want) if isinstance(want, tuple) else want, rel=1e-9, abs=1e-12), name
+
+
+def test_the_mrise_space_is_feasible_by_construction():
+    """Uniform draws of the MRISE search space, mapped to gains and put through the tuner's own gate
+    (feasible_overrides: Condition 2, the lag-limited loops, lambda_0 under its cap), counted without flying:
+    issue 15's box gave 1 feasible trial of 48. Every mapped gain lies in the documented box."""
+    rng = np.random.default_rng(7)
+    for controller, n in (("mrise", 200), ("amrise", 100)):
+        space = SPACES[controller]
+        draws = [{p.name: float(rng.uniform(p.low, p.high)) for p in space} for _ in range(n)]
+        draws += [{p.name: end if p.fraction else p.low for p in space} for end in (0.0, 1.0)]   # the ends
+        feasible = 0
+        for values in draws:
+            gains = space_overrides(controller, values)
+            assert all(mrise_space.BOX[k][0] <= gains[k] <= mrise_space.BOX[k][1] for k in mrise_space.ORDER), gains
+            feasible += feasible_overrides(controller, gains, NOMINAL) is not None
+        assert feasible >= 0.9 * len(draws), (controller, feasible, len(draws))
 
 
 def test_mrise_gains_outside_their_own_stability_conditions_are_not_flown():
