@@ -58,14 +58,13 @@ ROWS = (Row("amrise_tuned", "adaptive MRISE, tuned", "amrise", _tuned("amrise"),
         Row("px4_tuned", "PX4 cascade, tuned", "px4", _tuned("px4"), tuned=True),
         Row("se3_tuned", "SE(3), tuned", "se3", _tuned("se3"), tuned=True),
         Row("se3i_tuned", "SE(3)+I, tuned", "se3i", _tuned("se3i"), tuned=True),
+        Row("amrise", "adaptive MRISE, shipped gains (hand-tuned)", "amrise"),
+        Row("mrise", "MRISE, shipped gains (hand-tuned)", "mrise"),
         Row("px4", "PX4 defaults, untuned", "px4"),
         Row("se3", "SE(3), Lee et al. bandwidths (untuned)", "se3"),
         Row("paper", "adaptive MRISE, paper gains", "amrise", "amrise_paper"))
-# Rows on request (--rows): the shipped MRISE pair (the tuner found nothing better, so today they fly the tuned
-# rows' gains: not flown twice by default) and SE(3)+I's shipped gains.
-EXTRA_ROWS = (Row("amrise", "adaptive MRISE, shipped gains (untuned)", "amrise"),
-              Row("mrise", "MRISE, shipped gains (untuned)", "mrise"),
-              Row("se3i", "SE(3)+I, shipped gains (untuned)", "se3i"))
+# Rows on request (--rows): SE(3)+I's shipped gains.
+EXTRA_ROWS = (Row("se3i", "SE(3)+I, shipped gains (untuned)", "se3i"),)
 # Adaptation isolation on the shipped gains, (lambda1(0), alpha_F): low / shipped lambda1(0), alpha_F off / shipped
 # (the shipped pair itself is the amrise / mrise rows); the adaptive arm with beta1 = 1 (the shipped 0.1 barely
 # moves lambda-hat-1: issue 15), the frozen arm the same gains with adapt = false.

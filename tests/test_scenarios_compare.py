@@ -61,9 +61,10 @@ def test_compare_on_a_tiny_grid_writes_cis_the_paired_test_and_shows_a_diverged_
     md = (tmp_path / "compare.md").read_text()
     assert "Protocol **realistic**" in md
     lines = {line.split(" | ")[0]: line for line in md.splitlines() if line.startswith("| ")}
-    assert "[" in lines["| adaptive MRISE, shipped gains (untuned)"]                 # mean [low, high]
+    assert "[" in lines["| adaptive MRISE, shipped gains (hand-tuned)"]                 # mean [low, high]
     assert "all 2 diverged" in lines["| adaptive MRISE, paper gains"]
-    test_row = next(line for line in md.splitlines() if line.startswith("| adaptive MRISE, shipped gains (untuned) vs"))
+    test_row = next(line for line in md.splitlines()
+                    if line.startswith("| adaptive MRISE, shipped gains (hand-tuned) vs"))
     assert "| 10 % | step | 2 |" in test_row
     with open(tmp_path / "compare.csv") as f:
         cells = {r["row"]: r for r in csv.DictReader(f)}
