@@ -17,8 +17,8 @@ loop gain is a + kappa1 (alpha_F g + lambda1) (`lambda_max_lag_limited`), and it
   lambda1_0  [0, the gain set's lag-limited cap, rounded down as feasible_overrides rounds it]
 with L = LAMBDA_ROOM, the least lambda cap left. Attitude loop, the same with k3, k4, alpha2, kappa2 (R = kappa2_low
 L: about hover tau_Omega = 0, so alpha_tau is not in the loop gain), alpha_tau in [delta_2, box high] and lambda2_0.
-A fraction maps linearly onto its interval (kappa: logarithmically); `fractions_from_gains` is the inverse (the
-tuner's start point). beta1, beta2 (amrise) have no stability condition: they stay plain box parameters.
+A fraction maps linearly onto its interval (kappa: logarithmically), the gain rounded to 12 significant digits;
+`fractions_from_gains` is the inverse (the tuner's start point). beta1, beta2 (amrise) have no stability condition: they stay plain box parameters.
 """
 from __future__ import annotations
 
@@ -48,7 +48,9 @@ def gains_from_fractions(fractions: dict[str, float], base, nominal) -> dict[str
     for name in ORDER:
         lo, hi = _interval(name, out, base, nominal)
         u = min(max(float(fractions[name]), 0.0), 1.0)
-        out[name] = float(lo * (hi / lo) ** u if name in LOG else lo + u * (hi - lo))
+        x = lo * (hi / lo) ** u if name in LOG else lo + u * (hi - lo)
+        # 12 digits, so that the start point maps back to its gains exactly; kept inside the interval's ends
+        out[name] = min(max(float(f"{x:.12g}"), lo), hi)
     return out
 
 

@@ -275,7 +275,9 @@ def tune(controller: str, *, budget: int = 48, batch: int = 8, seed: int = 0, pr
                           f"from {DISTURBANCE_T0_S:g} s; diverged = {DIVERGED_M:g} m; + {SATURATION_M_PER_S:g} m "
                           f"per s saturated; infeasible = {INFEASIBLE_M:g} m"),
             "training_seeds": f"{min(seeds)}-{max(seeds)}",
-            "feasible_trials": sum(r["feasible"] for r in results), "start_objective_m": results[0]["objective"],
+            "feasible_trials": sum(r["feasible"] for r in results),
+            "trials_with_a_diverged_flight": sum(r["diverged"] > 0 for r in results),
+            "start_objective_m": results[0]["objective"],
             "final_objective_m": best.value, "wall_s": round(time.perf_counter() - t0, 1)}
     if any(p.fraction for p in space):
         prov["search_space"] = ("each constrained gain a fraction of its stable interval given the gains before it "

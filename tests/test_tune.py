@@ -47,7 +47,7 @@ def test_the_mrise_start_point_maps_back_to_the_shipped_gains(controller):
     shipped = make_controller(controller, NOMINAL).gains
     for name, value in gains.items():
         want = getattr(shipped, name)
-        assert value == pytest.approx(max(want) if isinstance(want, tuple) else want, rel=1e-9, abs=1e-12), name
+        assert value == (max(want) if isinstance(want, tuple) else want), name      # exactly: trial 0 is the start
 
 
 def test_the_mrise_space_is_feasible_by_construction():
