@@ -6,9 +6,9 @@
 Tuning: `scenarios tune CONTROLLER --budget B --batch 8 --seed 0 --jobs 1` per controller (the documented
 command of docs/paper-comparison.md), one after the other, each writing into a temporary folder (the shipped
 tuned files are not touched). Comparison: `scenarios compare --jobs J` over every row (on the shipped tuned files,
-without --docs). Target (issue 15): the whole, tuning included, under 30 minutes on 2 cores. The full run is about
-an hour of CPU; `--quick` (budget 1, and a comparison of 2 vehicles at 0 % without the disturbance, 6 s, no
-isolation rows) tries the script in about two minutes. Each measurement is a whole CLI process (imports and numba
+without --docs). Target (issue 15): the whole, tuning included, under 30 minutes on 2 cores (measured piecewise in
+docs/paper-comparison.md, "Wall times": about 17 minutes, loaded). `--quick` (budget 1, and a comparison of 2
+vehicles at 0 % without the disturbance, 6 s, no isolation rows) tries the script in under a minute. Each measurement is a whole CLI process (imports and numba
 cache loads included); the load average is printed with each line, since other work on a 2-core machine moves
 these numbers a lot: compare them only with a floor measured in the same run (/work/shared/bench/).
 """

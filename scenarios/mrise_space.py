@@ -14,11 +14,12 @@ loop gain is a + kappa1 (alpha_F g + lambda1) (`lambda_max_lag_limited`), and it
   alpha1     a in [max(lo, Routh bound, 1 + box low), min(hi - R, 1 + box high)],  R = kappa1_low (delta_1 g + L)
   kappa1     log, [box low, min(box high, H / (delta_1 g + L))],  H = hi - a (the headroom left)
   alpha_f    [delta_1, min(box high, (H / kappa1 - L) / g)]: Condition 2 below, the headroom above
-  lambda1_0  [0, the gain set's lag-limited cap, rounded down as feasible_overrides rounds it]
+  lambda1_0  [0, the gain set's lag-limited cap, rounded down as feasible_overrides rounds it] (drawn last)
 with L = LAMBDA_ROOM, the least lambda cap left. Attitude loop, the same with k3, k4, alpha2, kappa2 (R = kappa2_low
 L: about hover tau_Omega = 0, so alpha_tau is not in the loop gain), alpha_tau in [delta_2, box high] and lambda2_0.
 A fraction maps linearly onto its interval (kappa: logarithmically), the gain rounded to 12 significant digits;
-`fractions_from_gains` is the inverse (the tuner's start point). beta1, beta2 (amrise) have no stability condition: they stay plain box parameters.
+`fractions_from_gains` is the inverse (the tuner's start point). beta1, beta2 (amrise) have no stability
+condition: they stay plain box parameters of scenarios.tune.
 """
 from __future__ import annotations
 
