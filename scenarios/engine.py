@@ -53,9 +53,16 @@ def _set_allowed_failures(n: int, dask_scheduler=None) -> int:
 
 
 def _one_thread() -> None:
-    """Run on every worker: numba's thread pool to one thread (a worker per core already fills the machine)."""
+    """Run on every worker: numba's thread pool to one thread (a worker per core already fills the machine).
+
+    A worker spawned from a console script re-imports its __main__ (`scenarios`), and so numba, before the nanny
+    sets WORKER_ENV: numba's config then holds the machine's core count while NUMBA_NUM_THREADS says 1, and numba's
+    next compile refuses the change ("Cannot set NUMBA_NUM_THREADS to a different value once the threads have been
+    launched"): every first run on a cold cache failed its warm-up. So the variable is put back to what numba
+    read; set_num_threads(1) still limits the worker to one thread."""
     with contextlib.suppress(ImportError, ValueError):
         import numba
+        os.environ["NUMBA_NUM_THREADS"] = str(numba.config.NUMBA_NUM_THREADS)
         numba.set_num_threads(1)
 
 

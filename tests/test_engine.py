@@ -197,3 +197,44 @@ def test_an_unreachable_cluster_is_one_line_and_exit_2(tmp_path):
                                                  "no such file\n"
     res = _cli(*SWEEP, "--jobs", "1", "--cluster", "tcp://127.0.0.1:1")
     assert res.returncode == 2 and "not allowed with argument" in res.stderr
+
+
+COLD_MODULE = '''
+import numba
+
+@numba.njit(cache=True)
+def _twice(x):
+    return 2.0 * x
+
+def compile_now():
+    return _twice(1.5)
+
+def task(x):
+    return _twice(float(x))
+'''
+COLD_DRIVER = '''
+import numba                                      # as the `scenarios` console script: numba before the cluster
+import coldmod
+from scenarios.engine import Engine
+if __name__ == "__main__":
+    with Engine.open(jobs=2) as engine:
+        engine.warm(coldmod.compile_now)
+        print(sorted(r for _, r in engine.map(coldmod.task, [1, 2, 3])))
+'''
+
+
+def test_workers_compile_on_a_cold_cache_when_the_client_imported_numba_first(tmp_path):
+    """Spawned workers re-import the client's __main__; when it imports numba (every console script does), their
+    numba config predates the nanny's NUMBA_NUM_THREADS=1, and a compile on a cold cache raised "Cannot set
+    NUMBA_NUM_THREADS to a different value" (first `scenarios sweep` after install). A fresh cache directory and a
+    kernel nothing has compiled: the warm-up and the tasks compile on both workers."""
+    (tmp_path / "coldmod.py").write_text(COLD_MODULE)
+    driver = tmp_path / "driver.py"
+    driver.write_text(COLD_DRIVER)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(REPO)]),
+           "NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")}
+    env.pop("NUMBA_NUM_THREADS", None)
+    res = subprocess.run([sys.executable, str(driver)], capture_output=True, text=True, cwd=tmp_path, env=env,
+                         timeout=300)
+    assert res.returncode == 0 and res.stdout.strip().splitlines()[-1] == "[2.0, 4.0, 6.0]", res.stderr[-2000:]
+    assert "Cannot set NUMBA_NUM_THREADS" not in res.stderr
