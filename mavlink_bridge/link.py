@@ -20,7 +20,6 @@ sequence 0 and the same COMMAND_LONG every run) and is delivered (`restarts`). T
 """
 from __future__ import annotations
 
-import hashlib
 import struct
 import time
 from collections.abc import Callable
@@ -29,7 +28,7 @@ from dataclasses import dataclass, field, fields
 from mavlink_bridge.codec import (CRC, CRC_LEN, HEADER, HEADER_LEN, HEADER_LEN_V1, IFLAG_SIGNED, MAGIC_V1, MAGIC_V2,
                                   SIGNATURE_LEN, SPECS, SPECS_BY_CLASS, EncodeError, MAVLinkMessage, frame_crc,
                                   mavlink, trim)
-from mavlink_bridge.signing import Signer, Verdict
+from mavlink_bridge.signing import Signer, Verdict, signature_ok
 
 # PX4 POSIX reads UDP into `uint8_t buf[1600 * 5]` (mavlink_receiver.cpp Run()), so longer datagrams never
 # reach its parser whole; we count them as `oversized` and drop them.
@@ -62,7 +61,7 @@ def starts_with_frame(data: bytes, key: bytes | None = None) -> bool:
         return False
     if key is None:
         return True
-    return signed and hashlib.sha256(key + data[:end - 6]).digest()[:6] == data[end - 6:end]
+    return signed and signature_ok(key, data[:end])
 
 
 @dataclass(frozen=True, slots=True)

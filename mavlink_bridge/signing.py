@@ -135,6 +135,11 @@ class SigningStreams:
         return Verdict.OK
 
 
+def signature_ok(key: bytes, frame: bytes) -> bool:
+    """Whether the 6-byte signature closing a whole signed `frame` is the one `key` gives (no replay rules)."""
+    return hashlib.sha256(key + frame[:-6]).digest()[:6] == frame[-6:]
+
+
 class Signer:
     """Signing state of one link: key, our link id and timestamp; the process's replay table `streams`.
 
@@ -168,7 +173,7 @@ class Signer:
 
     def verify(self, frame: bytes, sysid: int, compid: int) -> Verdict:
         """Check a whole signed frame (trailer included); on OK its stream's timestamp moves forward."""
-        if hashlib.sha256(self.key + frame[:-6]).digest()[:6] != frame[-6:]:
+        if not signature_ok(self.key, frame):
             return Verdict.BAD_SIGNATURE
         link_id = frame[-13]
         timestamp = int.from_bytes(frame[-12:-6], "little")
