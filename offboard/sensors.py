@@ -18,6 +18,7 @@ Noise is off by default; when on, it is drawn from numpy's default_rng(seed), so
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -91,6 +92,24 @@ def _measure_kernel(x, f_flu, gravity, dt, tau, filtered, p, v, a, q, w, w_prev,
             q[i, k] = x[i, 6 + k]
 
 
+class SensorArrays(NamedTuple):
+    """`Sensors.kernel_arrays()`: g [m/s^2] and the derivative's tau [s], exact Omega_dot or not, the biases and
+    the previous gyro sample (N, 3), the live estimate (p, v, a, q, Omega, Omega_dot), the delay queue (d, N, 19)
+    of packed estimates (those six, in that order), oldest first, and the noise `measure` draws each step, in
+    its order: (kind, scale) with kind 0 accelerometer noise, 1 gyro noise, 2 and 3 their bias walks."""
+
+    gravity: float
+    tau: float
+    exact: bool
+    bias_a: np.ndarray
+    bias_g: np.ndarray
+    w_prev: np.ndarray
+    live: tuple[np.ndarray, ...]
+    ring: np.ndarray
+    noise: list[tuple[int, float]]
+    rng: np.random.Generator
+
+
 class Sensors:
     """Sensor models for the N vehicles of one plant. `measure()` returns an `Estimate` whose arrays are reused:
     the next call overwrites them (copy what you keep)."""
@@ -129,6 +148,20 @@ class Sensors:
     def filter_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Copies of (previous gyro sample, omega_dot output), (N, 3) each."""
         return self._w_prev.copy(), self.estimate.omega_dot_flu.copy()
+
+    def kernel_arrays(self, dt: float) -> SensorArrays:
+        """The live arrays of the sensor model, for a loop that samples every dt [s] itself (offboard.fused_loop)
+        and draws the noise from `rng` in `measure`'s order (`SensorArrays.noise`)."""
+        cfg, est = self.config, self.estimate
+        noise = [(kind, scale) for kind, scale in enumerate((
+            cfg.accel_noise_std_m_s2, cfg.gyro_noise_std_rad_s,
+            cfg.accel_bias_walk_m_s2_per_sqrt_s * dt ** 0.5 if dt > 0 else 0.0,
+            cfg.gyro_bias_walk_rad_s_per_sqrt_s * dt ** 0.5 if dt > 0 else 0.0)) if scale > 0]
+        ring = np.array([np.concatenate([e.p_enu, e.v_enu, e.a_enu, e.q_enu_flu, e.omega_flu, e.omega_dot_flu],
+                                        axis=1) for e in self._queue]).reshape(len(self._queue), self.n, 19)
+        return SensorArrays(cfg.gravity_m_s2, cfg.omega_dot_tau_s, cfg.omega_dot == "exact", self._accel_bias,
+                            self._gyro_bias, self._w_prev, (est.p_enu, est.v_enu, est.a_enu, est.q_enu_flu,
+                                                             est.omega_flu, est.omega_dot_flu), ring, noise, self._rng)
 
     def measure(self, plant: Plant, dt: float) -> Estimate:
         """Sample the plant dt [s] after the previous sample."""

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from offboard import fused_loop
 from offboard.controllers.amrise import thrust_attitude
 from offboard.controllers.base import Controller, Reference, Trajectory
 from offboard.metrics import C_DIM, C_QSP, C_RSP, C_SAT, C_THRUST, C_TORQUE, C_UCMD, DIVERGENCE_M, TrackingMetrics
@@ -38,7 +39,7 @@ MAX_DURATION_S = 3600.0
 DEFAULT_WINDOWS = ((5.0, 15.0), (15.0, 30.0))
 # The loop's numba kernels besides the controller's: `offboard simulate` and `scenarios sweep` announce a cold cache
 # of these (sitl_plant.vehicle.jit, docs/performance.md).
-KERNEL_MODULES = ("offboard.simulate", "offboard.sensors", "offboard.filters", "sitl_plant.model",
+KERNEL_MODULES = ("offboard.simulate", "offboard.fused_loop", "offboard.sensors", "offboard.filters", "sitl_plant.model",
                   "sitl_plant.vehicle.rotations")
 _FD_S = 1e-4          # finite-difference step for the start state's attitude rates [s]
 
@@ -136,7 +137,8 @@ def simulate(controller: Controller, trajectory: Trajectory, *, true_params: Veh
              disturbance: Disturbance | Sequence[Disturbance] | None = None, sensors: SensorConfig = SensorConfig(),
              n: int = 1, start: str = "on_trajectory", windows: Sequence[tuple[float, float]] = DEFAULT_WINDOWS,
              seed: int = 0, divergence_m: float = DIVERGENCE_M, record_every: int = 1,
-             signals_every: int = 10, motor_effectiveness=None, motor_fault_t0_s: float = 0.0) -> SimResult:
+             signals_every: int = 10, motor_effectiveness=None, motor_fault_t0_s: float = 0.0,
+             fused: bool = True) -> SimResult:
     """Run the closed loop; `true_params` is one parameter set for all n vehicles or one per vehicle.
 
     `motor_effectiveness` (4,) or (n, 4) scales each rotor's thrust and drag torque from `motor_fault_t0_s` [s] on
@@ -146,6 +148,9 @@ def simulate(controller: Controller, trajectory: Trajectory, *, true_params: Veh
     ground on, flying `WithTakeoff(trajectory)` unless it already is one (window times count from the rest on the
     ground; the takeoff lasts `takeoff_duration_s`). Metrics use every control step; the time series
     keep every `record_every`-th step and the controller signals every `signals_every`-th (0: none, for batches).
+
+    `fused`: run adaptive MRISE and MRISE in one numba kernel per chunk of steps (offboard.fused_loop; the same
+    numbers to the bit, several times faster); False, or any other controller: the Python loop below.
     """
     plist = list(true_params) if isinstance(true_params, Sequence) else [true_params] * n
     n_sub = _check_args(duration_s, physics_dt, control_dt, start, record_every, signals_every, plist)
@@ -163,6 +168,10 @@ def simulate(controller: Controller, trajectory: Trajectory, *, true_params: Veh
     series = _Series(steps, n, record_every)
     # The ground hold (a no-op for laws without integrators) from the plant's contact state, as the MAVLink app
     # feeds it from the landed state.
+    if fused and fused_loop.supports(controller):
+        fused_loop.run(controller, trajectory, plant, sens, metrics, series, steps, control_dt, n_sub,
+                       start == "ground", signals_every, ref)
+        return series.result(metrics)
     hold = controller.set_ground_hold if start == "ground" else None
     for k in range(steps + 1):
         t = k * control_dt
@@ -212,6 +221,7 @@ class _Series:
         self.rows = 0
         self.sig_t: list[float] = []
         self.sig: list[dict[str, np.ndarray]] = []
+        self._raw: tuple[np.ndarray, dict[str, tuple[int, int, bool]]] | None = None
 
     def row(self, k: int) -> int:
         """The row of control step k, or -1 if it is not kept."""
@@ -224,14 +234,35 @@ class _Series:
         self.sig_t.append(t)
         self.sig.append(signals)
 
+    def buffers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The preallocated rows (t, x, reference, command) that `TrackingMetrics.observe` writes."""
+        return self.t, self.x, self.ref, self.cmd
+
+    def set_signals(self, t: np.ndarray, raw: np.ndarray, controller: Controller) -> None:
+        """The signals as J raw rows (J, N, width) of `controller.signal_layout()`, instead of J record_signals."""
+        self.sig_t = list(t)
+        self._raw = (raw, controller.signal_layout()[1])
+
+    def _signals(self) -> dict[str, np.ndarray]:
+        """name -> (J, N, ...), stacked from record_signals or sliced from set_signals's raw rows."""
+        if self._raw is None:
+            names = self.sig[0].keys() if self.sig else ()
+            return {name: np.stack([s[name] for s in self.sig]) for name in names}
+        raw, layout = self._raw
+        if not len(raw):
+            return {}
+        out = {}
+        for name, (a, b, flag) in layout.items():
+            x = raw[:, :, a] if b - a == 1 else raw[:, :, a:b].copy()
+            out[name] = x != 0.0 if flag else x
+        return out
+
     def result(self, metrics: TrackingMetrics) -> SimResult:
         k, c = self.rows, self.cmd[:self.rows]
-        names = self.sig[0].keys() if self.sig else ()
         return SimResult(t=self.t[:k], x=self.x[:k], p_d=self.ref[:k, 0:3], v_d=self.ref[:k, 3:6],
                          yaw_d=self.ref[:k, 6], thrust_n=c[:, :, C_THRUST], torque_flu_nm=c[:, :, C_TORQUE:C_TORQUE + 3],
                          u_cmd_rad_s=c[:, :, C_UCMD:C_UCMD + 4], saturated=c[:, :, C_SAT] != 0.0,
                          q_sp=c[:, :, C_QSP:C_QSP + 4], rates_sp=c[:, :, C_RSP:C_RSP + 3],
-                         signals_t=np.array(self.sig_t),
-                         signals={name: np.stack([s[name] for s in self.sig]) for name in names},
+                         signals_t=np.array(self.sig_t), signals=self._signals(),
                          diverged=metrics.diverged, t_diverged=metrics.t_diverged, control_dt=metrics.dt,
                          metrics=metrics.results())

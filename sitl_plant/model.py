@@ -16,7 +16,7 @@ The ground z = 0 is a projection after each step (see `_ground_project`).
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import numpy as np
 from numba import njit
@@ -263,6 +263,21 @@ def _specific_force(x, xd, g, o):
 
 
 # --- the Python face -----------------------------------------------------------------------------------------
+class PlantArrays(NamedTuple):
+    """`Plant.kernel_arrays()`: the state (N, 17), held command (N, 4), packed parameters, configuration,
+    disturbance terms and gusts, and the clock: step k of length dt [s] starts at t_base + k dt."""
+
+    x: np.ndarray
+    uc: np.ndarray
+    params: np.ndarray
+    config: np.ndarray
+    terms: np.ndarray
+    gusts: np.ndarray
+    t_base: float
+    k: int
+    dt: float
+
+
 class Plant:
     """N quadrotors with their TRUE parameters, stepped together by one RK4 kernel (N = 1 for a single flight).
 
@@ -335,6 +350,16 @@ class Plant:
         step_kernel(self.x, u, self._uc, self._params, self._config, self._terms, self._gusts,
                     self._t_base, self._k, self.dt, n_steps)
         self._k += n_steps
+
+    def kernel_arrays(self) -> PlantArrays:
+        """The live arrays and step clock the kernels take, for a loop that calls `step_kernel` itself
+        (offboard.fused_loop); it then reports the steps it took with `advance`."""
+        return PlantArrays(self.x, self._uc, self._params, self._config, self._terms, self._gusts, self._t_base,
+                           self._k, self.dt)
+
+    def advance(self, n_steps: int) -> None:
+        """Count n_steps that a caller of `kernel_arrays` ran on the live arrays."""
+        self._k += int(n_steps)
 
     def outputs(self) -> np.ndarray:
         """(N, OUTPUT_DIM) everything observable now in one kernel call (layout O_*); the methods below slice it."""

@@ -362,6 +362,15 @@ class AdaptiveMrise(Controller):
                        motor_speed_cmd_rad_s=o[:, O_U:O_U + 4], saturated=o[:, O_SAT] != 0.0,
                        q_sp_enu_flu=o[:, O_QSP:O_QSP + 4], rates_sp_flu=o[:, O_RSP:O_RSP + 3])
 
+    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The live arrays `amrise_kernel` takes: state (N, S_DIM), outputs (N, O_DIM), gains (G_DIM,), ground hold
+        (N,) bool, for a loop that calls the kernel itself (offboard.fused_loop) and then `set_time`."""
+        return self.state, self._out, self._g, self._held
+
+    def set_time(self, t: float) -> None:
+        """The time [s] of the last update a caller of `kernel_arrays` ran."""
+        self._t_prev = float(t)
+
     def set_ground_hold(self, on_ground: np.ndarray) -> None:
         """(N,) bool: vehicles resting on the ground. Until they lift off, their lateral F_V, tau_Omega and command
         filter are reset at every update and lambda-hat is frozen (the ground holds position and attitude, so those

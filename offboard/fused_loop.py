@@ -1,0 +1,198 @@
+"""The in-process closed loop of adaptive MRISE (and MRISE) as one numba kernel over a chunk of control steps.
+
+`offboard.simulate` steps the loop in Python: per control step a reference sample, a sensor sample, a controller
+update, the metrics and a plant step, five calls with their Python glue (about 50 us a step for one vehicle, of
+which the numba kernels are a few). For the amrise family the same kernels (`amrise_kernel`, the plant's
+`step_kernel` and `outputs_kernel`, `offboard.sensors._measure_kernel`, `offboard.metrics._observe`) are called
+here from one kernel that runs many steps; Python only samples the reference and draws the sensor noise for a chunk
+of steps ahead. The arithmetic is the Python loop's, operation for operation and in the same order, so the two give
+the same numbers to the bit (tests/test_fused_loop.py compares them field by field, noise, delay, ground start,
+faults and divergence included).
+
+Noise: `Sensors` draws from numpy's default_rng, per step accelerometer noise, gyro noise, accelerometer bias walk,
+gyro bias walk (each (N, 3), only those enabled). One `rng.normal(0, scale, (C, m, N, 3))` call with the scales
+broadcast over the m kinds draws the same numbers in the same order for C steps, so the chunk's draws are made
+in Python before the kernel runs.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from offboard.controllers.amrise import O_DIM, O_QSP, O_RSP, O_SAT, O_THRUST, O_TORQUE, O_U, S_DIM, amrise_kernel
+from offboard.metrics import _observe
+from offboard.sensors import _measure_kernel
+from sitl_plant.model import C_GROUND, O_FORCE, O_XDOT, OUTPUT_DIM, outputs_kernel, step_kernel
+
+# Reference table columns, one row per control step of a chunk.
+R_P, R_V, R_A, R_YAW, R_YAW_RATE, R_YAW_ACC = 0, 3, 6, 9, 10, 11
+R_DIM = 12
+# Noise kinds in the order Sensors draws them each step.
+N_ACCEL, N_GYRO, N_ACCEL_WALK, N_GYRO_WALK = 0, 1, 2, 3
+# A packed estimate row: p, v, a, q, Omega, Omega_dot (the delay ring's layout).
+E_P, E_V, E_A, E_Q, E_W, E_WD = 0, 3, 6, 9, 13, 16
+E_DIM = 19
+
+
+@njit(cache=True)
+def _pack(p, v, a, q, w, wd, row):
+    for k in range(3):
+        row[E_P + k], row[E_V + k], row[E_A + k] = p[k], v[k], a[k]
+        row[E_W + k], row[E_WD + k] = w[k], wd[k]
+    for k in range(4):
+        row[E_Q + k] = q[k]
+
+
+@njit(cache=True)
+def _unpack(row, p, v, a, q, w, wd):
+    for k in range(3):
+        p[k], v[k], a[k] = row[E_P + k], row[E_V + k], row[E_A + k]
+        w[k], wd[k] = row[E_W + k], row[E_WD + k]
+    for k in range(4):
+        q[k] = row[E_Q + k]
+
+
+@njit(cache=True)
+def run_chunk(k0, k1, steps, control_dt, n_sub, ref, noise, kinds,
+              x, uc, params, config, terms, gusts, t_base, pk, physics_dt,
+              gravity, tau, exact, bias_a, bias_g, w_prev, live, ring, head,
+              state, out, g, t_prev, hold, held,
+              windows, acc, run, diverged, t_div, bound, stop,
+              every, buf_t, buf_x, buf_ref, buf_cmd, sig_every, sig_t, sig_out, sig_state, sig_rows):
+    """Control steps k0 .. k1 - 1 of the loop in `offboard.simulate.simulate` (its body, step for step).
+
+    ref (k1 - k0, R_DIM): the reference of each step; noise (k1 - k0, m, N, 3): the chunk's draws of the m enabled
+    noise `kinds` (N_*), already scaled. live (6 arrays): the sensors' own estimate (p, v, a, q, Omega, Omega_dot),
+    ring (d, N, E_DIM): the delay queue, oldest at `head`. Returns (last step run, plant step count, head,
+    signal rows, previous control time, 1 if every vehicle has diverged (the loop stops) else 0).
+    """
+    n = x.shape[0]
+    lp, lv, la, lq, lw, lwd = live
+    p, v, a, q = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4))
+    w, wd = np.empty((n, 3)), np.empty((n, 3))
+    pd, vd, ad = np.empty(3), np.empty(3), np.empty(3)
+    outs = np.empty((n, OUTPUT_DIM))
+    u = np.empty((n, 4))
+    row = np.empty(E_DIM)
+    d = ring.shape[0]
+    k = k0
+    for k in range(k0, k1):
+        c = k - k0
+        t = k * control_dt
+        for m in range(3):
+            pd[m], vd[m], ad[m] = ref[c, R_P + m], ref[c, R_V + m], ref[c, R_A + m]
+        if k > 0:
+            # Sensors.measure(plant, control_dt): the plant's outputs at its time, noise, bias walk, kernel.
+            outputs_kernel(x, uc, params, config, terms, gusts, t_base + pk * physics_dt, outs)
+            f = outs[:, O_FORCE:O_FORCE + 3]
+            for j in range(kinds.shape[0]):
+                if kinds[j] == N_ACCEL:
+                    f += noise[c, j]
+            for i in range(n):
+                for m in range(3):
+                    lw[i, m] = x[i, 10 + m]
+            for j in range(kinds.shape[0]):
+                if kinds[j] == N_GYRO:
+                    lw += noise[c, j]
+            for j in range(kinds.shape[0]):
+                if kinds[j] == N_ACCEL_WALK:
+                    bias_a += noise[c, j]
+            for j in range(kinds.shape[0]):
+                if kinds[j] == N_GYRO_WALK:
+                    bias_g += noise[c, j]
+            f += bias_a
+            lw += bias_g
+            _measure_kernel(x, f, gravity, control_dt, tau, not exact, lp, lv, la, lq, lw, w_prev, lwd)
+            if exact:
+                for i in range(n):
+                    for m in range(3):
+                        lwd[i, m] = outs[i, O_XDOT + 10 + m]
+        for i in range(n):
+            if d == 0 or k == 0:
+                _pack(lp[i], lv[i], la[i], lq[i], lw[i], lwd[i], row)
+            else:
+                row[:] = ring[head, i]
+                _pack(lp[i], lv[i], la[i], lq[i], lw[i], lwd[i], ring[head, i])
+            _unpack(row, p[i], v[i], a[i], q[i], w[i], wd[i])
+        if d > 0 and k > 0:
+            head = (head + 1) % d
+        if hold:
+            for i in range(n):
+                held[i] = config[i, C_GROUND] != 0.0 and x[i, 2] <= 0.0
+        amrise_kernel(state, out, g, t - t_prev, pd, vd, ad, ref[c, R_YAW], ref[c, R_YAW_RATE], ref[c, R_YAW_ACC],
+                      p, v, a, q, w, wd, held)
+        t_prev = t
+        j = -1
+        if every > 0 and k % every == 0:
+            j = k // every
+        count = _observe(t, control_dt, x, pd, vd, ref[c, R_YAW], out[:, O_THRUST], out[:, O_TORQUE:O_TORQUE + 3],
+                         out[:, O_U:O_U + 4], out[:, O_SAT] != 0.0, out[:, O_QSP:O_QSP + 4],
+                         out[:, O_RSP:O_RSP + 3], windows, acc, run, diverged, t_div, bound, stop, j, buf_t, buf_x,
+                         buf_ref, buf_cmd)
+        if count == n:
+            return k, pk, head, sig_rows, t_prev, 1
+        if sig_every > 0 and k % sig_every == 0:
+            sig_t[sig_rows] = t
+            sig_out[sig_rows] = out
+            sig_state[sig_rows] = state
+            sig_rows += 1
+        if k < steps:
+            u[:] = out[:, O_U:O_U + 4]
+            step_kernel(x, u, uc, params, config, terms, gusts, t_base, pk, physics_dt, n_sub)
+            pk += n_sub
+    return k, pk, head, sig_rows, t_prev, 0
+
+
+def supports(controller) -> bool:
+    """True for the controllers this kernel runs: adaptive MRISE and MRISE (the same class, adapt on / off)."""
+    from offboard.controllers.amrise import AdaptiveMrise
+    return isinstance(controller, AdaptiveMrise)
+
+
+def chunk_steps(n: int, kinds: int) -> int:
+    """Control steps per chunk: the reference table and the noise draws of a chunk stay below about 8 MB."""
+    return int(max(16, min(4096, 2 ** 20 // max(1, n * 3 * kinds))))
+
+
+def run(controller, trajectory, plant, sensors, metrics, series, steps: int, control_dt: float, n_sub: int,
+        hold: bool, signals_every: int, ref0) -> None:
+    """`simulate`'s loop for steps 0 .. steps (it has reset the plant, sensors and controller; `ref0` is the
+    reference at t = 0): fills `metrics` and `series` as the Python loop does, and leaves the controller's state
+    at its last update."""
+    n = plant.n
+    pl = plant.kernel_arrays()
+    sn = sensors.kernel_arrays(control_dt)
+    state, out, g, held = controller.kernel_arrays()
+    sig_rows = (steps // signals_every + 1) if signals_every else 0
+    sig_t, sig_out, sig_state = np.zeros(sig_rows), np.zeros((sig_rows, n, O_DIM)), np.zeros((sig_rows, n, S_DIM))
+    kinds = np.array([kind for kind, _ in sn.noise], dtype=np.int64)
+    scales = np.array([scale for _, scale in sn.noise]).reshape(1, -1, 1, 1)
+    per_chunk = chunk_steps(n, len(kinds))
+    ref_tab = np.zeros((per_chunk, R_DIM))
+    pk, head, rows, t_prev = pl.k, 0, 0, 0.0
+    every, (buf_t, buf_x, buf_ref, buf_cmd) = series.every, series.buffers()
+    k0, k_last = 0, 0
+    while k0 <= steps:
+        k1 = min(steps + 1, k0 + per_chunk)
+        for c, k in enumerate(range(k0, k1)):
+            ref = ref0 if k == 0 else trajectory.sample(k * control_dt)
+            r = ref_tab[c]
+            r[R_P:R_P + 3], r[R_V:R_V + 3], r[R_A:R_A + 3] = ref.p_enu, ref.v_enu, ref.a_enu
+            r[R_YAW], r[R_YAW_RATE], r[R_YAW_ACC] = ref.yaw, ref.yaw_rate, ref.yaw_acc
+        draws = k1 - k0 - (1 if k0 == 0 else 0)      # step 0 samples nothing
+        noise = np.zeros((k1 - k0, len(kinds), n, 3))
+        if len(kinds) and draws:
+            noise[k1 - k0 - draws:] = sn.rng.normal(0.0, scales, (draws, len(kinds), n, 3))
+        k_last, pk, head, rows, t_prev, done = run_chunk(
+            k0, k1, steps, control_dt, n_sub, ref_tab, noise, kinds, pl.x, pl.uc, pl.params, pl.config,
+            pl.terms, pl.gusts, pl.t_base, pk, pl.dt, sn.gravity, sn.tau, sn.exact, sn.bias_a, sn.bias_g,
+            sn.w_prev, sn.live, sn.ring, head, state, out, g, t_prev, hold, held, metrics.windows, metrics.acc,
+            metrics.run, metrics.diverged, metrics.t_diverged, metrics.bound, metrics.stop, every, buf_t, buf_x,
+            buf_ref, buf_cmd, signals_every, sig_t, sig_out, sig_state, rows)
+        if done:
+            break
+        k0 = k1
+    plant.advance(pk - pl.k)
+    controller.set_time(t_prev)
+    series.rows = k_last // every + 1 if every else 0
+    series.set_signals(sig_t[:rows], np.concatenate([sig_out[:rows], sig_state[:rows]], axis=2), controller)

@@ -1,0 +1,80 @@
+"""The fused numba loop (offboard.fused_loop) against simulate()'s Python loop: the same numbers to the bit.
+
+Each case flies the same controller, trajectory and plant twice, `fused=True` and `fused=False`, and compares every
+array of the two SimResults (time series, signals, metrics, divergence) and the controller's state afterwards
+with `np.array_equal` (NaN-aware), so one flipped bit anywhere fails.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from offboard.controllers import make_controller
+from offboard.fused_loop import chunk_steps
+from offboard.protocol import PROTOCOLS
+from offboard.sensors import SensorConfig
+from offboard.simulate import simulate
+from offboard.trajectories import Helix
+from offboard.trajectories.spec import from_spec
+from sitl_plant.disturbances import gusts, paper_sinusoid
+from sitl_plant.uncertainty import sample_uncertainty
+from sitl_plant.vehicle.params import load_vehicle
+
+NOMINAL = load_vehicle("os4")
+
+
+def _fields(result) -> dict[str, np.ndarray]:
+    out = {f.name: getattr(result, f.name) for f in dataclasses.fields(result)
+           if isinstance(getattr(result, f.name), np.ndarray)}
+    out.update({f"signal {k}": v for k, v in result.signals.items()})
+    out.update({f"metric {w} {k}": v for w, rows in result.metrics.items() for k, v in rows.items()})
+    return out
+
+
+def _assert_same(name: str, trajectory=None, true_params=NOMINAL, **kwargs):
+    """Fly both loops; every array equal to the bit; returns the fused run's result."""
+    runs = []
+    for fused in (True, False):
+        ctrl = make_controller(name, NOMINAL)
+        result = simulate(ctrl, trajectory or Helix(), true_params=true_params, fused=fused, **kwargs)
+        runs.append((result, ctrl))
+    (fast, c_fast), (slow, c_slow) = runs
+    a, b = _fields(fast), _fields(slow)
+    assert a.keys() == b.keys()
+    for key in a:
+        assert a[key].shape == b[key].shape and a[key].dtype == b[key].dtype, key
+        assert np.array_equal(a[key], b[key], equal_nan=a[key].dtype.kind == "f"), key
+    assert np.array_equal(c_fast.state, c_slow.state, equal_nan=True)
+    return fast
+
+
+def test_helix_on_trajectory_is_bitwise_the_python_loop():
+    r = _assert_same("amrise", duration_s=3.0)
+    assert r.signals and r.t.shape[0] == 1501 and not r.diverged.any()
+
+
+def test_realistic_protocol_noise_bias_walk_delay_and_ground_start_are_bitwise_the_python_loop():
+    """PX4 SITL IMU noise, bias walk and one sample of delay (the comparison's protocol), from the ground, with a
+    batch larger than one chunk's noise block so the draws cross chunk boundaries."""
+    sensors = dataclasses.replace(PROTOCOLS["realistic"].sensors, accel_bias_std_m_s2=0.05, gyro_bias_std_rad_s=0.002,
+                                  delay_steps=2)
+    params = sample_uncertainty(NOMINAL, 0.1, 40, seed=3)[0]
+    assert chunk_steps(len(params), 4) < 2500   # the 5 s flight spans several chunks
+    r = _assert_same("mrise", from_spec("figure8:z=1.5"), params, duration_s=5.0, sensors=sensors, start="ground", seed=11,
+                     record_every=3, signals_every=7)
+    assert r.x.shape[1] == 40 and r.signals["saturated"].dtype == np.bool_
+
+
+def test_exact_omega_dot_disturbance_and_motor_fault_are_bitwise_the_python_loop():
+    r = _assert_same("amrise", duration_s=2.0, sensors=SensorConfig(omega_dot="exact"),
+                     disturbance=paper_sinusoid(0.5, t0_s=0.3) + gusts((0.2, 0.2, 0.1), 0.5, seed=4),
+                     motor_effectiveness=[1.0, 0.8, 1.0, 1.0], motor_fault_t0_s=0.5, trajectory=from_spec("hover:z=1"))
+    assert r.metrics["run"]["saturated_s"].shape == (1,)
+
+
+def test_divergence_stops_both_loops_at_the_same_step():
+    """A motor that dies at 0.2 s: every vehicle diverges and both loops stop at the same control step."""
+    r = _assert_same("amrise", duration_s=6.0, n=2, motor_effectiveness=[1.0, 0.0, 1.0, 1.0], motor_fault_t0_s=0.2)
+    assert r.diverged.all() and r.t[-1] < 5.0
