@@ -111,7 +111,8 @@ def run_chunk(k0, k1, steps, control_dt, n_sub, ref, noise, kinds,
             if d == 0 or k == 0:
                 _pack(lp[i], lv[i], la[i], lq[i], lw[i], lwd[i], row)
             else:
-                row[:] = ring[head, i]
+                for m in range(E_DIM):
+                    row[m] = ring[head, i, m]
                 _pack(lp[i], lv[i], la[i], lq[i], lw[i], lwd[i], ring[head, i])
             _unpack(row, p[i], v[i], a[i], q[i], w[i], wd[i])
         if d > 0 and k > 0:
@@ -133,11 +134,16 @@ def run_chunk(k0, k1, steps, control_dt, n_sub, ref, noise, kinds,
             return k, pk, head, sig_rows, t_prev, 1
         if sig_every > 0 and k % sig_every == 0:
             sig_t[sig_rows] = t
-            sig_out[sig_rows] = out
-            sig_state[sig_rows] = state
+            for i in range(n):
+                for m in range(out.shape[1]):
+                    sig_out[sig_rows, i, m] = out[i, m]
+                for m in range(state.shape[1]):
+                    sig_state[sig_rows, i, m] = state[i, m]
             sig_rows += 1
         if k < steps:
-            u[:] = out[:, O_U:O_U + 4]
+            for i in range(n):
+                for m in range(4):
+                    u[i, m] = out[i, O_U + m]
             step_kernel(x, u, uc, params, config, terms, gusts, t_base, pk, physics_dt, n_sub)
             pk += n_sub
     return k, pk, head, sig_rows, t_prev, 0

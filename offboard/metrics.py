@@ -90,15 +90,20 @@ def _observe(t, dt, x, pd, vd, yaw_d, thrust, torque, u_cmd, sat, q_sp, rates_sp
             r[R_EFFORT] += dt * x[i, 13 + k] ** 2
         for k in range(3):
             r[R_TORQUE2] += torque[i, k] ** 2
-    if j >= 0:
+    if j >= 0:     # element by element: slice copies would compile numba's shape-error text (docs/performance.md)
         buf_t[j] = t
-        buf_x[j] = x
-        buf_ref[j, 0:3], buf_ref[j, 3:6], buf_ref[j, 6] = pd, vd, yaw_d
+        for k in range(3):
+            buf_ref[j, k], buf_ref[j, 3 + k] = pd[k], vd[k]
+        buf_ref[j, 6] = yaw_d
         for i in range(x.shape[0]):
+            for k in range(x.shape[1]):
+                buf_x[j, i, k] = x[i, k]
             c = buf_cmd[j, i]
             c[C_THRUST], c[C_SAT] = thrust[i], 1.0 if sat[i] else 0.0
-            c[C_TORQUE:C_TORQUE + 3], c[C_UCMD:C_UCMD + 4] = torque[i], u_cmd[i]
-            c[C_QSP:C_QSP + 4], c[C_RSP:C_RSP + 3] = q_sp[i], rates_sp[i]
+            for k in range(3):
+                c[C_TORQUE + k], c[C_RSP + k] = torque[i, k], rates_sp[i, k]
+            for k in range(4):
+                c[C_UCMD + k], c[C_QSP + k] = u_cmd[i, k], q_sp[i, k]
     return count
 
 

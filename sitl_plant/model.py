@@ -99,7 +99,9 @@ def _effectiveness(value, n: int) -> np.ndarray:
 
 
 # --- kernels -------------------------------------------------------------------------------------------------
-@njit(cache=True, inline="always")  # inlined: a call with many array arguments costs ~80 ns
+# Not inlined (numba's inline="always"): inlined into the four RK4 stages it made step_kernel's first compile 12.6 s
+# instead of 2.4 s, for an RK4 step 11 % faster at N = 1000 and the same at N = 1 (docs/performance.md, cold start).
+@njit(cache=True)
 def _rhs(x, uc, t, prm, cfg, terms, gusts, dist, out):
     """Free-flight x_dot (17,) of one vehicle into `out`; `dist` (6,) receives d1_enu_n, d2_flu_nm at t."""
     if t >= cfg[C_EFF_T0]:
@@ -208,7 +210,8 @@ def step_kernel(x, u_in, uc, params, config, terms, gusts, t_base, k0, dt, n_ste
         for j in range(n_steps):
             t = t_base + (k0 + j) * dt
             if ground:
-                x_old[:] = x[i]
+                for a in range(STATE_DIM):     # element by element: a slice copy compiles numba's shape-error text
+                    x_old[a] = x[i, a]
             _rk4_step(x[i], uc[i], t, dt, params[i], config[i], terms[i], gusts, work)
             if ground and x[i, 2] <= 0.0:
                 _ground_project(x[i], x_old)

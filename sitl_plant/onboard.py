@@ -65,8 +65,8 @@ def _control(mode, sp, x, state, pos_g, att_g, rate_g, hover, gravity, vel_int, 
     else:
         a_meas = np.zeros(3)
         w_dot = np.zeros(3)
-    state[_S_V:_S_V + 3] = v
-    state[_S_W:_S_W + 3] = w
+    for k in range(3):
+        state[_S_V + k], state[_S_W + k] = v[k], w[k]
     state[_S_HAVE] = 1.0
     out = np.empty(4)    # PX4 actuator outputs
     if mode == IDLE:

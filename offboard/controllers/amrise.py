@@ -263,8 +263,11 @@ def _step_one(st, o, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q
     _w_inv(sp, cp, sth, cth, tmp[12:15], consistent, body)
     if g[G_TORQUE_APPLIED] == 0.0:
         _rate_lead(sp, cp, sth, cth, rates[0], rates[1], tmp[12:15], tmp[15:18], consistent, g, thrust, body)
-    o[O_RSP:O_RSP + 3] = body
-    o[O_QSP:O_QSP + 4] = quat_from_euler(ph, th, yaw_d)
+    q_sp = quat_from_euler(ph, th, yaw_d)
+    for k in range(4):                         # element by element: a slice copy compiles numba's shape-error text
+        o[O_QSP + k] = q_sp[k]
+    for k in range(3):
+        o[O_RSP + k] = body[k]
     o[O_THRUST], o[O_PHI_RAW], o[O_THETA_RAW], o[O_TILT] = thrust, phi_raw, theta_raw, 1.0 if limited else 0.0
     o[O_OMD], o[O_OMD + 1], o[O_OMD + 2] = ph, th, yaw_d
     o[O_OMD_DOT], o[O_OMD_DOT + 1], o[O_OMD_DOT + 2] = phd, thd, yaw_rate_d

@@ -104,6 +104,26 @@ def _clip_into(v: np.ndarray, lo: float) -> None:
 
 
 @njit(cache=True)
+def _max4(d: np.ndarray) -> float:
+    """d.max() of a (4,) array, NaN if any is (numpy's rule), as a loop: numpy's reduction compiles for seconds."""
+    m = d[0]
+    for i in range(1, 4):
+        if d[i] > m or d[i] != d[i]:
+            m = d[i]
+    return m
+
+
+@njit(cache=True)
+def _min4(d: np.ndarray) -> float:
+    """d.min() of a (4,) array, NaN if any is (numpy's rule), as a loop."""
+    m = d[0]
+    for i in range(1, 4):
+        if d[i] < m or d[i] != d[i]:
+            m = d[i]
+    return m
+
+
+@njit(cache=True)
 def mix_one(roll: float, pitch: float, yaw: float, thrust: float, lo: float, v_out: np.ndarray) -> bool:
     """Controls (r, p, y, t) of one vehicle -> the four values v_i in [lo, 1] in v_out (4,); returns `saturated`.
 
@@ -136,8 +156,8 @@ def mix_one(roll: float, pitch: float, yaw: float, thrust: float, lo: float, v_o
         _clip_into(v_out, lo)
         return sat
     # Step 2: yaw is dropped; lower thrust (never raise it) to make room at the top.
-    t_top = 1.0 - d.max()        # highest thrust with the highest value in range
-    t_bottom = lo - d.min()      # lowest thrust with the lowest value in range
+    t_top = 1.0 - _max4(d)       # highest thrust with the highest value in range
+    t_bottom = lo - _min4(d)     # lowest thrust with the lowest value in range
     if t_top >= t_bottom:
         t = min(t, t_top)
     else:

@@ -258,10 +258,12 @@ def attitude_from_thrust_dir(z_in: np.ndarray, yaw: float, q_out: np.ndarray) ->
         x[0], x[1], x[2] = 0.0, 0.0, -1.0         # thrust in the horizontal plane (FRD's "x downside")
     x /= math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
     r = np.empty((3, 3))
-    r[:, 0] = x
-    r[:, 1] = np.array([z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]])
-    r[:, 2] = z
-    q_out[:] = quat_from_rotmat(r)
+    y = (z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0])
+    for k in range(3):
+        r[k, 0], r[k, 1], r[k, 2] = x[k], y[k], z[k]
+    q = quat_from_rotmat(r)
+    for k in range(4):
+        q_out[k] = q[k]
 
 
 @njit(cache=True)
