@@ -133,6 +133,10 @@ def test_batch_of_vehicles_shares_one_kernel():
     assert not np.allclose(cmd.motor_speed_cmd_rad_s[1], OS4.hover_motor_speed_rad_s)
     u, sat = Mixer(OS4).motor_speeds(cmd.thrust_n, cmd.torque_flu_nm)
     np.testing.assert_allclose(cmd.motor_speed_cmd_rad_s, u, rtol=1e-12)
+    # every vehicle's attitude setpoint, not only the last one's (a kernel once wrote q_sp after the loop)
+    np.testing.assert_allclose(cmd.q_sp_enu_flu[0], [1.0, 0.0, 0.0, 0.0], atol=1e-12)
+    assert np.all(np.abs(np.linalg.norm(cmd.q_sp_enu_flu, axis=1) - 1.0) < 1e-12)
+    assert not np.allclose(cmd.q_sp_enu_flu[1], cmd.q_sp_enu_flu[0])
 
 
 def test_quat_from_rotmat_round_trips_every_branch():

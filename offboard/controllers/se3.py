@@ -266,8 +266,8 @@ def _se3_kernel(c, p, v, a, q, omega, ref_p, ref_v, ref_a, ref_j, ref_s, yaw, ya
             o[O_U + k] = speed_from_s(s[k], c[C_UMAX])
         o[O_SAT] = 1.0 if sat else 0.0
         q_sp = quat_from_rotmat(rd)
-    for k in range(4):                         # element by element: a slice copy compiles numba's shape-error text
-        o[O_QSP + k] = q_sp[k]
+        for k in range(4):                     # element by element: a slice copy compiles numba's shape-error text
+            o[O_QSP + k] = q_sp[k]
 
 
 class Se3(Controller):
