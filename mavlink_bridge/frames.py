@@ -43,6 +43,15 @@ def vec_ned_to_enu(v_ned) -> np.ndarray:
 vec_enu_to_ned = vec_ned_to_enu
 
 
+def vec_ned_to_enu_one(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """`vec_ned_to_enu` of one vector given as floats, as floats (a message's fields; no array overhead). The same
+    numbers as the array form (a permutation and a sign), and also ENU -> NED (`vec_enu_to_ned_one`)."""
+    return y, x, -z
+
+
+vec_enu_to_ned_one = vec_ned_to_enu_one
+
+
 def vec_frd_to_flu(v_frd) -> np.ndarray:
     """Body vector FRD -> FLU: (x, y, z) -> (x, -y, -z). Also body rates [rad/s]: (p, q, r) -> (p, -q, -r).
 
@@ -56,6 +65,14 @@ rates_frd_to_flu = vec_frd_to_flu
 rates_flu_to_frd = vec_frd_to_flu
 
 
+def vec_frd_to_flu_one(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """`vec_frd_to_flu` of one vector (or body rates) given as floats, as floats; also FLU -> FRD."""
+    return x, -y, -z
+
+
+vec_flu_to_frd_one = vec_frd_to_flu_one
+
+
 def quat_ned_frd_to_enu_flu(q_ned_frd) -> np.ndarray:
     """Attitude q_NED<-FRD -> q_ENU<-FLU: (w, x, y, z) -> sqrt(1/2) (w + z, x + y, x - y, w - z).
 
@@ -66,6 +83,16 @@ def quat_ned_frd_to_enu_flu(q_ned_frd) -> np.ndarray:
 
 
 quat_enu_flu_to_ned_frd = quat_ned_frd_to_enu_flu
+
+
+def quat_ned_frd_to_enu_flu_one(w: float, x: float, y: float, z: float) -> tuple[float, float, float, float]:
+    """`quat_ned_frd_to_enu_flu` of one quaternion given as floats, as floats; also ENU/FLU -> NED/FRD. Written
+    as the matrix product's own sums (w h + z h, not h (w + z)), so the numbers are the array form's to the bit."""
+    h = _SQRT_HALF
+    return w * h + z * h, x * h + y * h, x * h - y * h, w * h - z * h
+
+
+quat_enu_flu_to_ned_frd_one = quat_ned_frd_to_enu_flu_one
 
 
 def yaw_ned_to_enu(yaw_ned):

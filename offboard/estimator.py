@@ -39,7 +39,7 @@ from numba import njit
 
 from mavlink_bridge import frames, mavlink
 from offboard.controllers.base import Estimate
-from offboard.filters import DirtyDerivative
+from offboard.filters import dirty_derivative_step
 
 DEFAULT_OMEGA_DOT_TAU_S = 0.005     # dirty-derivative time constant: control-law.md section 3 (c), 5-10 ms
 _VELOCITY_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD)
@@ -58,6 +58,29 @@ def _acceleration(q: np.ndarray, f: np.ndarray, g: float, out: np.ndarray) -> No
     out[0] = (1 - 2 * (y * y + z * z)) * fx + 2 * (x * y - w * z) * fy + 2 * (x * z + w * y) * fz
     out[1] = 2 * (x * y + w * z) * fx + (1 - 2 * (x * x + z * z)) * fy + 2 * (y * z - w * x) * fz
     out[2] = 2 * (x * z - w * y) * fx + 2 * (y * z + w * x) * fy + (1 - 2 * (x * x + y * y)) * fz - g
+
+
+class _Derivative3:
+    """The dirty derivative s / (tau s + 1) of one 3-vector in plain floats: `filters.dirty_derivative_step`'s own
+    Python (the same arithmetic as its kernel, so the same numbers), because for one message of three values a
+    numba call costs more than the arithmetic. `y` is the derivative."""
+
+    _step = staticmethod(dirty_derivative_step.py_func)
+
+    def __init__(self, tau_s: float) -> None:
+        self.tau = float(tau_s)
+        self.x_prev = [0.0, 0.0, 0.0]
+        self.y = [0.0, 0.0, 0.0]
+
+    def reset(self, x0, y0=None) -> None:
+        self.x_prev = [float(v) for v in x0]
+        self.y = [0.0, 0.0, 0.0] if y0 is None else [float(v) for v in y0]
+
+    def step(self, x, dt: float) -> list[float]:
+        step, tau, y, xp = self._step, self.tau, self.y, self.x_prev
+        self.y = [step(y[k], xp[k], x[k], dt, tau) for k in range(3)]
+        self.x_prev = [float(v) for v in x]
+        return self.y
 
 
 def _finite(*values: float) -> bool:
@@ -101,9 +124,11 @@ class Estimator:
         self.odometry_rx_s = -math.inf        # caller's clock when it arrived [s]
         self.imu_rx_s = -math.inf
         self._f_flu = np.array([0.0, 0.0, self.gravity])    # specific force; level hover until the first IMU
-        self._gyro = DirtyDerivative(1, 3, omega_dot_tau_s)
-        self._odo_rates = DirtyDerivative(1, 3, omega_dot_tau_s)   # the IMU fallback's omega_dot ...
-        self._odo_velocity = DirtyDerivative(1, 3, omega_dot_tau_s)  # ... and acceleration, from ODOMETRY
+        if not omega_dot_tau_s > 0:
+            raise ValueError(f"dirty derivative: tau_s must be > 0, got {omega_dot_tau_s}")
+        self._gyro = _Derivative3(omega_dot_tau_s)
+        self._odo_rates = _Derivative3(omega_dot_tau_s)     # the IMU fallback's omega_dot ...
+        self._odo_velocity = _Derivative3(omega_dot_tau_s)  # ... and acceleration, from ODOMETRY
         self.imu_fallback = False             # the last ODOMETRY was taken without a usable HIGHRES_IMU
         self._imu_refused = False             # a HIGHRES_IMU was refused for its content since the last accepted
         self._last_odometry: tuple | None = None             # the fields of the last sample seen (frozen check)
@@ -131,21 +156,24 @@ class Estimator:
         if frozen:
             return self._refuse("frozen", "ODOMETRY: frozen (the same state again while moving)")
         est = self.estimate
-        est.q_enu_flu[0] = frames.quat_ned_frd_to_enu_flu((q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm))
-        est.omega_flu[0] = frames.rates_frd_to_flu((msg.rollspeed, msg.pitchspeed, msg.yawspeed))
+        # The frame maps one float at a time (frames.*_one: the array forms cost 1.7 us a call, here 4 a message)
+        est.q_enu_flu[0] = frames.quat_ned_frd_to_enu_flu_one(q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)
+        omega_flu = frames.vec_frd_to_flu_one(msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+        est.omega_flu[0] = omega_flu
+        est.p_enu[0] = frames.vec_ned_to_enu_one(msg.x, msg.y, msg.z)
         if msg.child_frame_id == mavlink.MAV_FRAME_LOCAL_NED:
-            est.p_enu[0], est.v_enu[0] = frames.vec_ned_to_enu(((msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)))
+            est.v_enu[0] = frames.vec_ned_to_enu_one(msg.vx, msg.vy, msg.vz)
         else:
-            est.p_enu[0] = frames.vec_ned_to_enu((msg.x, msg.y, msg.z))
-            v_flu = frames.vec_frd_to_flu((msg.vx, msg.vy, msg.vz))
+            v_flu = np.array(frames.vec_frd_to_flu_one(msg.vx, msg.vy, msg.vz))
             _acceleration(est.q_enu_flu[0], v_flu, 0.0, est.v_enu[0])    # R(q) v_flu: a rotation, no gravity
+        v_enu = est.v_enu[0].tolist()
         if self.odometry_time_usec < 0:
-            self._odo_rates.reset(est.omega_flu)
-            self._odo_velocity.reset(est.v_enu)
+            self._odo_rates.reset(omega_flu)
+            self._odo_velocity.reset(v_enu)
         else:
             dt = (msg.time_usec - self.odometry_time_usec) * 1e-6
-            self._odo_rates.step(est.omega_flu, dt)
-            self._odo_velocity.step(est.v_enu, dt)
+            self._odo_rates.step(omega_flu, dt)
+            self._odo_velocity.step(v_enu, dt)
         self.odometry_time_usec, self.odometry_rx_s = msg.time_usec, now_s
         self.stats.odometry += 1
         self.imu_fallback = self.imu_time_usec >= 0 and (
@@ -173,10 +201,8 @@ class Estimator:
         self._last_imu = values
         if frozen:
             return self._refuse_imu("frozen", "HIGHRES_IMU: frozen (the same reading again while rotating)")
-        # Specific force and gyro in one conversion (vec_frd_to_flu is rates_frd_to_flu: the same axis flip).
-        both = frames.vec_frd_to_flu(((msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro)))
-        self._f_flu[:] = both[0]
-        gyro_flu = both[1:2]
+        self._f_flu[:] = frames.vec_frd_to_flu_one(msg.xacc, msg.yacc, msg.zacc)
+        gyro_flu = frames.vec_frd_to_flu_one(msg.xgyro, msg.ygyro, msg.zgyro)     # body rates flip as vectors do
         if self.imu_time_usec < 0:
             self._gyro.reset(gyro_flu)            # first sample: no slope yet, start at zero
         elif self.imu_fallback:

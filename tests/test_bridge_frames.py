@@ -109,3 +109,13 @@ def test_batches_convert_row_by_row():
     np.testing.assert_allclose(frames.quat_ned_frd_to_enu_flu(q), [frames.quat_ned_frd_to_enu_flu(r) for r in q])
     yaws = rng.uniform(-3, 3, size=5)
     np.testing.assert_allclose(frames.yaw_ned_to_enu(yaws), [frames.yaw_ned_to_enu(y) for y in yaws])
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(-1e6, 1e6, allow_nan=False).filter(lambda v: v != 0.0), min_size=4, max_size=4))
+def test_float_forms_are_the_array_forms_to_the_bit(values):
+    """frames.*_one (the estimator's per-message path) give exactly the numbers of the array forms."""
+    x, y, z, w = values
+    assert frames.vec_ned_to_enu_one(x, y, z) == tuple(frames.vec_ned_to_enu((x, y, z)))
+    assert frames.vec_frd_to_flu_one(x, y, z) == tuple(frames.vec_frd_to_flu((x, y, z)))
+    assert frames.quat_ned_frd_to_enu_flu_one(w, x, y, z) == tuple(frames.quat_ned_frd_to_enu_flu((w, x, y, z)))
