@@ -49,8 +49,12 @@ _S_V, _S_W, _S_HAVE = 0, 3, 6
 _S_DIM = 7
 
 
+_EMPTY_SETPOINT = np.full(SP_DIM, np.nan)
+
+
 def empty_setpoint() -> np.ndarray:
-    return np.full(SP_DIM, np.nan)
+    """A setpoint vector with nothing set (NaN), a fresh copy."""
+    return _EMPTY_SETPOINT.copy()
 
 
 @njit(cache=True)

@@ -161,6 +161,6 @@ def actuator_target(msg) -> Setpoint | Refusal:
     if not (_finite(*c[:4]) and all(-1.0 <= v <= 1.0 for v in c[:3]) and 0.0 <= c[3] <= 1.0):
         return Refusal("Offboard: actuator controls must be roll/pitch/yaw in [-1, 1], thrust in [0, 1]")
     sp = empty_setpoint()
-    sp[SP_CONTROLS.start:SP_CONTROLS.start + 3] = frames.vec_frd_to_flu(c[:3])   # PX4 FRD signs -> mixer FLU
+    sp[SP_CONTROLS.start:SP_CONTROLS.start + 3] = frames.vec_frd_to_flu_one(c[0], c[1], c[2])   # PX4 FRD -> FLU
     sp[SP_CONTROLS.start + 3] = c[3]
     return Setpoint(SetpointKind.ACTUATOR, ACTUATOR, sp, msg.time_usec * 1e-6)

@@ -117,7 +117,8 @@ MOTORS_OFF.flags.writeable = False
 
 
 class Snapshot:
-    """The vehicle at one instant in MAVLink frames (converted by mavlink_bridge.frames), built once per send.
+    """The vehicle at one instant in MAVLink frames (converted by mavlink_bridge.frames), built once per send:
+    p_ned [m], v_ned [m/s], q_ned_frd, rates_frd [rad/s] as tuples of floats.
     `commander` is read as it is when a builder runs; the IMU is sampled on demand (its noise generator advances
     only when HIGHRES_IMU is sent)."""
 
@@ -130,10 +131,12 @@ class Snapshot:
         self.t_s = t_s
         self.time_usec = round(t_s * 1e6)
         self.time_boot_ms = int(t_s * 1e3 + 1e-6)
-        self.p_ned = frames.vec_enu_to_ned(x[0:3])
-        self.v_ned = frames.vec_enu_to_ned(x[3:6])
-        self.q_ned_frd = frames.quat_enu_flu_to_ned_frd(x[6:10])
-        self.rates_frd = frames.rates_flu_to_frd(x[10:13])
+        # tuples of floats, converted one float at a time (frames.*_one): the array forms cost 1.7 us each per tick
+        px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = x[0:13].tolist()
+        self.p_ned = frames.vec_enu_to_ned_one(px, py, pz)
+        self.v_ned = frames.vec_enu_to_ned_one(vx, vy, vz)
+        self.q_ned_frd = frames.quat_enu_flu_to_ned_frd_one(qw, qx, qy, qz)
+        self.rates_frd = frames.vec_flu_to_frd_one(wx, wy, wz)
         self.commander = commander
         self.home = home
         self.imu = imu
@@ -175,28 +178,27 @@ def odometry(s: Snapshot):
     """EKF2's vehicle_odometry as streams/ODOMETRY.hpp sends it: pose in LOCAL_NED, velocity in LOCAL_NED
     (child_frame_id = LOCAL_NED, *not* body), q FRD -> NED, bias-corrected body rates FRD."""
     return M.MAVLink_odometry_message(s.time_usec, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_NED,
-                                      *s.p_ned.tolist(), s.q_ned_frd.tolist(), *s.v_ned.tolist(),
-                                      *s.rates_frd.tolist(), _POSE_COV_LIST, _VEL_COV_LIST, 0,
+                                      *s.p_ned, list(s.q_ned_frd), *s.v_ned, *s.rates_frd, _POSE_COV_LIST, _VEL_COV_LIST, 0,
                                       M.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)
 
 
 def _euler(s: Snapshot) -> tuple[float, float, float]:
-    roll, pitch, yaw = euler_from_quat(np.ascontiguousarray(s.q_ned_frd))
+    roll, pitch, yaw = euler_from_quat(np.array(s.q_ned_frd))
     return float(roll), float(pitch), float(yaw)
 
 
 def attitude(s: Snapshot):
     roll, pitch, yaw = _euler(s)
-    return M.MAVLink_attitude_message(s.time_boot_ms, roll, pitch, yaw, *s.rates_frd.tolist())
+    return M.MAVLink_attitude_message(s.time_boot_ms, roll, pitch, yaw, *s.rates_frd)
 
 
 def attitude_quaternion(s: Snapshot):
-    return M.MAVLink_attitude_quaternion_message(s.time_boot_ms, *s.q_ned_frd.tolist(), *s.rates_frd.tolist(),
+    return M.MAVLink_attitude_quaternion_message(s.time_boot_ms, *s.q_ned_frd, *s.rates_frd,
                                                  [0.0, 0.0, 0.0, 0.0])
 
 
 def local_position_ned(s: Snapshot):
-    return M.MAVLink_local_position_ned_message(s.time_boot_ms, *s.p_ned.tolist(), *s.v_ned.tolist())
+    return M.MAVLink_local_position_ned_message(s.time_boot_ms, *s.p_ned, *s.v_ned)
 
 
 INT16, INT32 = (-2 ** 15, 2 ** 15 - 1), (-2 ** 31, 2 ** 31 - 1)
@@ -233,7 +235,7 @@ def global_position_int(s: Snapshot):
     lat, lon, alt = global_position(s)
     _, _, yaw = _euler(s)
     hdg = _int(math.degrees(yaw) % 360.0 * 100, (0, 36000)) % 36000 if math.isfinite(yaw) else UINT16_MAX
-    vx, vy, vz = (_int(v * 100, INT16) for v in s.v_ned.tolist())
+    vx, vy, vz = (_int(v * 100, INT16) for v in s.v_ned)
     return M.MAVLink_global_position_int_message(s.time_boot_ms, _int(lat * 1e7, INT32), _int(lon * 1e7, INT32),
                                                  _int(alt * 1000, INT32), _int(-float(s.p_ned[2]) * 1000, INT32),
                                                  vx, vy, vz, hdg)
