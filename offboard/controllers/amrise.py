@@ -41,7 +41,7 @@ from offboard.gains import AmriseGains
 from sitl_plant.vehicle.mixer import Mixer, mix_one, speed_from_s
 from sitl_plant.vehicle.params import VehicleParams
 from sitl_plant.vehicle.px4_control import RateGains
-from sitl_plant.vehicle.rotations import euler_from_quat, quat_from_euler, wrap_pi
+from sitl_plant.vehicle.rotations import euler_from_quat_rpy, quat_from_euler_wxyz, wrap_pi
 
 # --- packed gain / nominal-parameter vector ---------------------------------------------------------------------
 (G_K1, G_K2, G_A1, G_AF, G_KAP1, G_B1, G_L1MAX, G_SIG1, G_L10,
@@ -238,12 +238,11 @@ def _step_one(st, o, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q
     th, thd, thdd = second_order_step(st[S_CF + 2], st[S_CF + 3], theta_raw, dt_att, g[G_WN], g[G_ZETA])
     st[S_CF], st[S_CF + 1], st[S_CF + 2], st[S_CF + 3] = ph, phd, th, thd
     # --- attitude loop, eqs. (xi3), (xi4), (eta2), (tauomega), (lamda2hatdot)
-    eul = euler_from_quat(q)
-    phi, theta = eul[0], eul[1]
+    phi, theta, psi = euler_from_quat_rpy(q)
     sp, cp, sth, cth = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
     rates = tmp[3:9]
     _euler_rates(sp, cp, sth, cth, w, wdot, consistent, rates)
-    e = (phi - ph, theta - th, wrap_pi(eul[2] - yaw_d))
+    e = (phi - ph, theta - th, wrap_pi(psi - yaw_d))
     ed = (rates[0] - phd, rates[1] - thd, rates[2] - yaw_rate_d)
     edd = (rates[3] - phdd, rates[4] - thdd, rates[5] - yaw_acc_d)
     for k in range(3):
@@ -263,7 +262,7 @@ def _step_one(st, o, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q
     _w_inv(sp, cp, sth, cth, tmp[12:15], consistent, body)
     if g[G_TORQUE_APPLIED] == 0.0:
         _rate_lead(sp, cp, sth, cth, rates[0], rates[1], tmp[12:15], tmp[15:18], consistent, g, thrust, body)
-    q_sp = quat_from_euler(ph, th, yaw_d)
+    q_sp = quat_from_euler_wxyz(ph, th, yaw_d)
     for k in range(4):                         # element by element: a slice copy compiles numba's shape-error text
         o[O_QSP + k] = q_sp[k]
     for k in range(3):

@@ -73,7 +73,7 @@ class MixerError(ValueError):
 
 
 @njit(cache=True)
-def _fit_scale(base: np.ndarray, coef: np.ndarray, lo: float) -> float:
+def _fit_scale(base, coef, lo: float) -> float:
     """Largest k in [0, 1] with base_i + k coef_i in [lo, 1] for all i, given base_i already in range."""
     k = 1.0
     for i in range(4):
@@ -104,8 +104,9 @@ def _clip_into(v: np.ndarray, lo: float) -> None:
 
 
 @njit(cache=True)
-def _max4(d: np.ndarray) -> float:
-    """d.max() of a (4,) array, NaN if any is (numpy's rule), as a loop: numpy's reduction compiles for seconds."""
+def _max4(d) -> float:
+    """d.max() of 4 values (array or tuple), NaN if any is (numpy's rule), as a loop: numpy's reduction compiles
+    for seconds."""
     m = d[0]
     for i in range(1, 4):
         if d[i] > m or d[i] != d[i]:
@@ -114,8 +115,8 @@ def _max4(d: np.ndarray) -> float:
 
 
 @njit(cache=True)
-def _min4(d: np.ndarray) -> float:
-    """d.min() of a (4,) array, NaN if any is (numpy's rule), as a loop."""
+def _min4(d) -> float:
+    """d.min() of 4 values (array or tuple), NaN if any is (numpy's rule), as a loop."""
     m = d[0]
     for i in range(1, 4):
         if d[i] < m or d[i] != d[i]:
@@ -136,11 +137,11 @@ def mix_one(roll: float, pitch: float, yaw: float, thrust: float, lo: float, v_o
     r, p, y = min(max(r, -1.0), 1.0), min(max(p, -1.0), 1.0), min(max(y, -1.0), 1.0)
     t = min(max(t, 0.0), 1.0)
     sat = r != roll or p != pitch or y != yaw or t != thrust
-    d = np.empty(4)        # roll/pitch part of v_i
-    yc = np.empty(4)       # yaw part of v_i
+    # roll/pitch and yaw parts of v_i, as tuples: no array allocated per call (10 % of a controller step)
+    rc, pc, yw = _ROLL_COEF, _PITCH_COEF, _YAW_COEF
+    d = (rc[0] * r + pc[0] * p, rc[1] * r + pc[1] * p, rc[2] * r + pc[2] * p, rc[3] * r + pc[3] * p)
+    yc = (yw[0] * y, yw[1] * y, yw[2] * y, yw[3] * y)
     for i in range(4):
-        d[i] = _ROLL_COEF[i] * r + _PITCH_COEF[i] * p
-        yc[i] = _YAW_COEF[i] * y
         v_out[i] = t + d[i] + yc[i]
     if _in_range(v_out, lo):
         _clip_into(v_out, lo)
@@ -163,8 +164,8 @@ def mix_one(roll: float, pitch: float, yaw: float, thrust: float, lo: float, v_o
     else:
         t = min(t, 0.5 * (t_top + t_bottom))
     # Step 3: scale roll and pitch together around the kept thrust.
-    base = np.full(4, min(max(t, lo), 1.0))
-    k_rp = _fit_scale(base, d, lo)
+    b = min(max(t, lo), 1.0)
+    k_rp = _fit_scale((b, b, b, b), d, lo)
     for i in range(4):
         v_out[i] = t + k_rp * d[i]
     _clip_into(v_out, lo)        # step 4: only a thrust beyond the range itself is still outside here

@@ -63,28 +63,37 @@ def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """Quaternion of R = Rz(yaw) Ry(pitch) Rx(roll) [rad]."""
+def quat_from_euler_wxyz(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """`quat_from_euler` as a tuple (w, x, y, z): kernels that call it per vehicle step allocate no array."""
     cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
     cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
     cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy)
+
+
+@njit(cache=True)
+def quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Quaternion of R = Rz(yaw) Ry(pitch) Rx(roll) [rad]."""
     q = np.empty(4)
-    q[0] = cr * cp * cy + sr * sp * sy
-    q[1] = sr * cp * cy - cr * sp * sy
-    q[2] = cr * sp * cy + sr * cp * sy
-    q[3] = cr * cp * sy - sr * sp * cy
+    q[0], q[1], q[2], q[3] = quat_from_euler_wxyz(roll, pitch, yaw)
     return q
+
+
+@njit(cache=True)
+def euler_from_quat_rpy(q: np.ndarray) -> tuple[float, float, float]:
+    """`euler_from_quat` as a tuple (roll, pitch, yaw): no array allocated, for kernels."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    s = 2.0 * (w * y - z * x)
+    return (math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)), math.asin(min(1.0, max(-1.0, s))),
+            math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
 
 
 @njit(cache=True)
 def euler_from_quat(q: np.ndarray) -> np.ndarray:
     """(roll, pitch, yaw) [rad] of the ZYX decomposition; pitch in [-pi/2, pi/2], roll and yaw in (-pi, pi]."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
     out = np.empty(3)
-    out[0] = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    s = 2.0 * (w * y - z * x)
-    out[1] = math.asin(min(1.0, max(-1.0, s)))
-    out[2] = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    out[0], out[1], out[2] = euler_from_quat_rpy(q)
     return out
 
 
