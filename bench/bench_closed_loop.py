@@ -1,11 +1,13 @@
 """In-process closed loop speed: real-time factor of one vehicle, and a batch of uncertain vehicles.
 
-    .venv/bin/python bench/bench_closed_loop.py [--repeat 5] [--batch 1000] [--skip-batch]
+    .venv/bin/python bench/bench_closed_loop.py [--repeat 5] [--batch 1000] [--skip-batch] [--threads 1 2]
 
 Single: 30 s of the paper's helix at 1 kHz physics / 500 Hz control with the default sensors and full recording
 (every control step, signals every 10th), for every registered controller; prints the median wall time over
 --repeat runs and the real-time factor 30 s / wall. Batch: --batch vehicles with +-10 % uniform parameter
-uncertainty (seed 1), 30 s, adaptive MRISE, metrics only (no time series), one run after a warm-up.
+uncertainty (seed 1), 30 s, adaptive MRISE, metrics only (no time series), one run after a warm-up per --threads
+value (simulate(threads=...): the vehicles split over that many threads); the figure is physics steps per second
+(2 per control step), comparable with ../shared/bench/plant_rk4.py --variants batch.
 Wall and process CPU time are both printed: on a shared machine the CPU time is the better speed figure.
 """
 from __future__ import annotations
@@ -40,6 +42,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--batch", type=int, default=1000)
     ap.add_argument("--skip-batch", action="store_true")
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     args = ap.parse_args()
     nominal = load_vehicle("os4")
     print(f"single vehicle, {DURATION_S:g} s helix, 1 kHz physics / 500 Hz control (median of {args.repeat})")
@@ -54,17 +57,20 @@ def main() -> None:
     if args.skip_batch:
         return
     params = sample_uncertainty(nominal, 0.1, args.batch, seed=1)[0]
-    simulate(make_controller("amrise", nominal), Helix(), true_params=params[:2], duration_s=0.1)
-    result = {}
-    wall, cpu = _wall(lambda: result.setdefault("r", simulate(make_controller("amrise", nominal), Helix(),
-                                                         true_params=params, duration_s=DURATION_S,
-                                                         record_every=0, signals_every=0)))
-    r = result["r"]
-    rms = r.metrics["15-30 s"]["pos_rms_m"] * 100
-    print(f"batch: {args.batch} uncertain vehicles (+-10 %) x {DURATION_S:g} s, amrise: {wall:.1f} s wall "
-          f"(CPU {cpu:.1f} s), "
-          f"{args.batch * DURATION_S / 2e-3 / wall / 1e6:.2f} M vehicle-control-steps/s; diverged {r.diverged.sum()}, "
-          f"pos RMS 15-30 s median {np.nanmedian(rms):.2f} cm, max {np.nanmax(rms):.2f} cm")
+    for threads in args.threads:
+        simulate(make_controller("amrise", nominal), Helix(), true_params=params[:2 * threads], duration_s=0.1,
+                 record_every=0, signals_every=0, threads=threads)
+        result = {}
+        wall, cpu = _wall(lambda: result.setdefault("r", simulate(
+            make_controller("amrise", nominal), Helix(), true_params=params, duration_s=DURATION_S, record_every=0,
+            signals_every=0, threads=threads)))
+        r = result["r"]
+        rms = r.metrics["15-30 s"]["pos_rms_m"] * 100
+        physics = args.batch * DURATION_S / 1e-3
+        print(f"batch: {args.batch} uncertain vehicles (+-10 %) x {DURATION_S:g} s, amrise, {threads} thread(s): "
+              f"{wall:.1f} s wall (CPU {cpu:.1f} s), {physics / wall / 1e6:.2f} M vehicle physics steps/s; "
+              f"diverged {r.diverged.sum()}, pos RMS 15-30 s median {np.nanmedian(rms):.2f} cm, "
+              f"max {np.nanmax(rms):.2f} cm")
 
 
 if __name__ == "__main__":

@@ -125,7 +125,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         result = simulate(controller, trajectory, true_params=true, duration_s=args.duration, n=args.n,
                           control_dt=args.control_dt, disturbance=disturbance, sensors=sensors, start=args.start,
                           seed=args.seed, record_every=1 if args.n == 1 or logging else 0,
-                          signals_every=1 if logging else 0, windows=_windows(args.duration - offset, offset))
+                          signals_every=1 if logging else 0, windows=_windows(args.duration - offset, offset),
+                          threads=args.threads)
     print(f"{controller.name} on {args.trajectory}, {args.vehicle}, n = {args.n}, uncertainty +-{args.uncertainty:g}, "
           f"seed {args.seed}, disturbance {args.disturbance}, start {args.start}")
     print(result.table())
@@ -200,6 +201,8 @@ def _add_simulate_parser(sub) -> None:
     sim.add_argument("--gains", default=None, help="gain file (default: the controller's shipped file)")
     sim.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one gain")
     sim.add_argument("--n", type=int, default=1, help="number of vehicles (one uncertainty sample each)")
+    sim.add_argument("--threads", type=int, default=1, metavar="T",
+                     help="run a batch (--n > 1, no --log) of amrise/mrise on T threads (the same metrics)")
     sim.add_argument("--start", choices=STARTS, default="on_trajectory")
     sim.add_argument("--control-dt", type=float, default=2e-3, help="[s] (physics runs at 1 ms)")
     sim.add_argument("--omega-dot", choices=OMEGA_DOT_SOURCES, default="filtered",

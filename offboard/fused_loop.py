@@ -16,6 +16,8 @@ in Python before the kernel runs.
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 from numba import njit
 
@@ -52,7 +54,7 @@ def _unpack(row, p, v, a, q, w, wd):
         q[k] = row[E_Q + k]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def run_chunk(k0, k1, steps, control_dt, n_sub, ref, noise, kinds,
               x, uc, params, config, terms, gusts, t_base, pk, physics_dt,
               gravity, tau, exact, bias_a, bias_g, w_prev, live, ring, head,
@@ -160,45 +162,118 @@ def chunk_steps(n: int, kinds: int) -> int:
     return int(max(16, min(4096, 2 ** 20 // max(1, n * 3 * kinds))))
 
 
+def lanes(n: int, threads: int, batch_only: bool) -> list[tuple[int, int]]:
+    """The vehicle ranges [a, b) that run on separate threads: one range unless `threads` > 1, the run keeps no
+    time series (`batch_only`) and there are at least two vehicles a thread."""
+    if threads <= 1 or not batch_only or n < 2 * threads:
+        return [(0, n)]
+    edges = np.linspace(0, n, threads + 1).round().astype(int).tolist()
+    return list(zip(edges[:-1], edges[1:]))
+
+
+class _Lane:
+    """Vehicles a .. b - 1 of a run and their loop state. The whole batch (one lane) uses the arrays themselves;
+    a part gets views of the arrays whose rows are vehicles and copies of the two that are not contiguous per
+    vehicle (the metrics' accumulators, the delay queue), written back by `finish`."""
+
+    def __init__(self, a: int, b: int, n: int, pl, sn, ctrl, metrics, pk: int) -> None:
+        whole = (a, b) == (0, n)
+        part = slice(a, b)
+        self.part, self.whole, self.metrics = part, whole, metrics
+        state, out, g, held = ctrl
+        self.acc = metrics.acc if whole else np.ascontiguousarray(metrics.acc[:, part])
+        ring = sn.ring if whole else np.ascontiguousarray(sn.ring[:, part])
+        live = sn.live if whole else tuple(v[part] for v in sn.live)
+        self.plant = (pl.x[part], pl.uc[part], pl.params[part], pl.config[part], pl.terms[part], pl.gusts,
+                      pl.t_base)
+        self.sensors = (pl.dt, sn.gravity, sn.tau, sn.exact, sn.bias_a[part], sn.bias_g[part], sn.w_prev[part],
+                        live, ring)
+        self.controller = (state[part], out[part], g)
+        self.held = held[part]
+        self.metric_arrays = (metrics.windows, self.acc, metrics.run[part], metrics.diverged[part],
+                              metrics.t_diverged[part], metrics.bound, metrics.stop)
+        self.pk, self.head, self.rows, self.t_prev, self.k_last, self.done = pk, 0, 0, 0.0, 0, False
+
+    def step(self, k0: int, k1: int, steps: int, control_dt: float, n_sub: int, ref_tab, noise, kinds, hold: bool,
+             every: int, buffers, signals_every: int, sig) -> None:
+        """Steps k0 .. k1 - 1 (noise: the whole batch's draws for them)."""
+        if not self.whole:
+            noise = np.ascontiguousarray(noise[:, :, self.part])
+        x, uc, params, config, terms, gusts, t_base = self.plant
+        dt, gravity, tau, exact, bias_a, bias_g, w_prev, live, ring = self.sensors
+        state, out, g = self.controller
+        windows, acc, run, diverged, t_div, bound, stop = self.metric_arrays
+        buf_t, buf_x, buf_ref, buf_cmd = buffers
+        sig_t, sig_out, sig_state = sig
+        self.k_last, self.pk, self.head, self.rows, self.t_prev, done = run_chunk(
+            k0, k1, steps, control_dt, n_sub, ref_tab, noise, kinds, x, uc, params, config, terms, gusts, t_base,
+            self.pk, dt, gravity, tau, exact, bias_a, bias_g, w_prev, live, ring, self.head, state, out, g,
+            self.t_prev, hold, self.held, windows, acc, run, diverged, t_div, bound, stop, every, buf_t, buf_x,
+            buf_ref, buf_cmd, signals_every, sig_t, sig_out, sig_state, self.rows)
+        self.done = bool(done)
+
+    def finish(self) -> None:
+        if not self.whole:
+            self.metrics.acc[:, self.part] = self.acc
+
+
 def run(controller, trajectory, plant, sensors, metrics, series, steps: int, control_dt: float, n_sub: int,
-        hold: bool, signals_every: int, ref0) -> None:
+        hold: bool, signals_every: int, ref0, threads: int = 1) -> None:
     """`simulate`'s loop for steps 0 .. steps (it has reset the plant, sensors and controller; `ref0` is the
     reference at t = 0): fills `metrics` and `series` as the Python loop does, and leaves the controller's state
-    at its last update."""
+    at its last update.
+
+    threads > 1 (a batch that keeps no time series): the vehicles split into that many parts, each run by the
+    kernel on its own thread (it releases the GIL). Vehicles are independent, so every metric is the same to the
+    bit; a part whose vehicles have all diverged stops there, while the one-thread loop steps them on until the
+    last vehicle diverges: only their controller states (which mean nothing then) differ.
+    """
     n = plant.n
     pl = plant.kernel_arrays()
     sn = sensors.kernel_arrays(control_dt)
-    state, out, g, held = controller.kernel_arrays()
+    ctrl = controller.kernel_arrays()
     sig_rows = (steps // signals_every + 1) if signals_every else 0
-    sig_t, sig_out, sig_state = np.zeros(sig_rows), np.zeros((sig_rows, n, O_DIM)), np.zeros((sig_rows, n, S_DIM))
+    sig = (np.zeros(sig_rows), np.zeros((sig_rows, n, O_DIM)), np.zeros((sig_rows, n, S_DIM)))
     kinds = np.array([kind for kind, _ in sn.noise], dtype=np.int64)
     scales = np.array([scale for _, scale in sn.noise]).reshape(1, -1, 1, 1)
     per_chunk = chunk_steps(n, len(kinds))
     ref_tab = np.zeros((per_chunk, R_DIM))
-    pk, head, rows, t_prev = pl.k, 0, 0, 0.0
-    every, (buf_t, buf_x, buf_ref, buf_cmd) = series.every, series.buffers()
-    k0, k_last = 0, 0
-    while k0 <= steps:
-        k1 = min(steps + 1, k0 + per_chunk)
-        for c, k in enumerate(range(k0, k1)):
-            ref = ref0 if k == 0 else trajectory.sample(k * control_dt)
-            r = ref_tab[c]
-            r[R_P:R_P + 3], r[R_V:R_V + 3], r[R_A:R_A + 3] = ref.p_enu, ref.v_enu, ref.a_enu
-            r[R_YAW], r[R_YAW_RATE], r[R_YAW_ACC] = ref.yaw, ref.yaw_rate, ref.yaw_acc
-        draws = k1 - k0 - (1 if k0 == 0 else 0)      # step 0 samples nothing
-        noise = np.zeros((k1 - k0, len(kinds), n, 3))
-        if len(kinds) and draws:
-            noise[k1 - k0 - draws:] = sn.rng.normal(0.0, scales, (draws, len(kinds), n, 3))
-        k_last, pk, head, rows, t_prev, done = run_chunk(
-            k0, k1, steps, control_dt, n_sub, ref_tab, noise, kinds, pl.x, pl.uc, pl.params, pl.config,
-            pl.terms, pl.gusts, pl.t_base, pk, pl.dt, sn.gravity, sn.tau, sn.exact, sn.bias_a, sn.bias_g,
-            sn.w_prev, sn.live, sn.ring, head, state, out, g, t_prev, hold, held, metrics.windows, metrics.acc,
-            metrics.run, metrics.diverged, metrics.t_diverged, metrics.bound, metrics.stop, every, buf_t, buf_x,
-            buf_ref, buf_cmd, signals_every, sig_t, sig_out, sig_state, rows)
-        if done:
-            break
-        k0 = k1
-    plant.advance(pk - pl.k)
-    controller.set_time(t_prev)
-    series.rows = k_last // every + 1 if every else 0
-    series.set_signals(sig_t[:rows], np.concatenate([sig_out[:rows], sig_state[:rows]], axis=2), controller)
+    every, buffers = series.every, series.buffers()
+    parts = [_Lane(a, b, n, pl, sn, ctrl, metrics, pl.k)
+             for a, b in lanes(n, threads, every == 0 and signals_every == 0)]
+    pool = ThreadPoolExecutor(len(parts)) if len(parts) > 1 else None
+    try:
+        k0 = 0
+        while k0 <= steps:
+            k1 = min(steps + 1, k0 + per_chunk)
+            for c, k in enumerate(range(k0, k1)):
+                ref = ref0 if k == 0 else trajectory.sample(k * control_dt)
+                r = ref_tab[c]
+                r[R_P:R_P + 3], r[R_V:R_V + 3], r[R_A:R_A + 3] = ref.p_enu, ref.v_enu, ref.a_enu
+                r[R_YAW], r[R_YAW_RATE], r[R_YAW_ACC] = ref.yaw, ref.yaw_rate, ref.yaw_acc
+            draws = k1 - k0 - (1 if k0 == 0 else 0)      # step 0 samples nothing
+            noise = np.zeros((k1 - k0, len(kinds), n, 3))
+            if len(kinds) and draws:
+                noise[k1 - k0 - draws:] = sn.rng.normal(0.0, scales, (draws, len(kinds), n, 3))
+            args = (k0, k1, steps, control_dt, n_sub, ref_tab, noise, kinds, hold, every, buffers, signals_every,
+                    sig)
+            active = [lane for lane in parts if not lane.done]
+            if pool is None:
+                active[0].step(*args)
+            else:
+                for future in [pool.submit(lane.step, *args) for lane in active]:
+                    future.result()
+            if all(lane.done for lane in parts):
+                break
+            k0 = k1
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    for lane in parts:
+        lane.finish()
+    last = max(parts, key=lambda lane: lane.k_last)
+    plant.advance(last.pk - pl.k)
+    controller.set_time(last.t_prev)
+    series.rows = last.k_last // every + 1 if every else 0
+    rows = last.rows
+    series.set_signals(sig[0][:rows], np.concatenate([sig[1][:rows], sig[2][:rows]], axis=2), controller)

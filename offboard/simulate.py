@@ -138,7 +138,7 @@ def simulate(controller: Controller, trajectory: Trajectory, *, true_params: Veh
              n: int = 1, start: str = "on_trajectory", windows: Sequence[tuple[float, float]] = DEFAULT_WINDOWS,
              seed: int = 0, divergence_m: float = DIVERGENCE_M, record_every: int = 1,
              signals_every: int = 10, motor_effectiveness=None, motor_fault_t0_s: float = 0.0,
-             fused: bool = True) -> SimResult:
+             fused: bool = True, threads: int = 1) -> SimResult:
     """Run the closed loop; `true_params` is one parameter set for all n vehicles or one per vehicle.
 
     `motor_effectiveness` (4,) or (n, 4) scales each rotor's thrust and drag torque from `motor_fault_t0_s` [s] on
@@ -150,10 +150,12 @@ def simulate(controller: Controller, trajectory: Trajectory, *, true_params: Veh
     keep every `record_every`-th step and the controller signals every `signals_every`-th (0: none, for batches).
 
     `fused`: run adaptive MRISE and MRISE in one numba kernel per chunk of steps (offboard.fused_loop; the same
-    numbers to the bit, several times faster); False, or any other controller: the Python loop below.
+    numbers to the bit, several times faster); False, or any other controller: the Python loop below. `threads`
+    > 1 runs a fused batch that keeps no time series (record_every = signals_every = 0) on that many threads, a
+    part of the vehicles each (the same metrics to the bit; `fused_loop.run`).
     """
     plist = list(true_params) if isinstance(true_params, Sequence) else [true_params] * n
-    n_sub = _check_args(duration_s, physics_dt, control_dt, start, record_every, signals_every, plist)
+    n_sub = _check_args(duration_s, physics_dt, control_dt, start, record_every, signals_every, plist, threads)
     n = len(plist)
     metrics = TrackingMetrics(n, windows, control_dt, divergence_m)
     steps = int(round(duration_s / control_dt))
@@ -170,7 +172,7 @@ def simulate(controller: Controller, trajectory: Trajectory, *, true_params: Veh
     # feeds it from the landed state.
     if fused and fused_loop.supports(controller):
         fused_loop.run(controller, trajectory, plant, sens, metrics, series, steps, control_dt, n_sub,
-                       start == "ground", signals_every, ref)
+                       start == "ground", signals_every, ref, threads)
         return series.result(metrics)
     hold = controller.set_ground_hold if start == "ground" else None
     for k in range(steps + 1):
@@ -190,7 +192,7 @@ def simulate(controller: Controller, trajectory: Trajectory, *, true_params: Veh
     return series.result(metrics)
 
 
-def _check_args(duration_s, physics_dt, control_dt, start, record_every, signals_every, plist) -> int:
+def _check_args(duration_s, physics_dt, control_dt, start, record_every, signals_every, plist, threads) -> int:
     if start not in STARTS:
         raise SimulationError(f"start: expected one of {', '.join(STARTS)}, got {start!r}")
     if not plist:
@@ -207,6 +209,8 @@ def _check_args(duration_s, physics_dt, control_dt, start, record_every, signals
     for name, value in (("record_every", record_every), ("signals_every", signals_every)):
         if not (isinstance(value, int) and value >= 0):
             raise SimulationError(f"{name}: must be an integer >= 0, got {value!r}")
+    if isinstance(threads, bool) or not (isinstance(threads, int) and threads >= 1):
+        raise SimulationError(f"threads: must be an integer >= 1, got {threads!r}")
     return n_sub
 
 

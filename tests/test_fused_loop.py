@@ -78,3 +78,35 @@ def test_divergence_stops_both_loops_at_the_same_step():
     """A motor that dies at 0.2 s: every vehicle diverges and both loops stop at the same control step."""
     r = _assert_same("amrise", duration_s=6.0, n=2, motor_effectiveness=[1.0, 0.0, 1.0, 1.0], motor_fault_t0_s=0.2)
     assert r.diverged.all() and r.t[-1] < 5.0
+
+
+def _metrics_equal(a, b) -> None:
+    for w in a.metrics:
+        for k in a.metrics[w]:
+            assert np.array_equal(a.metrics[w][k], b.metrics[w][k], equal_nan=True), (w, k)
+    assert np.array_equal(a.diverged, b.diverged)
+    assert np.array_equal(a.t_diverged, b.t_diverged, equal_nan=True)
+
+
+def test_a_batch_on_two_threads_has_the_python_loops_metrics_to_the_bit():
+    """Noise, bias walk and delay, an odd batch split in two and in three, some vehicles diverging on a dead motor:
+    every metric and divergence time as the one-thread Python loop's."""
+    params = sample_uncertainty(NOMINAL, 0.2, 9, seed=5)[0]
+    sensors = dataclasses.replace(PROTOCOLS["realistic"].sensors, delay_steps=1)
+    dead = np.ones((9, 4))
+    dead[0:4, 1] = 0.0     # vehicles 0-3 lose a motor: the first part of either split stops early, the rest fly on
+    runs = [simulate(make_controller("amrise", NOMINAL), Helix(), true_params=params, duration_s=4.0,
+                     sensors=sensors, seed=2, record_every=0, signals_every=0, motor_effectiveness=dead,
+                     motor_fault_t0_s=0.3, fused=fused, threads=threads)
+            for fused, threads in ((False, 1), (True, 2), (True, 3))]
+    assert runs[0].diverged[0:4].all() and not runs[0].diverged[4:].any()
+    for threaded in runs[1:]:
+        _metrics_equal(threaded, runs[0])
+
+
+def test_threads_are_refused_with_one_line_and_ignored_for_time_series():
+    with pytest.raises(ValueError, match="threads: must be an integer >= 1, got 0"):
+        simulate(make_controller("amrise", NOMINAL), Helix(), true_params=NOMINAL, duration_s=0.1, threads=0)
+    one, two = (simulate(make_controller("amrise", NOMINAL), Helix(), true_params=[NOMINAL] * 4, duration_s=0.5,
+                         threads=threads) for threads in (1, 2))
+    assert np.array_equal(one.x, two.x) and one.signals.keys() == two.signals.keys()
