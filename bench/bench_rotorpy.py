@@ -64,10 +64,11 @@ def _ours_run(controller: str) -> tuple[float, float]:
     return wall, float(result.metrics["5-30 s"]["pos_rms_m"][0])
 
 
-def _report(label: str, runs: list[tuple[float, float]]) -> None:
+def _report(label: str, runs: list[tuple[float, float]]) -> float:
     wall = statistics.median(w for w, _ in runs)
     rms = runs[-1][1]
     print(f"  {label:38s} {wall:7.3f} s wall = {DURATION_S / wall:7.1f}x real time   pos RMS 5-30 s {rms * 100:6.2f} cm")
+    return DURATION_S / wall
 
 
 def main() -> None:
@@ -76,10 +77,12 @@ def main() -> None:
     args = ap.parse_args()
     _ours_run("se3")          # warm-up: numba kernels from the cache (or compiled once)
     print(f"30 s of the paper's helix, median of {args.repeat} runs")
-    for name in ("se3", "amrise"):
-        _report(f"mrise-offboard {name}, 1 kHz / 500 Hz", [_ours_run(name) for _ in range(args.repeat)])
-    for rate in (100, 500):
-        _report(f"RotorPy 3.0 SE3Control, {rate} Hz", [_rotorpy_run(rate) for _ in range(args.repeat)])
+    ours = {name: _report(f"mrise-offboard {name}, 1 kHz / 500 Hz", [_ours_run(name) for _ in range(args.repeat)])
+            for name in ("se3", "amrise")}
+    peer = {rate: _report(f"RotorPy 3.0 SE3Control, {rate} Hz", [_rotorpy_run(rate) for _ in range(args.repeat)])
+            for rate in (100, 500)}
+    print(f"ratio to RotorPy at 100 Hz (target >= 50x): amrise {ours['amrise'] / peer[100]:.1f}x, "
+          f"se3 {ours['se3'] / peer[100]:.1f}x")
 
 
 if __name__ == "__main__":
