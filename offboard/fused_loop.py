@@ -1,10 +1,10 @@
-"""The in-process closed loop of adaptive MRISE (and MRISE) as one numba kernel over a chunk of control steps.
+"""The in-process closed loop as one numba kernel over a chunk of control steps (adaptive MRISE, MRISE, SE(3)).
 
 `offboard.simulate` steps the loop in Python: per control step a reference sample, a sensor sample, a controller
 update, the metrics and a plant step, five calls with their Python glue (about 50 us a step for one vehicle, of
-which the numba kernels are a few). For the amrise family the same kernels (`amrise_kernel`, the plant's
-`step_kernel` and `outputs_kernel`, `offboard.sensors._measure_kernel`, `offboard.metrics._observe`) are called
-here from one kernel that runs many steps; Python only samples the reference and draws the sensor noise for a chunk
+which the numba kernels are a few). For controllers with a `loop_kernel` the same kernels (`amrise_kernel` or
+`se3._se3_kernel`, the plant's `step_kernel` and `outputs_kernel`, `offboard.sensors._measure_kernel`,
+`offboard.metrics._observe`) are called here from one kernel that runs many steps; Python only samples the reference and draws the sensor noise for a chunk
 of steps ahead. The arithmetic is the Python loop's, operation for operation and in the same order, so the two give
 the same numbers to the bit (tests/test_fused_loop.py compares them field by field, noise, delay, ground start,
 faults and divergence included).
@@ -21,14 +21,17 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from numba import njit
 
-from offboard.controllers.amrise import O_DIM, O_QSP, O_RSP, O_SAT, O_THRUST, O_TORQUE, O_U, S_DIM, amrise_kernel
+from offboard.controllers.amrise import amrise_kernel
+from offboard.controllers.se3 import _se3_kernel
 from offboard.metrics import _observe
 from offboard.sensors import _measure_kernel
 from sitl_plant.model import C_GROUND, O_FORCE, O_XDOT, OUTPUT_DIM, outputs_kernel, step_kernel
 
 # Reference table columns, one row per control step of a chunk.
-R_P, R_V, R_A, R_YAW, R_YAW_RATE, R_YAW_ACC = 0, 3, 6, 9, 10, 11
-R_DIM = 12
+R_P, R_V, R_A, R_J, R_S, R_YAW, R_YAW_RATE, R_YAW_ACC = 0, 3, 6, 9, 12, 15, 16, 17
+R_DIM = 18
+# The controller kernels run_chunk calls (LoopKernel.kind).
+KINDS = {"amrise": 0, "se3": 1}
 # Noise kinds in the order Sensors draws them each step.
 N_ACCEL, N_GYRO, N_ACCEL_WALK, N_GYRO_WALK = 0, 1, 2, 3
 # A packed estimate row: p, v, a, q, Omega, Omega_dot (the delay ring's layout).
@@ -58,21 +61,23 @@ def _unpack(row, p, v, a, q, w, wd):
 def run_chunk(k0, k1, steps, control_dt, n_sub, ref, noise, kinds,
               x, uc, params, config, terms, gusts, t_base, pk, physics_dt,
               gravity, tau, exact, bias_a, bias_g, w_prev, live, ring, head,
-              state, out, g, t_prev, hold, held,
+              kind, cols, state, out, g, t_prev, hold, held,
               windows, acc, run, diverged, t_div, bound, stop,
               every, buf_t, buf_x, buf_ref, buf_cmd, sig_every, sig_t, sig_out, sig_state, sig_rows):
     """Control steps k0 .. k1 - 1 of the loop in `offboard.simulate.simulate` (its body, step for step).
 
     ref (k1 - k0, R_DIM): the reference of each step; noise (k1 - k0, m, N, 3): the chunk's draws of the m enabled
     noise `kinds` (N_*), already scaled. live (6 arrays): the sensors' own estimate (p, v, a, q, Omega, Omega_dot),
-    ring (d, N, E_DIM): the delay queue, oldest at `head`. Returns (last step run, plant step count, head,
+    ring (d, N, E_DIM): the delay queue, oldest at `head`. kind (KINDS) picks the controller kernel, cols its
+    output columns (LoopKernel.columns). Returns (last step run, plant step count, head,
     signal rows, previous control time, 1 if every vehicle has diverged (the loop stops) else 0).
     """
     n = x.shape[0]
     lp, lv, la, lq, lw, lwd = live
     p, v, a, q = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4))
     w, wd = np.empty((n, 3)), np.empty((n, 3))
-    pd, vd, ad = np.empty(3), np.empty(3), np.empty(3)
+    pd, vd, ad, jd, sd = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    c_thrust, c_torque, c_u, c_sat, c_qsp, c_rsp = cols[0], cols[1], cols[2], cols[3], cols[4], cols[5]
     outs = np.empty((n, OUTPUT_DIM))
     u = np.empty((n, 4))
     row = np.empty(E_DIM)
@@ -83,6 +88,7 @@ def run_chunk(k0, k1, steps, control_dt, n_sub, ref, noise, kinds,
         t = k * control_dt
         for m in range(3):
             pd[m], vd[m], ad[m] = ref[c, R_P + m], ref[c, R_V + m], ref[c, R_A + m]
+            jd[m], sd[m] = ref[c, R_J + m], ref[c, R_S + m]
         if k > 0:
             # Sensors.measure(plant, control_dt): the plant's outputs at its time, noise, bias walk, kernel.
             outputs_kernel(x, uc, params, config, terms, gusts, t_base + pk * physics_dt, outs)
@@ -122,15 +128,19 @@ def run_chunk(k0, k1, steps, control_dt, n_sub, ref, noise, kinds,
         if hold:
             for i in range(n):
                 held[i] = config[i, C_GROUND] != 0.0 and x[i, 2] <= 0.0
-        amrise_kernel(state, out, g, t - t_prev, pd, vd, ad, ref[c, R_YAW], ref[c, R_YAW_RATE], ref[c, R_YAW_ACC],
-                      p, v, a, q, w, wd, held)
+        if kind == 0:      # AdaptiveMrise.update
+            amrise_kernel(state, out, g, t - t_prev, pd, vd, ad, ref[c, R_YAW], ref[c, R_YAW_RATE],
+                          ref[c, R_YAW_ACC], p, v, a, q, w, wd, held)
+        else:              # Se3.update
+            _se3_kernel(g, p, v, a, q, w, pd, vd, ad, jd, sd, ref[c, R_YAW], ref[c, R_YAW_RATE], ref[c, R_YAW_ACC],
+                        out, state, max(t - t_prev, 0.0), held)
         t_prev = t
         j = -1
         if every > 0 and k % every == 0:
             j = k // every
-        count = _observe(t, control_dt, x, pd, vd, ref[c, R_YAW], out[:, O_THRUST], out[:, O_TORQUE:O_TORQUE + 3],
-                         out[:, O_U:O_U + 4], out[:, O_SAT] != 0.0, out[:, O_QSP:O_QSP + 4],
-                         out[:, O_RSP:O_RSP + 3], windows, acc, run, diverged, t_div, bound, stop, j, buf_t, buf_x,
+        count = _observe(t, control_dt, x, pd, vd, ref[c, R_YAW], out[:, c_thrust], out[:, c_torque:c_torque + 3],
+                         out[:, c_u:c_u + 4], out[:, c_sat] != 0.0, out[:, c_qsp:c_qsp + 4],
+                         out[:, c_rsp:c_rsp + 3], windows, acc, run, diverged, t_div, bound, stop, j, buf_t, buf_x,
                          buf_ref, buf_cmd)
         if count == n:
             return k, pk, head, sig_rows, t_prev, 1
@@ -145,16 +155,16 @@ def run_chunk(k0, k1, steps, control_dt, n_sub, ref, noise, kinds,
         if k < steps:
             for i in range(n):
                 for m in range(4):
-                    u[i, m] = out[i, O_U + m]
+                    u[i, m] = out[i, c_u + m]
             step_kernel(x, u, uc, params, config, terms, gusts, t_base, pk, physics_dt, n_sub)
             pk += n_sub
     return k, pk, head, sig_rows, t_prev, 0
 
 
 def supports(controller) -> bool:
-    """True for the controllers this kernel runs: adaptive MRISE and MRISE (the same class, adapt on / off)."""
-    from offboard.controllers.amrise import AdaptiveMrise
-    return isinstance(controller, AdaptiveMrise)
+    """True for the controllers this kernel runs: those with a `loop_kernel` (adaptive MRISE, MRISE, SE(3),
+    SE(3)+I; the PX4 cascade runs in the Python loop)."""
+    return controller.loop_kernel() is not None
 
 
 def chunk_steps(n: int, kinds: int) -> int:
@@ -176,11 +186,10 @@ class _Lane:
     a part gets views of the arrays whose rows are vehicles and copies of the two that are not contiguous per
     vehicle (the metrics' accumulators, the delay queue), written back by `finish`."""
 
-    def __init__(self, a: int, b: int, n: int, pl, sn, ctrl, metrics, pk: int) -> None:
+    def __init__(self, a: int, b: int, n: int, pl, sn, lk, metrics, pk: int) -> None:
         whole = (a, b) == (0, n)
         part = slice(a, b)
         self.part, self.whole, self.metrics = part, whole, metrics
-        state, out, g, held = ctrl
         self.acc = metrics.acc if whole else np.ascontiguousarray(metrics.acc[:, part])
         ring = sn.ring if whole else np.ascontiguousarray(sn.ring[:, part])
         live = sn.live if whole else tuple(v[part] for v in sn.live)
@@ -188,8 +197,10 @@ class _Lane:
                       pl.t_base)
         self.sensors = (pl.dt, sn.gravity, sn.tau, sn.exact, sn.bias_a[part], sn.bias_g[part], sn.w_prev[part],
                         live, ring)
-        self.controller = (state[part], out[part], g)
-        self.held = held[part]
+        self.controller = (KINDS[lk.kind], np.array(lk.columns, dtype=np.int64), lk.state[part], lk.out[part],
+                           lk.params)
+        self.held = lk.held[part]
+        self.hold = lk.holds_on_ground
         self.metric_arrays = (metrics.windows, self.acc, metrics.run[part], metrics.diverged[part],
                               metrics.t_diverged[part], metrics.bound, metrics.stop)
         self.pk, self.head, self.rows, self.t_prev, self.k_last, self.done = pk, 0, 0, 0.0, 0, False
@@ -201,14 +212,14 @@ class _Lane:
             noise = np.ascontiguousarray(noise[:, :, self.part])
         x, uc, params, config, terms, gusts, t_base = self.plant
         dt, gravity, tau, exact, bias_a, bias_g, w_prev, live, ring = self.sensors
-        state, out, g = self.controller
+        kind, cols, state, out, g = self.controller
         windows, acc, run, diverged, t_div, bound, stop = self.metric_arrays
         buf_t, buf_x, buf_ref, buf_cmd = buffers
         sig_t, sig_out, sig_state = sig
         self.k_last, self.pk, self.head, self.rows, self.t_prev, done = run_chunk(
             k0, k1, steps, control_dt, n_sub, ref_tab, noise, kinds, x, uc, params, config, terms, gusts, t_base,
-            self.pk, dt, gravity, tau, exact, bias_a, bias_g, w_prev, live, ring, self.head, state, out, g,
-            self.t_prev, hold, self.held, windows, acc, run, diverged, t_div, bound, stop, every, buf_t, buf_x,
+            self.pk, dt, gravity, tau, exact, bias_a, bias_g, w_prev, live, ring, self.head, kind, cols, state,
+            out, g, self.t_prev, hold and self.hold, self.held, windows, acc, run, diverged, t_div, bound, stop, every, buf_t, buf_x,
             buf_ref, buf_cmd, signals_every, sig_t, sig_out, sig_state, self.rows)
         self.done = bool(done)
 
@@ -231,15 +242,15 @@ def run(controller, trajectory, plant, sensors, metrics, series, steps: int, con
     n = plant.n
     pl = plant.kernel_arrays()
     sn = sensors.kernel_arrays(control_dt)
-    ctrl = controller.kernel_arrays()
+    lk = controller.loop_kernel()
     sig_rows = (steps // signals_every + 1) if signals_every else 0
-    sig = (np.zeros(sig_rows), np.zeros((sig_rows, n, O_DIM)), np.zeros((sig_rows, n, S_DIM)))
+    sig = (np.zeros(sig_rows), np.zeros((sig_rows, n, lk.out.shape[1])), np.zeros((sig_rows, n, lk.state.shape[1])))
     kinds = np.array([kind for kind, _ in sn.noise], dtype=np.int64)
     scales = np.array([scale for _, scale in sn.noise]).reshape(1, -1, 1, 1)
     per_chunk = chunk_steps(n, len(kinds))
     ref_tab = np.zeros((per_chunk, R_DIM))
     every, buffers = series.every, series.buffers()
-    parts = [_Lane(a, b, n, pl, sn, ctrl, metrics, pl.k)
+    parts = [_Lane(a, b, n, pl, sn, lk, metrics, pl.k)
              for a, b in lanes(n, threads, every == 0 and signals_every == 0)]
     pool = ThreadPoolExecutor(len(parts)) if len(parts) > 1 else None
     try:
@@ -250,6 +261,7 @@ def run(controller, trajectory, plant, sensors, metrics, series, steps: int, con
                 ref = ref0 if k == 0 else trajectory.sample(k * control_dt)
                 r = ref_tab[c]
                 r[R_P:R_P + 3], r[R_V:R_V + 3], r[R_A:R_A + 3] = ref.p_enu, ref.v_enu, ref.a_enu
+                r[R_J:R_J + 3], r[R_S:R_S + 3] = ref.jerk_enu, ref.snap_enu
                 r[R_YAW], r[R_YAW_RATE], r[R_YAW_ACC] = ref.yaw, ref.yaw_rate, ref.yaw_acc
             draws = k1 - k0 - (1 if k0 == 0 else 0)      # step 0 samples nothing
             noise = np.zeros((k1 - k0, len(kinds), n, 3))

@@ -37,10 +37,10 @@ STARTS = ("on_trajectory", "ground")
 # per vehicle for an hour), so an absurd duration is a one-line error, not a MemoryError.
 MAX_DURATION_S = 3600.0
 DEFAULT_WINDOWS = ((5.0, 15.0), (15.0, 30.0))
-# The loop's numba kernels besides the controller's: `offboard simulate` and `scenarios sweep` announce a cold cache
-# of these (sitl_plant.vehicle.jit, docs/performance.md).
-KERNEL_MODULES = ("offboard.simulate", "offboard.fused_loop", "offboard.sensors", "offboard.filters", "sitl_plant.model",
-                  "sitl_plant.vehicle.rotations")
+# The loop's numba kernels (the fused loop's take in both controller kernels it calls): `offboard simulate` and
+# `scenarios sweep` announce a cold cache of these (sitl_plant.vehicle.jit, docs/performance.md).
+KERNEL_MODULES = ("offboard.simulate", "offboard.fused_loop", "offboard.controllers.amrise", "offboard.controllers.se3",
+                  "offboard.sensors", "offboard.filters", "sitl_plant.model", "sitl_plant.vehicle.rotations")
 _FD_S = 1e-4          # finite-difference step for the start state's attitude rates [s]
 
 

@@ -46,25 +46,34 @@ def _assert_same(name: str, trajectory=None, true_params=NOMINAL, **kwargs):
     for key in a:
         assert a[key].shape == b[key].shape and a[key].dtype == b[key].dtype, key
         assert np.array_equal(a[key], b[key], equal_nan=a[key].dtype.kind == "f"), key
-    assert np.array_equal(c_fast.state, c_slow.state, equal_nan=True)
+    for live in ("state", "out"):     # the controller's own arrays afterwards
+        assert np.array_equal(getattr(c_fast.loop_kernel(), live), getattr(c_slow.loop_kernel(), live), equal_nan=True)
     return fast
 
 
-def test_helix_on_trajectory_is_bitwise_the_python_loop():
-    r = _assert_same("amrise", duration_s=3.0)
+@pytest.mark.parametrize("name", ["amrise", "mrise", "se3", "se3i"])
+def test_helix_on_trajectory_is_bitwise_the_python_loop(name):
+    r = _assert_same(name, duration_s=3.0)
     assert r.signals and r.t.shape[0] == 1501 and not r.diverged.any()
 
 
-def test_realistic_protocol_noise_bias_walk_delay_and_ground_start_are_bitwise_the_python_loop():
+def test_the_px4_cascade_runs_in_the_python_loop():
+    from offboard.fused_loop import supports
+    assert not supports(make_controller("px4", NOMINAL))
+    assert all(supports(make_controller(name, NOMINAL)) for name in ("amrise", "mrise", "se3", "se3i"))
+
+
+@pytest.mark.parametrize("name", ["mrise", "se3i", "se3"])
+def test_realistic_protocol_noise_bias_walk_delay_and_ground_start_are_bitwise_the_python_loop(name):
     """PX4 SITL IMU noise, bias walk and one sample of delay (the comparison's protocol), from the ground, with a
     batch larger than one chunk's noise block so the draws cross chunk boundaries."""
     sensors = dataclasses.replace(PROTOCOLS["realistic"].sensors, accel_bias_std_m_s2=0.05, gyro_bias_std_rad_s=0.002,
                                   delay_steps=2)
     params = sample_uncertainty(NOMINAL, 0.1, 40, seed=3)[0]
     assert chunk_steps(len(params), 4) < 2500   # the 5 s flight spans several chunks
-    r = _assert_same("mrise", from_spec("figure8:z=1.5"), params, duration_s=5.0, sensors=sensors, start="ground", seed=11,
+    r = _assert_same(name, from_spec("figure8:z=1.5"), params, duration_s=5.0, sensors=sensors, start="ground", seed=11,
                      record_every=3, signals_every=7)
-    assert r.x.shape[1] == 40 and r.signals["saturated"].dtype == np.bool_
+    assert r.x.shape[1] == 40 and (name != "mrise" or r.signals["saturated"].dtype == np.bool_)
 
 
 def test_exact_omega_dot_disturbance_and_motor_fault_are_bitwise_the_python_loop():

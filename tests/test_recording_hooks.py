@@ -168,11 +168,12 @@ def test_spawn_without_a_display_is_refused(tmp_path, monkeypatch):
         FlightRecorder(tmp_path / "f.rrd", spawn=True)
 
 
-@pytest.mark.parametrize("name", ["se3", "px4"])
-def test_a_controller_without_a_raw_row_is_logged_from_its_signals_method(tmp_path, name):
-    # `Controller.signal_layout()` is None for these (the protocol's default): the hook calls `signals` instead.
+@pytest.mark.parametrize("name, raw_row", [("se3", True), ("se3i", True), ("px4", False)])
+def test_a_baselines_signals_are_logged_with_or_without_a_raw_row(tmp_path, name, raw_row):
+    # px4: `Controller.signal_layout()` is None (the protocol's default), the hook calls `signals` instead; the SE(3)
+    # laws have a raw row (outputs and integrators), sliced into the same signals.
     controller = make_controller(name, load_vehicle("os4"))
-    assert controller.signal_layout() is None
+    assert (controller.signal_layout() is not None) == raw_row
     summary, log = fly(tmp_path, ticks=30, plant_log=False, controller=controller)
     assert summary.app_rows == 30
     _assert_signals_logged(tmp_path / "flight.rrd", log)

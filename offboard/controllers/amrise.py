@@ -33,7 +33,7 @@ import math
 import numpy as np
 from numba import njit
 
-from offboard.controllers.base import Command, Controller, Estimate, Reference
+from offboard.controllers.base import Command, Controller, Estimate, LoopKernel, Reference
 from offboard.controllers.rate_path import rate_lag_coefficients
 from offboard.filters import second_order_step
 from offboard.gain_checks import Finding, check_gains
@@ -364,13 +364,12 @@ class AdaptiveMrise(Controller):
                        motor_speed_cmd_rad_s=o[:, O_U:O_U + 4], saturated=o[:, O_SAT] != 0.0,
                        q_sp_enu_flu=o[:, O_QSP:O_QSP + 4], rates_sp_flu=o[:, O_RSP:O_RSP + 3])
 
-    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The live arrays `amrise_kernel` takes: state (N, S_DIM), outputs (N, O_DIM), gains (G_DIM,), ground hold
-        (N,) bool, for a loop that calls the kernel itself (offboard.fused_loop) and then `set_time`."""
-        return self.state, self._out, self._g, self._held
+    def loop_kernel(self) -> LoopKernel:
+        """`amrise_kernel` with the live arrays: state (N, S_DIM), outputs (N, O_DIM), gains (G_DIM,)."""
+        return LoopKernel("amrise", self.state, self._out, self._g, self._held, True,
+                          (O_THRUST, O_TORQUE, O_U, O_SAT, O_QSP, O_RSP))
 
     def set_time(self, t: float) -> None:
-        """The time [s] of the last update a caller of `kernel_arrays` ran."""
         self._t_prev = float(t)
 
     def set_ground_hold(self, on_ground: np.ndarray) -> None:

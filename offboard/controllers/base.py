@@ -9,7 +9,7 @@ A controller only ever sees the *nominal* vehicle parameters it was built with, 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -61,6 +61,21 @@ class Command:
     rates_sp_flu: np.ndarray           # (N, 3) desired body rates [rad/s]
 
 
+class LoopKernel(NamedTuple):
+    """What `offboard.fused_loop` needs to run a controller's numba kernel itself, step after step (`Controller.
+    loop_kernel`): which kernel, its live arrays (state (N, S), outputs (N, O), parameters (P,), ground hold (N,)
+    bool), whether the law holds integrators on the ground (`set_ground_hold` is not the no-op), and the output
+    columns of thrust, torque (3), motor speeds (4), saturated, q_sp (4), rates_sp (3)."""
+
+    kind: str                  # "amrise" (AdaptiveMrise, Mrise) or "se3" (Se3, Se3I)
+    state: np.ndarray
+    out: np.ndarray
+    params: np.ndarray
+    held: np.ndarray
+    holds_on_ground: bool
+    columns: tuple[int, int, int, int, int, int]
+
+
 class Controller(Protocol):
     """One class per control law; gains are a frozen dataclass, internal states are attributes.
 
@@ -105,6 +120,14 @@ class Controller(Protocol):
     def signal_row(self, row: np.ndarray) -> None:
         """Vehicle 0's raw signal row into `row`; only a controller with a `signal_layout` has one."""
         raise NotImplementedError(f"{type(self).__name__} has no raw signal row (signal_layout() is None)")
+
+    def loop_kernel(self) -> LoopKernel | None:
+        """Its kernel and live arrays for the fused in-process loop (offboard.fused_loop; the raw row of
+        `signal_layout` is then outputs, then state). Default: None, the Python loop calls `update`."""
+        return None
+
+    def set_time(self, t: float) -> None:
+        """The time [s] of the last update that a fused loop ran on the `loop_kernel` arrays."""
 
 
 class Trajectory(Protocol):

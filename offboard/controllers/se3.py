@@ -59,7 +59,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from offboard.controllers.base import Command, Controller, Estimate, Reference
+from offboard.controllers.base import Command, Controller, Estimate, LoopKernel, Reference
 from offboard.controllers.gain_io import check_sections, numbers_from_table, read_gain_file
 from offboard.gains import GainsError
 from sitl_plant.vehicle.mixer import Mixer, mix_one, speed_from_s
@@ -270,10 +270,16 @@ def _se3_kernel(c, p, v, a, q, omega, ref_p, ref_v, ref_a, ref_j, ref_s, yaw, ya
             o[O_QSP + k] = q_sp[k]
 
 
+# signals()'s keys in order with (base of the raw row part: outputs 0, integrators O_DIM; first column), width 3
+_SIGNAL_COLUMNS = (("e_x", 0, O_EX), ("e_v", 0, O_EV), ("e_R", 0, O_ER), ("e_Omega", 0, O_EW), ("Omega_d", 0, O_WD),
+                   ("Omega_dot_d", 0, O_WD_DOT), ("F_des", 0, O_F), ("e_i", O_DIM, 0), ("e_I", O_DIM, 3))
+
+
 class Se3(Controller):
     """Lee-Leok-McClamroch geometric controller with nominal m, J and mixer; stateless apart from its outputs."""
 
     name = "se3"
+    _signal_columns = _SIGNAL_COLUMNS[:7]          # Se3I adds its integrators
 
     def __init__(self, params: VehicleParams, gains: Se3Gains | None = None, n: int = 1):
         self.params = params
@@ -311,6 +317,23 @@ class Se3(Controller):
                        motor_speed_cmd_rad_s=o[:, O_U:O_U + 4].copy(), saturated=o[:, O_SAT] != 0.0,
                        q_sp_enu_flu=o[:, O_QSP:O_QSP + 4].copy(), rates_sp_flu=o[:, O_RSP:O_RSP + 3].copy())
 
+    def loop_kernel(self) -> LoopKernel:
+        """`_se3_kernel` with the live arrays: integrators (N, 6) as the state, outputs (N, O_DIM), the packed
+        gains and nominal values (C_DIM,); only Se3I holds its integrators on the ground."""
+        return LoopKernel("se3", self.integral, self.out, self._c, self._held, type(self).set_ground_hold
+                          is not Se3.set_ground_hold, (O_THRUST, O_TORQUE, O_U, O_SAT, O_QSP, O_RSP))
+
+    def set_time(self, t: float) -> None:
+        self._t_prev = float(t)
+
+    def signal_layout(self) -> tuple[int, dict[str, tuple[int, int, bool]]]:
+        """The raw row is the outputs (O_DIM) then the integrators (6); signals()'s keys -> their columns."""
+        return O_DIM + 6, {name: (base + c, base + c + 3, False) for name, base, c in self._signal_columns}
+
+    def signal_row(self, row: np.ndarray) -> None:
+        row[:O_DIM] = self.out[0]
+        row[O_DIM:] = self.integral[0]
+
     def signals(self) -> dict[str, np.ndarray]:
         o = self.out
         return {"e_x": o[:, O_EX:O_EX + 3].copy(),              # position error [m]
@@ -326,6 +349,7 @@ class Se3I(Se3):
     """`Se3` with integral action on e_x and e_R (geometric PID; module docstring), gains `Se3IGains`."""
 
     name = "se3i"
+    _signal_columns = _SIGNAL_COLUMNS
 
     def __init__(self, params: VehicleParams, gains: Se3IGains | None = None, n: int = 1):
         g = gains if gains is not None else Se3IGains()
