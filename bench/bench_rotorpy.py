@@ -77,8 +77,8 @@ def main() -> None:
     args = ap.parse_args()
     _ours_run("se3")          # warm-up: numba kernels from the cache (or compiled once)
     print(f"30 s of the paper's helix, median of {args.repeat} runs")
-    ours = {name: _report(f"mrise-offboard {name}, 1 kHz / 500 Hz", [_ours_run(name) for _ in range(args.repeat)])
-            for name in ("se3", "amrise")}
+    ours = {name: _report(f"mrise-offboard {name}, 1 kHz / 500 Hz",
+                          [_ours_run(name) for _ in range(args.repeat)]) for name in ("se3", "amrise")}
     peer = {rate: _report(f"RotorPy 3.0 SE3Control, {rate} Hz", [_rotorpy_run(rate) for _ in range(args.repeat)])
             for rate in (100, 500)}
     print(f"ratio to RotorPy at 100 Hz (target >= 50x): amrise {ours['amrise'] / peer[100]:.1f}x, "

@@ -4,10 +4,10 @@
 update, the metrics and a plant step, five calls with their Python glue (about 50 us a step for one vehicle, of
 which the numba kernels are a few). For controllers with a `loop_kernel` the same kernels (`amrise_kernel` or
 `se3._se3_kernel`, the plant's `step_kernel` and `outputs_kernel`, `offboard.sensors._measure_kernel`,
-`offboard.metrics._observe`) are called here from one kernel that runs many steps; Python only samples the reference and draws the sensor noise for a chunk
-of steps ahead. The arithmetic is the Python loop's, operation for operation and in the same order, so the two give
-the same numbers to the bit (tests/test_fused_loop.py compares them field by field, noise, delay, ground start,
-faults and divergence included).
+`offboard.metrics._observe`) are called here from one kernel that runs many steps; Python only samples the
+reference and draws the sensor noise for a chunk of steps ahead. The arithmetic is the Python loop's, operation
+for operation and in the same order, so the two give the same numbers to the bit (tests/test_fused_loop.py
+compares them field by field, noise, delay, ground start, faults and divergence included).
 
 Noise: `Sensors` draws from numpy's default_rng, per step accelerometer noise, gyro noise, accelerometer bias walk,
 gyro bias walk (each (N, 3), only those enabled). One `rng.normal(0, scale, (C, m, N, 3))` call with the scales
@@ -58,7 +58,7 @@ def _unpack(row, p, v, a, q, w, wd):
 
 
 @njit(cache=True, nogil=True)
-def run_chunk(k0, k1, steps, control_dt, n_sub, ref, noise, kinds,
+def run_chunk(k0, k1, steps, control_dt, n_sub, ref, noise, noise_kinds,
               x, uc, params, config, terms, gusts, t_base, pk, physics_dt,
               gravity, tau, exact, bias_a, bias_g, w_prev, live, ring, head,
               kind, cols, state, out, g, t_prev, hold, held,
@@ -67,9 +67,9 @@ def run_chunk(k0, k1, steps, control_dt, n_sub, ref, noise, kinds,
     """Control steps k0 .. k1 - 1 of the loop in `offboard.simulate.simulate` (its body, step for step).
 
     ref (k1 - k0, R_DIM): the reference of each step; noise (k1 - k0, m, N, 3): the chunk's draws of the m enabled
-    noise `kinds` (N_*), already scaled. live (6 arrays): the sensors' own estimate (p, v, a, q, Omega, Omega_dot),
-    ring (d, N, E_DIM): the delay queue, oldest at `head`. kind (KINDS) picks the controller kernel, cols its
-    output columns (LoopKernel.columns). Returns (last step run, plant step count, head,
+    `noise_kinds` (N_*), already scaled. live (6 arrays): the sensors' own estimate (p, v, a, q, Omega,
+    Omega_dot), ring (d, N, E_DIM): the delay queue, oldest at `head`. kind (KINDS) picks the controller kernel,
+    cols its output columns (LoopKernel.columns). Returns (last step run, plant step count, head,
     signal rows, previous control time, 1 if every vehicle has diverged (the loop stops) else 0).
     """
     n = x.shape[0]
@@ -93,20 +93,20 @@ def run_chunk(k0, k1, steps, control_dt, n_sub, ref, noise, kinds,
             # Sensors.measure(plant, control_dt): the plant's outputs at its time, noise, bias walk, kernel.
             outputs_kernel(x, uc, params, config, terms, gusts, t_base + pk * physics_dt, outs)
             f = outs[:, O_FORCE:O_FORCE + 3]
-            for j in range(kinds.shape[0]):
-                if kinds[j] == N_ACCEL:
+            for j in range(noise_kinds.shape[0]):
+                if noise_kinds[j] == N_ACCEL:
                     f += noise[c, j]
             for i in range(n):
                 for m in range(3):
                     lw[i, m] = x[i, 10 + m]
-            for j in range(kinds.shape[0]):
-                if kinds[j] == N_GYRO:
+            for j in range(noise_kinds.shape[0]):
+                if noise_kinds[j] == N_GYRO:
                     lw += noise[c, j]
-            for j in range(kinds.shape[0]):
-                if kinds[j] == N_ACCEL_WALK:
+            for j in range(noise_kinds.shape[0]):
+                if noise_kinds[j] == N_ACCEL_WALK:
                     bias_a += noise[c, j]
-            for j in range(kinds.shape[0]):
-                if kinds[j] == N_GYRO_WALK:
+            for j in range(noise_kinds.shape[0]):
+                if noise_kinds[j] == N_GYRO_WALK:
                     bias_g += noise[c, j]
             f += bias_a
             lw += bias_g
@@ -167,9 +167,9 @@ def supports(controller) -> bool:
     return controller.loop_kernel() is not None
 
 
-def chunk_steps(n: int, kinds: int) -> int:
+def chunk_steps(n: int, noise_kinds: int) -> int:
     """Control steps per chunk: the reference table and the noise draws of a chunk stay below about 8 MB."""
-    return int(max(16, min(4096, 2 ** 20 // max(1, n * 3 * kinds))))
+    return int(max(16, min(4096, 2 ** 20 // max(1, n * 3 * noise_kinds))))
 
 
 def lanes(n: int, threads: int, batch_only: bool) -> list[tuple[int, int]]:
@@ -205,7 +205,7 @@ class _Lane:
                               metrics.t_diverged[part], metrics.bound, metrics.stop)
         self.pk, self.head, self.rows, self.t_prev, self.k_last, self.done = pk, 0, 0, 0.0, 0, False
 
-    def step(self, k0: int, k1: int, steps: int, control_dt: float, n_sub: int, ref_tab, noise, kinds, hold: bool,
+    def step(self, k0: int, k1: int, steps: int, control_dt: float, n_sub: int, ref_tab, noise, noise_kinds, hold: bool,
              every: int, buffers, signals_every: int, sig) -> None:
         """Steps k0 .. k1 - 1 (noise: the whole batch's draws for them)."""
         if not self.whole:
@@ -217,10 +217,10 @@ class _Lane:
         buf_t, buf_x, buf_ref, buf_cmd = buffers
         sig_t, sig_out, sig_state = sig
         self.k_last, self.pk, self.head, self.rows, self.t_prev, done = run_chunk(
-            k0, k1, steps, control_dt, n_sub, ref_tab, noise, kinds, x, uc, params, config, terms, gusts, t_base,
+            k0, k1, steps, control_dt, n_sub, ref_tab, noise, noise_kinds, x, uc, params, config, terms, gusts, t_base,
             self.pk, dt, gravity, tau, exact, bias_a, bias_g, w_prev, live, ring, self.head, kind, cols, state,
-            out, g, self.t_prev, hold and self.hold, self.held, windows, acc, run, diverged, t_div, bound, stop, every, buf_t, buf_x,
-            buf_ref, buf_cmd, signals_every, sig_t, sig_out, sig_state, self.rows)
+            out, g, self.t_prev, hold and self.hold, self.held, windows, acc, run, diverged, t_div, bound, stop,
+            every, buf_t, buf_x, buf_ref, buf_cmd, signals_every, sig_t, sig_out, sig_state, self.rows)
         self.done = bool(done)
 
     def finish(self) -> None:
@@ -245,9 +245,9 @@ def run(controller, trajectory, plant, sensors, metrics, series, steps: int, con
     lk = controller.loop_kernel()
     sig_rows = (steps // signals_every + 1) if signals_every else 0
     sig = (np.zeros(sig_rows), np.zeros((sig_rows, n, lk.out.shape[1])), np.zeros((sig_rows, n, lk.state.shape[1])))
-    kinds = np.array([kind for kind, _ in sn.noise], dtype=np.int64)
+    noise_kinds = np.array([kind for kind, _ in sn.noise], dtype=np.int64)
     scales = np.array([scale for _, scale in sn.noise]).reshape(1, -1, 1, 1)
-    per_chunk = chunk_steps(n, len(kinds))
+    per_chunk = chunk_steps(n, len(noise_kinds))
     ref_tab = np.zeros((per_chunk, R_DIM))
     every, buffers = series.every, series.buffers()
     parts = [_Lane(a, b, n, pl, sn, lk, metrics, pl.k)
@@ -264,10 +264,10 @@ def run(controller, trajectory, plant, sensors, metrics, series, steps: int, con
                 r[R_J:R_J + 3], r[R_S:R_S + 3] = ref.jerk_enu, ref.snap_enu
                 r[R_YAW], r[R_YAW_RATE], r[R_YAW_ACC] = ref.yaw, ref.yaw_rate, ref.yaw_acc
             draws = k1 - k0 - (1 if k0 == 0 else 0)      # step 0 samples nothing
-            noise = np.zeros((k1 - k0, len(kinds), n, 3))
-            if len(kinds) and draws:
-                noise[k1 - k0 - draws:] = sn.rng.normal(0.0, scales, (draws, len(kinds), n, 3))
-            args = (k0, k1, steps, control_dt, n_sub, ref_tab, noise, kinds, hold, every, buffers, signals_every,
+            noise = np.zeros((k1 - k0, len(noise_kinds), n, 3))
+            if len(noise_kinds) and draws:
+                noise[k1 - k0 - draws:] = sn.rng.normal(0.0, scales, (draws, len(noise_kinds), n, 3))
+            args = (k0, k1, steps, control_dt, n_sub, ref_tab, noise, noise_kinds, hold, every, buffers, signals_every,
                     sig)
             active = [lane for lane in parts if not lane.done]
             if pool is None:
