@@ -178,7 +178,8 @@ def odometry(s: Snapshot):
     """EKF2's vehicle_odometry as streams/ODOMETRY.hpp sends it: pose in LOCAL_NED, velocity in LOCAL_NED
     (child_frame_id = LOCAL_NED, *not* body), q FRD -> NED, bias-corrected body rates FRD."""
     return M.MAVLink_odometry_message(s.time_usec, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_NED,
-                                      *s.p_ned, list(s.q_ned_frd), *s.v_ned, *s.rates_frd, _POSE_COV_LIST, _VEL_COV_LIST, 0,
+                                      *s.p_ned, list(s.q_ned_frd), *s.v_ned, *s.rates_frd, _POSE_COV_LIST,
+                                      _VEL_COV_LIST, 0,
                                       M.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)
 
 
