@@ -123,7 +123,8 @@ class Controller(Protocol):
 
     def loop_kernel(self) -> LoopKernel | None:
         """Its kernel and live arrays for the fused in-process loop (offboard.fused_loop; the raw row of
-        `signal_layout` is then outputs, then state). Default: None, the Python loop calls `update`."""
+        `signal_layout` is then outputs, then state). The loop then never calls `update`, so a subclass that changes
+        `update` must return None here. Default: None, the Python loop calls `update`."""
         return None
 
     def set_time(self, t: float) -> None:
