@@ -39,7 +39,7 @@ from numba import njit
 
 from mavlink_bridge import frames, mavlink
 from offboard.controllers.base import Estimate
-from offboard.filters import dirty_derivative_step
+from offboard.filters import DirtyDerivative
 
 DEFAULT_OMEGA_DOT_TAU_S = 0.005     # dirty-derivative time constant: control-law.md section 3 (c), 5-10 ms
 _VELOCITY_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD)
@@ -58,29 +58,6 @@ def _acceleration(q: np.ndarray, f: np.ndarray, g: float, out: np.ndarray) -> No
     out[0] = (1 - 2 * (y * y + z * z)) * fx + 2 * (x * y - w * z) * fy + 2 * (x * z + w * y) * fz
     out[1] = 2 * (x * y + w * z) * fx + (1 - 2 * (x * x + z * z)) * fy + 2 * (y * z - w * x) * fz
     out[2] = 2 * (x * z - w * y) * fx + 2 * (y * z + w * x) * fy + (1 - 2 * (x * x + y * y)) * fz - g
-
-
-class _Derivative3:
-    """The dirty derivative s / (tau s + 1) of one 3-vector in plain floats: `filters.dirty_derivative_step`'s own
-    Python (the same arithmetic as its kernel, so the same numbers), because for one message of three values a
-    numba call costs more than the arithmetic. `y` is the derivative."""
-
-    _step = staticmethod(dirty_derivative_step.py_func)
-
-    def __init__(self, tau_s: float) -> None:
-        self.tau = float(tau_s)
-        self.x_prev = [0.0, 0.0, 0.0]
-        self.y = [0.0, 0.0, 0.0]
-
-    def reset(self, x0, y0=None) -> None:
-        self.x_prev = [float(v) for v in x0]
-        self.y = [0.0, 0.0, 0.0] if y0 is None else [float(v) for v in y0]
-
-    def step(self, x, dt: float) -> list[float]:
-        step, tau, y, xp = self._step, self.tau, self.y, self.x_prev
-        self.y = [step(y[k], xp[k], x[k], dt, tau) for k in range(3)]
-        self.x_prev = [float(v) for v in x]
-        return self.y
 
 
 def _finite(*values: float) -> bool:
@@ -124,11 +101,9 @@ class Estimator:
         self.odometry_rx_s = -math.inf        # caller's clock when it arrived [s]
         self.imu_rx_s = -math.inf
         self._f_flu = np.array([0.0, 0.0, self.gravity])    # specific force; level hover until the first IMU
-        if not omega_dot_tau_s > 0:
-            raise ValueError(f"dirty derivative: tau_s must be > 0, got {omega_dot_tau_s}")
-        self._gyro = _Derivative3(omega_dot_tau_s)
-        self._odo_rates = _Derivative3(omega_dot_tau_s)     # the IMU fallback's omega_dot ...
-        self._odo_velocity = _Derivative3(omega_dot_tau_s)  # ... and acceleration, from ODOMETRY
+        self._gyro = DirtyDerivative(3, omega_dot_tau_s)
+        self._odo_rates = DirtyDerivative(3, omega_dot_tau_s)     # the IMU fallback's omega_dot ...
+        self._odo_velocity = DirtyDerivative(3, omega_dot_tau_s)  # ... and acceleration, from ODOMETRY
         self.imu_fallback = False             # the last ODOMETRY was taken without a usable HIGHRES_IMU
         self._imu_refused = False             # a HIGHRES_IMU was refused for its content since the last accepted
         self._last_odometry: tuple | None = None             # the fields of the last sample seen (frozen check)

@@ -5,7 +5,8 @@
   and second derivatives, the device command-filtered backstepping uses to avoid differentiating F_V twice. A ramp
   of slope r passes with the steady lag 2 zeta / w_n (error 2 zeta r / w_n).
 - `DirtyDerivative`: s / (tau s + 1) of a sampled signal (the gyro, for the angular acceleration of eta_2;
-  control-law.md section 3 (c), tau ~ 5-10 ms).
+  control-law.md section 3 (c), tau ~ 5-10 ms); plain floats, because its user (the MAVLink app's estimator) feeds
+  it one message of three values at a time, where a numba call costs more than the arithmetic.
 """
 from __future__ import annotations
 
@@ -57,14 +58,6 @@ def _command_filter_batch(state: np.ndarray, u: np.ndarray, dt: float, wn: float
             out[i, j, 0], out[i, j, 1], out[i, j, 2] = x, xd, xdd
 
 
-@njit(cache=True)
-def _dirty_derivative_batch(y: np.ndarray, x_prev: np.ndarray, x: np.ndarray, dt: float, tau: float) -> None:
-    for i in range(x.shape[0]):
-        for j in range(x.shape[1]):
-            y[i, j] = dirty_derivative_step(y[i, j], x_prev[i, j], x[i, j], dt, tau)
-            x_prev[i, j] = x[i, j]
-
-
 class CommandFilter:
     """N x M independent second-order command filters (natural frequency [rad/s], damping ratio)."""
 
@@ -87,21 +80,26 @@ class CommandFilter:
 
 
 class DirtyDerivative:
-    """N x M filtered derivatives s / (tau s + 1) of sampled signals, tau [s]."""
+    """M filtered derivatives s / (tau s + 1) of sampled signals, tau [s], in plain floats: `dirty_derivative_step`'s
+    own Python (the kernel's arithmetic, so the kernel's numbers). `y` is the derivative (a list of M floats)."""
 
-    def __init__(self, n: int, m: int, tau_s: float) -> None:
+    _step = staticmethod(dirty_derivative_step.py_func)
+
+    def __init__(self, m: int, tau_s: float) -> None:
         if not tau_s > 0:
             raise ValueError(f"dirty derivative: tau_s must be > 0, got {tau_s}")
         self.tau = float(tau_s)
-        self.y = np.zeros((n, m))
-        self.x_prev = np.zeros((n, m))
+        self.x_prev = [0.0] * m
+        self.y = [0.0] * m
 
-    def reset(self, x0: np.ndarray, y0: np.ndarray | None = None) -> None:
-        self.x_prev[:] = x0
-        self.y[:] = 0.0 if y0 is None else y0
+    def reset(self, x0, y0=None) -> None:
+        """Start from the sample x0 (M values) with derivative y0 (default 0)."""
+        self.x_prev = [float(v) for v in x0]
+        self.y = [0.0] * len(self.x_prev) if y0 is None else [float(v) for v in y0]
 
-    def step(self, x: np.ndarray, dt: float) -> np.ndarray:
-        """Feed the new sample x (N, M) taken dt [s] after the previous one; returns the derivative (a view)."""
-        _dirty_derivative_batch(self.y, self.x_prev, np.ascontiguousarray(x, dtype=np.float64), float(dt),
-                                self.tau)
+    def step(self, x, dt: float) -> list[float]:
+        """Feed the new sample x (M values) taken dt [s] after the previous one; returns the derivative."""
+        step, tau, y, xp = self._step, self.tau, self.y, self.x_prev
+        self.y = [step(y[k], xp[k], x[k], dt, tau) for k in range(len(y))]
+        self.x_prev = [float(v) for v in x]
         return self.y

@@ -54,11 +54,11 @@ def test_dirty_derivative_is_exact_for_piecewise_linear_input():
 
 def test_dirty_derivative_of_a_sine_has_first_order_gain_and_phase():
     tau, w = 0.005, 10.0
-    d = DirtyDerivative(1, 1, tau)
-    d.reset(np.zeros((1, 1)))
+    d = DirtyDerivative(1, tau)
+    d.reset([0.0])
     dt = 1e-4
     ts = np.arange(1, 20001) * dt
-    ys = np.array([d.step(np.array([[math.sin(w * t)]]), dt)[0, 0] for t in ts])
+    ys = np.array([d.step([math.sin(w * t)], dt)[0] for t in ts])
     gain, phase = w / math.hypot(1.0, w * tau), math.pi / 2 - math.atan(w * tau)
     expected = gain * np.sin(w * ts + phase)
     late = ts > 1.0
@@ -69,4 +69,4 @@ def test_filters_reject_bad_constants():
     with pytest.raises(ValueError, match="omega_n"):
         CommandFilter(1, 1, 0.0, 1.0)
     with pytest.raises(ValueError, match="tau_s"):
-        DirtyDerivative(1, 1, 0.0)
+        DirtyDerivative(1, 0.0)
