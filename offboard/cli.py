@@ -202,7 +202,7 @@ def _add_simulate_parser(sub) -> None:
     sim.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one gain")
     sim.add_argument("--n", type=int, default=1, help="number of vehicles (one uncertainty sample each)")
     sim.add_argument("--threads", type=int, default=1, metavar="T",
-                     help="run a batch (--n > 1, no --log) of amrise/mrise on T threads (the same metrics)")
+                     help="run a batch (--n > 1, no --log) on T threads (the same metrics; not px4)")
     sim.add_argument("--start", choices=STARTS, default="on_trajectory")
     sim.add_argument("--control-dt", type=float, default=2e-3, help="[s] (physics runs at 1 ms)")
     sim.add_argument("--omega-dot", choices=OMEGA_DOT_SOURCES, default="filtered",

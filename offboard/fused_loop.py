@@ -93,20 +93,18 @@ def run_chunk(k0, k1, steps, control_dt, n_sub, ref, noise, noise_kinds,
             # Sensors.measure(plant, control_dt): the plant's outputs at its time, noise, bias walk, kernel.
             outputs_kernel(x, uc, params, config, terms, gusts, t_base + pk * physics_dt, outs)
             f = outs[:, O_FORCE:O_FORCE + 3]
-            for j in range(noise_kinds.shape[0]):
-                if noise_kinds[j] == N_ACCEL:
-                    f += noise[c, j]
             for i in range(n):
                 for m in range(3):
                     lw[i, m] = x[i, 10 + m]
-            for j in range(noise_kinds.shape[0]):
-                if noise_kinds[j] == N_GYRO:
+            for j in range(noise_kinds.shape[0]):     # each kind adds to its own array, once a step
+                kind_j = noise_kinds[j]
+                if kind_j == N_ACCEL:
+                    f += noise[c, j]
+                elif kind_j == N_GYRO:
                     lw += noise[c, j]
-            for j in range(noise_kinds.shape[0]):
-                if noise_kinds[j] == N_ACCEL_WALK:
+                elif kind_j == N_ACCEL_WALK:
                     bias_a += noise[c, j]
-            for j in range(noise_kinds.shape[0]):
-                if noise_kinds[j] == N_GYRO_WALK:
+                else:
                     bias_g += noise[c, j]
             f += bias_a
             lw += bias_g
@@ -194,13 +192,11 @@ class _Lane:
         ring = sn.ring if whole else np.ascontiguousarray(sn.ring[:, part])
         live = sn.live if whole else tuple(v[part] for v in sn.live)
         self.plant = (pl.x[part], pl.uc[part], pl.params[part], pl.config[part], pl.terms[part], pl.gusts,
-                      pl.t_base)
-        self.sensors = (pl.dt, sn.gravity, sn.tau, sn.exact, sn.bias_a[part], sn.bias_g[part], sn.w_prev[part],
-                        live, ring)
+                      pl.t_base, pl.dt)
+        self.sensors = (sn.gravity, sn.tau, sn.exact, sn.bias_a[part], sn.bias_g[part], sn.w_prev[part], live, ring)
         self.controller = (KINDS[lk.kind], np.array(lk.columns, dtype=np.int64), lk.state[part], lk.out[part],
                            lk.params)
         self.held = lk.held[part]
-        self.hold = lk.holds_on_ground
         self.metric_arrays = (metrics.windows, self.acc, metrics.run[part], metrics.diverged[part],
                               metrics.t_diverged[part], metrics.bound, metrics.stop)
         self.pk, self.head, self.rows, self.t_prev, self.k_last, self.done = pk, 0, 0, 0.0, 0, False
@@ -210,8 +206,8 @@ class _Lane:
         """Steps k0 .. k1 - 1 (noise: the whole batch's draws for them)."""
         if not self.whole:
             noise = np.ascontiguousarray(noise[:, :, self.part])
-        x, uc, params, config, terms, gusts, t_base = self.plant
-        dt, gravity, tau, exact, bias_a, bias_g, w_prev, live, ring = self.sensors
+        x, uc, params, config, terms, gusts, t_base, dt = self.plant
+        gravity, tau, exact, bias_a, bias_g, w_prev, live, ring = self.sensors
         kind, cols, state, out, g = self.controller
         windows, acc, run, diverged, t_div, bound, stop = self.metric_arrays
         buf_t, buf_x, buf_ref, buf_cmd = buffers
@@ -219,7 +215,7 @@ class _Lane:
         self.k_last, self.pk, self.head, self.rows, self.t_prev, done = run_chunk(
             k0, k1, steps, control_dt, n_sub, ref_tab, noise, noise_kinds, x, uc, params, config, terms, gusts, t_base,
             self.pk, dt, gravity, tau, exact, bias_a, bias_g, w_prev, live, ring, self.head, kind, cols, state,
-            out, g, self.t_prev, hold and self.hold, self.held, windows, acc, run, diverged, t_div, bound, stop,
+            out, g, self.t_prev, hold, self.held, windows, acc, run, diverged, t_div, bound, stop,
             every, buf_t, buf_x, buf_ref, buf_cmd, signals_every, sig_t, sig_out, sig_state, self.rows)
         self.done = bool(done)
 
@@ -243,6 +239,7 @@ def run(controller, trajectory, plant, sensors, metrics, series, steps: int, con
     pl = plant.kernel_arrays()
     sn = sensors.kernel_arrays(control_dt)
     lk = controller.loop_kernel()
+    hold = hold and lk.holds_on_ground         # a law without ground hold (Se3) keeps its `held` all False
     sig_rows = (steps // signals_every + 1) if signals_every else 0
     sig = (np.zeros(sig_rows), np.zeros((sig_rows, n, lk.out.shape[1])), np.zeros((sig_rows, n, lk.state.shape[1])))
     noise_kinds = np.array([kind for kind, _ in sn.noise], dtype=np.int64)

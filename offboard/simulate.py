@@ -149,8 +149,9 @@ def simulate(controller: Controller, trajectory: Trajectory, *, true_params: Veh
     ground; the takeoff lasts `takeoff_duration_s`). Metrics use every control step; the time series
     keep every `record_every`-th step and the controller signals every `signals_every`-th (0: none, for batches).
 
-    `fused`: run adaptive MRISE and MRISE in one numba kernel per chunk of steps (offboard.fused_loop; the same
-    numbers to the bit, several times faster); False, or any other controller: the Python loop below. `threads`
+    `fused`: run a controller with a `loop_kernel` (adaptive MRISE, MRISE, SE(3), SE(3)+I) in one numba kernel per
+    chunk of steps (offboard.fused_loop; the same numbers to the bit, several times faster); False, or any other
+    controller (the PX4 cascade): the Python loop below. `threads`
     > 1 runs a fused batch that keeps no time series (record_every = signals_every = 0) on that many threads, a
     part of the vehicles each (the same metrics to the bit; `fused_loop.run`).
     """
@@ -168,12 +169,12 @@ def simulate(controller: Controller, trajectory: Trajectory, *, true_params: Veh
     est = sens.reset(plant)
     controller.reset(n, 0.0, est, ref)
     series = _Series(steps, n, record_every)
-    # The ground hold (a no-op for laws without integrators) from the plant's contact state, as the MAVLink app
-    # feeds it from the landed state.
     if fused and fused_loop.supports(controller):
         fused_loop.run(controller, trajectory, plant, sens, metrics, series, steps, control_dt, n_sub,
                        start == "ground", signals_every, ref, threads)
         return series.result(metrics)
+    # The ground hold (a no-op for laws without integrators) from the plant's contact state, as the MAVLink app
+    # feeds it from the landed state.
     hold = controller.set_ground_hold if start == "ground" else None
     for k in range(steps + 1):
         t = k * control_dt
