@@ -24,6 +24,24 @@ from offboard.children import spawn  # noqa: E402
 
 M = mavutil.mavlink
 REPO = Path(__file__).resolve().parents[1]
+
+
+def read_line(stream, deadline: float) -> str | None:
+    """The next line of a child's text pipe, or None if it does not come before `deadline` (time.monotonic()).
+
+    Read from the file descriptor a byte at a time, never through the stream's buffer: select() sees only the OS
+    pipe, so a buffered readline() that took two lines in one read (a cold plant's "compiled ..." and its banner)
+    left the second in the buffer and select() waited for output that never came. "" at end of file."""
+    fd = stream.fileno()
+    data = bytearray()
+    while True:
+        ready, _, _ = select.select([fd], [], [], max(0.0, deadline - time.monotonic()))
+        if not ready:
+            return None
+        byte = os.read(fd, 1)
+        if not byte or byte == b"\n":
+            return (data + byte).decode(errors="replace")
+        data += byte
 OFFBOARD = 6 << 16
 HOLD = (3 << 24) | (4 << 16)
 LAND = (6 << 24) | (4 << 16)
@@ -57,11 +75,11 @@ class PlantProcess:
         self.banner = self.compiling = ""
         while not self.banner or self.banner.startswith(COMPILE_LINES):   # a cold cache: progress lines first
             self.compiling += self.banner
-            ready, _, _ = select.select([self.proc.stderr], [], [], max(0.0, deadline - time.monotonic()))
-            if not ready:
+            line = read_line(self.proc.stderr, deadline)
+            if line is None:
                 self.proc.kill()
                 raise RuntimeError("sitl-plant did not print its banner")
-            self.banner = self.proc.stderr.readline() or "(no banner: stderr closed)"
+            self.banner = line or "(no banner: stderr closed)"
         if not self.banner.startswith("sitl-plant"):
             rest = self.proc.stderr.read()
             raise RuntimeError(f"sitl-plant failed to start: {self.banner}{rest}")

@@ -60,3 +60,21 @@ def test_the_app_waits_for_a_plant_that_starts_late_and_says_so(tmp_path):
         rc, out, err = finish(app)
     assert rc == EXIT_OK, "".join(waited) + out + err
     assert "landed and disarmed" in out and "Traceback" not in err
+
+
+def test_two_lines_written_at_once_are_both_read_before_the_deadline():
+    """A cold plant prints "compiled ..." and its banner back to back, then nothing: the harness's line reader must
+    return the second line although select() sees no more output (a buffered readline() kept it and timed out)."""
+    import time
+    from plant_harness import read_line
+    child = subprocess.Popen([sys.executable, "-c", "import sys, time; sys.stderr.write('compiled x\\nsitl-plant y\\n');"
+                              " sys.stderr.flush(); time.sleep(30)"], stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(0.5)                                   # both lines are in the pipe before the first read
+        deadline = time.monotonic() + 5.0
+        assert read_line(child.stderr, deadline) == "compiled x\n"
+        assert read_line(child.stderr, deadline) == "sitl-plant y\n"
+        assert time.monotonic() < deadline
+    finally:
+        child.kill()
+        child.wait()

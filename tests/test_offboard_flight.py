@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 import re
-import select
 import signal
 import subprocess
 import sys
@@ -19,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from offboard.app import EXIT_INTERRUPTED, EXIT_LOST, EXIT_NO_VEHICLE, EXIT_OK, EXIT_REFUSED, EXIT_USAGE
-from plant_harness import LAND, M, PlantProcess, free_udp_ports, heartbeat
+from plant_harness import LAND, M, PlantProcess, free_udp_ports, heartbeat, read_line
 from test_simulate import HELIX_RMS_BOUND_M
 
 REPO = Path(__file__).resolve().parents[1]
@@ -50,10 +49,7 @@ def wait_line(proc: subprocess.Popen, pattern: str) -> list[str]:
     lines: list[str] = []
     deadline = time.monotonic() + HANG_S
     while time.monotonic() < deadline:
-        ready, _, _ = select.select([proc.stdout], [], [], deadline - time.monotonic())
-        if not ready:
-            break
-        line = proc.stdout.readline()
+        line = read_line(proc.stdout, deadline)     # not readline(): see plant_harness.read_line
         if not line:
             break
         lines.append(line)
