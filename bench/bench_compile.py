@@ -24,10 +24,11 @@ with event.install_recorder("numba:compile") as rec:
         from sitl_plant.config import config_from_dict
         from sitl_plant.server import PlantServer
         server = PlantServer(config_from_dict({}))
-        server._warm_up()
+        from sitl_plant.warm_up import warm_up
+        warm_up(server.core, server.battery)
     else:
-        from offboard.app import warm_up
-        from offboard.flight_cli import add_fly_parser, flight_setup
+        from offboard.flight.warm_up import warm_up
+        from offboard.cli.fly import add_fly_parser, flight_setup
         import argparse
         p = argparse.ArgumentParser(); sub = p.add_subparsers(); add_fly_parser(sub)
         args = p.parse_args(["fly", "--lockstep", "--trajectory", "helix:z=2", "--duration", "30"])

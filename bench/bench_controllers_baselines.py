@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from offboard.controllers.base import Estimate  # noqa: E402
 from offboard.controllers.px4_cascade import Px4Cascade  # noqa: E402
 from offboard.controllers.se3 import Se3  # noqa: E402
-from offboard.trajectories import Helix  # noqa: E402
+from offboard.trajectories.analytic import Helix
 from sitl_plant.vehicle.mixer import Mixer  # noqa: E402
 from sitl_plant.vehicle.params import load_vehicle  # noqa: E402
 from sitl_plant.vehicle.px4_control import RateGains, RateLoop, hover_thrust_normalised  # noqa: E402

@@ -24,11 +24,11 @@ import time
 from pathlib import Path
 
 from offboard.controllers.amrise import AdaptiveMrise
-from offboard.gains import load_gains
-from offboard.recording import FlightRecorder
-from offboard.sensors import SensorConfig, Sensors
-from offboard.simulate import initial_state
-from offboard.trajectories import Helix
+from offboard.controllers.gains import load_gains
+from offboard.logs.recorder import FlightRecorder
+from offboard.sim.sensors import SensorConfig, Sensors
+from offboard.sim.simulate import initial_state
+from offboard.trajectories.analytic import Helix
 from sitl_plant.model import Plant
 from sitl_plant.vehicle.params import load_vehicle
 from sitl_plant.recording import PlantRecorder

@@ -51,9 +51,9 @@ def _rotorpy_run(rate_hz: int) -> tuple[float, float]:
 
 
 def _ours_run(controller: str) -> tuple[float, float]:
-    from offboard.controllers import make_controller
-    from offboard.simulate import simulate
-    from offboard.trajectories import Helix
+    from offboard.controllers.registry import make_controller
+    from offboard.sim.simulate import simulate
+    from offboard.trajectories.analytic import Helix
     from sitl_plant.vehicle.params import load_vehicle
 
     nominal = load_vehicle("os4")

@@ -24,10 +24,11 @@ from rerun.chunk import RrdReader
 from rerun.experimental import ViewerClient
 
 from offboard.controllers.amrise import AdaptiveMrise
-from offboard.gains import load_gains
-from offboard.recording import log_sim_result, rerun_binary
-from offboard.simulate import simulate
-from offboard.trajectories import Helix
+from offboard.controllers.gains import load_gains
+from offboard.sim.record import log_sim_result
+from offboard.logs.rrd import rerun_binary
+from offboard.sim.simulate import simulate
+from offboard.trajectories.analytic import Helix
 from sitl_plant.disturbances import paper_sinusoid
 from sitl_plant.vehicle.params import load_vehicle
 from sitl_plant.vehicle.recording import SIM_TIMELINE

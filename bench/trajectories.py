@@ -10,7 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from offboard.trajectories import FigureEight, Helix, Hover, MinimumSnap, WithTakeoff, load_waypoints
+from offboard.trajectories.analytic import FigureEight, Helix, Hover
+from offboard.trajectories.minsnap import MinimumSnap
+from offboard.trajectories.segments import WithTakeoff
+from offboard.trajectories.waypoints import load_waypoints
 
 REPEATS, CALLS = 5, 400
 

@@ -25,7 +25,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from offboard.flight_cli import number_arg
+from offboard.cli.fly import number_arg
 from scenarios.engine import EngineError
 from scenarios.schema import (MAX_DURATION_S, Scenario, ScenarioError, find_scenario, load_scenario,
                               shipped_scenarios)
@@ -123,8 +123,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _cold_kernels() -> bool:
     """Whether a kernel of the plant's or the app's shared modules has no numba cache entry (docs/performance.md)."""
-    from offboard.app import SHARED_KERNEL_MODULES
-    from sitl_plant.server import KERNEL_MODULES
+    from offboard.flight.warm_up import SHARED_KERNEL_MODULES
+    from sitl_plant.warm_up import KERNEL_MODULES
     from sitl_plant.vehicle import jit
     return not all(map(jit.is_cached, jit.kernels((*KERNEL_MODULES, *SHARED_KERNEL_MODULES))))
 

@@ -1,6 +1,6 @@
 """`scenarios compare`: the comparison of issue 15, every row flown the same way under one named protocol.
 
-Rows (ROWS): every controller with its tuned gain file (`offboard/gains/tuned/*.toml`, from `scenarios tune`) and
+Rows (ROWS): every controller with its tuned gain file (`offboard/controllers/gains/tuned/*.toml`, from `scenarios tune`) and
 with its untuned defaults, each labelled; then the adaptation isolation (ISOLATION): adaptive MRISE against frozen
 MRISE at the same gains over a small grid of lambda1(0) with alpha_F on and off (the "best fixed lambda" is the
 tuned MRISE row).
@@ -8,7 +8,7 @@ tuned MRISE row).
 Cells: uncertainty level x disturbance setting ("off"; "step": the paper's 0.5 N sinusoid switched on at 15 s;
 "ramp": the same ramped on over 2 s), `vehicles` evaluation vehicles each (seeds from EVAL_SEED0, disjoint from
 the tuner's TRAIN_SEEDS). A vehicle is `sample_uncertainty(nominal, level, 1, seed)`: the same vehicle in every row
-and setting. Every flight is the helix lifted 2 m, started on the ground under the protocol (`offboard.protocol`,
+and setting. Every flight is the helix lifted 2 m, started on the ground under the protocol (`offboard.sim.protocol`,
 default "realistic": PX4 SITL IMU noise and bias walk, one control period of delay, take-off), DURATION_S of
 trajectory time after the take-off, position RMS over WINDOW_S (trajectory time).
 
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-TUNED_DIR = Path(__file__).resolve().parents[1] / "offboard" / "gains" / "tuned"
+TUNED_DIR = Path(__file__).resolve().parents[1] / "offboard" / "controllers" / "gains" / "tuned"
 LEVELS = (0.0, 0.1, 0.2, 0.3)
 SETTINGS = ("off", "step", "ramp")
 VEHICLES = 30
@@ -133,10 +133,10 @@ def disturbance_for(setting: str, offset_s: float):
 
 def run_chunk(chunk: Chunk) -> list[dict]:
     """One simulate() batch: a flight record per case (an engine task)."""
-    from offboard.controllers import make_controller
-    from offboard.protocol import get_protocol
-    from offboard.simulate import simulate
-    from offboard.trajectories import from_spec
+    from offboard.controllers.registry import make_controller
+    from offboard.sim.protocol import get_protocol
+    from offboard.sim.simulate import simulate
+    from offboard.trajectories.spec import from_spec
     from sitl_plant.uncertainty import sample_uncertainty
     from sitl_plant.vehicle.params import load_vehicle
 
@@ -263,7 +263,7 @@ def add_parser(sub, positive_int, float_list, str_list):
     c.add_argument("--settings", type=str_list, default=SETTINGS, help="disturbance settings: off,step,ramp")
     c.add_argument("--vehicles", type=positive_int, default=VEHICLES, help="evaluation vehicles per cell")
     c.add_argument("--duration", type=float, default=DURATION_S, help="trajectory time after the take-off [s]")
-    c.add_argument("--protocol", default="realistic", help="offboard.protocol name: realistic (default), idealised")
+    c.add_argument("--protocol", default="realistic", help="offboard.sim.protocol name: realistic (default), idealised")
     c.add_argument("--out", type=Path, default=None, help="output folder (default runs/<timestamp>/compare)")
     c.add_argument("--docs", action="store_true",
                    help="also regenerate docs/paper-comparison.md's and the README's generated sections and "
@@ -273,7 +273,7 @@ def add_parser(sub, positive_int, float_list, str_list):
 
 def grid_from_args(args) -> Grid:
     """The grid the options name (ValueError, one line, for a bad option)."""
-    from offboard.protocol import get_protocol
+    from offboard.sim.protocol import get_protocol
     get_protocol(args.protocol)
     bad = [s for s in args.settings if s not in SETTINGS]
     if bad or not args.settings:

@@ -122,7 +122,7 @@ def provenance_lines(comp) -> list[str]:
 
 
 def markdown_body(comp, heading: str = "##") -> list[str]:
-    from offboard.protocol import get_protocol
+    from offboard.sim.protocol import get_protocol
     from scenarios.compare import TRAJECTORY, isolation_rows
     g = comp.grid
     main = [r.key for r in g.rows if not r.key.startswith("iso_")]

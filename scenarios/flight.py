@@ -1,7 +1,7 @@
 """One MAVLink flight of a scenario, in its own process: `python -m scenarios.flight FILE --port P --out DIR`.
 
 The runner (scenarios.runner) starts this process, then the plant. This process binds the app's UDP port,
-flies the scenario with the offboard app's Python API (`offboard.app.fly`) and writes `flight.json` in the run
+flies the scenario with the offboard app's Python API (`offboard.flight.app.fly`) and writes `flight.json` in the run
 folder. It talks to the runner in JSON lines on stdout, one object each:
 
     {"ready": {"plant_args": [...]}}    the port is bound; start the plant with these extra arguments
@@ -10,9 +10,9 @@ folder. It talks to the runner in JSON lines on stdout, one object each:
     {"error": "..."}                    a one-line problem (exit status 2 for a bad file, 3 for a taken port)
 
 The app's logging hook is `Observer`: tracking metrics per criterion window and the divergence flag (the app's own
-streaming metrics, `offboard.summary.TrackLog`, on the telemetry estimate, in trajectory time), the injected
+streaming metrics, `offboard.flight.core.summary.TrackLog`, on the telemetry estimate, in trajectory time), the injected
 fault, and the rerun recorder behind it; `fly` loads its numba kernels itself before connecting
-(`offboard.app.warm_up`), so the plant is started while it does. The fault `stop_setpoints_at_s` models a
+(`offboard.flight.warm_up`), so the plant is started while it does. The fault `stop_setpoints_at_s` models a
 companion computer that hangs: from that trajectory time nothing more leaves the app (no setpoint, heartbeat or
 command), the flight task is cancelled, and what the vehicle does next (failsafe, landing) is for the runner's
 ground-station monitor to see.
@@ -31,11 +31,13 @@ from pathlib import Path
 
 import numpy as np
 
-from offboard.app import Cause, FlightOutcome, FlightSetup, fly, open_connection
-from offboard.controllers import make_controller
-from offboard.setpoints import SetpointMode
-from offboard.summary import TrackLog
-from offboard.trajectories import WithTakeoff, from_spec
+from offboard.flight.core.flight_types import Cause, FlightOutcome, FlightSetup
+from offboard.flight.app import fly, open_connection
+from offboard.controllers.registry import make_controller
+from offboard.flight.core.setpoints import SetpointMode
+from offboard.flight.core.summary import TrackLog
+from offboard.trajectories.segments import WithTakeoff
+from offboard.trajectories.spec import from_spec
 from scenarios.files import write_json
 from scenarios.schema import Scenario, ScenarioError, load_scenario, scenario_from_resolved
 from sitl_plant.vehicle.recording_plan import RecordingError, RecordingPlan
@@ -216,14 +218,14 @@ async def fly_scenario(scenario: Scenario, plan: FlightPlan, port: int, out: Pat
 def _recorder(scenario: Scenario, recording: RecordingPlan | None):
     if recording is None:
         return None
-    from offboard.recording import FlightRecorder, sample_path
+    from offboard.logs.recorder import FlightRecorder, sample_path
     return FlightRecorder(recording.log_path, recording_id=recording.recording_id,
                           desired_path_enu=sample_path(from_spec(scenario.trajectory), scenario.duration_s))
 
 
 def write_ulog(scenario: Scenario, run_dir: Path) -> str:
-    """flight.ulg from the run's merged flight.rrd (offboard.ulog.export); what was written, or why not."""
-    from offboard.ulog.export import export_ulog
+    """flight.ulg from the run's merged flight.rrd (offboard.logs.ulog.export); what was written, or why not."""
+    from offboard.logs.ulog.export import export_ulog
     if not (run_dir / "flight.rrd").is_file():
         return "no flight.ulg: the run has no flight.rrd (--no-record, or the flight did not start)"
     try:

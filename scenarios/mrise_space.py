@@ -3,7 +3,7 @@
 Drawn uniformly in a box, almost no MRISE gain set passes the controller's own conditions (1 feasible trial of 48),
 so the sampler draws one fraction u in [0, 1] per gain instead, and `gains_from_fractions` maps them to gains in a
 fixed order (ORDER), each inside the interval its conditions allow given the gains drawn before it, intersected
-with the documented box (BOX). The intervals come from the checks themselves (`offboard.gain_checks`: the stable
+with the documented box (BOX). The intervals come from the checks themselves (`offboard.controllers.gain_checks`: the stable
 range of the lag-limited loops, the Routh bound, Condition 2's delta, the lambda cap), with the setting the tuner
 gates with (CHECKS); `scenarios.tune.feasible_overrides` stays the final gate.
 
@@ -73,7 +73,7 @@ def fractions_from_gains(gains: dict[str, float], base, nominal) -> dict[str, fl
 
 def _interval(name: str, drawn: dict[str, float], base, nominal) -> tuple[float, float]:
     """The interval of gain `name` given the gains before it in ORDER (`drawn`; later entries are not read)."""
-    from offboard.gain_checks import lambda_max_lag_limited, uncertainty_bounds
+    from offboard.controllers.gain_checks import lambda_max_lag_limited, uncertainty_bounds
     g_acc = nominal.gravity_m_s2
     d1, d2 = uncertainty_bounds(CHECKS["uncertainty"])
     box_lo, box_hi = BOX[name]
@@ -119,7 +119,7 @@ def _cached_range(position: bool, ka: float, kb: float, f1: float, f2: float, ta
     gyro filter, delay); coarse: on _COARSE, not bisected. Cached: a draw asks for the same range several times."""
     from types import SimpleNamespace
 
-    from offboard.gain_checks import attitude_loop, position_loop, stable_range
+    from offboard.controllers.gain_checks import attitude_loop, position_loop, stable_range
     vehicle = SimpleNamespace(motor_time_constant_s=tau_m)
     loop = (position_loop(SimpleNamespace(omega_n_rad_s=f1, zeta=f2), vehicle) if position
             else attitude_loop(vehicle, f1, f2))
@@ -130,7 +130,7 @@ def _alpha_span(name: str, drawn: dict[str, float], base, nominal, *, k: float |
                 coarse: bool = False) -> tuple[float, float]:
     """[lowest, highest] alpha + 1 a draw may take: stable, above the Routh bound and the box's low end, leaving
     the room R for the tanh term below the top of the stable range, inside the box."""
-    from offboard.gain_checks import routh_min, uncertainty_bounds
+    from offboard.controllers.gain_checks import routh_min, uncertainty_bounds
     position = name in POSITION
     ka = drawn["k1" if position else "k3"]
     kb = drawn["k2" if position else "k4"] if k is None else k

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mavlink_bridge.transport import free_udp_ports
-from offboard.children import spawn_async
+from offboard.cli.children import spawn_async
 from scenarios.criteria import evaluate
 from scenarios.flight import FlightPlan, flight_plan
 from scenarios.ground_station import GroundStation, VehicleWatch
@@ -116,7 +116,7 @@ class RunProblem(Exception):
 
 
 async def _spawn(args: list[str], log: Path, *, stdin=None, stdout=None) -> asyncio.subprocess.Process:
-    """A child that dies with the thread that started it (offboard.children), so that a killed engine worker
+    """A child that dies with the thread that started it (offboard.cli.children), so that a killed engine worker
     (SIGKILL, a cancelled local cluster) leaves no flight or plant behind."""
     with open(log, "wb") as f:       # the child keeps its own descriptor
         return await spawn_async(args, stdin=stdin, stdout=stdout if stdout else f, stderr=f,

@@ -46,7 +46,7 @@ KINDS = ("flight", "sweep")
 CLOCKS = ("lockstep", "realtime")
 SETPOINT_MODES = ("actuator", "rates")
 CONTROLLER_NAMES = ("amrise", "mrise", "px4", "se3", "se3i")
-# signal -> (metric prefix of offboard.simulate / offboard.summary, unit)
+# signal -> (metric prefix of offboard.sim.simulate / offboard.flight.core.summary, unit)
 SIGNALS = {"position": ("pos", "m"), "velocity": ("vel", "m/s"), "attitude": ("att", "deg"),
            "rates": ("rate", "rad/s")}
 STATS = ("rms", "max")
@@ -85,7 +85,7 @@ class ErrorCriterion:
 
     @property
     def metric(self) -> str:
-        """The metric name of offboard.simulate ("pos_rms_m")."""
+        """The metric name of offboard.sim.simulate ("pos_rms_m")."""
         prefix, unit = SIGNALS[self.signal]
         return f"{prefix}_{self.stat}_{unit}"
 
@@ -449,9 +449,9 @@ def scenario_from_dict(data: dict, source: str, base_dir: Path = Path("."), defa
 
 def _load(source: str, key: str, fn):
     """Run a loader of another package; its one-line error becomes `source: key: its message`."""
-    from offboard.controllers import UnknownControllerError
-    from offboard.gains import GainsError
-    from offboard.trajectories import TrajectoryError
+    from offboard.controllers.registry import UnknownControllerError
+    from offboard.controllers.gains import GainsError
+    from offboard.trajectories.common import TrajectoryError
     try:
         return fn()
     except (ParamsError, GainsError, TrajectoryError, UnknownControllerError, ConfigError) as exc:
@@ -469,7 +469,8 @@ def _trajectory_spec(spec: str, base_dir: Path) -> str:
 
 
 def _build_trajectory(spec: str, takeoff: bool):
-    from offboard.trajectories import WithTakeoff, from_spec
+    from offboard.trajectories.segments import WithTakeoff
+    from offboard.trajectories.spec import from_spec
     traj = from_spec(spec)
     if takeoff:
         WithTakeoff(traj)          # a flight starts on the ground: refuse now what a take-off cannot reach
@@ -492,7 +493,7 @@ def _check_kind(s: Scenario, r: _Reader) -> None:
 
 
 def _check_controllers(s: Scenario, nominal: VehicleParams) -> None:
-    from offboard.controllers import make_controller
+    from offboard.controllers.registry import make_controller
     if s.kind == "sweep":
         for name in s.sweep.controllers:
             _load(s.source, f"sweep.gains.{name}", lambda: make_controller(name, nominal, s.sweep.gains.get(name)))

@@ -3,7 +3,7 @@
 Grid: controllers x uncertainty levels x disturbance {off, on} x seeds. A case (level, disturbance, seed) is one
 vehicle whose true parameters are `sample_uncertainty(nominal, level, 1, seed)`: the same vehicle for every
 controller and both disturbance settings (paired comparison), and, since the draw is scaled by the level, the
-same direction of error at every level. All cases of one controller run as batches of `offboard.simulate`
+same direction of error at every level. All cases of one controller run as batches of `offboard.sim.simulate`
 (one numba kernel stepping N vehicles: ~0.06 s per 30 s flight at N = 80 against ~0.5 s at N = 1), cut into
 chunks of about a second of work that the engine (scenarios.engine: in-process, a local or an external Dask
 cluster) spreads over its workers. `--mavlink` runs each case as a flight scenario through scenarios.runner instead.
@@ -70,7 +70,8 @@ def _offset_s(s: Scenario) -> float:
     """Trajectory time 0 in simulate's time: after the take-off when the vehicles start on the ground."""
     if s.sweep.start != "ground":
         return 0.0
-    from offboard.trajectories import WithTakeoff, from_spec
+    from offboard.trajectories.segments import WithTakeoff
+    from offboard.trajectories.spec import from_spec
     return WithTakeoff(from_spec(s.trajectory)).takeoff_duration_s
 
 
@@ -105,11 +106,11 @@ def chunks(grid: Grid) -> list[Chunk]:
 
 def warm_kernels() -> None:
     """Load every controller's and the plant's numba kernels once (engine.warm: once per worker)."""
-    from offboard.controllers import make_controller
-    from offboard.simulate import simulate
-    from offboard.trajectories import from_spec
+    from offboard.controllers.registry import make_controller
+    from offboard.sim.simulate import simulate
+    from offboard.trajectories.spec import from_spec
     from sitl_plant.vehicle.params import load_vehicle
-    from offboard.simulate import KERNEL_MODULES
+    from offboard.sim.simulate import KERNEL_MODULES
     from sitl_plant.vehicle import jit
     nominal = load_vehicle("os4")
     controllers = [make_controller(name, nominal) for name in CONTROLLER_LABELS]
@@ -122,9 +123,9 @@ def warm_kernels() -> None:
 
 def run_chunk(chunk: Chunk) -> list[dict]:
     """One simulate() batch: a row per case with its metrics per window (an engine task)."""
-    from offboard.controllers import make_controller
-    from offboard.simulate import simulate
-    from offboard.trajectories import from_spec
+    from offboard.controllers.registry import make_controller
+    from offboard.sim.simulate import simulate
+    from offboard.trajectories.spec import from_spec
     from sitl_plant.disturbances import Disturbance
     from sitl_plant.uncertainty import sample_uncertainty
 

@@ -2,14 +2,14 @@
 
 Objective (lower is better, metres): over a training set of uncertain vehicles, each flown on the helix and on a
 figure-eight (both from `offboard.trajectories`, the helix lifted 2 m so that it can start from the ground) under a
-named protocol (`offboard.protocol`, default "realistic") with the paper's 0.5 N sinusoid from 10 s of trajectory
+named protocol (`offboard.sim.protocol`, default "realistic") with the paper's 0.5 N sinusoid from 10 s of trajectory
 time, the mean over every flight of its position RMS over 5-15 s, a diverged flight counted as DIVERGED_M, plus
 SATURATION_M_PER_S per second the mixer saturated. A gain set that fails the controller's own stability
 conditions is not flown and scores INFEASIBLE_M (the trial still uses its share of the budget).
 
 Search: optuna's TPE sampler (seeded, multivariate), `budget` trials asked in batches of `batch` and told back,
 each trial one batch of flights (the training vehicles x the two trajectories, every vehicle of a trajectory in
-one `offboard.simulate` batch). The first trial is the controller's shipped (or given) starting gains, so the
+one `offboard.sim.simulate` batch). The first trial is the controller's shipped (or given) starting gains, so the
 result is never worse than the start on the training set. Each controller searches only its documented ranges
 (SPACES, with their sources); the MRISE variants draw each constrained gain as a fraction of the interval their
 own stability conditions leave it (scenarios.mrise_space), since a box of their gains is almost all infeasible,
@@ -70,7 +70,7 @@ _PX4 = (Param("position__mpc_xy_p", 0.0, 2.0), Param("position__mpc_z_p", 0.1, 1
         Param("rate__mc_rollrate_d", 0.0, 0.01))
 _PX4_TIED = {"attitude__mc_roll_p": "attitude__mc_pitch_p", "rate__mc_rollrate_p": "rate__mc_pitchrate_p",
              "rate__mc_rollrate_i": "rate__mc_pitchrate_i", "rate__mc_rollrate_d": "rate__mc_pitchrate_d"}
-# MRISE: every constrained gain as a fraction of the interval its own stability conditions (offboard.gain_checks)
+# MRISE: every constrained gain as a fraction of the interval its own stability conditions (offboard.controllers.gain_checks)
 # leave it given the gains before it, inside a box of positive gains around the shipped ones (a decade either way
 # where it is a rate): scenarios.mrise_space, feasible by construction; feasible_overrides still gates every trial.
 _MRISE = tuple(Param(name, 0.0, 1.0, fraction=True) for name in mrise_space.ORDER)
@@ -103,11 +103,11 @@ class Task:
 def evaluate(task: Task) -> dict:
     """Fly `task` (every seed on every trajectory, one simulate batch per trajectory) and score it: {"objective",
     "feasible", "pos_rms_m" (per flight), "diverged" (count), "saturated_s" (mean)}."""
-    from offboard.controllers import make_controller
-    from offboard.gains import GainsError
-    from offboard.protocol import get_protocol
-    from offboard.simulate import simulate
-    from offboard.trajectories import from_spec
+    from offboard.controllers.registry import make_controller
+    from offboard.controllers.gains import GainsError
+    from offboard.sim.protocol import get_protocol
+    from offboard.sim.simulate import simulate
+    from offboard.trajectories.spec import from_spec
     from sitl_plant.vehicle.params import load_vehicle
     from sitl_plant.uncertainty import sample_uncertainty
 
@@ -148,8 +148,8 @@ def feasible_overrides(controller: str, overrides: dict, nominal, gains=None) ->
         if src in out:
             out[dst] = out[src]
     if controller in ("amrise", "mrise"):
-        from offboard.gain_checks import check_gains, lambda_max_lag_limited, violations
-        from offboard.gains import load_gains
+        from offboard.controllers.gain_checks import check_gains, lambda_max_lag_limited, violations
+        from offboard.controllers.gains import load_gains
         base = load_gains(controller if gains is None else gains)
         g = base.with_overrides(**out, lambda1_max=math.inf, lambda2_max=math.inf)
         if violations(check_gains(g, nominal, **mrise_space.CHECKS)):
@@ -161,8 +161,8 @@ def feasible_overrides(controller: str, overrides: dict, nominal, gains=None) ->
         out.update(lambda1_max=math.floor(cap1 * 100) / 100, lambda2_max=math.floor(cap2 * 100) / 100)
         if max(g.lambda1_0) > out["lambda1_max"] or max(g.lambda2_0) > out["lambda2_max"]:
             return None
-    from offboard.controllers import make_controller
-    from offboard.gains import GainsError
+    from offboard.controllers.registry import make_controller
+    from offboard.controllers.gains import GainsError
     try:
         make_controller(controller, nominal, gains, **out)     # the gain file's own rules (se3i: Routh)
     except GainsError:
@@ -204,7 +204,7 @@ class TuneResult:
 def start_point(controller: str, gains: str | None = None, start: dict | None = None) -> dict:
     """The starting gains as search-space values: the gain file's (default: the controller's shipped one) with
     `start` (gain values, make_controller names) on top."""
-    from offboard.controllers import make_controller
+    from offboard.controllers.registry import make_controller
     from sitl_plant.vehicle.params import load_vehicle
     nominal = load_vehicle("os4")
     g = make_controller(controller, nominal, gains, **(start or {})).gains
@@ -228,7 +228,7 @@ def space_overrides(controller: str, values: dict, gains: str | None = None) -> 
     space = SPACES[controller]
     if not any(p.fraction for p in space):
         return dict(values)
-    from offboard.gains import load_gains
+    from offboard.controllers.gains import load_gains
     from sitl_plant.vehicle.params import load_vehicle
     fractions = {p.name: values[p.name] for p in space if p.fraction}
     plain = {p.name: values[p.name] for p in space if not p.fraction}
@@ -289,7 +289,7 @@ def tune(controller: str, *, budget: int = 48, batch: int = 8, seed: int = 0, pr
 def gain_file_text(result: TuneResult, gains: str | None = None) -> str:
     """The tuned gain file: provenance as comments, then every table of the controller's gain file (complete, so
     it does not depend on the defaults of a later version)."""
-    from offboard.controllers import make_controller
+    from offboard.controllers.registry import make_controller
     from sitl_plant.vehicle.params import load_vehicle
     ctrl = make_controller(result.controller, load_vehicle("os4"), gains,
                            **feasible_overrides(result.controller, result.best_overrides, load_vehicle("os4"), gains))
@@ -324,7 +324,7 @@ def _toml(v) -> str:
 
 def write_tuned(result: TuneResult, path: Path, gains: str | None = None) -> Path:
     """Write the tuned gain file and read it back through the controller's own loader (so it is valid)."""
-    from offboard.controllers import make_controller
+    from offboard.controllers.registry import make_controller
     from sitl_plant.vehicle.params import load_vehicle
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(gain_file_text(result, gains))
@@ -339,18 +339,18 @@ def add_parser(sub, positive_int) -> None:
     t.add_argument("--budget", type=positive_int, default=24, help="trials (each one batch of flights)")
     t.add_argument("--batch", type=positive_int, default=8, help="trials asked and evaluated together")
     t.add_argument("--seed", type=int, default=0, help="sampler seed (same seed, same gains)")
-    t.add_argument("--protocol", default="realistic", help="offboard.protocol name (default realistic)")
+    t.add_argument("--protocol", default="realistic", help="offboard.sim.protocol name (default realistic)")
     t.add_argument("--gains", default=None, help="start from this gain file (default: the shipped one)")
     t.add_argument("--out", type=Path, default=None,
-                   help="tuned gain file (default offboard/gains/tuned/CONTROLLER.toml)")
+                   help="tuned gain file (default offboard/controllers/gains/tuned/CONTROLLER.toml)")
     return t
 
 
 def cmd_tune(args, evaluate_many: Callable = evaluate_many) -> int:
     import sys
-    from offboard.gains import GainsError
-    from offboard.protocol import ProtocolError, get_protocol
-    out = args.out or Path(__file__).resolve().parents[1] / "offboard" / "gains" / "tuned" / f"{args.controller}.toml"
+    from offboard.controllers.gains import GainsError
+    from offboard.sim.protocol import ProtocolError, get_protocol
+    out = args.out or Path(__file__).resolve().parents[1] / "offboard" / "controllers" / "gains" / "tuned" / f"{args.controller}.toml"
     try:
         if args.controller not in SPACES:
             raise TuneError(f"controller: unknown {args.controller!r} (known: {', '.join(SPACES)})")

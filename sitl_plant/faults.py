@@ -33,7 +33,7 @@ from sitl_plant.vehicle.tomlfile import number_in
 
 MESSAGES = {"odometry": mavlink.MAVLINK_MSG_ID_ODOMETRY, "highres_imu": mavlink.MAVLINK_MSG_ID_HIGHRES_IMU}
 KINDS = ("nan", "inf", "frozen", "spike")
-# The fields the offboard app's estimator uses (offboard/estimator.py), per message.
+# The fields the offboard app's estimator uses (offboard/flight/core/estimator.py), per message.
 FIELDS = {mavlink.MAVLINK_MSG_ID_ODOMETRY: ("x", "y", "z", "vx", "vy", "vz", "rollspeed", "pitchspeed", "yawspeed"),
           mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: ("xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro")}
 MAX_DURATION_S = 3600.0

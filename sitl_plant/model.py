@@ -356,7 +356,7 @@ class Plant:
 
     def kernel_arrays(self) -> PlantArrays:
         """The live arrays and step clock the kernels take, for a loop that calls `step_kernel` itself
-        (offboard.fused_loop); it then reports the steps it took with `advance`."""
+        (offboard.sim.fused_loop); it then reports the steps it took with `advance`."""
         return PlantArrays(self.x, self._uc, self._params, self._config, self._terms, self._gusts, self._t_base,
                            self._k, self.dt)
 

@@ -57,7 +57,7 @@ class PlantRecorder(PlantHook):
 
         An existing file at `path` is never written into: the part goes to `staging_path(path)` and replaces it in
         `close(keep=True)` only. A new file is written in place, so that a killed plant leaves its partial part
-        where the app looks for it (offboard.recording.part_state)."""
+        where the app looks for it (offboard.logs.recorder.part_state)."""
         target = None if path is None else Path(path)
         staged = target is not None and target.exists()
         written = staging_path(target) if staged else target

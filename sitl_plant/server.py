@@ -37,7 +37,6 @@ import math
 import os
 import selectors
 import signal
-import struct
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -48,15 +47,16 @@ from mavlink_bridge.link import Link, LinkEvent
 from mavlink_bridge.signing import Signer, SigningStreams, load_key
 from mavlink_bridge.transport import Partner, UdpEndpoint
 from sitl_plant import commander as cmd
-from sitl_plant import setpoints, telemetry
+from sitl_plant import setpoints, telemetry, warm_up
 from sitl_plant.battery import Battery
+from sitl_plant.command_intake import commander_event, mavlink_command
 from sitl_plant.missions import MissionStore
 from sitl_plant.config import PlantConfig
-from sitl_plant.core import NO_SETPOINT, PlantHook, VehicleCore
+from sitl_plant.core import PlantHook, VehicleCore
 from sitl_plant.faults import FaultInjector
+from sitl_plant.ftp import ftp_reply
 from sitl_plant.impairments import Impairer
-from sitl_plant.model import IDX_P, IDX_Q, IDX_U, IDX_V, IDX_W, Plant, resting_state
-from sitl_plant.onboard import IDLE
+from sitl_plant.model import IDX_P, IDX_Q, IDX_U, IDX_V, IDX_W, Plant
 from sitl_plant.sensors import Sensors
 from sitl_plant.vehicle import jit
 from sitl_plant.vehicle.recording_plan import staging_path
@@ -64,7 +64,7 @@ from sitl_plant.vehicle.recording_plan import staging_path
 M = mavlink
 MAX_REALTIME_LAG_S = 0.1          # a real-time tick later than this drops the lost time instead of catching up
 # --exit-when-orphaned before any client came: a cold first run compiles the client's kernels for minutes on a busy
-# machine (370 s measured once at load 10), and a runner that died is covered by PR_SET_PDEATHSIG (offboard.children).
+# machine (370 s measured once at load 10), and a runner that died is covered by PR_SET_PDEATHSIG (offboard.cli.children).
 NO_CLIENT_YET_S = 900.0
 REFUSAL_TEXT_PERIOD_S = 1.0       # at most one STATUSTEXT per second per refusal reason (wall time)
 # PARAM_REQUEST_LIST is streamed, as PX4's MavlinkParametersManager does (one parameter per send() call, at the
@@ -134,17 +134,7 @@ class _DispatchingEndpoint(UdpEndpoint):
                 handler(queued)
 
 
-# The modules whose numba kernels `_warm_up` compiles (bench/bench_compile.py lists them per kernel).
-KERNEL_MODULES = ("sitl_plant.model", "sitl_plant.onboard", "sitl_plant.sensors", "sitl_plant.vehicle.px4_control",
-                  "sitl_plant.vehicle.mixer", "sitl_plant.vehicle.rotations")
 
-
-def _as_int(value: float) -> int | None:
-    """C's lroundf (halves away from zero, as PX4 reads integer command params), None if not finite or huge
-    (fuzzed commands carry NaN and 1e38)."""
-    if not math.isfinite(value) or abs(value) > 2 ** 31:
-        return None
-    return int(math.copysign(math.floor(abs(value) + 0.5), value))
 
 
 class PlantServer:
@@ -192,7 +182,7 @@ class PlantServer:
 
     # --- lifecycle -----------------------------------------------------------------------------------------------
     async def open(self) -> None:
-        """Bind both sockets (AddressInUseError for a taken port), load every numba kernel (`_warm_up`), then send
+        """Bind both sockets (AddressInUseError for a taken port), load every numba kernel (`sitl_plant.warm_up`), then send
         the first HEARTBEAT and telemetry."""
         m = self.config.mavlink
         key = load_key(m.signing_key) if m.signing_key else None
@@ -218,45 +208,10 @@ class PlantServer:
         except OSError:
             self.close()
             raise
-        with jit.compiling("the plant's", KERNEL_MODULES):     # a cold numba cache says so (docs/performance.md)
-            self._warm_up()
+        with jit.compiling("the plant's", warm_up.KERNEL_MODULES):     # a cold numba cache says so (docs/performance.md)
+            warm_up.warm_up(self.core, self.battery)
         for ls in self.links:
             self._send_set(ls, list(ls.streams.period_s), force=())
-
-    def _warm_up(self) -> None:
-        """One tiny step of every numba kernel this process runs, on scratch objects: the model (step, outputs,
-        set_state), the on-board loops in every mode (the mixer's `mix_one` is compiled into them), the sensors,
-        the setpoint decoders and every telemetry builder. Each kernel is compiled (about 25 s on a fresh
-        checkout) or loaded from numba's cache (a few tens of ms) here, before the first HEARTBEAT, instead of
-        stalling the event loop under a client's first setpoint. The vehicle, its sensors' random streams and the
-        links are not touched, so lockstep runs stay identical."""
-        cfg = self.config
-        plant = Plant(self.params, dt=cfg.physics.dt_s, disturbance=cfg.disturbance, x0=resting_state(1))
-        onboard = self.core.new_onboard()
-        decoded = [setpoints.attitude_target(M.MAVLink_set_attitude_target_message(0, 1, 1, mask, [1, 0, 0, 0],
-                                                                                   0.0, 0.0, 0.0, 0.5))
-                   for mask in (messages.ATTITUDE_MASK_RATES_THRUST, 7)]
-        decoded += [setpoints.position_target(M.MAVLink_set_position_target_local_ned_message(
-            0, 1, 1, frame, mask, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), plant.x[0, IDX_Q])
-            for frame, mask in ((M.MAV_FRAME_LOCAL_NED, 0x9F8), (M.MAV_FRAME_BODY_NED, 0x9C7))]   # p / v + yaw
-        decoded.append(setpoints.actuator_target(M.MAVLink_set_actuator_control_target_message(
-            0, 0, 1, 1, [0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.0])))
-        plans = [(IDLE, NO_SETPOINT)] + [(sp.control_mode, sp.values) for sp in decoded]
-        for landed in (True, False):
-            for mode, sp in plans:
-                u = onboard.update(mode, sp, plant.x[0], landed, self.tick_s)
-                plant.step(u, self.steps_per_tick)
-        plant.wrench()
-        sensors = Sensors(cfg.imu, 0)
-        x = plant.x[0]
-        snap = telemetry.Snapshot(plant.t, x, cmd.Commander(), cfg.home,
-                                  lambda: sensors.sample(plant.t, plant.specific_force_flu()[0], x[IDX_W], x[IDX_Q],
-                                                         cfg.home.alt_amsl_m + x[2]),
-                                  onboard.attitude_sp, lambda: 0, 0,
-                                  battery=self.battery.state())     # only read: the vehicle's battery is untouched
-        for build in telemetry.BUILDERS.values():
-            build(snap)
-        plant.set_state(resting_state(1))
 
     def banner(self) -> str:
         """PX4's boot line per link ("mode: Onboard, ... on udp port 14580 remote port 14540"), on one line."""
@@ -537,7 +492,7 @@ class PlantServer:
 
     def _command(self, ls: LinkState, msg, command: int, p: tuple) -> None:
         self.stats.commands += 1
-        event = self._commander_event(command, p)
+        event = commander_event(command, p)
         if event is not None and not self._claimed(ls, f"command {command}"):
             self._ack(ls, msg, command, M.MAV_RESULT_DENIED)
             return
@@ -553,63 +508,13 @@ class PlantServer:
             if note is not None and reply.result == M.MAV_RESULT_ACCEPTED:     # PX4's navigator, after the switch
                 self._reply(cmd.Reply(reply.result, (cmd.StatusText(M.MAV_SEVERITY_INFO, note),)))
             return
-        result, extra = self._mavlink_command(ls, command, p)
+        result, extra, warnings = mavlink_command(command, p, ls.streams, self.plant.t, self._uid, self.snapshot)
         if result == M.MAV_RESULT_UNSUPPORTED:
             self.stats.commands_unsupported += 1
         self._ack(ls, msg, command, result)
+        extra += [m for text in warnings for m in self._texts(text, M.MAV_SEVERITY_WARNING)]
         if extra:                                    # PX4 ACKs first, the stream sends the message after
             self._send(ls, extra)
-
-    def _commander_event(self, command: int, p: tuple):
-        """The commander event of a command, a Reply for a malformed one, or None (not the commander's)."""
-        if command == M.MAV_CMD_COMPONENT_ARM_DISARM:
-            action = _as_int(p[0])
-            if action not in (0, 1):
-                return cmd.Reply(M.MAV_RESULT_UNSUPPORTED,
-                                 (cmd.StatusText(M.MAV_SEVERITY_CRITICAL, f"Unsupported ARM_DISARM param: {p[0]:.3f}"),))
-            force = _as_int(p[1]) == px4.ARM_FORCE_MAGIC
-            return cmd.Arm(force) if action == 1 else cmd.Disarm(force)
-        if command == M.MAV_CMD_DO_SET_MODE:
-            base, main, sub = _as_int(p[0]), _as_int(p[1]), _as_int(p[2])
-            if None in (base, main, sub):
-                return cmd.Reply(M.MAV_RESULT_DENIED, (cmd.StatusText(M.MAV_SEVERITY_CRITICAL, "Unsupported mode"),))
-            return cmd.SetMode(base & 0xFF, main & 0xFF, sub & 0xFF)
-        if command == M.MAV_CMD_NAV_TAKEOFF:
-            return cmd.Takeoff()
-        if command == M.MAV_CMD_NAV_LAND:
-            return cmd.Land()
-        return None
-
-    def _mavlink_command(self, ls: LinkState, command: int, p: tuple) -> tuple[int, list]:
-        """Commands the mavlink module answers itself (mavlink_receiver.cpp): (result, messages to send after)."""
-        snap = self.snapshot
-        if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            msgid = _as_int(p[0])
-            return (M.MAV_RESULT_FAILED if msgid is None
-                    else ls.streams.set_interval(msgid, p[1], self.plant.t)), []
-        if command == M.MAV_CMD_GET_MESSAGE_INTERVAL:
-            msgid = _as_int(p[0])
-            if msgid is None or not 0 <= msgid <= 0xFFFF:        # MESSAGE_INTERVAL.message_id is a uint16
-                return M.MAV_RESULT_FAILED, []
-            return M.MAV_RESULT_ACCEPTED, [M.MAVLink_message_interval_message(msgid, ls.streams.interval_us(msgid))]
-        if command == M.MAV_CMD_REQUEST_MESSAGE:
-            msgid = _as_int(p[0])
-            if msgid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-                return M.MAV_RESULT_ACCEPTED, [telemetry.autopilot_version(self._uid)]
-            if msgid == messages.MAVLINK_MSG_ID_PROTOCOL_VERSION:
-                return M.MAV_RESULT_ACCEPTED, [messages.protocol_version()]
-            if msgid in telemetry.BUILDERS:
-                return M.MAV_RESULT_ACCEPTED, [telemetry.BUILDERS[msgid](snap())]
-            return M.MAV_RESULT_FAILED, []
-        if command == M.MAV_CMD_REQUEST_PROTOCOL_VERSION:      # QGroundControl asks on connect
-            return M.MAV_RESULT_ACCEPTED, [messages.protocol_version()]
-        if command == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            return M.MAV_RESULT_ACCEPTED, [telemetry.autopilot_version(self._uid)]
-        if command == M.MAV_CMD_GET_HOME_POSITION:
-            return M.MAV_RESULT_ACCEPTED, [telemetry.home_position(snap())]
-        if command == M.MAV_CMD_MISSION_START:
-            return M.MAV_RESULT_DENIED, self._texts(MISSION_START_TEXT, M.MAV_SEVERITY_WARNING)
-        return M.MAV_RESULT_UNSUPPORTED, []
 
     # setpoints
     def _on_setpoint(self, ls: LinkState, msg, decoded) -> None:
@@ -745,31 +650,8 @@ class _SnapshotInvalidator(PlantHook):
         self._server.battery.update(t, plant.x[0, IDX_U])
 
 
-MISSION_START_TEXT = "Mission execution is not supported by sitl-plant"
-# MAVLink FTP (mavlink.io/en/services/ftp.html, PX4 mavlink_ftp.h): the payload's 12-byte header, its opcodes
-# and error codes. The plant has no file system: it answers as PX4 does for files that do not exist.
-FTP_HEADER = struct.Struct("<HBBBBBxI")      # seq, session, opcode, size, req_opcode, burst_complete, offset
-FTP_ACK, FTP_NAK = 128, 129
-FTP_SESSION_RESETS = (1, 2)                  # TerminateSession, ResetSessions: ACKed (there is nothing to end)
-FTP_READ_BY_NAME = (3, 4, 14)                # ListDirectory, OpenFileRO, CalcFileCRC32: FileNotFound
-FTP_BY_SESSION = (5, 7, 15)                  # ReadFile, WriteFile, BurstReadFile: InvalidSession (none is open)
-FTP_ERR_INVALID_SESSION, FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 4, 7, 10
 
 
-def ftp_reply(payload: bytes) -> bytes | None:
-    """The reply payload (251 bytes) to one FTP request, or None for a payload too short to hold a header or
-    one that is itself a reply. Writes (CreateFile, RemoveFile, ...) get UnknownCommand: nothing can be stored."""
-    if len(payload) < FTP_HEADER.size:
-        return None
-    seq, session, opcode, _, _, _, _ = FTP_HEADER.unpack_from(payload)
-    if opcode in (FTP_ACK, FTP_NAK):
-        return None
-    if opcode in FTP_SESSION_RESETS:
-        return FTP_HEADER.pack((seq + 1) & 0xFFFF, session, FTP_ACK, 0, opcode, 0, 0).ljust(251, b"\0")
-    error = (FTP_ERR_FILE_NOT_FOUND if opcode in FTP_READ_BY_NAME
-             else FTP_ERR_INVALID_SESSION if opcode in FTP_BY_SESSION else FTP_ERR_UNKNOWN_COMMAND)
-    head = FTP_HEADER.pack((seq + 1) & 0xFFFF, session, FTP_NAK, 1, opcode, 0, 0)
-    return (head + bytes([error])).ljust(251, b"\0")
 
 
 _HANDLERS = {

@@ -43,7 +43,7 @@ def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "timing: wall-clock sensitive; run under load with `-m timing --cpu-hog 2`")
     n = config.getoption("--cpu-hog")
     if n:
-        from offboard.children import spawn
+        from offboard.cli.children import spawn
         burner = Path(__file__).with_name("burners.py")
         config._cpu_hogs = [spawn([sys.executable, str(burner), "spin", str(HOG_MAX_S)]) for _ in range(n)]
 

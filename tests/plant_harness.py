@@ -20,7 +20,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from mavlink_bridge.transport import free_udp_ports  # noqa: E402,F401  (the tests import it from here)
-from offboard.children import spawn  # noqa: E402
+from offboard.cli.children import spawn  # noqa: E402
 
 M = mavutil.mavlink
 REPO = Path(__file__).resolve().parents[1]

@@ -28,13 +28,13 @@ from pymavlink import mavutil  # noqa: E402
 
 from plant_harness import free_udp_ports  # noqa: E402
 from scenarios.files import dumps_toml  # noqa: E402
-from offboard.children import spawn
+from offboard.cli.children import spawn
 
 M = mavutil.mavlink
 REPO = Path(__file__).resolve().parents[1]
 HANG_S = 90.0                   # bounds a wait for a process that hangs; never a timing assertion
 # Landing fast keeps the kill loops short: MPC_LAND_SPEED above PX4's default 0.7 m/s, but a touchdown under the
-# app's hard-landing limit (1.5 m/s, offboard/outcome.py; at 3 m/s, as before issue 17, every landing is hard).
+# app's hard-landing limit (1.5 m/s, offboard/flight/core/outcome.py; at 3 m/s, as before issue 17, every landing is hard).
 FAST_LAND = {"MPC_LAND_SPEED": 1.0}
 OFFBOARD_MODE = 6 << 16
 LAND_MODE = (6 << 24) | (4 << 16)

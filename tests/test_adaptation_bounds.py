@@ -1,16 +1,16 @@
 """The lambda-hat projection: the three run-aways of issue 15 stay inside [lambda_min, lambda_max], and the shipped
-caps are the lag-limited loop-gain bound (offboard.gain_checks.lambda_max_lag_limited)."""
+caps are the lag-limited loop-gain bound (offboard.controllers.gain_checks.lambda_max_lag_limited)."""
 import math
 
 import numpy as np
 import pytest
 
-from offboard.controllers import make_controller
-from offboard.gain_checks import lambda_max_lag_limited
-from offboard.gains import load_gains
-from offboard.sensors import SensorConfig
-from offboard.simulate import simulate
-from offboard.trajectories import from_spec
+from offboard.controllers.registry import make_controller
+from offboard.controllers.gain_checks import lambda_max_lag_limited
+from offboard.controllers.gains import load_gains
+from offboard.sim.sensors import SensorConfig
+from offboard.sim.simulate import simulate
+from offboard.trajectories.spec import from_spec
 from sitl_plant.disturbances import paper_sinusoid
 from sitl_plant.vehicle.params import load_vehicle
 from sitl_plant.uncertainty import sample_uncertainty

@@ -6,12 +6,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from offboard.controllers import make_controller
+from offboard.controllers.registry import make_controller
 from offboard.controllers.amrise import AdaptiveMrise, Mrise, thrust_attitude
 from offboard.controllers.base import Estimate, Reference
-from offboard.gains import load_gains
-from offboard.simulate import simulate
-from offboard.trajectories import Helix
+from offboard.controllers.gains import load_gains
+from offboard.sim.simulate import simulate
+from offboard.trajectories.analytic import Helix
 from sitl_plant.vehicle.params import load_vehicle
 from sitl_plant.vehicle.rotations import quat_from_euler, quat_to_rotmat
 

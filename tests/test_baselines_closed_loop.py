@@ -16,7 +16,7 @@ import numpy as np
 from offboard.controllers.base import Estimate
 from offboard.controllers.px4_cascade import Px4Cascade
 from offboard.controllers.se3 import Se3
-from offboard.trajectories import Helix
+from offboard.trajectories.analytic import Helix
 from sitl_plant.model import Plant, hover_state
 from sitl_plant.vehicle.params import load_vehicle
 

@@ -12,7 +12,7 @@ import sys
 
 import numpy as np
 
-from offboard.app import EXIT_OK
+from offboard.flight.core.flight_types import EXIT_OK
 from plant_harness import REPO, PlantProcess
 from sitl_plant import model
 from sitl_plant.vehicle import jit, rotations

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from offboard.filters import CommandFilter, DirtyDerivative, dirty_derivative_step, second_order_step
+from offboard.controllers.filters import CommandFilter, DirtyDerivative, dirty_derivative_step, second_order_step
 
 DT = 2e-3
 

@@ -1,4 +1,4 @@
-"""The fused numba loop (offboard.fused_loop) against simulate()'s Python loop: the same numbers to the bit.
+"""The fused numba loop (offboard.sim.fused_loop) against simulate()'s Python loop: the same numbers to the bit.
 
 Each case flies the same controller, trajectory and plant twice, `fused=True` and `fused=False`, and compares every
 array of the two SimResults (time series, signals, metrics, divergence) and the controller's state afterwards
@@ -11,12 +11,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from offboard.controllers import make_controller
-from offboard.fused_loop import chunk_steps
-from offboard.protocol import PROTOCOLS
-from offboard.sensors import SensorConfig
-from offboard.simulate import simulate
-from offboard.trajectories import Helix
+from offboard.controllers.registry import make_controller
+from offboard.sim.fused_loop import chunk_steps
+from offboard.sim.protocol import PROTOCOLS
+from offboard.sim.sensors import SensorConfig
+from offboard.sim.simulate import simulate
+from offboard.trajectories.analytic import Helix
 from offboard.trajectories.spec import from_spec
 from sitl_plant.disturbances import gusts, paper_sinusoid
 from sitl_plant.uncertainty import sample_uncertainty
@@ -58,7 +58,7 @@ def test_helix_on_trajectory_is_bitwise_the_python_loop(name):
 
 
 def test_the_px4_cascade_runs_in_the_python_loop():
-    from offboard.fused_loop import supports
+    from offboard.sim.fused_loop import supports
     assert not supports(make_controller("px4", NOMINAL))
     assert all(supports(make_controller(name, NOMINAL)) for name in ("amrise", "mrise", "se3", "se3i"))
 

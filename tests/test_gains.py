@@ -7,14 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from offboard.controllers import make_controller
-from offboard.gain_checks import _max_real, check_gains, uncertainty_bounds, violations
-from offboard.gains import AmriseGains, GainsError, load_gains
+from offboard.controllers.registry import make_controller
+from offboard.controllers.gain_checks import _max_real, check_gains, uncertainty_bounds, violations
+from offboard.controllers.gains import AmriseGains, GainsError, load_gains
 from sitl_plant.vehicle.params import load_vehicle
 
 REPO = Path(__file__).resolve().parents[1]
 NOMINAL = load_vehicle("os4")
-GOOD = (REPO / "offboard" / "gains" / "amrise.toml").read_text()
+GOOD = (REPO / "offboard" / "controllers" / "gains" / "amrise.toml").read_text()
 
 
 def test_shipped_sets_load_and_the_paper_set_has_the_published_gains():

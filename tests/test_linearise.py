@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 from offboard.analysis.linearise import HoverLoop, hover_reference, linearise
-from offboard.controllers import make_controller
-from offboard.gains import load_gains
-from offboard.simulate import simulate
+from offboard.controllers.registry import make_controller
+from offboard.controllers.gains import load_gains
+from offboard.sim.simulate import simulate
 from sitl_plant.vehicle.params import load_vehicle
 
 NOMINAL = load_vehicle("os4")

@@ -1,4 +1,4 @@
-"""Children never outlive their parent (offboard.children, issue 17): a real parent process starts a real child
+"""Children never outlive their parent (offboard.cli.children, issue 17): a real parent process starts a real child
 with `spawn` / `spawn_async`, is SIGKILLed, and the child is gone within two seconds. The control case without the
 helper shows the child would otherwise live on."""
 from __future__ import annotations
@@ -15,8 +15,8 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 CHILD = [sys.executable, "-c", "import time; time.sleep(60)"]
 PARENTS = {
-    "spawn": f"from offboard.children import spawn\np = spawn({CHILD!r})\n",
-    "spawn_async": f"import asyncio\nfrom offboard.children import spawn_async\n"
+    "spawn": f"from offboard.cli.children import spawn\np = spawn({CHILD!r})\n",
+    "spawn_async": f"import asyncio\nfrom offboard.cli.children import spawn_async\n"
                    f"p = asyncio.run(spawn_async({CHILD!r}))\n",
     "plain Popen": f"import subprocess\np = subprocess.Popen({CHILD!r})\n",
 }

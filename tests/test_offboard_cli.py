@@ -5,7 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from offboard.recording import timed_rows, verify
+from offboard.logs.rrd import timed_rows, verify
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -1,4 +1,4 @@
-"""The app's control step (offboard.control_step), driven directly: an estimate and a flight time in, the setpoint
+"""The app's control step (offboard.flight.core.control_step), driven directly: an estimate and a flight time in, the setpoint
 and the step's verdicts out; no socket, no flight object. The setpoints are decoded with the real codec."""
 from __future__ import annotations
 
@@ -7,13 +7,15 @@ import math
 import numpy as np
 import pytest
 
-from offboard.control_step import CONTROL_DT_MAX_S, ControlStep, warm_up
-from offboard.controllers import CONTROLLERS, make_controller
+from offboard.flight.core.control_step import CONTROL_DT_MAX_S, ControlStep
+from offboard.flight.warm_up import warm_up
+from offboard.controllers.registry import CONTROLLERS, make_controller
 from offboard.controllers.base import Controller, Estimate
-from offboard.guard import GuardLimits
-from offboard.sequencer import FlightPlan, Phase, SetpointKind
-from offboard.setpoints import SetpointMode
-from offboard.trajectories import WithTakeoff, from_spec
+from offboard.flight.core.guard import GuardLimits
+from offboard.flight.core.sequencer import FlightPlan, Phase, SetpointKind
+from offboard.flight.core.setpoints import SetpointMode
+from offboard.trajectories.segments import WithTakeoff
+from offboard.trajectories.spec import from_spec
 from sitl_plant.vehicle.params import load_vehicle
 
 RATE_HZ = 250.0
@@ -126,7 +128,7 @@ def test_a_controller_failure_is_a_verdict_not_an_exception():
 @pytest.mark.parametrize("mode", list(SetpointMode))
 def test_warm_up_runs_every_per_step_call_of_each_controller_and_mode(controller, mode):
     nominal = load_vehicle("os4")
-    from offboard.app import FlightSetup
+    from offboard.flight.core.flight_types import FlightSetup
     s = FlightSetup(endpoint="udpin:127.0.0.1:14540", nominal=nominal, controller=make_controller(controller, nominal),
                     trajectory=from_spec("helix:z=2"), duration_s=30.0, mode=mode)
     warm_up(s)

@@ -1,18 +1,18 @@
-"""How a flight ended (offboard.ending.Ending), the take-off preparation (offboard.takeoff) and the link requests
-(offboard.link_setup): pure rules, driven directly."""
+"""How a flight ended (offboard.flight.core.ending.Ending), the take-off preparation (offboard.flight.core.takeoff) and the link requests
+(offboard.flight.link_setup): pure rules, driven directly."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
 from mavlink_bridge import mavlink
-from offboard.controllers import make_controller
+from offboard.controllers.registry import make_controller
 from offboard.controllers.base import Estimate
-from offboard.ending import Ending, internal_error
-from offboard.flight_types import Cause, FlightError, FlightSetup
-from offboard.link_setup import COMMAND_ATTEMPTS, LOCKSTEP_COMMAND_ATTEMPTS, command_attempts, telemetry_requests
-from offboard.takeoff import prepare_reference
-from offboard.trajectories import from_spec
+from offboard.flight.core.ending import Ending, internal_error
+from offboard.flight.core.flight_types import Cause, FlightError, FlightSetup
+from offboard.flight.link_setup import COMMAND_ATTEMPTS, LOCKSTEP_COMMAND_ATTEMPTS, command_attempts, telemetry_requests
+from offboard.flight.core.takeoff import prepare_reference
+from offboard.trajectories.spec import from_spec
 from sitl_plant.vehicle.params import load_vehicle
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from mavlink_bridge import frames, mavlink, messages
-from offboard.estimator import Estimator
+from offboard.flight.core.estimator import Estimator
 from sitl_plant.vehicle.rotations import quat_from_euler, quat_to_rotmat
 
 G = 9.81
@@ -124,7 +124,7 @@ def test_without_a_usable_imu_the_derivatives_come_from_odometry_and_come_back_b
 
 
 def test_an_imu_that_stops_arriving_is_replaced_after_imu_fallback_s():
-    from offboard.estimator import IMU_FALLBACK_S
+    from offboard.flight.core.estimator import IMU_FALLBACK_S
     est = Estimator(G)
     _ramp(est, 10)
     last = 9 * 4000

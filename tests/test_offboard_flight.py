@@ -2,7 +2,7 @@
 
 Every test uses its own free ports. Synchronisation is on the processes' output lines and exits; the timeouts
 only bound a wait for a hung process. The plant lands at 1 m/s here (`MPC_LAND_SPEED`; PX4's default is 0.7, and
-the app judges a touchdown above 1.5 m/s a hard landing, offboard/outcome.py) so the landing is short.
+the app judges a touchdown above 1.5 m/s a hard landing, offboard/flight/core/outcome.py) so the landing is short.
 """
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from offboard.app import EXIT_INTERRUPTED, EXIT_LOST, EXIT_NO_VEHICLE, EXIT_OK, EXIT_REFUSED, EXIT_USAGE
+from offboard.flight.core.flight_types import (EXIT_INTERRUPTED, EXIT_LOST, EXIT_NO_VEHICLE, EXIT_OK, EXIT_REFUSED, EXIT_USAGE)
 from plant_harness import LAND, M, PlantProcess, free_udp_ports, heartbeat, read_line
 from test_simulate import HELIX_RMS_BOUND_M
 
@@ -103,7 +103,7 @@ def test_a_lockstep_flight_is_deterministic(tmp_path, fast_land):
 
 
 def test_plant_killed_mid_flight_ends_the_app_with_a_clear_reason_and_a_valid_recording(tmp_path, fast_land):
-    from offboard.recording import verify
+    from offboard.logs.rrd import verify
     log = tmp_path / "flight.rrd"
     with PlantProcess(tmp_path, "--lockstep", "--config", fast_land) as plant:
         app = offboard("--udp", str(plant.remote_port), "--lockstep", "--log", str(log))
@@ -268,7 +268,7 @@ def test_bad_values_are_one_line_and_exit_2(args, message):
 def test_sigterm_and_sighup_mid_flight_land_like_ctrl_c_and_finish_the_recording(tmp_path, fast_land, sig, name):
     """Service managers and `timeout` send SIGTERM, a closed terminal SIGHUP: the app lands, prints its summary
     and closes its recording as after Ctrl-C (issue 17)."""
-    from offboard.recording import verify
+    from offboard.logs.rrd import verify
     log = tmp_path / "flight.rrd"
     with PlantProcess(tmp_path, "--lockstep", "--config", fast_land) as plant:
         app = offboard("--udp", str(plant.remote_port), "--lockstep", "--trajectory", "hover:z=1.5",

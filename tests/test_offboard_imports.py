@@ -1,13 +1,13 @@
-"""A MAVLink flight (`offboard --udp`, `offboard.app.fly`) loads none of the plant's physics: the tracking metrics
-live in offboard.metrics, the in-process closed loop is imported by `offboard simulate` only. Checked in a fresh
+"""A MAVLink flight (`offboard --udp`, `offboard.flight.app.fly`) loads none of the plant's physics: the tracking metrics
+live in offboard.controllers.metrics, the in-process closed loop is imported by `offboard simulate` only. Checked in a fresh
 interpreter, as the command starts."""
 from __future__ import annotations
 
 import subprocess
 import sys
 
-PHYSICS = ("sitl_plant.model", "sitl_plant.disturbances", "sitl_plant.uncertainty", "offboard.simulate",
-           "offboard.sensors")
+PHYSICS = ("sitl_plant.model", "sitl_plant.disturbances", "sitl_plant.uncertainty", "offboard.sim.simulate",
+           "offboard.sim.sensors")
 
 
 def loaded_after(code: str) -> set[str]:
@@ -17,11 +17,11 @@ def loaded_after(code: str) -> set[str]:
 
 
 def test_the_flight_path_imports_no_plant_physics():
-    loaded = loaded_after("import offboard.app, offboard.flight_cli, offboard.recording, offboard.cli as c\n"
+    loaded = loaded_after("import offboard.flight.app, offboard.cli.fly, offboard.logs.recorder, offboard.cli.main as c\n"
                           "c.build_parser(with_simulate=False).parse_args(['fly', '--udp', '14540'])")
-    assert "offboard.app" in loaded and "offboard.metrics" in loaded
+    assert "offboard.flight.app" in loaded and "offboard.controllers.metrics" in loaded
     assert not loaded & set(PHYSICS), sorted(loaded & set(PHYSICS))
 
 
 def test_simulate_still_loads_them():
-    assert "sitl_plant.model" in loaded_after("import offboard.cli as c\nc.build_parser()")
+    assert "sitl_plant.model" in loaded_after("import offboard.cli.main as c\nc.build_parser()")

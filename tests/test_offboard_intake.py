@@ -1,12 +1,12 @@
-"""The app's telemetry intake (offboard.intake), driven directly with real MAVLink messages: when a sample is
+"""The app's telemetry intake (offboard.flight.core.intake), driven directly with real MAVLink messages: when a sample is
 complete, and the lines it says about refused samples and the IMU fallback. No socket, no flight object."""
 from __future__ import annotations
 
 import math
 
 from mavlink_bridge import mavlink, messages
-from offboard.estimator import Estimator
-from offboard.intake import Sample, TelemetryIntake
+from offboard.flight.core.estimator import Estimator
+from offboard.flight.core.intake import Sample, TelemetryIntake
 
 G = 9.81
 

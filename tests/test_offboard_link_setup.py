@@ -1,4 +1,4 @@
-"""The CONFIGURE steps and the wait for the vehicle (offboard.link_setup), driven directly: the commands they send,
+"""The CONFIGURE steps and the wait for the vehicle (offboard.flight.link_setup), driven directly: the commands they send,
 the kicks, the lines and the one-line errors. The app's command path is replaced by a function that answers as
 a vehicle would (the real path over UDP: tests/test_offboard_flight.py); the clock is injected."""
 from __future__ import annotations
@@ -9,9 +9,9 @@ import itertools
 import pytest
 
 from mavlink_bridge import mavlink
-from offboard import link_setup
-from offboard.flight_types import Cause, FlightError
-from offboard.link_setup import (LOCKSTEP_KICK_AFTER_S, TELEMETRY_TIMEOUT_S, UNUSED_STREAMS, request_telemetry,
+from offboard.flight import link_setup
+from offboard.flight.core.flight_types import Cause, FlightError
+from offboard.flight.link_setup import (LOCKSTEP_KICK_AFTER_S, TELEMETRY_TIMEOUT_S, UNUSED_STREAMS, request_telemetry,
                                  wait_for_telemetry, wait_for_vehicle)
 
 INTERVAL = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL

@@ -1,4 +1,4 @@
-"""The link supervisor wired to a flight (offboard.link_watch), driven directly: real telemetry into a real
+"""The link supervisor wired to a flight (offboard.flight.link_watch), driven directly: real telemetry into a real
 estimator and intake, real HEARTBEATs through the MAVLink codec (mavlink_bridge.Link, no socket), and what the
 flight is told to do out (abort, lines). The supervisor's rules themselves: tests/test_offboard_supervisor.py."""
 from __future__ import annotations
@@ -8,14 +8,14 @@ import math
 
 import pytest
 
-from mavlink_bridge import Link, mavlink, messages, px4
+from mavlink_bridge import Link, messages, px4
 from mavlink_bridge.px4 import Px4Mode
-from offboard.estimator import Estimator
-from offboard.flight_types import Cause
-from offboard.intake import TelemetryIntake
-from offboard.link_watch import LinkTimes, LinkWatch
-from offboard.sequencer import Phase, VehicleStatus
-from offboard.supervisor import TAKEOVER_CONFIRM_S, Finding, LinkSupervisor, Verdict
+from offboard.flight.core.estimator import Estimator
+from offboard.flight.core.flight_types import Cause
+from offboard.flight.core.intake import TelemetryIntake
+from offboard.flight.link_watch import LinkTimes, LinkWatch
+from offboard.flight.core.sequencer import Phase, VehicleStatus
+from offboard.flight.core.supervisor import TAKEOVER_CONFIRM_S, Finding, LinkSupervisor, Verdict
 
 G = 9.81
 

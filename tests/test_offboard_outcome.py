@@ -1,10 +1,10 @@
-"""The outcome judge (offboard.outcome) on synthetic telemetry: what makes a flight complete, and what does not."""
+"""The outcome judge (offboard.flight.core.outcome) on synthetic telemetry: what makes a flight complete, and what does not."""
 from __future__ import annotations
 
 import pytest
 
-from offboard.outcome import GROUND_CONTACT_M, TOUCHDOWN_SPEED_MAX_M_S, OutcomeJudge
-from offboard.sequencer import Phase
+from offboard.flight.core.outcome import GROUND_CONTACT_M, TOUCHDOWN_SPEED_MAX_M_S, OutcomeJudge
+from offboard.flight.core.sequencer import Phase
 
 DT = 0.004          # 250 Hz
 

@@ -8,7 +8,7 @@ import pytest
 
 from mavlink_bridge import Link, mavlink
 from offboard.controllers.base import Command
-from offboard.setpoints import NonFiniteCommand, SetpointEncoder, SetpointMode
+from offboard.flight.core.setpoints import NonFiniteCommand, SetpointEncoder, SetpointMode
 from sitl_plant import setpoints as plant_setpoints
 from sitl_plant.vehicle.mixer import Mixer
 from sitl_plant.onboard import SP_CONTROLS, SP_RATES, SP_THRUST

@@ -1,4 +1,4 @@
-"""The shutdown sequence (offboard.shutdown), driven directly: a vehicle status in, the commands it sends, the lines
+"""The shutdown sequence (offboard.flight.shutdown), driven directly: a vehicle status in, the commands it sends, the lines
 it says and the problem it returns out.
 
 `Vehicle` below is the shutdown's FlightPort with scripted answers: it stands in for the app's command path and
@@ -15,12 +15,12 @@ import pytest
 
 from mavlink_bridge import mavlink, messages, px4
 from mavlink_bridge.px4 import Px4Mode
-from offboard.ending import Ending
-from offboard.flight_types import Cause, FlightError
-from offboard.outcome import OutcomeJudge
-from offboard.sequencer import Phase, VehicleStatus
-from offboard.shutdown import AUTO_LAND_PARAMS, Shutdown, emergency_land
-from offboard.summary import FlightSummary
+from offboard.flight.core.ending import Ending
+from offboard.flight.core.flight_types import Cause, FlightError
+from offboard.flight.core.outcome import OutcomeJudge
+from offboard.flight.core.sequencer import Phase, VehicleStatus
+from offboard.flight.shutdown import AUTO_LAND_PARAMS, Shutdown, emergency_land
+from offboard.flight.core.summary import FlightSummary
 
 SET_MODE, NAV_LAND, ARM_DISARM = (mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_NAV_LAND,
                                   mavlink.MAV_CMD_COMPONENT_ARM_DISARM)

@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 
 from mavlink_bridge.link import LinkStats
-from offboard.control_step import LoopStats
-from offboard.controllers import make_controller
+from offboard.flight.core.control_step import LoopStats
+from offboard.controllers.registry import make_controller
 from offboard.controllers.base import Command, Estimate
-from offboard.metrics import TrackingMetrics
-from offboard.simulate import SimulationError, simulate
-from offboard.summary import FlightSummary, TrackLog, finish_summary
-from offboard.trajectories import from_spec
+from offboard.controllers.metrics import TrackingMetrics
+from offboard.sim.simulate import SimulationError, simulate
+from offboard.flight.core.summary import FlightSummary, TrackLog, finish_summary
+from offboard.trajectories.spec import from_spec
 from sitl_plant.vehicle.params import load_vehicle
 
 DT = 0.004
@@ -81,7 +81,7 @@ def test_summary_lines_name_divergence_and_heartbeat_gaps():
 
 
 def test_summary_counts_the_heartbeats_the_gate_ignored():
-    from offboard.supervisor import HeartbeatGate
+    from offboard.flight.core.supervisor import HeartbeatGate
     gate = HeartbeatGate()
     assert not gate.admit((1, 1), 1, 2, 0.0)                 # the vehicle's system, another component
     gate.mode(0.0, None, 1)

@@ -1,4 +1,4 @@
-"""The app's link supervisor (offboard.supervisor), driven directly: observations and clock values in, verdicts
+"""The app's link supervisor (offboard.flight.core.supervisor), driven directly: observations and clock values in, verdicts
 out; no socket, no flight object, no private field."""
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 
 from mavlink_bridge.px4 import Px4Mode
-from offboard.supervisor import (GROUND_SILENCE_S, HEARTBEAT_LOST_S, SILENCE_LOST_S,
+from offboard.flight.core.supervisor import (GROUND_SILENCE_S, HEARTBEAT_LOST_S, SILENCE_LOST_S,
                                  TAKEOVER_CONFIRM_S, TELEMETRY_LOST_S, TELEMETRY_STALE_S, HeartbeatGate,
                                  LinkObservation, LinkSupervisor, Verdict)
 
@@ -135,7 +135,7 @@ def test_a_forged_heartbeat_between_genuine_ones_is_overruled():
 
 
 def test_missed_deadlines_are_warned_about_once_within_two_seconds():
-    from offboard.supervisor import DeadlineWatch
+    from offboard.flight.core.supervisor import DeadlineWatch
     watch = DeadlineWatch(0.004)
     assert watch.observe(0.2, 0) is None and watch.observe(0.6, 10) is None      # 10 of 125 slots: 8 %, quiet
     found = watch.observe(1.0, 0)                                                # window [0.5, 1.0): quiet
@@ -189,7 +189,7 @@ def test_a_heartbeat_of_the_vehicles_system_from_another_component_is_ignored_an
 def test_deadline_misses_from_any_moment_are_warned_about_within_two_seconds(share):
     """The rule, at 250 Hz with one wake-up per slot: misses that begin at any moment T and go on at `share` of the
     slots (issue 17 measured 47 % under a load of 2-7) are warned about by T + 2 s."""
-    from offboard.supervisor import DeadlineWatch
+    from offboard.flight.core.supervisor import DeadlineWatch
     period = 0.004
     for start in (0.0, 0.37, 1.9, 12.26):
         watch, t, owed, warned_at = DeadlineWatch(period), 0.0, 0.0, None

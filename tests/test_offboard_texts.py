@@ -1,7 +1,7 @@
-"""The vehicle-text de-duplication (offboard.texts): a text repeated within TEXT_REPEAT_S is not shown again."""
+"""The vehicle-text de-duplication (offboard.flight.core.texts): a text repeated within TEXT_REPEAT_S is not shown again."""
 from __future__ import annotations
 
-from offboard.texts import TEXT_REPEAT_S, TEXTS_TRACKED, TextFilter
+from offboard.flight.core.texts import TEXT_REPEAT_S, TEXTS_TRACKED, TextFilter
 
 
 def test_a_text_is_shown_again_only_after_the_repeat_period():

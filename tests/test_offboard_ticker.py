@@ -1,5 +1,5 @@
-"""The fixed-rate schedule of the offboard app's control loop (offboard.ticker) and the real-time loop on it
-(offboard.realtime_loop)."""
+"""The fixed-rate schedule of the offboard app's control loop (offboard.flight.ticker) and the real-time loop on it
+(offboard.flight.realtime_loop)."""
 from __future__ import annotations
 
 import asyncio
@@ -7,9 +7,9 @@ import time
 
 import pytest
 
-from offboard.control_step import LoopStats
-from offboard.realtime_loop import fixed_rate_loop
-from offboard.ticker import Ticker
+from offboard.flight.core.control_step import LoopStats
+from offboard.flight.realtime_loop import fixed_rate_loop
+from offboard.flight.ticker import Ticker
 
 PERIOD_S = 0.004
 

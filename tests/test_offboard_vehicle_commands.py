@@ -1,4 +1,4 @@
-"""The flight's commands to the vehicle (offboard.vehicle_commands), driven directly: the COMMAND_LONGs it sends
+"""The flight's commands to the vehicle (offboard.flight.vehicle_commands), driven directly: the COMMAND_LONGs it sends
 and the real COMMAND_ACKs of a vehicle answering through the MAVLink codec (mavlink_bridge.Link, no socket)."""
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import pytest
 
 from mavlink_bridge import Link, mavlink, messages
 from mavlink_bridge.px4 import CLIENT_COMPID, CLIENT_SYSID
-from offboard.flight_types import Cause, FlightError
-from offboard.sequencer import VehicleStatus
-from offboard.vehicle_commands import VehicleCommands
+from offboard.flight.core.flight_types import Cause, FlightError
+from offboard.flight.core.sequencer import VehicleStatus
+from offboard.flight.vehicle_commands import VehicleCommands
 
 ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 

@@ -124,7 +124,7 @@ def test_bad_recording_flags_are_one_line_exit_2(args, expected):
 
 def test_log_writes_the_plants_part_with_its_recording_id(tmp_path):
     """The part a flight's app merges: complete once the plant has stopped, with the id it was given."""
-    from offboard.recording import verify
+    from offboard.logs.rrd import verify
     from rerun.chunk import RrdReader
     part = tmp_path / "flight.plant.rrd"
     with PlantProcess(tmp_path, "--log", str(part), "--recording-id", "flight-7") as plant:

@@ -3,14 +3,13 @@ NAK and chunked STATUSTEXT, first as pure functions, then with pymavlink's mavut
 plant's ground-station link, the plant a real process on real UDP."""
 from __future__ import annotations
 
-import struct
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_bridge import messages as mm
 from sitl_plant import missions
-from sitl_plant.server import FTP_HEADER, ftp_reply
+from sitl_plant.ftp import FTP_HEADER, ftp_reply
 from tests.plant_harness import PlantProcess, command, wait_for
 
 M = mavlink

@@ -1,4 +1,4 @@
-"""The plant compiles or loads every numba kernel before its first HEARTBEAT (`PlantServer._warm_up`), with the
+"""The plant compiles or loads every numba kernel before its first HEARTBEAT (`sitl_plant.warm_up`), with the
 argument types the real paths use: flying every setpoint kind, the auto modes, all telemetry and a non-finite
 reset afterwards adds no kernel specialisation (a new one would be compiled under the client's first setpoint,
 about 25 s on a fresh checkout). Run in a fresh interpreter, so that no other test has compiled anything yet."""

@@ -1,14 +1,14 @@
-"""The comparison's test protocols (offboard.protocol) and the sensor options they use."""
+"""The comparison's test protocols (offboard.sim.protocol) and the sensor options they use."""
 import math
 
 import numpy as np
 import pytest
 
-from offboard.controllers import make_controller
-from offboard.protocol import PROTOCOLS, ProtocolError, get_protocol
-from offboard.sensors import PX4_SITL_IMU, SensorConfig, SensorError, Sensors
-from offboard.simulate import simulate
-from offboard.trajectories import from_spec
+from offboard.controllers.registry import make_controller
+from offboard.sim.protocol import PROTOCOLS, ProtocolError, get_protocol
+from offboard.sim.sensors import PX4_SITL_IMU, SensorConfig, SensorError, Sensors
+from offboard.sim.simulate import simulate
+from offboard.trajectories.spec import from_spec
 from sitl_plant.model import Plant, hover_state
 from sitl_plant.vehicle.params import load_vehicle
 

@@ -6,7 +6,7 @@ import pytest
 
 from offboard.controllers.base import Estimate, Reference
 from offboard.controllers.px4_cascade import Px4Cascade, Px4CascadeGains, make_px4_cascade
-from offboard.gains import GainsError
+from offboard.controllers.gains import GainsError
 from sitl_plant.vehicle.mixer import Mixer
 from sitl_plant.model import Plant, hover_state
 from sitl_plant.vehicle.params import load_vehicle

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from offboard.rerun_blueprint import default_blueprint
+from offboard.logs.blueprint import default_blueprint
 from sitl_plant.vehicle.recording import entity_table
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "recording.md"

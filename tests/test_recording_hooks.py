@@ -5,13 +5,14 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from offboard.controllers import make_controller
+from offboard.controllers.registry import make_controller
 from offboard.controllers.amrise import AdaptiveMrise
-from offboard.gains import load_gains
-from offboard.recording import FlightRecorder, sample_path, timed_rows, verify
-from offboard.sensors import SensorConfig, Sensors
-from offboard.simulate import initial_state
-from offboard.trajectories import Helix
+from offboard.controllers.gains import load_gains
+from offboard.logs.recorder import FlightRecorder, sample_path
+from offboard.logs.rrd import timed_rows, verify
+from offboard.sim.sensors import SensorConfig, Sensors
+from offboard.sim.simulate import initial_state
+from offboard.trajectories.analytic import Helix
 from sitl_plant.model import Plant
 from sitl_plant.vehicle.params import load_vehicle
 from sitl_plant.recording import PlantRecorder

@@ -8,7 +8,8 @@ import sys
 import textwrap
 from pathlib import Path
 
-from offboard.recording import FlightRecorder, merge_parts, timed_rows, verify
+from offboard.logs.recorder import FlightRecorder
+from offboard.logs.rrd import merge_parts, timed_rows, verify
 
 ROOT = Path(__file__).resolve().parents[1]
 FLUSHED = 400   # rows the child has sent and flushed to its file before it says so
@@ -29,10 +30,10 @@ CHILD = textwrap.dedent("""
         log = lambda k: rec.on_step(plant.t, plant)
     else:
         from offboard.controllers.amrise import AdaptiveMrise
-        from offboard.gains import load_gains
-        from offboard.recording import FlightRecorder
-        from offboard.sensors import SensorConfig, Sensors
-        from offboard.trajectories import Hover
+        from offboard.controllers.gains import load_gains
+        from offboard.logs.recorder import FlightRecorder
+        from offboard.sim.sensors import SensorConfig, Sensors
+        from offboard.trajectories.analytic import Hover
         rec = FlightRecorder(path, recording_id=recording_id)
         traj, sensors = Hover((0.0, 0.0, 1.0)), Sensors(SensorConfig(), 1)
         ctl = AdaptiveMrise(params, load_gains("amrise"))

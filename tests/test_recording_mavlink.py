@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from offboard.recording import timed_rows, verify
+from offboard.logs.rrd import timed_rows, verify
 from sitl_plant.vehicle.recording import APP_ONLY_RATE, PLANT_RATE, SIGNAL_RATE, TICK_RATE, entity_table
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -6,10 +6,11 @@ import pytest
 from rerun.chunk import RrdReader
 
 from offboard.controllers.amrise import AdaptiveMrise
-from offboard.gains import load_gains
-from offboard.recording import log_sim_result, timed_rows, verify
-from offboard.simulate import simulate
-from offboard.trajectories import Helix
+from offboard.controllers.gains import load_gains
+from offboard.sim.record import log_sim_result
+from offboard.logs.rrd import timed_rows, verify
+from offboard.sim.simulate import simulate
+from offboard.trajectories.analytic import Helix
 from sitl_plant.disturbances import Disturbance, StepTerm
 from sitl_plant.vehicle.params import load_vehicle
 from sitl_plant.vehicle.recording import (NOT_IN_SIMULATE, ONCE, PLANT_RATE, SIGNAL_RATE, TICK_RATE, RecordingError,

@@ -1,7 +1,7 @@
 """Actuator fault (issue 9): rotor 4 at 70 % effectiveness (thrust and drag torque) from t0, the paper's helix with
 10 % uncertainty and its disturbance.
 
-In-process (offboard.simulate, `motor_effectiveness` / `motor_fault_t0_s` of the plant model) for the four
+In-process (offboard.sim.simulate, `motor_effectiveness` / `motor_fault_t0_s` of the plant model) for the four
 controllers, then one MAVLink flight through the plant's `[faults]` (adaptive MRISE, lockstep). The figure is the
 position RMS error from the fault to the end; a controller copes when it does not diverge (the vehicle keeps
 92.5 % of its maximum thrust and can hold its attitude: a one-motor loss of 30 % is within the mixer's margin at
@@ -13,9 +13,9 @@ import math
 
 import pytest
 
-from offboard.controllers import make_controller
-from offboard.simulate import simulate
-from offboard.trajectories import from_spec
+from offboard.controllers.registry import make_controller
+from offboard.sim.simulate import simulate
+from offboard.trajectories.spec import from_spec
 from reliability_harness import FAST_LAND, start_flight
 from sitl_plant import disturbances
 from sitl_plant.vehicle.params import load_vehicle

@@ -1,4 +1,4 @@
-"""Controller divergence (issue 9): the app's divergence guard (offboard/guard.py) lands a vehicle the controller
+"""Controller divergence (issue 9): the app's divergence guard (offboard/flight/core/guard.py) lands a vehicle the controller
 has lost, logs it and reports it (exit status 6, "diverged"), instead of flying on with a vehicle on its back.
 
 Unit checks of the guard's three limits, then the shipped case that diverges: the paper's published gains on the
@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from offboard.controllers.base import Estimate, Reference
-from offboard.guard import DivergenceGuard, GuardError, GuardLimits
+from offboard.flight.core.guard import DivergenceGuard, GuardError, GuardLimits
 from reliability_harness import FAST_LAND, REPO, start_flight
 
 EXIT_DIVERGED = 6

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from offboard.flight_types import EXIT_DIVERGED, EXIT_GROUND, EXIT_LOST, EXIT_OK
+from offboard.flight.core.flight_types import EXIT_DIVERGED, EXIT_GROUND, EXIT_LOST, EXIT_OK
 from reliability_harness import FAST_LAND, REPO, start_flight
 
 FLOOD_RATE_HZ = 50_000           # junk datagrams per second per target (issue 17's figure)

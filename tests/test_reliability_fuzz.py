@@ -25,7 +25,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mavlink_bridge import messages as mm
-from offboard.app import EXIT_INTERRUPTED
+from offboard.flight.core.flight_types import EXIT_INTERRUPTED
 from mavlink_bridge.codec import mavlink as C
 from mavlink_bridge.link import MAX_DATAGRAM_LEN, Link
 from mavlink_bridge.signing import Signer, now_timestamp

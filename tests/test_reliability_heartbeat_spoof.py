@@ -1,6 +1,6 @@
 """One heartbeat never ends a flight (issue 17): single forged HEARTBEATs injected into a lockstep hover, each
 saying "disarmed, AUTO.LOITER", change neither the app's armed state nor its mode, and a HEARTBEAT claiming the
-vehicle's system id from another component is ignored and counted (offboard.supervisor.HeartbeatGate).
+vehicle's system id from another component is ignored and counted (offboard.flight.core.supervisor.HeartbeatGate).
 
 - From another local port: the app's socket is connected to the plant (mavlink_bridge.transport), so the kernel
   drops it before the app sees it.

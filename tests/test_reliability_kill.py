@@ -86,7 +86,7 @@ ONE_LINE = re.compile(r"offboard: error: [^\n]+ \(exit (\d+)\)\n")
 
 
 def test_plant_killed_at_20_moments_the_app_stops_within_2_s_and_its_recording_verifies(tmp_path, reliability):
-    from offboard.recording import verify
+    from offboard.logs.rrd import verify
     case = "kill/plant"
     reliability.case(case, family="process kills", title="sitl-plant SIGKILLed at a seeded moment",
                      expectation=f"the app exits non-zero within {APP_EXIT_S:g} s with one clear line; its "

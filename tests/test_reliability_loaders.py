@@ -127,13 +127,13 @@ def _vehicle(path):
 
 
 def _gains(path):
-    from offboard.gains import load_gains
+    from offboard.controllers.gains import load_gains
     return load_gains(path)
 
 
 def _baseline_gains(name):
     def load(path):
-        from offboard.controllers import make_controller
+        from offboard.controllers.registry import make_controller
         from sitl_plant.vehicle.params import load_vehicle
         return make_controller(name, load_vehicle("os4"), path)
     return load
@@ -145,7 +145,7 @@ def _config(path):
 
 
 def _waypoints(path):
-    from offboard.trajectories import load_waypoints
+    from offboard.trajectories.waypoints import load_waypoints
     return load_waypoints(path)
 
 
@@ -185,11 +185,11 @@ DISTURBANCE_SEED = {"disturbance": CONFIG_SEED["disturbance"] | {
 LOADERS = {   # name: (loader, its error type (import path), seed document, file name, examples)
     "vehicle": (_vehicle, "sitl_plant.vehicle.params:ParamsError", lambda: _seed(REPO / "sitl_plant/vehicle/os4.toml"),
                 "vehicle.toml", 400),
-    "gains-amrise": (_gains, "offboard.gains:GainsError", lambda: _seed(REPO / "offboard/gains/amrise.toml"),
+    "gains-amrise": (_gains, "offboard.controllers.gains:GainsError", lambda: _seed(REPO / "offboard/controllers/gains/amrise.toml"),
                      "gains.toml", 400),
-    "gains-px4": (_baseline_gains("px4"), "offboard.gains:GainsError", lambda: _seed(REPO / "offboard/gains/px4.toml"),
+    "gains-px4": (_baseline_gains("px4"), "offboard.controllers.gains:GainsError", lambda: _seed(REPO / "offboard/controllers/gains/px4.toml"),
                   "px4.toml", 200),
-    "gains-se3": (_baseline_gains("se3"), "offboard.gains:GainsError", lambda: _seed(REPO / "offboard/gains/se3.toml"),
+    "gains-se3": (_baseline_gains("se3"), "offboard.controllers.gains:GainsError", lambda: _seed(REPO / "offboard/controllers/gains/se3.toml"),
                   "se3.toml", 200),
     "plant-config": (_config, "sitl_plant.config:ConfigError", lambda: CONFIG_SEED, "plant.toml", 400),
     "waypoints": (_waypoints, "offboard.trajectories:TrajectoryError",

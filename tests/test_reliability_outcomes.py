@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import re
 
-from offboard.flight_types import EXIT_GROUND, EXIT_OK, EXIT_REFUSED
+from offboard.flight.core.flight_types import EXIT_GROUND, EXIT_OK, EXIT_REFUSED
 from reliability_harness import App, start_flight
 
 HOVER = ["--trajectory", "hover:z=2", "--duration", "10"]
@@ -59,7 +59,7 @@ def test_a_normal_flight_is_complete_and_reports_its_touchdown(tmp_path, reliabi
     ok = rc == EXIT_OK and down and prc == 0 and "flight complete" in flight.app.out.text and m is not None
     reliability.run(case, ok, speed, f"exit {rc}")
     assert ok, flight.app.text
-    assert 0.3 < speed < 1.0, speed       # MPC_LAND_SPEED 0.7 m/s, well under offboard.outcome's 1.5 m/s
+    assert 0.3 < speed < 1.0, speed       # MPC_LAND_SPEED 0.7 m/s, well under offboard.flight.core.outcome's 1.5 m/s
 
 
 def test_an_app_started_during_a_failsafe_landing_refuses(tmp_path, reliability):

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from offboard.recording import verify
+from offboard.logs.rrd import verify
 from reliability_harness import HANG_S, REPO, Lines, _env, free_udp_ports
 
 OLD_LOG, OLD_STATS = b"an earlier recording, worth keeping", b'{"earlier": "statistics"}'

@@ -22,7 +22,7 @@ import pytest
 
 from mavlink_bridge import messages as mm
 from mavlink_bridge.link import Link
-from offboard.recording import verify
+from offboard.logs.rrd import verify
 from reliability_harness import HANG_S, Plant
 
 REPO = Path(__file__).resolve().parents[1]

@@ -17,7 +17,7 @@ import re
 import pytest
 
 from mavlink_bridge import messages as mm
-from offboard.estimator import ACCEL_RANGE_M_S2, Estimator
+from offboard.flight.core.estimator import ACCEL_RANGE_M_S2, Estimator
 from reliability_harness import FAST_LAND, in_pairs, start_flight
 
 NAN, INF = math.nan, math.inf

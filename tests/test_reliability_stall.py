@@ -2,7 +2,7 @@
 
 Real time, real processes: a hover at 1.5 m; 1 s into the trajectory phase the app is stopped for STALL_S and
 continued. Meanwhile the plant holds the last actuator setpoint (shorter than its offboard-loss timeout) and
-queues the telemetry. The controller must count the gap as one control period (offboard.app.CONTROL_DT_MAX_S),
+queues the telemetry. The controller must count the gap as one control period (offboard.flight.app.CONTROL_DT_MAX_S),
 not integrate it as one step: a 124 ms stall once commanded 13.5 N m of roll torque and tipped the vehicle 30 deg.
 Passes when the flight completes, the summary counts the gap, and the position error stays below MAX_ERROR_M.
 """

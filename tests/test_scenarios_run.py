@@ -126,7 +126,7 @@ def test_write_atomic_keeps_the_old_file_when_writing_fails(tmp_path, monkeypatc
 
 def test_a_run_records_both_sides_by_default(tmp_path):
     """Without --no-record the run folder has one flight.rrd: the app's part and the plant's, merged."""
-    from offboard.recording import timed_rows, verify
+    from offboard.logs.rrd import timed_rows, verify
     out = tmp_path / "runs"
     res = subprocess.run(_cli("run", str(_scenario(tmp_path, "recorded", duration=1.0)), "--out", str(out)),
                          capture_output=True, text=True, cwd=REPO, timeout=300)

@@ -7,8 +7,8 @@ import pytest
 
 from offboard.controllers.base import Estimate, Reference
 from offboard.controllers.se3 import Se3, Se3Gains, desired_attitude
-from offboard.gains import GainsError
-from offboard.trajectories import Helix
+from offboard.controllers.gains import GainsError
+from offboard.trajectories.analytic import Helix
 from sitl_plant.vehicle.mixer import Mixer
 from sitl_plant.vehicle.params import load_vehicle
 from sitl_plant.vehicle.rotations import quat_from_euler, quat_from_rotmat, quat_to_rotmat
@@ -150,9 +150,9 @@ def test_quat_from_rotmat_round_trips_every_branch():
 
 # --- Se3I: geometric SE(3) with integral action ------------------------------------------------------------------
 def _fly(name, true_params, duration_s=10.0, trajectory="hover", **overrides):
-    from offboard.controllers import make_controller
-    from offboard.simulate import simulate
-    from offboard.trajectories import from_spec
+    from offboard.controllers.registry import make_controller
+    from offboard.sim.simulate import simulate
+    from offboard.trajectories.spec import from_spec
     ctrl = make_controller(name, OS4, **overrides)
     res = simulate(ctrl, from_spec(trajectory), true_params=true_params, duration_s=duration_s,
                    windows=((duration_s - 2.0, duration_s),), signals_every=0)
@@ -178,7 +178,7 @@ def test_se3i_removes_the_steady_error_of_a_heavier_vehicle():
 
 
 def test_se3i_integrators_are_clamped_and_held_on_the_ground():
-    from offboard.controllers import make_controller
+    from offboard.controllers.registry import make_controller
     ctrl = make_controller("se3i", OS4)
     far = level_estimate(p=(0.0, 0.0, -9.0))               # 10 m below the reference for 100 s
     ctrl.reset(1, 0.0, far, hover_reference())
@@ -193,7 +193,7 @@ def test_se3i_integrators_are_clamped_and_held_on_the_ground():
 
 def test_se3i_gain_file_refuses_integral_gains_outside_the_routh_bound(tmp_path):
     from offboard.controllers.se3 import Se3IGains
-    text = (Path(__file__).resolve().parents[1] / "offboard" / "gains" / "se3i.toml").read_text()
+    text = (Path(__file__).resolve().parents[1] / "offboard" / "controllers" / "gains" / "se3i.toml").read_text()
     path = tmp_path / "g.toml"
     path.write_text(text.replace("ki_per_kg = 16.0", "ki_per_kg = 100.0"))
     with pytest.raises(GainsError, match=r"se3\.ki_per_kg: must be < kx_per_kg kv_per_kg = 89.6 \(Routh\)") as exc:

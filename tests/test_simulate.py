@@ -6,10 +6,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from offboard.controllers import CONTROLLERS, make_controller
-from offboard.sensors import SensorConfig
-from offboard.simulate import SimulationError, simulate
-from offboard.trajectories import Helix, Hover
+from offboard.controllers.registry import CONTROLLERS, make_controller
+from offboard.sim.sensors import SensorConfig
+from offboard.sim.simulate import SimulationError, simulate
+from offboard.trajectories.analytic import Helix, Hover
 from sitl_plant import disturbances
 from sitl_plant.vehicle.params import load_vehicle
 from sitl_plant.uncertainty import sample_uncertainty

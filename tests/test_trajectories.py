@@ -7,8 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from offboard.trajectories import (FigureEight, Helix, Hover, MinimumSnap, PolynomialSegment, TrajectoryError,
-                                   WithTakeoff, from_spec, landing_segment, load_waypoints)
+from offboard.trajectories.analytic import FigureEight, Helix, Hover
+from offboard.trajectories.minsnap import MinimumSnap
+from offboard.trajectories.segments import PolynomialSegment, WithTakeoff, landing_segment
+from offboard.trajectories.common import TrajectoryError
+from offboard.trajectories.spec import from_spec
+from offboard.trajectories.waypoints import load_waypoints
 from offboard.trajectories.common import eval_scaled, make_reference, reference_stack
 from offboard.trajectories.minsnap import min_derivative_spline
 

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from offboard.controllers import make_controller
+from offboard.controllers.registry import make_controller
 from scenarios import mrise_space
 from scenarios.tune import (SPACES, TRAIN_SEEDS, Task, evaluate, feasible_overrides, space_overrides, start_point,
                             tune, write_tuned)

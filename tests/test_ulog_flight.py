@@ -17,8 +17,8 @@ from pyulog import ULog
 from rerun.chunk import RrdReader
 
 from mavlink_bridge import frames
-from offboard.recording import verify
-from offboard.ulog.topics import FLIGHT_TOPICS, NAV_STATE_BY_LABEL
+from offboard.logs.rrd import verify
+from offboard.logs.ulog.topics import FLIGHT_TOPICS, NAV_STATE_BY_LABEL
 from sitl_plant.vehicle.mixer import Mixer
 from sitl_plant.vehicle.params import load_vehicle
 
@@ -249,11 +249,11 @@ def test_a_recording_without_the_plants_part_gives_a_ulog_without_ground_truth(t
     """`offboard --udp` against a vehicle that writes no part (PX4 itself): the app's rows only; vehicle_status
     then comes from the app's events."""
     from offboard.controllers.amrise import AdaptiveMrise
-    from offboard.gains import load_gains
-    from offboard.recording import FlightRecorder
-    from offboard.sensors import SensorConfig, Sensors
-    from offboard.trajectories import Hover
-    from offboard.ulog.export import export_ulog
+    from offboard.controllers.gains import load_gains
+    from offboard.logs.recorder import FlightRecorder
+    from offboard.sim.sensors import SensorConfig, Sensors
+    from offboard.trajectories.analytic import Hover
+    from offboard.logs.ulog.export import export_ulog
     from sitl_plant.model import Plant, hover_state
 
     params = load_vehicle("os4")

@@ -14,7 +14,7 @@ from pyulog import ULog
 from rerun.chunk import RrdReader
 
 from mavlink_bridge import frames
-from offboard.recording import verify
+from offboard.logs.rrd import verify
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data" / "px4-ulog"

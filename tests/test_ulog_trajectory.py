@@ -10,11 +10,13 @@ import numpy as np
 import pytest
 
 from offboard.controllers.amrise import AdaptiveMrise
-from offboard.gains import load_gains
-from offboard.simulate import simulate
-from offboard.trajectories import TrajectoryError, WithTakeoff, from_spec
-from offboard.ulog import topics as tp
-from offboard.ulog.writer import ULogWriter
+from offboard.controllers.gains import load_gains
+from offboard.sim.simulate import simulate
+from offboard.trajectories.common import TrajectoryError
+from offboard.trajectories.segments import WithTakeoff
+from offboard.trajectories.spec import from_spec
+from offboard.logs.ulog import topics as tp
+from offboard.logs.ulog.writer import ULogWriter
 from sitl_plant.vehicle.params import load_vehicle
 
 SITL = Path(__file__).resolve().parents[1] / "tests" / "data" / "px4-ulog" / "sample_px4_events.ulg"

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from pyulog import ULog
 
-from offboard.ulog.writer import MAGIC, Topic, ULogWriter
+from offboard.logs.ulog.writer import MAGIC, Topic, ULogWriter
 
 ATT = Topic("vehicle_attitude", (("uint64_t", "timestamp", 0), ("float", "q", 4), ("uint8_t", "quat_reset_counter", 0)))
 ST = Topic("vehicle_status", (("uint64_t", "timestamp", 0), ("uint8_t", "nav_state", 0), ("bool", "failsafe", 0)))

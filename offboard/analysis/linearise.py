@@ -1,6 +1,6 @@
 """The full closed loop of (adaptive) MRISE linearised about hover, numerically, from the real step functions.
 
-One control period of the in-process loop (`offboard.simulate`) is a map z_{k+1} = F(z_k): the sensor model
+One control period of the in-process loop (`offboard.sim.simulate`) is a map z_{k+1} = F(z_k): the sensor model
 samples the plant (dirty derivative of the gyro), the controller updates once (position and attitude RISE
 integrators, command filter, nominal mixer), and the plant integrates the held motor command for control_dt
 (RK4 at physics_dt, first-order motor lag). Everything the loop carries from one period to the next is in z:
@@ -14,7 +14,7 @@ is a pure integrator with eigenvalue 1 that nothing feeds; the anti-windup error
 The Jacobian A = dF/dz comes from central differences, all 2 D perturbed copies flown as one batch of the real
 kernels. Its eigenvalues z_i are the discrete-time poles; s_i = ln(z_i) / control_dt the continuous ones. So the
 zero-order hold, the control period, the motor lag, the command filter and the derivative filter are all in it,
-with the coupling between the loops that the per-loop checks (offboard.gain_checks) leave out.
+with the coupling between the loops that the per-loop checks (offboard.controllers.gain_checks) leave out.
 """
 from __future__ import annotations
 
@@ -25,8 +25,8 @@ import numpy as np
 
 from offboard.controllers.amrise import S_CF, S_FV, S_TAU, AdaptiveMrise
 from offboard.controllers.base import Reference
-from offboard.gains import AmriseGains
-from offboard.sensors import SensorConfig, Sensors
+from offboard.controllers.gains import AmriseGains
+from offboard.sim.sensors import SensorConfig, Sensors
 from sitl_plant.model import Plant, hover_state
 from sitl_plant.vehicle.params import VehicleParams
 from sitl_plant.vehicle.rotations import quat_from_euler

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from offboard.analysis.linearise import HoverLoop, linearise, with_motor_lag
-from offboard.gains import AmriseGains, load_gains
+from offboard.controllers.gains import AmriseGains, load_gains
 from sitl_plant.vehicle.params import VehicleParams, load_vehicle
 
 ALPHA2 = np.linspace(0.0, 100.0, 26)

@@ -62,7 +62,7 @@ class Command:
 
 
 class LoopKernel(NamedTuple):
-    """What `offboard.fused_loop` needs to run a controller's numba kernel itself, step after step (`Controller.
+    """What `offboard.sim.fused_loop` needs to run a controller's numba kernel itself, step after step (`Controller.
     loop_kernel`): which kernel, its live arrays (state (N, S), outputs (N, O), parameters (P,), ground hold (N,)
     bool), whether the law holds integrators on the ground (`set_ground_hold` is not the no-op), and the output
     columns of thrust, torque (3), motor speeds (4), saturated, q_sp (4), rates_sp (3)."""
@@ -84,7 +84,7 @@ class Controller(Protocol):
     body-rate path, where the vehicle's rate loop makes the torque), `lambda_hat` (the adaptive gains the
     divergence guard watches) and the raw signal row.
 
-    The raw signal row, for a recorder that logs every step (`offboard.recording.FlightRecorder` uses it when
+    The raw signal row, for a recorder that logs every step (`offboard.logs.recorder.FlightRecorder` uses it when
     `signal_layout()` is not None, else it calls `signals()`): `signal_layout() -> (width, {key: (start, stop,
     is_flag)})`, signals()'s keys in order with their columns in a raw row of `width` values (is_flag: a 0/1
     signal, bool in signals()), and `signal_row(row)`, which copies vehicle 0's raw row into `row`. Column
@@ -122,7 +122,7 @@ class Controller(Protocol):
         raise NotImplementedError(f"{type(self).__name__} has no raw signal row (signal_layout() is None)")
 
     def loop_kernel(self) -> LoopKernel | None:
-        """Its kernel and live arrays for the fused in-process loop (offboard.fused_loop; the raw row of
+        """Its kernel and live arrays for the fused in-process loop (offboard.sim.fused_loop; the raw row of
         `signal_layout` is then outputs, then state). The loop then never calls `update`, so a subclass that changes
         `update` must return None here. Default: None, the Python loop calls `update`."""
         return None

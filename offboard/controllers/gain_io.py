@@ -1,7 +1,7 @@
 """Gain files of the baseline controllers (PX4 cascade, SE(3)): TOML tables of numbers -> frozen dataclasses.
 
 Every field of such a dataclass is a float with a default, so a key left out keeps its default (for the PX4
-cascade, PX4's own default, as a PX4 parameter that was never set). Problems raise `offboard.gains.GainsError`
+cascade, PX4's own default, as a PX4 parameter that was never set). Problems raise `offboard.controllers.gains.GainsError`
 with one line `file: section.key: problem`.
 """
 from __future__ import annotations
@@ -10,7 +10,7 @@ import dataclasses
 import math
 from pathlib import Path
 
-from offboard.gains import SHIPPED_GAINS, GainsError
+from offboard.controllers.gains import SHIPPED_GAINS, GainsError
 from sitl_plant.vehicle.tomlfile import read_toml
 
 

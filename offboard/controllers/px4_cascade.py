@@ -10,7 +10,7 @@ motor speeds (K_T u_i^2 through the paper's matrix), so `Mixer.normalise` of the
 The rate integrator's anti-windup uses the per-axis saturation of the previous step's allocation, as PX4 does
 with its control allocator's flags. Every step is one numba kernel over the batch.
 
-Gains: offboard/gains/px4.toml, tables [position], [attitude], [rate] with PX4's parameter names (lower case);
+Gains: offboard/controllers/gains/px4.toml, tables [position], [attitude], [rate] with PX4's parameter names (lower case);
 a missing key keeps PX4's v1.13 default.
 """
 from __future__ import annotations
@@ -25,7 +25,7 @@ from numba import njit
 
 from offboard.controllers.base import Command, Controller, Estimate, Reference
 from offboard.controllers.gain_io import check_sections, numbers_from_table, read_gain_file
-from offboard.gains import GainsError
+from offboard.controllers.gains import GainsError
 from sitl_plant.vehicle.mixer import Mixer, mix_one, realised_one
 from sitl_plant.vehicle.params import VehicleParams
 from sitl_plant.vehicle.px4_control import (AttitudeGains, PositionGains, Px4ControlError, RateGains, attitude_step,

@@ -1,13 +1,13 @@
 """Trajectory library (issue 3): flat outputs up to snap, yaw up to its second derivative, world ENU.
 
-Every class implements `offboard.controllers.base.Trajectory`. See docs/trajectories.md.
-"""
-from offboard.trajectories.analytic import FigureEight, Helix, Hover
-from offboard.trajectories.common import TrajectoryError
-from offboard.trajectories.minsnap import MinimumSnap
-from offboard.trajectories.segments import PolynomialSegment, WithTakeoff, landing_segment
-from offboard.trajectories.spec import from_spec
-from offboard.trajectories.waypoints import load_waypoints
+    analytic.py    hover, helix, figure eight
+    minsnap.py     minimum-snap polynomials through waypoints (waypoints.py reads waypoint files)
+    segments.py    polynomial segments: the take-off from where the vehicle stands, the landing
+    logged.py      a PX4 log's path, re-flown
+    spec.py        `kind:key=value` specs (`from_spec`), the command lines' and scenario files' one parser
+    common.py      what they share (`TrajectoryError`, sampling helpers)
 
-__all__ = ["FigureEight", "Helix", "Hover", "MinimumSnap", "PolynomialSegment", "TrajectoryError", "WithTakeoff",
-           "from_spec", "landing_segment", "load_waypoints"]
+Every class implements `offboard.controllers.base.Trajectory`. See docs/trajectories.md. Import rule: of offboard
+only `offboard.controllers.base` (and `offboard.logs.ulog` for a logged path); of the plant only
+`sitl_plant.vehicle`.
+"""

@@ -30,7 +30,7 @@ DEGREE = 7
 KNOT_S = 0.5                 # [s] knot spacing: PX4 logs vehicle_local_position at 10-100 Hz
 PENALTY = 0.05               # weight of the third-difference penalty, relative to one sample's squared error
 AIRBORNE_M = 0.3             # [m] above the first sample: the default window is the part higher than this
-TILT_MAX_DEG = 45.0          # the controllers' own tilt limit (MPC_TILTMAX_AIR's default, offboard/guard.py)
+TILT_MAX_DEG = 45.0          # the controllers' own tilt limit (MPC_TILTMAX_AIR's default, offboard/flight/core/guard.py)
 THRUST_MIN_G = 0.2           # less vertical thrust acceleration than this is a free fall, which no controller flies
 DEFAULT_START_ENU = (0.0, 0.0, 2.0)
 
@@ -126,7 +126,7 @@ def load_logged_path(file: str | Path, *, start: float | None = None, end: float
                      start_enu=DEFAULT_START_ENU, knot_s: float = KNOT_S) -> LoggedPath:
     """The path of `file`'s vehicle_local_position between log times `start` and `end` [s since the log began]
     (default: the part higher than AIRBORNE_M above its first sample), starting at `start_enu`."""
-    from offboard.ulog.reading import UlogError, columns, has_topic, open_ulog, topic, vector
+    from offboard.logs.ulog.reading import UlogError, columns, has_topic, open_ulog, topic, vector
 
     try:
         log = open_ulog(file, ["vehicle_local_position", "vehicle_attitude"])

@@ -3,7 +3,7 @@
 One flight is one recording: application id `APPLICATION_ID`, one recording id, every row on the `sim_time`
 timeline (duration, simulated seconds) plus `wall_time` (timestamp). The plant process and the offboard app each
 write their own part (.rrd) with the same recording id and the app merges the parts when the flight ends
-(`offboard.recording`), or both stream to one viewer. The plant never imports `offboard`, so everything both
+(`offboard.logs.recorder`), or both stream to one viewer. The plant never imports `offboard`, so everything both
 sides use lives here: names, the `Channel` table type, the row buffer that batches rows into one `send_columns`
 per entity, and the vehicle's 3D body. docs/recording.md has the one table of every entity path (unit, frame,
 rate, source); `entity_table()` is that table in code (tests/test_recording_docs.py keeps the two equal).
@@ -86,7 +86,7 @@ PLANT_EULER = Channel("plant/euler", RPY, "rad", "ZYX of plant/quaternion", _PLA
 PLANT_BATTERY = Channel("plant/battery", ("voltage", "current", "used", "remaining"), "V, A, mAh, 1",
                         "pack terminals; current > 0 discharging", _PLANT)
 
-# --- the app's entities (offboard.recording logs them; here so that the blueprint and docs have one source)
+# --- the app's entities (offboard.logs.recorder logs them; here so that the blueprint and docs have one source)
 ESTIMATE_POSE = "world/estimate"            # Transform3D: the estimate the controller used
 ESTIMATE_AXES = "world/estimate/axes"       # static TransformAxes3D
 DESIRED = "world/desired"                   # Points3D: P_d (the blueprint shows t = 0 .. cursor)

@@ -1,7 +1,7 @@
 """The names of one flight's recording, fixed before rerun is imported (`.recording` imports it: 0.5 s).
 
 A MAVLink flight is one recording in two parts with one recording id, merged when the flight ends: the app's
-`<log>.app.rrd` (`offboard.recording.FlightRecorder`) and the plant's `<log>.plant.rrd`, which the plant writes
+`<log>.app.rrd` (`offboard.logs.recorder.FlightRecorder`) and the plant's `<log>.plant.rrd`, which the plant writes
 when started with `plant_args()` (`sitl-plant --log ... --recording-id ...`). Everything here is plain Python, so
 `offboard demo` can start the plant with its part named before the app has imported rerun, and `sitl-plant` can
 refuse a bad `--log` in one line without importing it either.

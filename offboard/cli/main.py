@@ -1,0 +1,250 @@
+"""The `offboard` command: one subparser and one small function per subcommand.
+
+    offboard simulate --controller amrise --trajectory helix --duration 30 --vehicle os4 --uncertainty 0.1 \\
+                      --seed 1 --disturbance paper --gains FILE --n 1 [--log sim.rrd] [--spawn]
+    offboard --udp 14540 [flight options]          fly over MAVLink (the `fly` subcommand is implied)
+    offboard demo [--realtime] [flight options]    the helix against an `sitl-plant` subprocess
+    offboard scenario FILE|NAME...                 `scenarios run FILE|NAME...` (docs/scenarios.md)
+    offboard import-ulog LOG.ulg [-o LOG.rrd]      a PX4 log as a recording in the default layout (docs/ulog.md)
+    offboard export-ulog FLIGHT.rrd [-o F.ulg]     a flight's recording as a PX4 ULog (what --ulog writes)
+
+Flight exit codes are `offboard.flight.app.EXIT_*` (docs/offboard-app.md).
+
+Every user error (bad file, field or value) ends as one line `offboard: error: ...` on stderr and exit status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import NoReturn
+
+from offboard.flight.core.flight_types import EXIT_INTERRUPTED
+from offboard.controllers.registry import CONTROLLERS, UnknownControllerError, make_controller
+from offboard.cli.demo import add_demo_parser
+from offboard.cli.fly import FLIGHT_USER_ERRORS, add_fly_parser
+from offboard.controllers.gains import GainsError
+from offboard.controllers.metrics import MetricsError
+from offboard.trajectories.common import TrajectoryError
+from offboard.trajectories.segments import WithTakeoff
+from offboard.trajectories.spec import from_spec
+from offboard.logs.ulog.reading import UlogError
+from sitl_plant.vehicle.params import DEFAULT_VEHICLE, ParamsError, load_vehicle
+from sitl_plant.vehicle.recording_plan import check_log_path
+
+# Errors a user can cause with arguments or files; each carries a one-line message (`simulate` adds SensorError).
+# The in-process closed loop (offboard.sim.simulate, the plant's physics) is imported only by `simulate`: a flight
+# against a real PX4 never loads it.
+USER_ERRORS = (GainsError, ParamsError, TrajectoryError, MetricsError, UnknownControllerError,
+               UlogError)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors reduced to one line (no usage block)."""
+
+    def error(self, message: str):
+        sys.stderr.write(f"offboard: error: {message}\n")
+        sys.exit(2)
+
+
+class UsageError(ValueError):
+    """A command-line value that argparse accepted but that makes no sense."""
+
+
+def _overrides(items: Sequence[str]) -> dict[str, object]:
+    out: dict[str, object] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise UsageError(f"--set: expected KEY=VALUE, got {item!r}")
+        lowered = raw.strip().lower()
+        if lowered in ("true", "false"):
+            out[key] = lowered == "true"
+            continue
+        try:
+            out[key] = float(raw)
+        except ValueError:
+            out[key] = raw
+    return out
+
+
+def _windows(duration: float, offset: float) -> tuple[tuple[float, float], ...]:
+    """5-15 s and 15 s-end of a flight of `duration` [s] that starts at `offset` (control-law.md section 6)."""
+    end = offset + duration
+    if duration <= 0:
+        raise UsageError(f"--duration: must be longer than the takeoff ({offset:.2f} s)")
+    if duration > 15.0:
+        return ((offset + 5.0, offset + 15.0), (offset + 15.0, end))
+    return ((offset + min(5.0, duration / 2), end),)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from offboard.controllers.gain_checks import check_gains, violations
+    from offboard.sim.sensors import SensorConfig
+    from offboard.sim.simulate import KERNEL_MODULES as SIMULATE_KERNEL_MODULES
+    from offboard.sim.simulate import simulate
+    from offboard.sim.inputs import disturbance_from_spec, true_vehicles
+    from sitl_plant.vehicle import jit
+    logging = args.log is not None or args.spawn
+    if args.log is not None:
+        check_log_path(args.log)              # now, not after the run
+    nominal = load_vehicle(args.vehicle)
+    controller = make_controller(args.controller, nominal, args.gains, **_overrides(args.set))
+    trajectory = from_spec(args.trajectory)
+    offset = 0.0
+    if args.start == "ground":   # windows count from the end of the takeoff
+        trajectory = WithTakeoff(trajectory)
+        offset = trajectory.takeoff_duration_s
+    sensors = SensorConfig(omega_dot=args.omega_dot, omega_dot_tau_s=args.omega_dot_tau)
+    true = true_vehicles(nominal, args.uncertainty, args.n, args.seed)
+    if args.controller in ("amrise", "mrise"):
+        findings = check_gains(controller.gains, nominal, uncertainty=args.uncertainty or 0.1,
+                               omega_dot_tau_s=args.omega_dot_tau if args.omega_dot == "filtered" else 0.0,
+                               delay_s=args.control_dt / 2)
+        for finding in violations(findings):
+            print(f"warning: gain check {finding.name}: {finding.message}", file=sys.stderr)
+    disturbance = disturbance_from_spec(args.disturbance)
+    with jit.compiling("the simulation's", (type(controller).__module__, *SIMULATE_KERNEL_MODULES)):
+        result = simulate(controller, trajectory, true_params=true, duration_s=args.duration, n=args.n,
+                          control_dt=args.control_dt, disturbance=disturbance, sensors=sensors, start=args.start,
+                          seed=args.seed, record_every=1 if args.n == 1 or logging else 0,
+                          signals_every=1 if logging else 0, windows=_windows(args.duration - offset, offset),
+                          threads=args.threads)
+    print(f"{controller.name} on {args.trajectory}, {args.vehicle}, n = {args.n}, uncertainty +-{args.uncertainty:g}, "
+          f"seed {args.seed}, disturbance {args.disturbance}, start {args.start}")
+    print(result.table())
+    if logging:                               # vehicle 0, with its own true parameters
+        from offboard.sim.record import log_sim_result
+        recording_id = log_sim_result(result, trajectory, true[0] if isinstance(true, list) else true,
+                                      log_path=args.log, spawn=args.spawn, disturbance=disturbance, nominal=nominal)
+        print(f"recording {recording_id}: {args.log or 'live viewer only'} (vehicle 0)")
+    return 0
+
+
+def cmd_import_ulog(args: argparse.Namespace) -> int:
+    out = Path(args.output) if args.output else Path(args.log).with_suffix(".rrd")
+    check_log_path(out, option="-o")
+    from offboard.logs.ulog.importer import import_ulog
+    print(import_ulog(args.log, out))
+    return 0
+
+
+def cmd_export_ulog(args: argparse.Namespace) -> int:
+    out = Path(args.output) if args.output else Path(args.recording).with_suffix(".ulg")
+    check_log_path(out, ".ulg", "--ulog")
+    if not Path(args.recording).is_file():
+        raise UsageError(f"{args.recording}: no such file")
+    from offboard.logs.ulog.export import export_ulog
+    print(export_ulog(args.recording, out, load_vehicle(args.vehicle), 1.0 / args.rate))
+    return 0
+
+
+def add_ulog_parsers(sub) -> None:
+    imp = sub.add_parser("import-ulog", help="a PX4 log (.ulg) as a rerun recording in the default layout")
+    imp.add_argument("log", metavar="LOG.ulg")
+    imp.add_argument("-o", "--output", default=None, metavar="LOG.rrd", help="default: LOG.rrd beside the log")
+    imp.set_defaults(func=cmd_import_ulog)
+    exp = sub.add_parser("export-ulog", help="a flight's merged recording (.rrd) as a PX4 ULog")
+    exp.add_argument("recording", metavar="FLIGHT.rrd")
+    exp.add_argument("-o", "--output", default=None, metavar="FLIGHT.ulg", help="default: beside the recording")
+    exp.add_argument("--vehicle", default=DEFAULT_VEHICLE, metavar="FILE|NAME",
+                     help="the nominal parameters the flight's controller had (normalises thrust, torque, motors)")
+    exp.add_argument("--rate", type=float, default=250.0, metavar="HZ", help="the flight's control rate")
+    exp.set_defaults(func=cmd_export_ulog)
+
+
+def build_parser(with_simulate: bool = True) -> argparse.ArgumentParser:
+    """`with_simulate=False` leaves out `simulate`, whose options need the in-process closed loop's modules."""
+    parser = _Parser(prog="offboard", description="Offboard control of the adaptive MRISE quadrotor law. "
+                     "`offboard --udp 14540` (fly) listens on loopback (127.0.0.1) only, unless given HOST:PORT "
+                     "(0.0.0.0:14540: every interface); see `offboard fly --help`.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    if with_simulate:
+        _add_simulate_parser(sub)
+    add_fly_parser(sub)
+    add_demo_parser(sub)
+    add_ulog_parsers(sub)
+    sub.add_parser("scenario", help="run scenario files over MAVLink: the same as `scenarios run FILE|NAME...` "
+                                    "(see `scenarios run --help`)", add_help=False)
+    return parser
+
+
+def _add_simulate_parser(sub) -> None:
+    from offboard.sim.sensors import OMEGA_DOT_SOURCES
+    from offboard.sim.simulate import STARTS
+    sim = sub.add_parser("simulate", help="in-process closed loop with metrics (no MAVLink)")
+    sim.add_argument("--controller", choices=list(CONTROLLERS), default="amrise")
+    sim.add_argument("--trajectory", default="helix", help="helix, hover, figure8 (with :key=value), minsnap:FILE, ulog:LOG.ulg[,key=value]")
+    sim.add_argument("--duration", type=float, default=30.0, help="[s]")
+    sim.add_argument("--vehicle", default=DEFAULT_VEHICLE, help="shipped name (os4, luukkonen) or a .toml file")
+    sim.add_argument("--uncertainty", type=float, default=0.0,
+                     help="true = nominal x (1 + delta), delta ~ U[-u, u] per parameter (seeded)")
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--disturbance", default="none", help="none | paper[:AMPLITUDE_N[:T0_S]] (default 0.5 N, 15 s)")
+    sim.add_argument("--gains", default=None, help="gain file (default: the controller's shipped file)")
+    sim.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one gain")
+    sim.add_argument("--n", type=int, default=1, help="number of vehicles (one uncertainty sample each)")
+    sim.add_argument("--threads", type=int, default=1, metavar="T",
+                     help="run a batch (--n > 1, no --log) on T threads (the same metrics; not px4)")
+    sim.add_argument("--start", choices=STARTS, default="on_trajectory")
+    sim.add_argument("--control-dt", type=float, default=2e-3, help="[s] (physics runs at 1 ms)")
+    sim.add_argument("--omega-dot", choices=OMEGA_DOT_SOURCES, default="filtered",
+                     help="angular acceleration: dirty derivative of the gyro, or the plant's exact value")
+    sim.add_argument("--omega-dot-tau", type=float, default=0.005, help="dirty-derivative time constant [s]")
+    sim.add_argument("--log", default=None, metavar="FILE.rrd",
+                     help="write a rerun recording of vehicle 0 (the entity paths of a MAVLink flight)")
+    sim.add_argument("--spawn", action="store_true", help="show the recording in a live rerun viewer")
+    sim.set_defaults(func=cmd_simulate)
+
+
+SUBCOMMANDS = ("simulate", "fly", "demo", "import-ulog", "export-ulog")
+
+
+def _scenarios_run(args: list[str]) -> int:
+    """`offboard scenario ...` is `scenarios run ...`: the `scenarios` console entry, found by name so that the
+    app never imports the package that sits on top of it (docs/architecture.md, Import rules)."""
+    from importlib.metadata import entry_points
+    found = entry_points(group="console_scripts", name="scenarios")
+    if not found:
+        sys.stderr.write("offboard: error: scenario: the `scenarios` command is not installed "
+                         "(pip install -e .)\n")
+        return 2
+    return next(iter(found)).load()(["run", *args])
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["scenario"]:
+        return _scenarios_run(argv[1:])
+    if not argv or argv[0] not in (*SUBCOMMANDS, "-h", "--help"):
+        argv.insert(0, "fly")        # `offboard --udp 14540 ...` flies without naming the subcommand
+    simulating = argv[0] in ("simulate", "-h", "--help")
+    errors = (*USER_ERRORS, *FLIGHT_USER_ERRORS, UsageError)
+    if simulating:
+        from offboard.sim.sensors import SensorError
+        errors = (*errors, SensorError)
+    try:
+        args = build_parser(with_simulate=simulating).parse_args(argv)
+        return args.func(args)
+    except errors as exc:
+        sys.stderr.write(f"offboard: error: {exc}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("offboard: interrupted before the flight started\n")
+        return EXIT_INTERRUPTED
+
+
+def run() -> NoReturn:
+    """`main()` as a process: exit without the interpreter's teardown. Once main() returns the flight's files are
+    closed and merged and its output is written; tearing down numba, rerun and numpy then still takes 0.5 s
+    (measured), which a user (or a supervisor waiting for the app to stop after losing the vehicle) would wait for."""
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
+if __name__ == "__main__":
+    run()

@@ -1,0 +1,38 @@
+"""The flight's commands to the vehicle (COMMAND_LONG, answered by COMMAND_ACK; mavlink_bridge.commands does the
+retries and the matching). Each is retried `link_setup.command_attempts` times, or tried once (`quick`: the
+vehicle may be lost, and the shutdown must not wait on it); a refusal or silence is one FlightError(REFUSED) line
+that quotes what the vehicle said last."""
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+from mavlink_bridge import CommandDenied, CommandError, CommandSender
+from mavlink_bridge.px4 import CLIENT_COMPID, CLIENT_SYSID
+from offboard.flight.core.flight_types import Cause, FlightError
+from offboard.flight.link_setup import command_attempts
+from offboard.flight.core.sequencer import VehicleStatus
+
+
+class VehicleCommands:
+    """`send` a command to the vehicle and wait for ACCEPTED; `deliver` each COMMAND_ACK that comes in."""
+
+    def __init__(self, send: Callable[[object], None], lockstep: bool, status: VehicleStatus) -> None:
+        self.status = status                  # its last STATUSTEXTs are quoted in a refusal
+        self._retried = CommandSender(send, own_sysid=CLIENT_SYSID, own_compid=CLIENT_COMPID,
+                                      attempts=command_attempts(lockstep))
+        self._once = CommandSender(send, own_sysid=CLIENT_SYSID, own_compid=CLIENT_COMPID, attempts=1)
+
+    async def send(self, target: tuple[int, int], command: int, params: Sequence[float], what: str, *,
+                   quick: bool = False) -> None:
+        """`command` to `target` (system, component); FlightError(REFUSED) "`what` failed: ..." unless ACCEPTED."""
+        sender = self._once if quick else self._retried
+        try:
+            await sender.send_command(command, params, target_system=target[0], target_component=target[1])
+        except CommandError as exc:
+            code = f" = {exc.result}" if isinstance(exc, CommandDenied) else ""
+            said = f" (vehicle: {self.status.texts[-1]})" if self.status.texts else ""
+            raise FlightError(Cause.REFUSED, f"{what} failed: {exc}{code}{said}") from None
+
+    def deliver(self, ack) -> None:
+        if not self._retried.deliver(ack):
+            self._once.deliver(ack)

@@ -1,0 +1,81 @@
+"""Commands as the plant decodes them, without I/O or state of its own: COMMAND_LONG / COMMAND_INT parameters ->
+the commander's event (arm, mode, take-off, land), or the answer of PX4's mavlink module (mavlink_receiver.cpp) for
+the commands it handles itself (message intervals, requested messages, capabilities, home).
+
+`sitl_plant.server` routes a command here, checks the link may carry it, and sends what comes back.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+from pymavlink.dialects.v20 import common as M
+
+from mavlink_bridge import messages, px4
+from sitl_plant import commander as cmd
+from sitl_plant import telemetry
+from sitl_plant.telemetry import Snapshot, StreamScheduler
+
+MISSION_START_TEXT = "Mission execution is not supported by sitl-plant"
+
+
+def as_int(value: float) -> int | None:
+    """C's lroundf (halves away from zero, as PX4 reads integer command params), None if not finite or huge
+    (fuzzed commands carry NaN and 1e38)."""
+    if not math.isfinite(value) or abs(value) > 2 ** 31:
+        return None
+    return int(math.copysign(math.floor(abs(value) + 0.5), value))
+
+
+def commander_event(command: int, p: tuple):
+    """The commander event of a command, a Reply for a malformed one, or None (not the commander's)."""
+    if command == M.MAV_CMD_COMPONENT_ARM_DISARM:
+        action = as_int(p[0])
+        if action not in (0, 1):
+            return cmd.Reply(M.MAV_RESULT_UNSUPPORTED,
+                             (cmd.StatusText(M.MAV_SEVERITY_CRITICAL, f"Unsupported ARM_DISARM param: {p[0]:.3f}"),))
+        force = as_int(p[1]) == px4.ARM_FORCE_MAGIC
+        return cmd.Arm(force) if action == 1 else cmd.Disarm(force)
+    if command == M.MAV_CMD_DO_SET_MODE:
+        base, main, sub = as_int(p[0]), as_int(p[1]), as_int(p[2])
+        if None in (base, main, sub):
+            return cmd.Reply(M.MAV_RESULT_DENIED, (cmd.StatusText(M.MAV_SEVERITY_CRITICAL, "Unsupported mode"),))
+        return cmd.SetMode(base & 0xFF, main & 0xFF, sub & 0xFF)
+    if command == M.MAV_CMD_NAV_TAKEOFF:
+        return cmd.Takeoff()
+    if command == M.MAV_CMD_NAV_LAND:
+        return cmd.Land()
+    return None
+
+
+def mavlink_command(command: int, p: tuple, streams: StreamScheduler, t: float, uid: int,
+                    snap: Callable[[], Snapshot]) -> tuple[int, list, tuple[str, ...]]:
+    """Commands the mavlink module answers itself (mavlink_receiver.cpp): (result, messages to send after the ACK,
+    warning texts to send after them) for the link whose streams are `streams`, at simulated time `t` [s]."""
+    if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+        msgid = as_int(p[0])
+        return (M.MAV_RESULT_FAILED if msgid is None
+                else streams.set_interval(msgid, p[1], t)), [], ()
+    if command == M.MAV_CMD_GET_MESSAGE_INTERVAL:
+        msgid = as_int(p[0])
+        if msgid is None or not 0 <= msgid <= 0xFFFF:        # MESSAGE_INTERVAL.message_id is a uint16
+            return M.MAV_RESULT_FAILED, [], ()
+        return M.MAV_RESULT_ACCEPTED, [M.MAVLink_message_interval_message(msgid, streams.interval_us(msgid))], ()
+    if command == M.MAV_CMD_REQUEST_MESSAGE:
+        msgid = as_int(p[0])
+        if msgid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return M.MAV_RESULT_ACCEPTED, [telemetry.autopilot_version(uid)], ()
+        if msgid == messages.MAVLINK_MSG_ID_PROTOCOL_VERSION:
+            return M.MAV_RESULT_ACCEPTED, [messages.protocol_version()], ()
+        if msgid in telemetry.BUILDERS:
+            return M.MAV_RESULT_ACCEPTED, [telemetry.BUILDERS[msgid](snap())], ()
+        return M.MAV_RESULT_FAILED, [], ()
+    if command == M.MAV_CMD_REQUEST_PROTOCOL_VERSION:      # QGroundControl asks on connect
+        return M.MAV_RESULT_ACCEPTED, [messages.protocol_version()], ()
+    if command == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+        return M.MAV_RESULT_ACCEPTED, [telemetry.autopilot_version(uid)], ()
+    if command == M.MAV_CMD_GET_HOME_POSITION:
+        return M.MAV_RESULT_ACCEPTED, [telemetry.home_position(snap())], ()
+    if command == M.MAV_CMD_MISSION_START:
+        return M.MAV_RESULT_DENIED, [], (MISSION_START_TEXT,)
+    return M.MAV_RESULT_UNSUPPORTED, [], ()
