@@ -24,8 +24,8 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 from offboard.controllers.registry import CONTROLLERS, make_controller  # noqa: E402
 from offboard.sim.simulate import simulate  # noqa: E402
 from offboard.trajectories.analytic import Helix
-from sitl_plant.vehicle.params import load_vehicle  # noqa: E402
 from sitl_plant.uncertainty import sample_uncertainty  # noqa: E402
+from sitl_plant.vehicle.params import load_vehicle  # noqa: E402
 
 DURATION_S = 30.0
 

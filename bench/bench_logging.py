@@ -30,8 +30,8 @@ from offboard.sim.sensors import SensorConfig, Sensors
 from offboard.sim.simulate import initial_state
 from offboard.trajectories.analytic import Helix
 from sitl_plant.model import Plant
-from sitl_plant.vehicle.params import load_vehicle
 from sitl_plant.recording import PlantRecorder
+from sitl_plant.vehicle.params import load_vehicle
 
 CONTROL_DT = 0.004
 PHYSICS_STEPS = 4

@@ -30,8 +30,8 @@ sys.path.insert(0, str(REPO))
 
 from mavlink_bridge import transport  # noqa: E402
 from offboard.cli import demo  # noqa: E402
-from offboard.cli.main import build_parser  # noqa: E402
 from offboard.cli.fly import flight_setup  # noqa: E402
+from offboard.cli.main import build_parser  # noqa: E402
 
 SETPOINT_IDS = {82, 139}     # SET_ATTITUDE_TARGET, SET_ACTUATOR_CONTROL_TARGET
 PERIOD_S = 0.004

@@ -25,8 +25,8 @@ from PIL import Image
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from offboard.logs.rrd import rerun_binary
 from offboard.logs.blueprint import figure_1  # noqa: E402
+from offboard.logs.rrd import rerun_binary
 
 SELECTED_RGB = np.array([38, 115, 230])      # the left panel's highlight of the open recording (rerun 0.41 theme)
 

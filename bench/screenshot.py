@@ -25,8 +25,8 @@ from rerun.experimental import ViewerClient
 
 from offboard.controllers.amrise import AdaptiveMrise
 from offboard.controllers.gains import load_gains
-from offboard.sim.record import log_sim_result
 from offboard.logs.rrd import rerun_binary
+from offboard.sim.record import log_sim_result
 from offboard.sim.simulate import simulate
 from offboard.trajectories.analytic import Helix
 from sitl_plant.disturbances import paper_sinusoid

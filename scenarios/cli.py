@@ -27,8 +27,7 @@ from pathlib import Path
 
 from offboard.cli.fly import number_arg
 from scenarios.engine import EngineError
-from scenarios.schema import (MAX_DURATION_S, Scenario, ScenarioError, find_scenario, load_scenario,
-                              shipped_scenarios)
+from scenarios.schema import MAX_DURATION_S, Scenario, ScenarioError, find_scenario, load_scenario, shipped_scenarios
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 DEFAULT_SWEEP = "paper_sweep"
@@ -124,8 +123,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 def _cold_kernels() -> bool:
     """Whether a kernel of the plant's or the app's shared modules has no numba cache entry (docs/performance.md)."""
     from offboard.flight.warm_up import SHARED_KERNEL_MODULES
-    from sitl_plant.warm_up import KERNEL_MODULES
     from sitl_plant.vehicle import jit
+    from sitl_plant.warm_up import KERNEL_MODULES
     return not all(map(jit.is_cached, jit.kernels((*KERNEL_MODULES, *SHARED_KERNEL_MODULES))))
 
 

@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from offboard.flight.core.flight_types import Cause, FlightOutcome, FlightSetup
-from offboard.flight.app import fly, open_connection
 from offboard.controllers.registry import make_controller
+from offboard.flight.app import fly, open_connection
+from offboard.flight.core.flight_types import Cause, FlightOutcome, FlightSetup
 from offboard.flight.core.setpoints import SetpointMode
 from offboard.flight.core.summary import TrackLog
 from offboard.trajectories.segments import WithTakeoff

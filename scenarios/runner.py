@@ -33,9 +33,9 @@ from pathlib import Path
 from mavlink_bridge.transport import free_udp_ports
 from offboard.cli.children import spawn_async
 from scenarios.criteria import evaluate
+from scenarios.files import dumps_toml, versions, write_atomic, write_json
 from scenarios.flight import FlightPlan, flight_plan
 from scenarios.ground_station import GroundStation, VehicleWatch
-from scenarios.files import dumps_toml, versions, write_atomic, write_json
 from scenarios.report import run_index_markdown, write_flight_result
 from scenarios.schema import Scenario
 

@@ -37,10 +37,10 @@ from pathlib import Path
 from sitl_plant.config import ConfigError, config_from_dict, section
 from sitl_plant.disturbances import Disturbance, disturbance_from_dict
 from sitl_plant.impairments import LinkImpairments
-from sitl_plant.vehicle.params import ParamsError, VehicleParams, load_vehicle
 from sitl_plant.sensors import ImuNoise
-from sitl_plant.vehicle.tomlfile import number_in, read_toml
 from sitl_plant.uncertainty import UNCERTAIN_NAMES, apply_uncertainty, sample_uncertainty
+from sitl_plant.vehicle.params import ParamsError, VehicleParams, load_vehicle
+from sitl_plant.vehicle.tomlfile import number_in, read_toml
 
 KINDS = ("flight", "sweep")
 CLOCKS = ("lockstep", "realtime")
@@ -449,8 +449,8 @@ def scenario_from_dict(data: dict, source: str, base_dir: Path = Path("."), defa
 
 def _load(source: str, key: str, fn):
     """Run a loader of another package; its one-line error becomes `source: key: its message`."""
-    from offboard.controllers.registry import UnknownControllerError
     from offboard.controllers.gains import GainsError
+    from offboard.controllers.registry import UnknownControllerError
     from offboard.trajectories.common import TrajectoryError
     try:
         return fn()

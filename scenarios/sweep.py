@@ -107,11 +107,10 @@ def chunks(grid: Grid) -> list[Chunk]:
 def warm_kernels() -> None:
     """Load every controller's and the plant's numba kernels once (engine.warm: once per worker)."""
     from offboard.controllers.registry import make_controller
-    from offboard.sim.simulate import simulate
+    from offboard.sim.simulate import KERNEL_MODULES, simulate
     from offboard.trajectories.spec import from_spec
-    from sitl_plant.vehicle.params import load_vehicle
-    from offboard.sim.simulate import KERNEL_MODULES
     from sitl_plant.vehicle import jit
+    from sitl_plant.vehicle.params import load_vehicle
     nominal = load_vehicle("os4")
     controllers = [make_controller(name, nominal) for name in CONTROLLER_LABELS]
     modules = (*sorted({type(c).__module__ for c in controllers}), *KERNEL_MODULES)

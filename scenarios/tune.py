@@ -103,13 +103,13 @@ class Task:
 def evaluate(task: Task) -> dict:
     """Fly `task` (every seed on every trajectory, one simulate batch per trajectory) and score it: {"objective",
     "feasible", "pos_rms_m" (per flight), "diverged" (count), "saturated_s" (mean)}."""
-    from offboard.controllers.registry import make_controller
     from offboard.controllers.gains import GainsError
+    from offboard.controllers.registry import make_controller
     from offboard.sim.protocol import get_protocol
     from offboard.sim.simulate import simulate
     from offboard.trajectories.spec import from_spec
-    from sitl_plant.vehicle.params import load_vehicle
     from sitl_plant.uncertainty import sample_uncertainty
+    from sitl_plant.vehicle.params import load_vehicle
 
     nominal = load_vehicle(task.vehicle)
     try:
@@ -161,8 +161,8 @@ def feasible_overrides(controller: str, overrides: dict, nominal, gains=None) ->
         out.update(lambda1_max=math.floor(cap1 * 100) / 100, lambda2_max=math.floor(cap2 * 100) / 100)
         if max(g.lambda1_0) > out["lambda1_max"] or max(g.lambda2_0) > out["lambda2_max"]:
             return None
-    from offboard.controllers.registry import make_controller
     from offboard.controllers.gains import GainsError
+    from offboard.controllers.registry import make_controller
     try:
         make_controller(controller, nominal, gains, **out)     # the gain file's own rules (se3i: Routh)
     except GainsError:
@@ -348,6 +348,7 @@ def add_parser(sub, positive_int) -> None:
 
 def cmd_tune(args, evaluate_many: Callable = evaluate_many) -> int:
     import sys
+
     from offboard.controllers.gains import GainsError
     from offboard.sim.protocol import ProtocolError, get_protocol
     out = args.out or Path(__file__).resolve().parents[1] / "offboard" / "controllers" / "gains" / "tuned" / f"{args.controller}.toml"

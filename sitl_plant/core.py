@@ -19,26 +19,23 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import common as M
 
 from mavlink_bridge.px4 import Px4Mode
-from sitl_plant import commander as cmd
-from sitl_plant import setpoints
+from sitl_plant import commander as cmd, setpoints
+from sitl_plant.battery import Battery
 from sitl_plant.config import PlantConfig
 from sitl_plant.flight_tasks import FlightTasks
 from sitl_plant.land_detector import LandDetector
-from sitl_plant.model import IDX_P, IDX_Q, Plant, resting_state
+from sitl_plant.model import IDX_P, IDX_Q, IDX_U, Plant, resting_state
 from sitl_plant.onboard import CONTROL_PERIOD_S, IDLE, OnboardController
 from sitl_plant.params_protocol import ParamStore, commander_params, gains
 from sitl_plant.vehicle.px4_control import (AttitudeGains, PositionGains, Px4ControlError, RateGains,
                                             hover_thrust_normalised)
 from sitl_plant.vehicle.rotations import yaw_from_quat
-
-if TYPE_CHECKING:
-    from sitl_plant.battery import Battery
 
 # A state beyond float32 (MAVLink's float fields) is as broken as a NaN: MAVLink could not even carry it.
 FLOAT32_MAX = float(np.finfo(np.float32).max)
@@ -56,7 +53,7 @@ class PlantHook(Protocol):
         """Every STATUSTEXT and mode change."""
 
     def attach_battery(self, battery: Battery) -> None:
-        """Once, before the first step: the server's battery, advanced before the hooks' `on_step`. Default:
+        """Once, when the core is built: the vehicle's battery, advanced before the hooks' `on_step`. Default:
         not recorded."""
 
 
@@ -82,6 +79,10 @@ class VehicleCore:
                    "MPC_THR_HOVER": hover_thrust_normalised(self.params)}
         self.param_store = ParamStore({**initial, **config.params})
         values = self.param_store.values
+        self.battery = Battery(values, self.params)   # advanced after every physics chunk, before the hooks
+        self.advances = 0                             # physics chunks so far (a telemetry snapshot's age)
+        for hook in self.hooks:                       # the ground-truth logger records it
+            hook.attach_battery(self.battery)
         self.commander = cmd.Commander(commander_params(values))
         self.onboard = self.new_onboard()
         self.tasks = FlightTasks(**_task_params(values))
@@ -178,6 +179,8 @@ class VehicleCore:
         # Plant.on_ground() for vehicle 0 with the ground on (always, here), without its array operations.
         landed = self.land_detector.update(t, self.plant.x[0, 2] <= 0.0)
         self.report(self.commander.handle(t, _TICK_LANDED if landed else _TICK_IN_AIR))
+        self.advances += 1
+        self.battery.update(t, self.plant.x[0, IDX_U])
         for hook in self.hooks:
             hook.on_step(t, self.plant)
 

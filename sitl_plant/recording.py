@@ -16,8 +16,8 @@ from sitl_plant.core import PlantHook
 from sitl_plant.model import O_D2, O_THRUST, Plant
 from sitl_plant.vehicle.params import VehicleParams
 from sitl_plant.vehicle.recording import (DEFAULT_PLANT_RATE_HZ, PLANT_BATTERY, PLANT_EVENTS, PLANT_WIDTH, Decimator,
-                                          RowBuffer, Send, log_event, log_plant_statics, log_series_names,
-                                          open_stream, plant_sends, send_scalar, time_columns)
+                                          RowBuffer, Send, log_event, log_plant_statics, log_series_names, open_stream,
+                                          plant_sends, send_scalar, time_columns)
 from sitl_plant.vehicle.recording_plan import RecordingError, staging_path
 
 

@@ -46,17 +46,15 @@ from mavlink_bridge import messages, px4
 from mavlink_bridge.link import Link, LinkEvent
 from mavlink_bridge.signing import Signer, SigningStreams, load_key
 from mavlink_bridge.transport import Partner, UdpEndpoint
-from sitl_plant import commander as cmd
-from sitl_plant import setpoints, telemetry, warm_up
-from sitl_plant.battery import Battery
+from sitl_plant import commander as cmd, setpoints, telemetry, warm_up
 from sitl_plant.command_intake import commander_event, mavlink_command
-from sitl_plant.missions import MissionStore
 from sitl_plant.config import PlantConfig
 from sitl_plant.core import PlantHook, VehicleCore
 from sitl_plant.faults import FaultInjector
 from sitl_plant.ftp import ftp_reply
 from sitl_plant.impairments import Impairer
-from sitl_plant.model import IDX_P, IDX_Q, IDX_U, IDX_V, IDX_W, Plant
+from sitl_plant.missions import MissionStore
+from sitl_plant.model import IDX_P, IDX_Q, IDX_V, IDX_W
 from sitl_plant.sensors import Sensors
 from sitl_plant.vehicle import jit
 from sitl_plant.vehicle.recording_plan import staging_path
@@ -146,12 +144,9 @@ class PlantServer:
         self.stats = ServerStats()
         seeds = config.seeds()
         self.nominal = config.nominal_params()
-        self.core = VehicleCore(config, self._reply, hooks=(_SnapshotInvalidator(self),) + tuple(hooks))
+        self.core = VehicleCore(config, self._reply, hooks=hooks)
         self.params, self.plant, self.commander = self.core.params, self.core.plant, self.core.commander
-        self.param_store = self.core.param_store
-        self.battery = Battery(self.param_store.values, self.params)     # advanced by _SnapshotInvalidator
-        for hook in hooks:                                              # the ground-truth logger records it
-            hook.attach_battery(self.battery)
+        self.param_store, self.battery = self.core.param_store, self.core.battery
         self._u_max = self.params.motor_speed_max_rad_s
         self.faults = FaultInjector(config.faults.sensor) if config.faults.sensor else None
         self.steps_per_tick, self.tick_s = self.core.steps_per_tick, self.core.tick_s
@@ -165,6 +160,7 @@ class PlantServer:
         self._client_seen = False                    # a datagram came in on the offboard link
         self.orphaned: str | None = None             # why the orphan watch stopped the plant
         self._snapshot: telemetry.Snapshot | None = None
+        self._snapshot_advance = -1                  # core.advances when it was built
         self._imu_cache: tuple[float, object] | None = None
         self._last_odometry_t = -1.0
         # lockstep
@@ -323,7 +319,8 @@ class PlantServer:
     # --- telemetry -----------------------------------------------------------------------------------------------
     def snapshot(self) -> telemetry.Snapshot:
         """The state in MAVLink frames at the current time (cached until the next physics step or state change)."""
-        if self._snapshot is None:
+        if self._snapshot is None or self._snapshot_advance != self.core.advances:
+            self._snapshot_advance = self.core.advances
             self._snapshot = telemetry.Snapshot(self.plant.t, self.plant.x[0], self.commander, self.config.home,
                                                 self._imu_sample, self.core.onboard.attitude_sp, self._errors_comm,
                                                 self._load_permille, self.battery.state(),
@@ -636,18 +633,6 @@ def _impairer_stats(imp: Impairer | None) -> dict[str, int]:
 def _param_id(raw) -> str:
     text = raw.decode("ascii", "replace") if isinstance(raw, bytes) else str(raw)
     return text.split("\0", 1)[0]
-
-
-class _SnapshotInvalidator(PlantHook):
-    """The core's first hook: a physics advance makes the server's telemetry snapshot stale and moves the
-    battery on (before the other hooks, so a recorder sees the battery at the same instant)."""
-
-    def __init__(self, server: PlantServer) -> None:
-        self._server = server
-
-    def on_step(self, t: float, plant: Plant) -> None:
-        self._server._snapshot = None
-        self._server.battery.update(t, plant.x[0, IDX_U])
 
 
 

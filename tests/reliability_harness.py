@@ -24,11 +24,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
+from plant_harness import free_udp_ports  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
-from plant_harness import free_udp_ports  # noqa: E402
-from scenarios.files import dumps_toml  # noqa: E402
 from offboard.cli.children import spawn
+from scenarios.files import dumps_toml  # noqa: E402
 
 M = mavutil.mavlink
 REPO = Path(__file__).resolve().parents[1]

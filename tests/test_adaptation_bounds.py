@@ -5,15 +5,15 @@ import math
 import numpy as np
 import pytest
 
-from offboard.controllers.registry import make_controller
 from offboard.controllers.gain_checks import lambda_max_lag_limited
 from offboard.controllers.gains import load_gains
+from offboard.controllers.registry import make_controller
 from offboard.sim.sensors import SensorConfig
 from offboard.sim.simulate import simulate
 from offboard.trajectories.spec import from_spec
 from sitl_plant.disturbances import paper_sinusoid
-from sitl_plant.vehicle.params import load_vehicle
 from sitl_plant.uncertainty import sample_uncertainty
+from sitl_plant.vehicle.params import load_vehicle
 
 NOMINAL = load_vehicle("os4")
 

@@ -3,13 +3,12 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from hypothesis import given, settings, strategies as st
 
-from offboard.controllers.registry import make_controller
 from offboard.controllers.amrise import AdaptiveMrise, Mrise, thrust_attitude
 from offboard.controllers.base import Estimate, Reference
 from offboard.controllers.gains import load_gains
+from offboard.controllers.registry import make_controller
 from offboard.sim.simulate import simulate
 from offboard.trajectories.analytic import Helix
 from sitl_plant.vehicle.params import load_vehicle

@@ -11,12 +11,12 @@ import subprocess
 import sys
 
 import numpy as np
+from plant_harness import REPO, PlantProcess
+from test_offboard_flight import finish, offboard, wait_line
 
 from offboard.flight.core.flight_types import EXIT_OK
-from plant_harness import REPO, PlantProcess
 from sitl_plant import model
 from sitl_plant.vehicle import jit, rotations
-from test_offboard_flight import finish, offboard, wait_line
 
 CHILD = """
 import numpy as np
@@ -66,6 +66,7 @@ def test_two_lines_written_at_once_are_both_read_before_the_deadline():
     """A cold plant prints "compiled ..." and its banner back to back, then nothing: the harness's line reader must
     return the second line although select() sees no more output (a buffered readline() kept it and timed out)."""
     import time
+
     from plant_harness import read_line
     child = subprocess.Popen([sys.executable, "-c", "import sys, time; sys.stderr.write('compiled x\\nsitl-plant y\\n');"
                               " sys.stderr.flush(); time.sleep(30)"], stderr=subprocess.PIPE, text=True)

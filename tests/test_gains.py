@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from offboard.controllers.registry import make_controller
 from offboard.controllers.gain_checks import _max_real, check_gains, uncertainty_bounds, violations
 from offboard.controllers.gains import AmriseGains, GainsError, load_gains
+from offboard.controllers.registry import make_controller
 from sitl_plant.vehicle.params import load_vehicle
 
 REPO = Path(__file__).resolve().parents[1]

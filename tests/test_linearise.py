@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 
 from offboard.analysis.linearise import HoverLoop, hover_reference, linearise
-from offboard.controllers.registry import make_controller
 from offboard.controllers.gains import load_gains
+from offboard.controllers.registry import make_controller
 from offboard.sim.simulate import simulate
 from sitl_plant.vehicle.params import load_vehicle
 

@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from offboard.flight.core.control_step import CONTROL_DT_MAX_S, ControlStep
-from offboard.flight.warm_up import warm_up
-from offboard.controllers.registry import CONTROLLERS, make_controller
 from offboard.controllers.base import Controller, Estimate
+from offboard.controllers.registry import CONTROLLERS, make_controller
+from offboard.flight.core.control_step import CONTROL_DT_MAX_S, ControlStep
 from offboard.flight.core.guard import GuardLimits
 from offboard.flight.core.sequencer import FlightPlan, Phase, SetpointKind
 from offboard.flight.core.setpoints import SetpointMode
+from offboard.flight.warm_up import warm_up
 from offboard.trajectories.segments import WithTakeoff
 from offboard.trajectories.spec import from_spec
 from sitl_plant.vehicle.params import load_vehicle

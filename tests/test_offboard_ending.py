@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from mavlink_bridge import mavlink
-from offboard.controllers.registry import make_controller
 from offboard.controllers.base import Estimate
+from offboard.controllers.registry import make_controller
 from offboard.flight.core.ending import Ending, internal_error
 from offboard.flight.core.flight_types import Cause, FlightError, FlightSetup
-from offboard.flight.link_setup import COMMAND_ATTEMPTS, LOCKSTEP_COMMAND_ATTEMPTS, command_attempts, telemetry_requests
 from offboard.flight.core.takeoff import prepare_reference
+from offboard.flight.link_setup import COMMAND_ATTEMPTS, LOCKSTEP_COMMAND_ATTEMPTS, command_attempts, telemetry_requests
 from offboard.trajectories.spec import from_spec
 from sitl_plant.vehicle.params import load_vehicle
 

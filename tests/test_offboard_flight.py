@@ -16,10 +16,11 @@ import time
 from pathlib import Path
 
 import pytest
-
-from offboard.flight.core.flight_types import (EXIT_INTERRUPTED, EXIT_LOST, EXIT_NO_VEHICLE, EXIT_OK, EXIT_REFUSED, EXIT_USAGE)
 from plant_harness import LAND, M, PlantProcess, free_udp_ports, heartbeat, read_line
 from test_simulate import HELIX_RMS_BOUND_M
+
+from offboard.flight.core.flight_types import (EXIT_INTERRUPTED, EXIT_LOST, EXIT_NO_VEHICLE, EXIT_OK, EXIT_REFUSED,
+                                               EXIT_USAGE)
 
 REPO = Path(__file__).resolve().parents[1]
 HANG_S = 120.0          # bounds a wait for a process that hangs; never a timing assertion

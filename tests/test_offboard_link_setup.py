@@ -12,7 +12,7 @@ from mavlink_bridge import mavlink
 from offboard.flight import link_setup
 from offboard.flight.core.flight_types import Cause, FlightError
 from offboard.flight.link_setup import (LOCKSTEP_KICK_AFTER_S, TELEMETRY_TIMEOUT_S, UNUSED_STREAMS, request_telemetry,
-                                 wait_for_telemetry, wait_for_vehicle)
+                                        wait_for_telemetry, wait_for_vehicle)
 
 INTERVAL = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
 

@@ -13,9 +13,9 @@ from mavlink_bridge.px4 import Px4Mode
 from offboard.flight.core.estimator import Estimator
 from offboard.flight.core.flight_types import Cause
 from offboard.flight.core.intake import TelemetryIntake
-from offboard.flight.link_watch import LinkTimes, LinkWatch
 from offboard.flight.core.sequencer import Phase, VehicleStatus
 from offboard.flight.core.supervisor import TAKEOVER_CONFIRM_S, Finding, LinkSupervisor, Verdict
+from offboard.flight.link_watch import LinkTimes, LinkWatch
 
 G = 9.81
 

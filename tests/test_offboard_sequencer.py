@@ -7,8 +7,8 @@ import pytest
 
 from mavlink_bridge import mavlink, messages, px4
 from mavlink_bridge.px4 import Px4Mode
-from offboard.flight.core.sequencer import (SETPOINT_OF_PHASE, FlightPlan, Phase, SetpointKind, ShutdownStep, VehicleStatus,
-                                shutdown_plan, start_refusal, type_refusal)
+from offboard.flight.core.sequencer import (SETPOINT_OF_PHASE, FlightPlan, Phase, SetpointKind, ShutdownStep,
+                                            VehicleStatus, shutdown_plan, start_refusal, type_refusal)
 
 ON_GROUND, IN_AIR = mavlink.MAV_LANDED_STATE_ON_GROUND, mavlink.MAV_LANDED_STATE_IN_AIR
 

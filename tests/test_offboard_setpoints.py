@@ -10,8 +10,8 @@ from mavlink_bridge import Link, mavlink
 from offboard.controllers.base import Command
 from offboard.flight.core.setpoints import NonFiniteCommand, SetpointEncoder, SetpointMode
 from sitl_plant import setpoints as plant_setpoints
-from sitl_plant.vehicle.mixer import Mixer
 from sitl_plant.onboard import SP_CONTROLS, SP_RATES, SP_THRUST
+from sitl_plant.vehicle.mixer import Mixer
 from sitl_plant.vehicle.params import load_vehicle
 
 NOMINAL = load_vehicle("os4")

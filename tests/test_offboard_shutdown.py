@@ -19,8 +19,8 @@ from offboard.flight.core.ending import Ending
 from offboard.flight.core.flight_types import Cause, FlightError
 from offboard.flight.core.outcome import OutcomeJudge
 from offboard.flight.core.sequencer import Phase, VehicleStatus
-from offboard.flight.shutdown import AUTO_LAND_PARAMS, Shutdown, emergency_land
 from offboard.flight.core.summary import FlightSummary
+from offboard.flight.shutdown import AUTO_LAND_PARAMS, Shutdown, emergency_land
 
 SET_MODE, NAV_LAND, ARM_DISARM = (mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_NAV_LAND,
                                   mavlink.MAV_CMD_COMPONENT_ARM_DISARM)

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from mavlink_bridge.link import LinkStats
-from offboard.flight.core.control_step import LoopStats
-from offboard.controllers.registry import make_controller
 from offboard.controllers.base import Command, Estimate
 from offboard.controllers.metrics import TrackingMetrics
-from offboard.sim.simulate import SimulationError, simulate
+from offboard.controllers.registry import make_controller
+from offboard.flight.core.control_step import LoopStats
 from offboard.flight.core.summary import FlightSummary, TrackLog, finish_summary
+from offboard.sim.simulate import SimulationError, simulate
 from offboard.trajectories.spec import from_spec
 from sitl_plant.vehicle.params import load_vehicle
 

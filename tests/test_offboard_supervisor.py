@@ -7,9 +7,9 @@ import dataclasses
 import pytest
 
 from mavlink_bridge.px4 import Px4Mode
-from offboard.flight.core.supervisor import (GROUND_SILENCE_S, HEARTBEAT_LOST_S, SILENCE_LOST_S,
-                                 TAKEOVER_CONFIRM_S, TELEMETRY_LOST_S, TELEMETRY_STALE_S, HeartbeatGate,
-                                 LinkObservation, LinkSupervisor, Verdict)
+from offboard.flight.core.supervisor import (GROUND_SILENCE_S, HEARTBEAT_LOST_S, SILENCE_LOST_S, TAKEOVER_CONFIRM_S,
+                                             TELEMETRY_LOST_S, TELEMETRY_STALE_S, HeartbeatGate, LinkObservation,
+                                             LinkSupervisor, Verdict)
 
 
 def seen(now: float, armed: bool = True, **changes) -> LinkObservation:

@@ -8,8 +8,8 @@ import subprocess
 import sys
 
 import pytest
-
 from plant_harness import REPO, PlantProcess, free_udp_ports
+
 from sitl_plant.cli import _parser, _with_flags, main
 from sitl_plant.config import ConfigError, PlantConfig, config_from_dict, load_config
 from sitl_plant.server import PlantServer
@@ -124,8 +124,9 @@ def test_bad_recording_flags_are_one_line_exit_2(args, expected):
 
 def test_log_writes_the_plants_part_with_its_recording_id(tmp_path):
     """The part a flight's app merges: complete once the plant has stopped, with the id it was given."""
-    from offboard.logs.rrd import verify
     from rerun.chunk import RrdReader
+
+    from offboard.logs.rrd import verify
     part = tmp_path / "flight.plant.rrd"
     with PlantProcess(tmp_path, "--log", str(part), "--recording-id", "flight-7") as plant:
         rc, _, err = plant.stop()

@@ -3,7 +3,6 @@ NAK and chunked STATUSTEXT, first as pure functions, then with pymavlink's mavut
 plant's ground-station link, the plant a real process on real UDP."""
 from __future__ import annotations
 
-
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 from offboard.controllers.base import Estimate, Reference
-from offboard.controllers.px4_cascade import Px4Cascade, Px4CascadeGains, make_px4_cascade
 from offboard.controllers.gains import GainsError
-from sitl_plant.vehicle.mixer import Mixer
+from offboard.controllers.px4_cascade import Px4Cascade, Px4CascadeGains, make_px4_cascade
 from sitl_plant.model import Plant, hover_state
+from sitl_plant.vehicle.mixer import Mixer
 from sitl_plant.vehicle.params import load_vehicle
 from sitl_plant.vehicle.px4_control import (AttitudeGains, AttitudeLoop, PositionGains, PositionLoop, Px4ControlError,
                                             RateGains, RateLoop, hover_thrust_normalised)

@@ -13,10 +13,10 @@ import math
 import numpy as np
 import pytest
 
-from offboard.controllers.registry import make_controller
 from offboard.controllers.rate_path import rate_lag_coefficients, rate_lag_s
-from offboard.sim.sensors import SensorConfig, Sensors
+from offboard.controllers.registry import make_controller
 from offboard.flight.core.setpoints import SetpointEncoder, SetpointMode
+from offboard.sim.sensors import SensorConfig, Sensors
 from offboard.sim.simulate import initial_state
 from offboard.trajectories.spec import from_spec
 from sitl_plant.model import Plant, hover_state

@@ -5,17 +5,17 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from offboard.controllers.registry import make_controller
 from offboard.controllers.amrise import AdaptiveMrise
 from offboard.controllers.gains import load_gains
+from offboard.controllers.registry import make_controller
 from offboard.logs.recorder import FlightRecorder, sample_path
 from offboard.logs.rrd import timed_rows, verify
 from offboard.sim.sensors import SensorConfig, Sensors
 from offboard.sim.simulate import initial_state
 from offboard.trajectories.analytic import Helix
 from sitl_plant.model import Plant
-from sitl_plant.vehicle.params import load_vehicle
 from sitl_plant.recording import PlantRecorder
+from sitl_plant.vehicle.params import load_vehicle
 from sitl_plant.vehicle.recording import (APP_ONLY_RATE, FLUSH_ROWS, PLANT_RATE, SIGNAL_RATE, TICK_RATE, RecordingError,
                                           entity_table)
 

@@ -7,14 +7,14 @@ from rerun.chunk import RrdReader
 
 from offboard.controllers.amrise import AdaptiveMrise
 from offboard.controllers.gains import load_gains
-from offboard.sim.record import log_sim_result
 from offboard.logs.rrd import timed_rows, verify
+from offboard.sim.record import log_sim_result
 from offboard.sim.simulate import simulate
 from offboard.trajectories.analytic import Helix
 from sitl_plant.disturbances import Disturbance, StepTerm
 from sitl_plant.vehicle.params import load_vehicle
 from sitl_plant.vehicle.recording import (NOT_IN_SIMULATE, ONCE, PLANT_RATE, SIGNAL_RATE, TICK_RATE, RecordingError,
-                                  entity_table)
+                                          entity_table)
 
 DURATION_S, CONTROL_DT, SIGNALS_EVERY = 1.0, 0.004, 5
 D1_N = (0.3, -0.2, 0.1)

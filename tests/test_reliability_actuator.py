@@ -12,14 +12,14 @@ from __future__ import annotations
 import math
 
 import pytest
+from reliability_harness import FAST_LAND, start_flight
 
 from offboard.controllers.registry import make_controller
 from offboard.sim.simulate import simulate
 from offboard.trajectories.spec import from_spec
-from reliability_harness import FAST_LAND, start_flight
 from sitl_plant import disturbances
-from sitl_plant.vehicle.params import load_vehicle
 from sitl_plant.uncertainty import sample_uncertainty
+from sitl_plant.vehicle.params import load_vehicle
 
 EFFECTIVENESS = (1.0, 1.0, 1.0, 0.7)
 FAULT_T0_S = 5.0

@@ -16,10 +16,10 @@ import sys
 
 import numpy as np
 import pytest
+from reliability_harness import FAST_LAND, REPO, start_flight
 
 from offboard.controllers.base import Estimate, Reference
 from offboard.flight.core.guard import DivergenceGuard, GuardError, GuardLimits
-from reliability_harness import FAST_LAND, REPO, start_flight
 
 EXIT_DIVERGED = 6
 

@@ -19,9 +19,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from reliability_harness import FAST_LAND, REPO, start_flight
 
 from offboard.flight.core.flight_types import EXIT_DIVERGED, EXIT_GROUND, EXIT_LOST, EXIT_OK
-from reliability_harness import FAST_LAND, REPO, start_flight
 
 FLOOD_RATE_HZ = 50_000           # junk datagrams per second per target (issue 17's figure)
 FLOOD_S = 5.0

@@ -21,16 +21,15 @@ import threading
 import time
 from pathlib import Path
 
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from hypothesis import given, settings, strategies as st
+from plant_harness import free_udp_ports
+from reliability_harness import FAST_LAND, HANG_S, App, GroundStation, Plant
 
 from mavlink_bridge import messages as mm
-from offboard.flight.core.flight_types import EXIT_INTERRUPTED
 from mavlink_bridge.codec import mavlink as C
 from mavlink_bridge.link import MAX_DATAGRAM_LEN, Link
 from mavlink_bridge.signing import Signer, now_timestamp
-from plant_harness import free_udp_ports
-from reliability_harness import FAST_LAND, HANG_S, App, GroundStation, Plant
+from offboard.flight.core.flight_types import EXIT_INTERRUPTED
 
 N_FUZZ = 100_000
 # A burst, then wait until the receiver has read it: the kernel charges a loopback datagram about 1.3 KB plus twice

@@ -14,12 +14,12 @@ import socket
 import time
 
 import pytest
+from reliability_harness import FAST_LAND, start_flight
+from test_reliability_security import _can_raw, spoof
 
 from mavlink_bridge import messages as mm
 from mavlink_bridge.codec import mavlink as C
 from mavlink_bridge.link import Link
-from reliability_harness import FAST_LAND, start_flight
-from test_reliability_security import _can_raw, spoof
 
 LOITER = (3 << 24) | (4 << 16)         # AUTO.LOITER
 

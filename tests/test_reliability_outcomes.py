@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import re
 
-from offboard.flight.core.flight_types import EXIT_GROUND, EXIT_OK, EXIT_REFUSED
 from reliability_harness import App, start_flight
+
+from offboard.flight.core.flight_types import EXIT_GROUND, EXIT_OK, EXIT_REFUSED
 
 HOVER = ["--trajectory", "hover:z=2", "--duration", "10"]
 TOUCHDOWN = re.compile(r"touchdown: ([\d.]+) m/s descent")

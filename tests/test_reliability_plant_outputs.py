@@ -17,9 +17,9 @@ import time
 from pathlib import Path
 
 import pytest
+from reliability_harness import HANG_S, REPO, Lines, _env, free_udp_ports
 
 from offboard.logs.rrd import verify
-from reliability_harness import HANG_S, REPO, Lines, _env, free_udp_ports
 
 OLD_LOG, OLD_STATS = b"an earlier recording, worth keeping", b'{"earlier": "statistics"}'
 

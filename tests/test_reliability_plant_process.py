@@ -19,11 +19,11 @@ import time
 from pathlib import Path
 
 import pytest
+from reliability_harness import HANG_S, Plant
 
 from mavlink_bridge import messages as mm
 from mavlink_bridge.link import Link
 from offboard.logs.rrd import verify
-from reliability_harness import HANG_S, Plant
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -15,10 +15,10 @@ import math
 import re
 
 import pytest
+from reliability_harness import FAST_LAND, in_pairs, start_flight
 
 from mavlink_bridge import messages as mm
 from offboard.flight.core.estimator import ACCEL_RANGE_M_S2, Estimator
-from reliability_harness import FAST_LAND, in_pairs, start_flight
 
 NAN, INF = math.nan, math.inf
 FAULT_T0_S = 8.0               # plant time [s]: the hover's trajectory phase starts at about 5-6 s

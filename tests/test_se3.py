@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from offboard.controllers.base import Estimate, Reference
-from offboard.controllers.se3 import Se3, Se3Gains, desired_attitude
 from offboard.controllers.gains import GainsError
+from offboard.controllers.se3 import Se3, Se3Gains, desired_attitude
 from offboard.trajectories.analytic import Helix
 from sitl_plant.vehicle.mixer import Mixer
 from sitl_plant.vehicle.params import load_vehicle

@@ -11,8 +11,8 @@ from offboard.sim.sensors import SensorConfig
 from offboard.sim.simulate import SimulationError, simulate
 from offboard.trajectories.analytic import Helix, Hover
 from sitl_plant import disturbances
-from sitl_plant.vehicle.params import load_vehicle
 from sitl_plant.uncertainty import sample_uncertainty
+from sitl_plant.vehicle.params import load_vehicle
 
 REPO = Path(__file__).resolve().parents[1]
 NOMINAL = load_vehicle("os4")

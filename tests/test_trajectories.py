@@ -8,13 +8,11 @@ import numpy as np
 import pytest
 
 from offboard.trajectories.analytic import FigureEight, Helix, Hover
-from offboard.trajectories.minsnap import MinimumSnap
+from offboard.trajectories.common import TrajectoryError, eval_scaled, make_reference, reference_stack
+from offboard.trajectories.minsnap import MinimumSnap, min_derivative_spline
 from offboard.trajectories.segments import PolynomialSegment, WithTakeoff, landing_segment
-from offboard.trajectories.common import TrajectoryError
 from offboard.trajectories.spec import from_spec
 from offboard.trajectories.waypoints import load_waypoints
-from offboard.trajectories.common import eval_scaled, make_reference, reference_stack
-from offboard.trajectories.minsnap import min_derivative_spline
 
 # Central differences with step H: truncation error h^2/6 max|f'''| of the differentiated quantity, which for
 # every trajectory here is below ~1e-7 (helix: 3 w^6 H^2 / 6 ~ 5e-9), while rounding adds ~eps |f| / H ~ 1e-11.

@@ -6,8 +6,8 @@ import pytest
 
 from offboard.controllers.registry import make_controller
 from scenarios import mrise_space
-from scenarios.tune import (SPACES, TRAIN_SEEDS, Task, evaluate, feasible_overrides, space_overrides, start_point,
-                            tune, write_tuned)
+from scenarios.tune import (SPACES, TRAIN_SEEDS, Task, evaluate, feasible_overrides, space_overrides, start_point, tune,
+                            write_tuned)
 from sitl_plant.vehicle.params import load_vehicle
 
 NOMINAL = load_vehicle("os4")

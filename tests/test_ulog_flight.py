@@ -251,9 +251,9 @@ def test_a_recording_without_the_plants_part_gives_a_ulog_without_ground_truth(t
     from offboard.controllers.amrise import AdaptiveMrise
     from offboard.controllers.gains import load_gains
     from offboard.logs.recorder import FlightRecorder
+    from offboard.logs.ulog.export import export_ulog
     from offboard.sim.sensors import SensorConfig, Sensors
     from offboard.trajectories.analytic import Hover
-    from offboard.logs.ulog.export import export_ulog
     from sitl_plant.model import Plant, hover_state
 
     params = load_vehicle("os4")

@@ -11,12 +11,12 @@ import pytest
 
 from offboard.controllers.amrise import AdaptiveMrise
 from offboard.controllers.gains import load_gains
+from offboard.logs.ulog import topics as tp
+from offboard.logs.ulog.writer import ULogWriter
 from offboard.sim.simulate import simulate
 from offboard.trajectories.common import TrajectoryError
 from offboard.trajectories.segments import WithTakeoff
 from offboard.trajectories.spec import from_spec
-from offboard.logs.ulog import topics as tp
-from offboard.logs.ulog.writer import ULogWriter
 from sitl_plant.vehicle.params import load_vehicle
 
 SITL = Path(__file__).resolve().parents[1] / "tests" / "data" / "px4-ulog" / "sample_px4_events.ulg"

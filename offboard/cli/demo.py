@@ -29,13 +29,14 @@ from pathlib import Path
 
 from mavlink_bridge.px4 import GCS_LOCAL_PORT, GCS_REMOTE_PORT, OFFBOARD_LOCAL_PORT, OFFBOARD_REMOTE_PORT
 from mavlink_bridge.transport import free_udp_ports
-from offboard.flight.core.flight_types import (CONNECT_TIMEOUT_S, EXIT_NO_VEHICLE, EXIT_USAGE, FlightOutcome, FlightSetup, LoopStats)
-from offboard.flight.app import fly, open_connection
-from offboard.flight.warm_up import kernel_modules, warm_up
 from offboard.cli.children import spawn_async
 from offboard.cli.fly import (Console, add_flight_options, check_recording_space, flight_setup, make_recorder,
-                                 recording_plan, report_outcome)
+                              recording_plan, report_outcome)
+from offboard.flight.app import fly, open_connection
+from offboard.flight.core.flight_types import (CONNECT_TIMEOUT_S, EXIT_NO_VEHICLE, EXIT_USAGE, FlightOutcome,
+                                               FlightSetup, LoopStats)
 from offboard.flight.core.summary import FlightSummary
+from offboard.flight.warm_up import kernel_modules, warm_up
 from sitl_plant.vehicle import jit
 
 DEMO_LOG = "flight.rrd"            # the recording the demo writes unless --log says otherwise or --no-log

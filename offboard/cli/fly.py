@@ -18,9 +18,9 @@ from typing import TextIO
 
 from mavlink_bridge import EndpointError, SigningKeyError, load_key, parse_endpoint
 from mavlink_bridge.px4 import OFFBOARD_REMOTE_PORT
-from offboard.flight.core.flight_types import CONNECT_TIMEOUT_S, FlightOutcome, FlightSetup
-from offboard.flight.app import fly
 from offboard.controllers.registry import CONTROLLERS, make_controller
+from offboard.flight.app import fly
+from offboard.flight.core.flight_types import CONNECT_TIMEOUT_S, FlightOutcome, FlightSetup
 from offboard.flight.core.guard import GuardError, GuardLimits
 from offboard.flight.core.setpoints import SetpointMode
 from offboard.trajectories.common import TrajectoryError

@@ -21,16 +21,16 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
-from offboard.flight.core.flight_types import EXIT_INTERRUPTED
-from offboard.controllers.registry import CONTROLLERS, UnknownControllerError, make_controller
 from offboard.cli.demo import add_demo_parser
 from offboard.cli.fly import FLIGHT_USER_ERRORS, add_fly_parser
 from offboard.controllers.gains import GainsError
 from offboard.controllers.metrics import MetricsError
+from offboard.controllers.registry import CONTROLLERS, UnknownControllerError, make_controller
+from offboard.flight.core.flight_types import EXIT_INTERRUPTED
+from offboard.logs.ulog.reading import UlogError
 from offboard.trajectories.common import TrajectoryError
 from offboard.trajectories.segments import WithTakeoff
 from offboard.trajectories.spec import from_spec
-from offboard.logs.ulog.reading import UlogError
 from sitl_plant.vehicle.params import DEFAULT_VEHICLE, ParamsError, load_vehicle
 from sitl_plant.vehicle.recording_plan import check_log_path
 
@@ -82,10 +82,9 @@ def _windows(duration: float, offset: float) -> tuple[tuple[float, float], ...]:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     from offboard.controllers.gain_checks import check_gains, violations
-    from offboard.sim.sensors import SensorConfig
-    from offboard.sim.simulate import KERNEL_MODULES as SIMULATE_KERNEL_MODULES
-    from offboard.sim.simulate import simulate
     from offboard.sim.inputs import disturbance_from_spec, true_vehicles
+    from offboard.sim.sensors import SensorConfig
+    from offboard.sim.simulate import KERNEL_MODULES as SIMULATE_KERNEL_MODULES, simulate
     from sitl_plant.vehicle import jit
     logging = args.log is not None or args.spawn
     if args.log is not None:

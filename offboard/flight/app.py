@@ -31,24 +31,24 @@ from mavlink_bridge.px4 import CLIENT_COMPID, CLIENT_SYSID, HEARTBEAT_PERIOD_S
 from offboard.flight.core.control_step import ControlStep, StepResult
 from offboard.flight.core.ending import Ending, internal_error
 from offboard.flight.core.estimator import Estimator
-from offboard.flight.core.flight_types import (EXIT_USAGE, Cause, FlightError, FlightHook, FlightOutcome,
-                                               FlightSetup, LoopStats, NullHook)
-from offboard.flight.warm_up import kernel_modules, warm_up
+from offboard.flight.core.flight_types import (EXIT_USAGE, Cause, FlightError, FlightHook, FlightOutcome, FlightSetup,
+                                               LoopStats, NullHook)
 from offboard.flight.core.intake import Sample, TelemetryIntake
-from offboard.flight.link_setup import request_telemetry, wait_for_telemetry, wait_for_vehicle
 from offboard.flight.core.link_stats import link_stats
-from offboard.flight.link_watch import LinkTimes, LinkWatch
 from offboard.flight.core.outcome import OutcomeJudge
-from offboard.flight.realtime_loop import fixed_rate_loop
-from offboard.flight.core.sequencer import (SETPOINT_OF_PHASE, FlightPlan, Phase, SetpointKind, VehicleStatus, start_refusal,
-                                type_refusal)
+from offboard.flight.core.sequencer import (SETPOINT_OF_PHASE, FlightPlan, Phase, SetpointKind, VehicleStatus,
+                                            start_refusal, type_refusal)
 from offboard.flight.core.setpoints import SetpointMode
-from offboard.flight.shutdown import BASE_MODE_CUSTOM, Shutdown, emergency_land
 from offboard.flight.core.summary import FlightSummary, finish_summary
 from offboard.flight.core.supervisor import TELEMETRY_LOST_S, LinkSupervisor
 from offboard.flight.core.takeoff import prepare_reference
 from offboard.flight.core.texts import TextFilter
+from offboard.flight.link_setup import request_telemetry, wait_for_telemetry, wait_for_vehicle
+from offboard.flight.link_watch import LinkTimes, LinkWatch
+from offboard.flight.realtime_loop import fixed_rate_loop
+from offboard.flight.shutdown import BASE_MODE_CUSTOM, Shutdown, emergency_land
 from offboard.flight.vehicle_commands import VehicleCommands
+from offboard.flight.warm_up import kernel_modules, warm_up
 from sitl_plant.vehicle import jit
 
 INTERRUPTS = ((signal.SIGINT, "Ctrl-C"), (signal.SIGTERM, "SIGTERM"), (signal.SIGHUP, "SIGHUP"))

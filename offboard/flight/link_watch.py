@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 from offboard.flight.core.flight_types import Cause
 from offboard.flight.core.intake import TelemetryIntake
 from offboard.flight.core.sequencer import Phase, VehicleStatus
-from offboard.flight.core.supervisor import (SUPERVISOR_PERIOD_S, Finding, HeartbeatGate, LinkObservation, LinkSupervisor,
-                                 Verdict)
+from offboard.flight.core.supervisor import (SUPERVISOR_PERIOD_S, Finding, HeartbeatGate, LinkObservation,
+                                             LinkSupervisor, Verdict)
 
 CONTROLLING = (Phase.TAKEOFF, Phase.TRACK)   # the phases in which a take-over is looked for
 

@@ -9,8 +9,8 @@ from collections.abc import Callable, Sequence
 from mavlink_bridge import CommandDenied, CommandError, CommandSender
 from mavlink_bridge.px4 import CLIENT_COMPID, CLIENT_SYSID
 from offboard.flight.core.flight_types import Cause, FlightError
-from offboard.flight.link_setup import command_attempts
 from offboard.flight.core.sequencer import VehicleStatus
+from offboard.flight.link_setup import command_attempts
 
 
 class VehicleCommands:

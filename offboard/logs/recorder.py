@@ -31,14 +31,12 @@ from offboard.logs.blueprint import default_blueprint
 from offboard.logs.rrd import merge_parts, part_state, rerun_binary
 from sitl_plant.vehicle.recording import (APP_CHANNELS, APP_EVENTS, COMMAND_CHANNELS, DESIRED, DESIRED_PATH,
                                           ESTIMATE_AXES, ESTIMATE_CHANNELS, ESTIMATE_EULER, ESTIMATE_POSE, LANDING,
-                                          LINK_RATES, PATH_RATE_HZ, REFERENCE_CHANNELS,
-                                          SIM_TIMELINE, STATUSTEXT, TAKEOFF, Decimator, RecordingError, RowBuffer,
-                                          Send, columns_send, euler_zyx, layout, link_channels,
-                                          log_event, log_series_names, open_stream, pose_send, scalar_sends, send_scalar, signal_channels, signal_widths,
-                                          time_columns)
+                                          LINK_RATES, PATH_RATE_HZ, REFERENCE_CHANNELS, SIM_TIMELINE, STATUSTEXT,
+                                          TAKEOFF, Decimator, RecordingError, RowBuffer, Send, columns_send, layout,
+                                          link_channels, log_event, log_series_names, open_stream, pose_send,
+                                          scalar_sends, send_scalar, signal_channels, signal_widths, time_columns)
 from sitl_plant.vehicle.recording_plan import RecordingPlan
-
-
+from sitl_plant.vehicle.rotations import euler_zyx
 
 # --- sends per group (shared by the live hook and SimResult logging) --------------------------------------------
 _EST_SLICES, _REF_SLICES, _CMD_SLICES = layout(ESTIMATE_CHANNELS), layout(REFERENCE_CHANNELS), layout(COMMAND_CHANNELS)

@@ -22,8 +22,8 @@ import numpy as np
 from numba import njit
 
 from offboard.controllers.amrise import amrise_kernel
-from offboard.controllers.se3 import _se3_kernel
 from offboard.controllers.metrics import _observe
+from offboard.controllers.se3 import _se3_kernel
 from offboard.sim.sensors import _measure_kernel
 from sitl_plant.model import C_GROUND, O_FORCE, O_XDOT, OUTPUT_DIM, outputs_kernel, step_kernel
 

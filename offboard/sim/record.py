@@ -13,7 +13,8 @@ import numpy as np
 
 from offboard.controllers.base import Trajectory
 from offboard.logs.blueprint import default_blueprint
-from offboard.logs.recorder import REF_WIDTH, _run, _spawn_viewer, command_sends, log_desired_path, log_desired_styles, log_marker, reference_sends, sample_path
+from offboard.logs.recorder import (REF_WIDTH, _run, _spawn_viewer, command_sends, log_desired_path, log_desired_styles,
+                                    log_marker, reference_sends, sample_path)
 from sitl_plant.vehicle.params import VehicleParams
 from sitl_plant.vehicle.recording import (COMMAND_CHANNELS, LANDING, PLANT_WIDTH, REFERENCE_CHANNELS, TAKEOFF,
                                           RecordingError, controller_channels, layout, log_plant_statics,

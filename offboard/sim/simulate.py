@@ -20,17 +20,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from offboard.sim import fused_loop
 from offboard.controllers.amrise import thrust_attitude
 from offboard.controllers.base import Controller, Reference, Trajectory
-from offboard.controllers.metrics import C_DIM, C_QSP, C_RSP, C_SAT, C_THRUST, C_TORQUE, C_UCMD, DIVERGENCE_M, TrackingMetrics
-from offboard.controllers.metrics import MetricsError as SimulationError  # a simulation argument is wrong (one line)
+from offboard.controllers.metrics import (C_DIM, C_QSP, C_RSP, C_SAT,  # a simulation argument is wrong (one line)
+                                          C_THRUST, C_TORQUE, C_UCMD, DIVERGENCE_M, MetricsError as SimulationError,
+                                          TrackingMetrics)
+from offboard.sim import fused_loop
 from offboard.sim.sensors import SensorConfig, Sensors
 from offboard.trajectories.segments import WithTakeoff
 from sitl_plant.disturbances import Disturbance
 from sitl_plant.model import Plant, hover_state, resting_state
 from sitl_plant.vehicle.params import VehicleParams
-from sitl_plant.vehicle.rotations import euler_rate_matrix_inv, quat_from_euler
+from sitl_plant.vehicle.rotations import euler_rate_matrix_inv, euler_zyx, quat_from_euler
 
 STARTS = ("on_trajectory", "ground")
 # The longest run simulate() accepts: the time series are preallocated (at 2 ms and record_every 1, about 0.6 GB
@@ -99,15 +100,6 @@ class SimResult:
         if self.diverged.sum() > 10:
             lines.append(f"... {self.diverged.sum()} of {n} vehicles diverged")
         return "\n".join(lines)
-
-
-def euler_zyx(q: np.ndarray) -> np.ndarray:
-    """(..., 4) quaternions (w, x, y, z) -> (..., 3) roll, pitch, yaw [rad], vectorised."""
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.stack([roll, pitch, yaw], axis=-1)
 
 
 def initial_state(params: list[VehicleParams], ref: Reference, start: str) -> np.ndarray:

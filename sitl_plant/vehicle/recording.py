@@ -28,6 +28,7 @@ import rerun as rr
 
 from sitl_plant.vehicle.params import VehicleParams
 from sitl_plant.vehicle.recording_plan import RecordingError, check_log_path, check_rate, check_recording_id
+from sitl_plant.vehicle.rotations import euler_zyx
 
 APPLICATION_ID = "mrise-offboard"
 SIM_TIMELINE = "sim_time"      # duration [s] of simulated time, the same clock on both sides
@@ -255,15 +256,6 @@ def layout(channels: Sequence[Channel]) -> dict[str, slice]:
 def quat_wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
     """(n, 4) (w, x, y, z) -> rerun's (x, y, z, w)."""
     return q[:, [1, 2, 3, 0]]
-
-
-def euler_zyx(q: np.ndarray) -> np.ndarray:
-    """(n, 3) roll, pitch, yaw [rad] of (n, 4) quaternions (w, x, y, z); vectorised `rotations.euler_from_quat`."""
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return np.column_stack((roll, pitch, yaw))
 
 
 # --- streams ---------------------------------------------------------------------------------------------------

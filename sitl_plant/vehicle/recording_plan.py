@@ -15,7 +15,6 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
-
 # Disk use of a recording [bytes per second of simulated flight], measured on a 25 s lockstep hover at 250 Hz
 # (December 2026): the app's part 0.40 MB/s, the plant's 0.14 MB/s, and the merged file their sum, written while
 # both parts still exist. `--log-rate` scales the rows, and so roughly the size.

@@ -13,10 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from offboard.controllers.base import Command, Controller, Estimate, Reference, Trajectory
+from offboard.flight.core.flight_types import LoopStats
 from offboard.flight.core.guard import LAMBDA_SIGNALS, DivergenceGuard, GuardLimits
 from offboard.flight.core.sequencer import FlightPlan, Phase, SetpointKind
 from offboard.flight.core.setpoints import SetpointEncoder, SetpointMode
-from offboard.flight.core.flight_types import LoopStats
 from offboard.flight.core.summary import TrackLog
 from sitl_plant.vehicle.params import VehicleParams
 

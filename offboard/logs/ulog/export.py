@@ -27,9 +27,9 @@ from offboard.logs.ulog.rrd_tables import RrdTables
 from offboard.logs.ulog.writer import Topic, ULogWriter
 from sitl_plant.vehicle.mixer import Mixer
 from sitl_plant.vehicle.params import VehicleParams
-from sitl_plant.vehicle.recording import (APP_EVENTS, PLANT_BATTERY, PLANT_EVENTS, PLANT_PARAMETERS, STATUSTEXT,
-                                          euler_zyx)
+from sitl_plant.vehicle.recording import APP_EVENTS, PLANT_BATTERY, PLANT_EVENTS, PLANT_PARAMETERS, STATUSTEXT
 from sitl_plant.vehicle.recording_plan import RecordingError
+from sitl_plant.vehicle.rotations import euler_zyx, rotmats
 
 
 def _rows(topic: Topic, t_s: np.ndarray) -> np.ndarray:
@@ -38,14 +38,6 @@ def _rows(topic: Topic, t_s: np.ndarray) -> np.ndarray:
     if "timestamp_sample" in rows.dtype.names:
         rows["timestamp_sample"] = rows["timestamp"]
     return rows
-
-
-def rotation_enu_flu(q_wxyz: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) rotation matrices body FLU -> world ENU of (n, 4) unit quaternions (w, x, y, z)."""
-    w, x, y, z = q_wxyz.T
-    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
 
 
 def local_position(topic: Topic, t, p_enu, v_enu, a_enu, yaw_enu) -> np.ndarray:
@@ -84,7 +76,7 @@ def _estimate(rec: RrdTables, g_m_s2: float, dt_us: int) -> list[tuple[Topic, np
     yaw = euler_zyx(q)[:, 2]
     # sensor_combined: the estimate's specific force and rates, as an IMU in FRD would report them
     f_enu = a + (0.0, 0.0, g_m_s2)
-    f_flu = np.einsum("nji,nj->ni", rotation_enu_flu(q), f_enu)
+    f_flu = np.einsum("nji,nj->ni", rotmats(q), f_enu)
     imu = _rows(tp.SENSOR_COMBINED, t)
     imu["gyro_rad"] = frames.rates_flu_to_frd(w)
     imu["accelerometer_m_s2"] = frames.vec_flu_to_frd(f_flu)

@@ -18,15 +18,16 @@ import numpy as np
 import rerun as rr
 
 from mavlink_bridge import frames
+from offboard.logs.blueprint import default_blueprint
 from offboard.logs.recorder import log_desired_styles
 from offboard.logs.rrd import verify
-from offboard.logs.blueprint import default_blueprint
 from offboard.logs.ulog import topics as tp
 from offboard.logs.ulog.reading import columns, has_topic, open_ulog, topic, vector
 from sitl_plant.vehicle.recording import (APP_CHANNELS, DESIRED, ESTIMATE_AXES, ESTIMATE_POSE, FLOWN_PATH,
-                                          PLANT_BATTERY, PLANT_CHANNELS, PLANT_EULER, PLANT_EVENTS, PLANT_PARAMETERS, SIM_TIMELINE,
-                                          STATUSTEXT, VEHICLE, euler_zyx, log_series_names, open_stream, pose_send,
+                                          PLANT_BATTERY, PLANT_CHANNELS, PLANT_EULER, PLANT_EVENTS, PLANT_PARAMETERS,
+                                          SIM_TIMELINE, STATUSTEXT, VEHICLE, log_series_names, open_stream, pose_send,
                                           send_scalar, time_columns)
+from sitl_plant.vehicle.rotations import euler_zyx
 
 REQUIRED = "vehicle_local_position"
 _LEVELS = {"EMERGENCY": "CRITICAL", "ALERT": "CRITICAL", "CRITICAL": "CRITICAL", "ERROR": "ERROR",
