@@ -70,7 +70,7 @@ def _loop(ticks: int, folder: Path | None) -> dict[str, float]:
             t1 = clock()
             link["messages_received"] += 2.0
             link["messages_sent"] += 1.0
-            app.on_tick(t, est, ref, cmd, ctl.signals, stats)   # as the app calls it
+            app.on_tick(t, est, ref, cmd, ctl, stats)   # as the app calls it
             t2 = clock()
             plant_rec.on_step(plant.t, plant)
             t3 = clock()

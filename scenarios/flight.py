@@ -107,7 +107,7 @@ class Observer:
         self.statustexts: list[str] = []
 
     # --- FlightHook ----------------------------------------------------------------------------------------------
-    def on_tick(self, t: float, est, ref, cmd, signals, link_stats) -> None:
+    def on_tick(self, t: float, est, ref, cmd, controller, link_stats) -> None:
         if self.stopped_at_s is not None:
             return
         if self.t0_plant_s is None:
@@ -116,7 +116,7 @@ class Observer:
         self.last_tc = tc
         self.log.record(tc, est, ref, cmd)
         if self.recorder is not None:
-            self.recorder.on_tick(t, est, ref, cmd, signals, link_stats)
+            self.recorder.on_tick(t, est, ref, cmd, controller, link_stats)
         if self.stop_at_s is not None and tc - self.takeoff_s >= self.stop_at_s:
             self.stopped_at_s = tc - self.takeoff_s
             self.silence()

@@ -113,7 +113,7 @@ def warm_kernels() -> None:
     from sitl_plant.vehicle.params import load_vehicle
     nominal = load_vehicle("os4")
     controllers = [make_controller(name, nominal) for name in CONTROLLER_LABELS]
-    modules = (*sorted({type(c).__module__ for c in controllers}), *KERNEL_MODULES)
+    modules = (*{jit.module_of(c): None for c in controllers}, *KERNEL_MODULES)
     with jit.compiling("the sweep's", modules):       # a cold numba cache says so on stderr (docs/performance.md)
         for controller in controllers:
             simulate(controller, from_spec("hover:z=1"), true_params=nominal, duration_s=0.01, record_every=0,

@@ -10,16 +10,16 @@ from pymavlink.dialects.v20 import common as M
 
 from mavlink_bridge import messages
 from sitl_plant import commander as cmd
-from sitl_plant import setpoints, telemetry
+from sitl_plant import model, onboard, sensors, setpoints, telemetry
 from sitl_plant.battery import Battery
 from sitl_plant.core import NO_SETPOINT, VehicleCore
 from sitl_plant.model import IDX_Q, IDX_W, Plant, resting_state
 from sitl_plant.onboard import IDLE
 from sitl_plant.sensors import Sensors
+from sitl_plant.vehicle import mixer, px4_control, rotations
 
 # The modules whose numba kernels `warm_up` compiles (bench/bench_compile.py lists them per kernel).
-KERNEL_MODULES = ("sitl_plant.model", "sitl_plant.onboard", "sitl_plant.sensors", "sitl_plant.vehicle.px4_control",
-                  "sitl_plant.vehicle.mixer", "sitl_plant.vehicle.rotations")
+KERNEL_MODULES = (model, onboard, sensors, px4_control, mixer, rotations)
 
 
 def warm_up(core: VehicleCore, battery: Battery) -> None:
@@ -31,7 +31,7 @@ def warm_up(core: VehicleCore, battery: Battery) -> None:
     links are not touched, so lockstep runs stay identical."""
     cfg = core.config
     plant = Plant(core.params, dt=cfg.physics.dt_s, disturbance=cfg.disturbance, x0=resting_state(1))
-    onboard = core.new_onboard()
+    loops = core.new_onboard()
     decoded = [setpoints.attitude_target(M.MAVLink_set_attitude_target_message(0, 1, 1, mask, [1, 0, 0, 0],
                                                                                0.0, 0.0, 0.0, 0.5))
                for mask in (messages.ATTITUDE_MASK_RATES_THRUST, 7)]
@@ -43,15 +43,15 @@ def warm_up(core: VehicleCore, battery: Battery) -> None:
     plans = [(IDLE, NO_SETPOINT)] + [(sp.control_mode, sp.values) for sp in decoded]
     for landed in (True, False):
         for mode, sp in plans:
-            u = onboard.update(mode, sp, plant.x[0], landed, core.tick_s)
+            u = loops.update(mode, sp, plant.x[0], landed, core.tick_s)
             plant.step(u, core.steps_per_tick)
     plant.wrench()
-    sensors = Sensors(cfg.imu, 0)
+    imu = Sensors(cfg.imu, 0)
     x = plant.x[0]
     snap = telemetry.Snapshot(plant.t, x, cmd.Commander(), cfg.home,
-                              lambda: sensors.sample(plant.t, plant.specific_force_flu()[0], x[IDX_W], x[IDX_Q],
+                              lambda: imu.sample(plant.t, plant.specific_force_flu()[0], x[IDX_W], x[IDX_Q],
                                                      cfg.home.alt_amsl_m + x[2]),
-                              onboard.attitude_sp, lambda: 0, 0,
+                              loops.attitude_sp, lambda: 0, 0,
                               battery=battery.state())     # only read: the vehicle's battery is untouched
     for build in telemetry.BUILDERS.values():
         build(snap)

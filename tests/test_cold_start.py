@@ -21,7 +21,7 @@ from sitl_plant.vehicle import jit, rotations
 CHILD = """
 import numpy as np
 from sitl_plant.vehicle import jit, rotations
-with jit.compiling("the test's", ["sitl_plant.vehicle.rotations"]):
+with jit.compiling("the test's", [rotations]):
     rotations.quat_to_rotmat(np.array([1.0, 0.0, 0.0, 0.0]))
 """
 
@@ -34,7 +34,7 @@ def run_child(cache_dir) -> str:
 
 
 def test_a_cold_cache_is_announced_with_progress_and_a_warm_one_is_silent(tmp_path):
-    total = len(jit.kernels(["sitl_plant.vehicle.rotations"]))
+    total = len(jit.kernels([rotations]))
     lines = run_child(tmp_path).splitlines()
     assert lines[0] == f"compiling the test's kernels (first run only) 0/{total} ..."
     assert lines[-1].startswith("compiled the test's kernels in ") and len(lines) >= 2
@@ -43,7 +43,7 @@ def test_a_cold_cache_is_announced_with_progress_and_a_warm_one_is_silent(tmp_pa
 
 def test_inline_kernels_are_not_counted_and_a_called_kernel_is_cached():
     inline = [k for k in vars(model).values() if getattr(k, "targetoptions", {}).get("inline") == "always"]
-    assert inline and not set(map(id, inline)) & set(map(id, jit.kernels(["sitl_plant.model"])))
+    assert inline and not set(map(id, inline)) & set(map(id, jit.kernels([model])))
     rotations.quat_to_rotmat(np.array([1.0, 0.0, 0.0, 0.0]))
     assert jit.is_cached(rotations.quat_to_rotmat)      # compiled in this process (or loaded from the cache)
 

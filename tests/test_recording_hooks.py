@@ -7,6 +7,7 @@ from rerun.chunk import RrdReader
 
 from offboard.controllers.amrise import AdaptiveMrise
 from offboard.controllers.gains import load_gains
+from offboard.controllers.base import Controller
 from offboard.controllers.registry import make_controller
 from offboard.logs.recorder import FlightRecorder, sample_path
 from offboard.logs.rrd import timed_rows, verify
@@ -23,10 +24,20 @@ TICKS = FLUSH_ROWS + 60        # one block sent entity by entity during the flig
 DT = 0.004
 
 
+class WithoutRawRow(Controller):
+    """A controller's signals without its raw row: the recorder's signals() path, as for a law that declares none."""
+
+    def __init__(self, controller: Controller) -> None:
+        self.name, self._controller = controller.name, controller
+
+    def signals(self):
+        return self._controller.signals()
+
+
 def fly(folder, ticks=TICKS, plant_log=True, rate_hz=None, signals_dict=False, controller=None):
-    """A 250 Hz in-process flight with both hooks, as the app and the plant server call them: the controller's
-    signals method and a link statistics callable (with `signals_dict`, the signals() dict and the link dict of
-    each step instead); with `rate_hz` both log at that rate. The log has (position, thrust, signals()) per step.
+    """A 250 Hz in-process flight with both hooks, as the app and the plant server call them: the controller and a
+    link statistics callable (with `signals_dict`, a controller that declares no raw signal row, so the recorder
+    reads its signals() dict, and the link dict of each step); with `rate_hz` both log at that rate. The log has (position, thrust, signals()) per step.
     `controller` replaces the adaptive MRISE (on a mass-scaled model) flown otherwise."""
     params = load_vehicle("os4")
     traj = Helix(centre_enu=(0.0, 0.0, 2.0))
@@ -50,9 +61,9 @@ def fly(folder, ticks=TICKS, plant_log=True, rate_hz=None, signals_dict=False, c
         link["messages_received"] += 3.0
         link["messages_sent"] += 1.0
         if signals_dict:
-            app.on_tick(t, est, ref, cmd, ctl.signals(), link)
+            app.on_tick(t, est, ref, cmd, WithoutRawRow(ctl), link)
         else:
-            app.on_tick(t, est, ref, cmd, ctl.signals, lambda: link)
+            app.on_tick(t, est, ref, cmd, ctl, lambda: link)
         log.append((est.p_enu[0].copy(), cmd.thrust_n[0], ctl.signals()))
         if k == 10:
             app.on_event("offboard engaged")
@@ -178,3 +189,13 @@ def test_a_baselines_signals_are_logged_with_or_without_a_raw_row(tmp_path, name
     summary, log = fly(tmp_path, ticks=30, plant_log=False, controller=controller)
     assert summary.app_rows == 30
     _assert_signals_logged(tmp_path / "flight.rrd", log)
+
+
+def test_the_apps_row_is_laid_out_from_its_channel_tables():
+    from offboard.logs import recorder
+    from sitl_plant.vehicle.recording import COMMAND_CHANNELS, ESTIMATE_CHANNELS, REFERENCE_CHANNELS
+    widths = [sum(ch.width for ch in group) for group in (ESTIMATE_CHANNELS, REFERENCE_CHANNELS, COMMAND_CHANNELS)]
+    assert [recorder._EST.stop - recorder._EST.start, recorder._REF.stop - recorder._REF.start,
+            recorder._CMD.stop - recorder._CMD.start] == widths
+    assert recorder._SIG == sum(widths) == recorder._CMD.stop
+    assert (recorder._EST.stop, recorder._REF.stop) == (recorder._REF.start, recorder._CMD.start)

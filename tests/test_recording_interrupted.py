@@ -41,7 +41,7 @@ CHILD = textwrap.dedent("""
         ctl.reset(1, 0.0, est, ref)
         def log(k):
             est = sensors.measure(plant, 0.004)
-            rec.on_tick(plant.t, est, ref, ctl.update(plant.t, est, ref), ctl.signals())
+            rec.on_tick(plant.t, est, ref, ctl.update(plant.t, est, ref), ctl)
     for k in range(1_000_000):
         plant.step(u, 4)
         log(k)

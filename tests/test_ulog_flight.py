@@ -267,7 +267,7 @@ def test_a_recording_without_the_plants_part_gives_a_ulog_without_ground_truth(t
     for k in range(100):
         plant.step(u, 4)
         est = sensors.measure(plant, 0.004)
-        rec.on_tick(plant.t, est, ref, ctl.update(plant.t, est, ref), ctl.signals())
+        rec.on_tick(plant.t, est, ref, ctl.update(plant.t, est, ref), ctl)
         if k == 10:
             rec.on_event("mode OFFBOARD")
             rec.on_event("armed")

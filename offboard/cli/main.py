@@ -105,7 +105,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         for finding in violations(findings):
             print(f"warning: gain check {finding.name}: {finding.message}", file=sys.stderr)
     disturbance = disturbance_from_spec(args.disturbance)
-    with jit.compiling("the simulation's", (type(controller).__module__, *SIMULATE_KERNEL_MODULES)):
+    with jit.compiling("the simulation's", (jit.module_of(controller), *SIMULATE_KERNEL_MODULES)):
         result = simulate(controller, trajectory, true_params=true, duration_s=args.duration, n=args.n,
                           control_dt=args.control_dt, disturbance=disturbance, sensors=sensors, start=args.start,
                           seed=args.seed, record_every=1 if args.n == 1 or logging else 0,

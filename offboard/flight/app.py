@@ -273,9 +273,8 @@ class _Flight:
         elif result.failed is not None:
             self.abort(Cause.ERROR, result.failed)
         elif result.cmd is not None and self._tick_hook is not None:
-            # callables: a hook that logs at a lower rate builds them only for the steps it keeps
-            self._tick_hook(time_usec * 1e-6, est, result.ref, result.cmd, self.setup.controller.signals,
-                            self._link_stats)
+            # the controller and a callable: a hook that logs at a lower rate reads them only for the steps it keeps
+            self._tick_hook(time_usec * 1e-6, est, result.ref, result.cmd, self.setup.controller, self._link_stats)
 
     def _send(self, msg) -> None:
         self.conn.send(msg)

@@ -6,19 +6,24 @@ runs `warm_up` inside `jit.compiling`, which says so on stderr when a kernel has
 """
 from __future__ import annotations
 
+from types import ModuleType
+
 from mavlink_bridge import mavlink, messages
 from offboard.flight.core.control_step import ControlStep
+from offboard.controllers import filters, metrics
+from offboard.flight.core import estimator
 from offboard.flight.core.estimator import Estimator
 from offboard.flight.core.flight_types import FlightSetup
 from offboard.flight.core.sequencer import FlightPlan, SetpointKind
+from sitl_plant.vehicle import jit, rotations
 
 
-def kernel_modules(setup: FlightSetup) -> tuple[str, ...]:
+def kernel_modules(setup: FlightSetup) -> tuple[ModuleType, ...]:
     """The modules whose numba kernels `warm_up` compiles: the controller's and the estimator's path."""
-    return (type(setup.controller).__module__, *SHARED_KERNEL_MODULES)
+    return (jit.module_of(setup.controller), *SHARED_KERNEL_MODULES)
 
 
-SHARED_KERNEL_MODULES = ("offboard.flight.core.estimator", "offboard.controllers.filters", "offboard.controllers.metrics", "sitl_plant.vehicle.rotations")
+SHARED_KERNEL_MODULES = (estimator, filters, metrics, rotations)
 
 
 def warm_up(setup: FlightSetup) -> None:
@@ -29,15 +34,15 @@ def warm_up(setup: FlightSetup) -> None:
     timeout (docs/lockstep.md 6). The controller is reset when it takes over, so nothing of this reaches the
     flight."""
     dt, g = 1.0 / setup.rate_hz, setup.nominal.gravity_m_s2
-    estimator = Estimator(g)
+    scratch = Estimator(g)
     for k, child in ((1, mavlink.MAV_FRAME_LOCAL_NED), (2, mavlink.MAV_FRAME_BODY_FRD)):
         usec = round(k * dt * 1e6)
-        estimator.on_highres_imu(messages.highres_imu(time_usec=usec, acc_frd=(0.0, 0.0, -g),
+        scratch.on_highres_imu(messages.highres_imu(time_usec=usec, acc_frd=(0.0, 0.0, -g),
                                                       gyro_frd=(0.0, 0.0, 0.0)), 0.0)
-        estimator.on_odometry(messages.odometry(time_usec=usec, position_ned=(0.0, 0.0, 0.0),
+        scratch.on_odometry(messages.odometry(time_usec=usec, position_ned=(0.0, 0.0, 0.0),
                                                 q_ned_frd=(1.0, 0.0, 0.0, 0.0), velocity_ned=(0.0, 0.0, 0.0),
                                                 rates_frd=(0.0, 0.0, 0.0), child_frame_id=child), 0.0)
-    est = estimator.estimate
+    est = scratch.estimate
     step = ControlStep(setup.controller, setup.nominal, setup.mode, setup.rate_hz, setup.guard)
     step.start(setup.trajectory, FlightPlan(takeoff_s=0.0, track_s=1.0))
     for k, on_ground in ((1, True), (2, False)):

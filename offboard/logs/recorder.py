@@ -16,7 +16,6 @@ well as) the file.
 from __future__ import annotations
 
 import dataclasses
-import inspect
 import math
 import os
 from collections.abc import Callable, Mapping
@@ -26,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from offboard.controllers.base import Command, Estimate, Reference, Trajectory
+from offboard.controllers.base import Command, Controller, Estimate, Reference, Trajectory
 from offboard.logs.blueprint import default_blueprint
 from offboard.logs.rrd import merge_parts, part_state, rerun_binary
 from sitl_plant.vehicle.recording import (APP_CHANNELS, APP_EVENTS, COMMAND_CHANNELS, DESIRED, DESIRED_PATH,
@@ -40,8 +39,13 @@ from sitl_plant.vehicle.rotations import euler_zyx
 
 # --- sends per group (shared by the live hook and SimResult logging) --------------------------------------------
 _EST_SLICES, _REF_SLICES, _CMD_SLICES = layout(ESTIMATE_CHANNELS), layout(REFERENCE_CHANNELS), layout(COMMAND_CHANNELS)
-REF_WIDTH = 18
-_SIG = 53   # the app's row: estimate 0:19, reference 19:37, command 37:53, controller signals, link statistics
+EST_WIDTH, REF_WIDTH, CMD_WIDTH = (sum(ch.width for ch in group)
+                                   for group in (ESTIMATE_CHANNELS, REFERENCE_CHANNELS, COMMAND_CHANNELS))
+# The app's row: the estimate, the reference, the command (APP_CHANNELS in that order), then the controller's
+# signals, then the link statistics.
+_EST, _REF, _CMD = (slice(0, EST_WIDTH), slice(EST_WIDTH, EST_WIDTH + REF_WIDTH),
+                    slice(EST_WIDTH + REF_WIDTH, EST_WIDTH + REF_WIDTH + CMD_WIDTH))
+_SIG = _CMD.stop
 
 
 def estimate_sends(rec: rr.RecordingStream, index: list, v: np.ndarray) -> list[Send]:
@@ -85,7 +89,6 @@ def sample_path(trajectory: Trajectory, duration_s: float, rate_hz: float = PATH
 
 
 # --- the logging hook of a MAVLink flight ----------------------------------------------------------------------
-Signals = Mapping[str, np.ndarray] | Callable[[], Mapping[str, np.ndarray]]
 LinkStats = Mapping[str, float] | Callable[[], Mapping[str, float]]
 
 
@@ -123,19 +126,17 @@ def _spawn_viewer(port: int) -> str:
     return f"rerun+http://127.0.0.1:{port}/proxy"
 
 
-def _signal_source(signals: Signals) -> tuple[Callable[[np.ndarray], None] | None, int,
-                                             dict[str, tuple[int, int, bool]], Mapping[str, np.ndarray] | None]:
+def _signal_source(controller: Controller) -> tuple[Callable[[np.ndarray], None] | None, int,
+                                                  dict[str, tuple[int, int, bool]], Mapping[str, np.ndarray] | None]:
     """Where the hook's controller signals come from: (the controller's `signal_row` or None, the row width, key
     -> (start, stop, 0/1 flag) in that row, the signals() called to find out or None). The raw row (see
-    `Controller`) when `signals` is a controller's own method and the controller has one: one copy per step
-    instead of signals()'s 20 arrays and their 20 copies (15-25 us per step); else signals()'s arrays one after
-    the other."""
-    controller = signals.__self__ if inspect.ismethod(signals) else None    # the Controller of `ctl.signals`
-    layout = controller.signal_layout() if controller is not None else None
-    if layout is not None:
-        width, cols = layout
+    `Controller`) when the controller declares one (`signal_layout()`): one copy per step instead of signals()'s
+    20 arrays and their 20 copies (15-25 us per step); else signals()'s arrays one after the other."""
+    raw = controller.signal_layout()
+    if raw is not None:
+        width, cols = raw
         return controller.signal_row, width, cols, None
-    sig = signals() if callable(signals) else signals
+    sig = controller.signals()
     start, cols = 0, {}
     for key, n in signal_widths(sig).items():
         cols[key], start = (start, start + n, np.asarray(sig[key]).dtype == np.bool_), start + n
@@ -176,12 +177,12 @@ class FlightRecorder:
         """The `sitl-plant` arguments that make the plant write (or stream) its part of this recording."""
         return self.plan.plant_args()
 
-    def _start(self, t: float, est: Estimate, signals: Signals,
+    def _start(self, t: float, est: Estimate, controller: Controller,
                link_stats: Mapping[str, float] | None) -> Mapping[str, np.ndarray] | None:
         """Lay out the row at the first logged step; the signals() it called for that (None: the raw row)."""
         if est.n != 1:
             raise RecordingError(f"recording: a flight has one vehicle, got batch-first arrays of {est.n}")
-        self._signal_row, width, cols, sig = _signal_source(signals)
+        self._signal_row, width, cols, sig = _signal_source(controller)
         self._sig_slots = [(slice(_SIG + a, _SIG + b), key) for key, (a, b, _) in cols.items()]
         self._sig = signal_channels({key: b - a for key, (a, b, _) in cols.items()})
         self._sig_cols = {f"controller/{key}": slice(_SIG + a, _SIG + b) for key, (a, b, _) in cols.items()}
@@ -195,19 +196,19 @@ class FlightRecorder:
         log_marker(self.rec, TAKEOFF, t, est.p_enu[0], "take-off")
         return sig
 
-    def on_tick(self, t: float, est: Estimate, ref: Reference, cmd: Command, signals: Signals,
+    def on_tick(self, t: float, est: Estimate, ref: Reference, cmd: Command, controller: Controller,
                 link_stats: LinkStats | None = None) -> None:
-        """One control step. `signals` and `link_stats` may be zero-argument callables (the controller's
-        `signals` method, the app's `link_stats`): they are called only for the steps that are logged, and a
-        controller with `signal_row` (see `Controller`) gets that called instead of `signals`."""
+        """One control step of `controller`, whose signals are read only for the steps that are logged (its raw
+        `signal_row` where it declares one, see `Controller`, else `signals()`). `link_stats` may be a
+        zero-argument callable (the app's), called only for those steps too."""
         if not self._decimator.due(t):
             return
         link_stats = link_stats() if callable(link_stats) else link_stats
-        sig = self._start(t, est, signals, link_stats) if self._buf is None else None
+        sig = self._start(t, est, controller, link_stats) if self._buf is None else None
         r = self._buf.row(t)
         e, f, c = est, ref, cmd
-        # Columns 0:53: ESTIMATE_CHANNELS 0:19, REFERENCE_CHANNELS 19:37, COMMAND_CHANNELS 37:53, in one call
-        # (23 slice assignments cost 50 % more).
+        # The estimate, reference and command columns (APP_CHANNELS) in one call (23 slice assignments cost 50 %
+        # more).
         np.concatenate((e.p_enu[0], e.v_enu[0], e.a_enu[0], e.q_enu_flu[0], e.omega_flu[0], e.omega_dot_flu[0],
                         f.p_enu, f.v_enu, f.a_enu, f.jerk_enu, f.snap_enu, (f.yaw, f.yaw_rate, f.yaw_acc),
                         c.thrust_n, c.torque_flu_nm[0], c.motor_speed_cmd_rad_s[0], c.saturated, c.q_sp_enu_flu[0],
@@ -216,7 +217,7 @@ class FlightRecorder:
             self._signal_row(r[_SIG:self._sig_end])
         else:
             if sig is None:
-                sig = signals() if callable(signals) else signals
+                sig = controller.signals()
             for s, key in self._sig_slots:
                 r[s] = sig[key]
         if link_stats is not None:
@@ -237,8 +238,8 @@ class FlightRecorder:
         for s in self._sig_flags:          # 0/1 as signals() has them (bool there), whatever the raw row held
             v[:, s] = v[:, s] != 0.0
         index = time_columns(sim_s, wall_s)
-        return (estimate_sends(self.rec, index, v[:, 0:19]) + reference_sends(self.rec, index, v[:, 19:37])
-                + command_sends(self.rec, index, v[:, 37:53])
+        return (estimate_sends(self.rec, index, v[:, _EST]) + reference_sends(self.rec, index, v[:, _REF])
+                + command_sends(self.rec, index, v[:, _CMD])
                 + scalar_sends(self.rec, self._sig, self._sig_cols, index, v) + self._link_sends(index, sim_s, v))
 
     def _link_sends(self, index: list, sim_s: np.ndarray, v: np.ndarray) -> list[Send]:

@@ -15,21 +15,25 @@ and the scenarios).
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from offboard.controllers import amrise, filters, se3
 from offboard.controllers.amrise import thrust_attitude
 from offboard.controllers.base import Controller, Reference, Trajectory
 from offboard.controllers.metrics import (C_DIM, C_QSP, C_RSP, C_SAT,  # a simulation argument is wrong (one line)
                                           C_THRUST, C_TORQUE, C_UCMD, DIVERGENCE_M, MetricsError as SimulationError,
                                           TrackingMetrics)
-from offboard.sim import fused_loop
+from offboard.sim import fused_loop, sensors
 from offboard.sim.sensors import SensorConfig, Sensors
 from offboard.trajectories.segments import WithTakeoff
+from sitl_plant import model
 from sitl_plant.disturbances import Disturbance
 from sitl_plant.model import Plant, hover_state, resting_state
+from sitl_plant.vehicle import rotations
 from sitl_plant.vehicle.params import VehicleParams
 from sitl_plant.vehicle.rotations import euler_rate_matrix_inv, euler_zyx, quat_from_euler
 
@@ -40,8 +44,7 @@ MAX_DURATION_S = 3600.0
 DEFAULT_WINDOWS = ((5.0, 15.0), (15.0, 30.0))
 # The loop's numba kernels (the fused loop's take in both controller kernels it calls): `offboard simulate` and
 # `scenarios sweep` announce a cold cache of these (sitl_plant.vehicle.jit, docs/performance.md).
-KERNEL_MODULES = ("offboard.sim.simulate", "offboard.sim.fused_loop", "offboard.controllers.amrise", "offboard.controllers.se3",
-                  "offboard.sim.sensors", "offboard.controllers.filters", "sitl_plant.model", "sitl_plant.vehicle.rotations")
+KERNEL_MODULES = (sys.modules[__name__], fused_loop, amrise, se3, sensors, filters, model, rotations)
 _FD_S = 1e-4          # finite-difference step for the start state's attitude rates [s]
 
 

@@ -9,17 +9,17 @@ numba starts a real compilation (its "numba:compile" event; a load from the cach
     compiling the plant's kernels (first run only) 0/31 ...
 
 then a line as kernels finish, and the time at the end. The count is of the kernels of the modules the warm-up
-names that have no cache entry for their current source (numba's own index file: present, of this numba version
+hands it (module objects, so readers and tools see the imports) that have no cache entry for their current source (numba's own index file: present, of this numba version
 and of the source file's stamp). With a warm cache it prints nothing. No thread, no I/O but the writes to the
 given stream.
 """
 from __future__ import annotations
 
 import contextlib
-import importlib
 import sys
 import time
 from collections.abc import Iterable, Iterator
+from types import ModuleType
 from typing import TextIO
 
 from numba.core import event
@@ -28,17 +28,21 @@ from numba.core.registry import CPUDispatcher
 PROGRESS_PERIOD_S = 3.0     # at most one progress line this often on a pipe (a terminal gets one updated line)
 
 
-def kernels(module_names: Iterable[str]) -> list[CPUDispatcher]:
-    """The numba kernels defined in these modules that are called as functions of their own (an
+def kernels(modules: Iterable[ModuleType]) -> list[CPUDispatcher]:
+    """The numba kernels defined in these (imported) modules that are called as functions of their own (an
     `inline='always'` kernel is compiled into its callers, never on its own)."""
     found: list[CPUDispatcher] = []
-    for name in module_names:
-        module = importlib.import_module(name)
+    for module in modules:
         for value in vars(module).values():
-            if isinstance(value, CPUDispatcher) and value.__module__ == name and \
+            if isinstance(value, CPUDispatcher) and value.__module__ == module.__name__ and \
                     value.targetoptions.get("inline", "never") != "always" and value not in found:
                 found.append(value)
     return found
+
+
+def module_of(obj: object) -> ModuleType:
+    """The module that defines the class of `obj` (a controller's kernels live beside its class)."""
+    return sys.modules[type(obj).__module__]
 
 
 def is_cached(kernel: CPUDispatcher) -> bool:
@@ -93,11 +97,11 @@ class _Progress(event.Listener):
 
 
 @contextlib.contextmanager
-def compiling(what: str, module_names: Iterable[str], stream: TextIO | None = None) -> Iterator[int]:
-    """Around a warm-up: once numba compiles, say so on `stream` (stderr), with the kernels of `module_names` that
-    were not cached as the count; silent when nothing compiles. Yields the number of those kernels."""
+def compiling(what: str, modules: Iterable[ModuleType], stream: TextIO | None = None) -> Iterator[int]:
+    """Around a warm-up: once numba compiles, say so on `stream` (stderr), with the kernels of `modules` that were
+    not cached as the count; silent when nothing compiles. Yields the number of those kernels."""
     out = sys.stderr if stream is None else stream
-    cold = [k for k in kernels(module_names) if not is_cached(k)]
+    cold = [k for k in kernels(modules) if not is_cached(k)]
     if not cold:
         yield 0
         return
