@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import json
 import os
 import sys
@@ -40,6 +39,7 @@ from offboard.trajectories.segments import WithTakeoff
 from offboard.trajectories.spec import from_spec
 from scenarios.files import write_json
 from scenarios.schema import Scenario, ScenarioError, load_scenario, scenario_from_resolved
+from scenarios.tasks import race
 from sitl_plant.vehicle.recording_plan import RecordingError, RecordingPlan
 
 PRESTREAM_S = 1.0            # FlightSetup.prestream_s: setpoints streamed before OFFBOARD is asked for
@@ -199,17 +199,10 @@ async def fly_scenario(scenario: Scenario, plan: FlightPlan, port: int, out: Pat
     tap = SilenceableConnection(conn)
     observer = Observer(scenario, plan, recorder, tap.silence)
     t_wall = time.monotonic()
-    flight = asyncio.create_task(fly(setup, observer, observer.report, conn=tap))
-    stop = asyncio.create_task(observer.stopped.wait())
-    await asyncio.wait({flight, stop}, return_when=asyncio.FIRST_COMPLETED)
-    outcome = None
-    if flight.done():
-        outcome = flight.result()
-        stop.cancel()
-    else:                                     # the fault: the app goes silent now
-        flight.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await flight                      # fly() closes the connection on its way out
+    # The fault (stop_setpoints_at_s) ends the flight: the app goes silent now; fly(), cancelled by the race,
+    # closes the connection on its way out.
+    first, result = await race(fly(setup, observer, observer.report, conn=tap), observer.stopped.wait())
+    outcome = result if first == 0 else None
     record = observer.record(outcome, scenario, plan, time.monotonic() - t_wall)
     write_json(out / "flight.json", record)
     return record, recorder

@@ -9,7 +9,6 @@ have exited). The link is the plant's clean one: the offboard link's impairments
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
 from dataclasses import dataclass, field
 
@@ -120,8 +119,7 @@ class GroundStation:
             return False
 
     async def close(self) -> None:
+        """Close the link; the receiver ends on it (EndpointClosed) and is awaited, not cancelled."""
         self.conn.close()
         if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
+            await self._task

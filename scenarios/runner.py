@@ -38,6 +38,7 @@ from scenarios.flight import FlightPlan, flight_plan
 from scenarios.ground_station import GroundStation, VehicleWatch
 from scenarios.report import run_index_markdown, write_flight_result
 from scenarios.schema import Scenario
+from scenarios.tasks import race
 
 READY_TIMEOUT_S = 60.0          # flight process: imports, numba cache, bind
 LANDING_TIMEOUT_S = 150.0       # wall time for the vehicle to be down and disarmed once the app is done
@@ -207,10 +208,10 @@ class _Run:
         self.config = plant_config(s, plan, self.ports, self.cpu)
         write_atomic(d / "plant.toml", dumps_toml(self.config, f"sitl-plant configuration of scenario {s.name}"))
         write_json(d / "scenario.json", s.to_dict())
-        cmd = [sys.executable, "-m", "scenarios.flight", str(d / "scenario.json"), "--port", str(self.ports.app),
+        argv = [sys.executable, "-m", "scenarios.flight", str(d / "scenario.json"), "--port", str(self.ports.app),
                "--out", str(d)]
-        cmd += (["--record"] if self.record else []) + ([] if self.cpu is None else ["--cpu", str(self.cpu)])
-        self.worker = await _spawn(cmd, d / "app.log", stdin=asyncio.subprocess.PIPE,
+        argv += (["--record"] if self.record else []) + ([] if self.cpu is None else ["--cpu", str(self.cpu)])
+        self.worker = await _spawn(argv, d / "app.log", stdin=asyncio.subprocess.PIPE,
                                    stdout=asyncio.subprocess.PIPE)
         _, ready = await _message(self.worker, READY_TIMEOUT_S, "ready line")
         self.plant = await _spawn([sys.executable, "-m", "sitl_plant", "--config", str(d / "plant.toml"),
@@ -223,11 +224,7 @@ class _Run:
     async def _wait_landed(self) -> None:
         """Until the vehicle is down and disarmed (it may still be landing on its own), the plant exits, or
         LANDING_TIMEOUT_S."""
-        landed = asyncio.create_task(self.station.wait_for(lambda w: w.landed_and_disarmed, LANDING_TIMEOUT_S))
-        exited = asyncio.create_task(self.plant.wait())
-        await asyncio.wait({landed, exited}, return_when=asyncio.FIRST_COMPLETED)
-        landed.cancel()
-        exited.cancel()
+        await race(self.station.wait_for(lambda w: w.landed_and_disarmed, LANDING_TIMEOUT_S), self.plant.wait())
         if self.plant.returncode is not None:
             raise RunProblem(f"sitl-plant exited with status {self.plant.returncode} during the flight "
                              f"(see plant.log)")

@@ -34,7 +34,9 @@ from dataclasses import asdict, dataclass, field
 from importlib import resources
 from pathlib import Path
 
-from sitl_plant.config import ConfigError, config_from_dict, section
+from offboard.controllers.registry import CONTROLLERS
+from offboard.flight.core.flight_types import Cause
+from sitl_plant.config import ConfigError, Physics, config_from_dict, section
 from sitl_plant.disturbances import Disturbance, disturbance_from_dict
 from sitl_plant.impairments import LinkImpairments
 from sitl_plant.sensors import ImuNoise
@@ -45,19 +47,18 @@ from sitl_plant.vehicle.tomlfile import number_in, read_toml
 KINDS = ("flight", "sweep")
 CLOCKS = ("lockstep", "realtime")
 SETPOINT_MODES = ("actuator", "rates")
-CONTROLLER_NAMES = ("amrise", "mrise", "px4", "se3", "se3i")
+CONTROLLER_NAMES = tuple(CONTROLLERS)
 # signal -> (metric prefix of offboard.sim.simulate / offboard.flight.core.summary, unit)
 SIGNALS = {"position": ("pos", "m"), "velocity": ("vel", "m/s"), "attitude": ("att", "deg"),
            "rates": ("rate", "rad/s")}
 STATS = ("rms", "max")
 # how a MAVLink flight can end (scenarios.flight): the app's causes, plus the injected fault
-APP_OUTCOMES = ("done", "error", "usage", "no_vehicle", "refused", "lost", "diverged", "ground", "interrupted",
-                "stream_stopped")
+APP_OUTCOMES = (*(cause.name.lower() for cause in Cause), "stream_stopped")
 SWEEP_STARTS = ("on_trajectory", "ground")
 DISTURBANCE_SETTINGS = ("off", "on")
 MAX_DURATION_S = 600.0
 DEFAULT_DURATION_S = 30.0    # for a trajectory without an end (the app's default too)
-PHYSICS_DT_S = 1e-3          # the plant's RK4 step: the control period must be a whole number of them
+PHYSICS_DT_S = Physics().dt_s         # the plant's RK4 step: the control period must be a whole number of them
 _NAME = re.compile(r"^[A-Za-z0-9_-]+$")
 
 

@@ -9,11 +9,9 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from pymavlink.dialects.v20 import common as M
-
 from mavlink_bridge import messages, px4
-from sitl_plant import commander as cmd
-from sitl_plant import telemetry
+from mavlink_bridge.codec import mavlink as M
+from sitl_plant import commander, telemetry
 from sitl_plant.telemetry import Snapshot, StreamScheduler
 
 MISSION_START_TEXT = "Mission execution is not supported by sitl-plant"
@@ -32,19 +30,19 @@ def commander_event(command: int, p: tuple):
     if command == M.MAV_CMD_COMPONENT_ARM_DISARM:
         action = as_int(p[0])
         if action not in (0, 1):
-            return cmd.Reply(M.MAV_RESULT_UNSUPPORTED,
-                             (cmd.StatusText(M.MAV_SEVERITY_CRITICAL, f"Unsupported ARM_DISARM param: {p[0]:.3f}"),))
+            return commander.Reply(M.MAV_RESULT_UNSUPPORTED,
+                             (commander.StatusText(M.MAV_SEVERITY_CRITICAL, f"Unsupported ARM_DISARM param: {p[0]:.3f}"),))
         force = as_int(p[1]) == px4.ARM_FORCE_MAGIC
-        return cmd.Arm(force) if action == 1 else cmd.Disarm(force)
+        return commander.Arm(force) if action == 1 else commander.Disarm(force)
     if command == M.MAV_CMD_DO_SET_MODE:
         base, main, sub = as_int(p[0]), as_int(p[1]), as_int(p[2])
         if None in (base, main, sub):
-            return cmd.Reply(M.MAV_RESULT_DENIED, (cmd.StatusText(M.MAV_SEVERITY_CRITICAL, "Unsupported mode"),))
-        return cmd.SetMode(base & 0xFF, main & 0xFF, sub & 0xFF)
+            return commander.Reply(M.MAV_RESULT_DENIED, (commander.StatusText(M.MAV_SEVERITY_CRITICAL, "Unsupported mode"),))
+        return commander.SetMode(base & 0xFF, main & 0xFF, sub & 0xFF)
     if command == M.MAV_CMD_NAV_TAKEOFF:
-        return cmd.Takeoff()
+        return commander.Takeoff()
     if command == M.MAV_CMD_NAV_LAND:
-        return cmd.Land()
+        return commander.Land()
     return None
 
 

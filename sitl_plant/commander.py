@@ -32,8 +32,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field, replace
 
-from pymavlink.dialects.v20 import common as mavlink
-
+from mavlink_bridge.codec import mavlink
 from mavlink_bridge.px4 import COM_DISARM_LAND_S, COM_DISARM_PRFLT_S, COM_OF_LOSS_T_S, MainMode, Px4Mode
 
 __all__ = ["Arm", "Commander", "CommanderParams", "Disarm", "Event", "FailsafeAction", "Land",

@@ -40,10 +40,10 @@ from sitl_plant.commander import FailsafeAction
 from sitl_plant.disturbances import Disturbance, disturbance_from_dict
 from sitl_plant.faults import FaultError, Faults, faults_from_dict
 from sitl_plant.impairments import LinkImpairments
-from sitl_plant.vehicle.params import DEFAULT_VEHICLE, ParamsError, VehicleParams, load_vehicle
 from sitl_plant.sensors import ImuNoise
-from sitl_plant.vehicle.tomlfile import read_toml
 from sitl_plant.uncertainty import DISTRIBUTIONS, apply_uncertainty, sample_uncertainty
+from sitl_plant.vehicle.params import DEFAULT_VEHICLE, ParamsError, VehicleParams, load_vehicle
+from sitl_plant.vehicle.tomlfile import read_toml
 
 
 class ConfigError(ValueError):
@@ -285,7 +285,7 @@ def _uncertainty(data: object, source: str) -> UncertaintyConfig:
 
 
 def _px4_params(data: object, source: str) -> dict[str, float]:
-    from sitl_plant.params_protocol import PARAM_SPECS      # the table of parameters the plant has
+    from sitl_plant.params_protocol import PARAM_SPECS  # the table of parameters the plant has
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: params: expected a table, got {data!r}")
     out = {}

@@ -22,10 +22,10 @@ from collections.abc import Callable, Sequence
 from typing import Protocol
 
 import numpy as np
-from pymavlink.dialects.v20 import common as M
 
+from mavlink_bridge.codec import mavlink as M
 from mavlink_bridge.px4 import Px4Mode
-from sitl_plant import commander as cmd, setpoints
+from sitl_plant import commander, setpoints
 from sitl_plant.battery import Battery
 from sitl_plant.config import PlantConfig
 from sitl_plant.flight_tasks import FlightTasks
@@ -60,7 +60,7 @@ class PlantHook(Protocol):
 class VehicleCore:
     """The vehicle the server drives; `report` receives every commander reply (STATUSTEXTs, status changes)."""
 
-    def __init__(self, config: PlantConfig, report: Callable[[cmd.Reply], None] = lambda reply: None,
+    def __init__(self, config: PlantConfig, report: Callable[[commander.Reply], None] = lambda reply: None,
                  hooks: Sequence[PlantHook] = ()) -> None:
         self.config = config
         self.report = report
@@ -83,7 +83,7 @@ class VehicleCore:
         self.advances = 0                             # physics chunks so far (a telemetry snapshot's age)
         for hook in self.hooks:                       # the ground-truth logger records it
             hook.attach_battery(self.battery)
-        self.commander = cmd.Commander(commander_params(values))
+        self.commander = commander.Commander(commander_params(values))
         self.onboard = self.new_onboard()
         self.tasks = FlightTasks(**_task_params(values))
         self.param_store.on_change = self._param_changed
@@ -107,17 +107,17 @@ class VehicleCore:
                                  gains(RateGains, values), values["MPC_THR_HOVER"])
 
     # --- inputs --------------------------------------------------------------------------------------------------
-    def handle(self, event) -> cmd.Reply:
+    def handle(self, event) -> commander.Reply:
         """A commander event now; an accepted Arm restarts the on-board loops. The reply is returned (the caller
         ACKs it) and not reported: the caller reports it after the ACK, as PX4 orders them."""
         reply = self.commander.handle(self.t, event)
-        if isinstance(event, cmd.Arm) and reply.result == M.MAV_RESULT_ACCEPTED:
+        if isinstance(event, commander.Arm) and reply.result == M.MAV_RESULT_ACCEPTED:
             self.onboard.reset()
         return reply
 
     def accept_setpoint(self, sp: setpoints.Setpoint) -> None:
         """A valid offboard setpoint: the commander sees the stream, the on-board loops fly it from the next tick."""
-        self.commander.handle(self.t, cmd.OffboardSetpoint(sp.kind))
+        self.commander.handle(self.t, commander.OffboardSetpoint(sp.kind))
         self.offboard_sp = sp
 
     def takeoff_altitude(self, alt_amsl_m: float) -> str | None:
@@ -169,7 +169,7 @@ class VehicleCore:
         else:
             mode, sp, done = self.tasks.setpoint(c.mode, x, landed)
             if done:
-                self.report(c.handle(self.t, cmd.TakeoffDone()))
+                self.report(c.handle(self.t, commander.TakeoffDone()))
         if landed or mode == IDLE:
             self.onboard.reset()              # PX4 keeps its integrators at zero on the ground
         self._u_cmd = self.onboard.update(mode, sp if sp is not None else NO_SETPOINT, x, landed, self.tick_s)
@@ -195,8 +195,8 @@ class VehicleCore:
         self.plant.set_state(resting_state(1, (p[0], p[1], 0.0), yaw))
         self._u_cmd = np.zeros(4)
         self.onboard = self.new_onboard()
-        self.report(cmd.Reply(M.MAV_RESULT_ACCEPTED, (cmd.StatusText(M.MAV_SEVERITY_CRITICAL, NON_FINITE_TEXT),)))
-        self.report(self.commander.handle(self.t, cmd.Terminate("simulation fault")))
+        self.report(commander.Reply(M.MAV_RESULT_ACCEPTED, (commander.StatusText(M.MAV_SEVERITY_CRITICAL, NON_FINITE_TEXT),)))
+        self.report(self.commander.handle(self.t, commander.Terminate("simulation fault")))
 
     def _param_changed(self, name: str, value: float) -> None:
         """Apply a new parameter value to the component that uses it."""
@@ -218,4 +218,4 @@ def _task_params(values: dict[str, float]) -> dict[str, float]:
 
 
 NO_SETPOINT = np.full(23, np.nan)
-_TICK_LANDED, _TICK_IN_AIR = cmd.Tick(True), cmd.Tick(False)
+_TICK_LANDED, _TICK_IN_AIR = commander.Tick(True), commander.Tick(False)

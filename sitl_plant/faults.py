@@ -27,8 +27,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from pymavlink.dialects.v20 import common as mavlink
-
+from mavlink_bridge.codec import mavlink
 from sitl_plant.vehicle.tomlfile import number_in
 
 MESSAGES = {"odometry": mavlink.MAVLINK_MSG_ID_ODOMETRY, "highres_imu": mavlink.MAVLINK_MSG_ID_HIGHRES_IMU}

@@ -26,10 +26,10 @@ from numba import njit
 
 from sitl_plant.vehicle.mixer import Mixer, mix_one, realised_one
 from sitl_plant.vehicle.params import VehicleParams
-from sitl_plant.vehicle.rotations import yaw_from_quat_one
 from sitl_plant.vehicle.px4_control import (AttitudeGains, PositionGains, RateGains, attitude_step, axis_saturation,
                                             pack_attitude_gains, pack_position_gains, pack_rate_gains, position_step,
                                             rate_step)
+from sitl_plant.vehicle.rotations import yaw_from_quat_one
 
 CONTROL_PERIOD_S = 0.004
 

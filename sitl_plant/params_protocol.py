@@ -21,9 +21,8 @@ import struct
 from dataclasses import dataclass
 from typing import Callable
 
-from pymavlink.dialects.v20 import common as mavlink
-
 from mavlink_bridge import px4
+from mavlink_bridge.codec import mavlink
 from sitl_plant.commander import CommanderParams, FailsafeAction
 from sitl_plant.vehicle.px4_control import (AttitudeGains, PositionGains, Px4ControlError, RateGains,
                                             pack_attitude_gains, pack_position_gains, pack_rate_gains)

@@ -16,7 +16,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
 from numba import njit
 
 from sitl_plant.vehicle.rotations import quat_to_rotmat

@@ -40,13 +40,12 @@ import signal
 import time
 from dataclasses import asdict, dataclass, field
 
-from pymavlink.dialects.v20 import common as mavlink
-
 from mavlink_bridge import messages, px4
+from mavlink_bridge.codec import mavlink
 from mavlink_bridge.link import Link, LinkEvent
 from mavlink_bridge.signing import Signer, SigningStreams, load_key
 from mavlink_bridge.transport import Partner, UdpEndpoint
-from sitl_plant import commander as cmd, setpoints, telemetry, warm_up
+from sitl_plant import commander, setpoints, telemetry, warm_up
 from sitl_plant.command_intake import commander_event, mavlink_command
 from sitl_plant.config import PlantConfig
 from sitl_plant.core import PlantHook, VehicleCore
@@ -396,7 +395,7 @@ class PlantServer:
         for hook in self.hooks:
             hook.on_event(self.plant.t, text, level)
 
-    def _reply(self, reply: cmd.Reply) -> None:
+    def _reply(self, reply: commander.Reply) -> None:
         """STATUSTEXTs of a commander reply on every link, then the status heartbeat if anything changed."""
         if reply.texts:
             self._broadcast([m for s in reply.texts for m in self._texts(s.text, s.severity)])
@@ -482,7 +481,7 @@ class PlantServer:
             if not self._claimed(ls, "SET_MODE"):
                 self._ack(ls, msg, M.MAV_CMD_DO_SET_MODE, M.MAV_RESULT_DENIED)
                 return
-            event = cmd.SetMode(msg.base_mode, (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF)
+            event = commander.SetMode(msg.base_mode, (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF)
             reply = self.core.handle(event)
             self._ack(ls, msg, M.MAV_CMD_DO_SET_MODE, reply.result)
             self._reply(reply)
@@ -494,16 +493,16 @@ class PlantServer:
             self._ack(ls, msg, command, M.MAV_RESULT_DENIED)
             return
         if event is not None:
-            if isinstance(event, cmd.Reply):          # refused before reaching the commander
+            if isinstance(event, commander.Reply):          # refused before reaching the commander
                 self._ack(ls, msg, command, event.result)
                 self._reply(event)
                 return
-            note = self.core.takeoff_altitude(p[6]) if isinstance(event, cmd.Takeoff) else None
+            note = self.core.takeoff_altitude(p[6]) if isinstance(event, commander.Takeoff) else None
             reply = self.core.handle(event)
             self._ack(ls, msg, command, reply.result)
             self._reply(reply)
             if note is not None and reply.result == M.MAV_RESULT_ACCEPTED:     # PX4's navigator, after the switch
-                self._reply(cmd.Reply(reply.result, (cmd.StatusText(M.MAV_SEVERITY_INFO, note),)))
+                self._reply(commander.Reply(reply.result, (commander.StatusText(M.MAV_SEVERITY_INFO, note),)))
             return
         result, extra, warnings = mavlink_command(command, p, ls.streams, self.plant.t, self._uid, self.snapshot)
         if result == M.MAV_RESULT_UNSUPPORTED:

@@ -25,12 +25,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_bridge import frames
+from mavlink_bridge.codec import mavlink
 from sitl_plant.commander import SetpointKind
-from sitl_plant.onboard import (ACTUATOR, ATTITUDE, POSITION, RATES, SP_A, SP_CONTROLS, SP_P, SP_Q, SP_RATES,
-                                SP_THRUST, SP_V, SP_YAW, SP_YAW_RATE, empty_setpoint)
+from sitl_plant.onboard import (ACTUATOR, ATTITUDE, POSITION, RATES, SP_A, SP_CONTROLS, SP_P, SP_Q, SP_RATES, SP_THRUST,
+                                SP_V, SP_YAW, SP_YAW_RATE, empty_setpoint)
 from sitl_plant.vehicle.rotations import quat_to_rotmat
 
 MAX_RATE_RAD_S = 20.0

@@ -18,13 +18,13 @@ import time
 from typing import Callable
 
 import numpy as np
-from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_bridge import frames, messages
+from mavlink_bridge.codec import mavlink
 from sitl_plant.battery import NO_BATTERY, BatteryState
 from sitl_plant.config import Home
-from sitl_plant.vehicle.rotations import euler_from_quat
 from sitl_plant.sensors import ImuSample
+from sitl_plant.vehicle.rotations import euler_from_quat
 
 M = mavlink
 HEARTBEAT, ODOMETRY, HIGHRES_IMU = M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_ODOMETRY, M.MAVLINK_MSG_ID_HIGHRES_IMU

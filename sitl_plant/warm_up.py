@@ -6,11 +6,9 @@ says so on stderr when a kernel has no cache entry (docs/performance.md, "Cold s
 """
 from __future__ import annotations
 
-from pymavlink.dialects.v20 import common as M
-
 from mavlink_bridge import messages
-from sitl_plant import commander as cmd
-from sitl_plant import model, onboard, sensors, setpoints, telemetry
+from mavlink_bridge.codec import mavlink as M
+from sitl_plant import commander, model, onboard, sensors, setpoints, telemetry
 from sitl_plant.battery import Battery
 from sitl_plant.core import NO_SETPOINT, VehicleCore
 from sitl_plant.model import IDX_Q, IDX_W, Plant, resting_state
@@ -48,7 +46,7 @@ def warm_up(core: VehicleCore, battery: Battery) -> None:
     plant.wrench()
     imu = Sensors(cfg.imu, 0)
     x = plant.x[0]
-    snap = telemetry.Snapshot(plant.t, x, cmd.Commander(), cfg.home,
+    snap = telemetry.Snapshot(plant.t, x, commander.Commander(), cfg.home,
                               lambda: imu.sample(plant.t, plant.specific_force_flu()[0], x[IDX_W], x[IDX_Q],
                                                      cfg.home.alt_amsl_m + x[2]),
                               loops.attitude_sp, lambda: 0, 0,

@@ -10,7 +10,7 @@ from pymavlink.dialects.v20 import common as M
 
 from mavlink_bridge import messages
 from mavlink_bridge.px4 import Px4Mode
-from sitl_plant import commander as cmd
+from sitl_plant import commander
 from sitl_plant import setpoints
 from sitl_plant.config import config_from_dict
 from sitl_plant.core import PlantHook, VehicleCore
@@ -34,15 +34,15 @@ class Recorder(PlantHook):
         self.events.append(text)
 
 
-def flying_core(climb_to_m: float = 0.5, **config) -> tuple[VehicleCore, list[cmd.Reply]]:
+def flying_core(climb_to_m: float = 0.5, **config) -> tuple[VehicleCore, list[commander.Reply]]:
     """A core armed in OFFBOARD on a rates + thrust stream, climbed to `climb_to_m`."""
-    replies: list[cmd.Reply] = []
+    replies: list[commander.Reply] = []
     core = VehicleCore(config_from_dict({"mavlink": {"gcs": False}, **config}), replies.append)
     for _ in range(10):
         core.accept_setpoint(rates_setpoint(0.0))
         core.advance(core.steps_per_tick)
-    assert core.handle(cmd.SetMode(1, 6, 0)).result == M.MAV_RESULT_ACCEPTED
-    assert core.handle(cmd.Arm()).result == M.MAV_RESULT_ACCEPTED
+    assert core.handle(commander.SetMode(1, 6, 0)).result == M.MAV_RESULT_ACCEPTED
+    assert core.handle(commander.Arm()).result == M.MAV_RESULT_ACCEPTED
     while core.plant.x[0, 2] < climb_to_m:
         core.accept_setpoint(rates_setpoint(0.85))
         core.advance(core.steps_per_tick)
@@ -74,5 +74,5 @@ def test_a_mode_change_is_reported_once_and_offboard_makes_the_flight_tasks_forg
     core, _ = flying_core(climb_to_m=0.2)
     assert core.mode_changed() is Px4Mode.OFFBOARD
     assert core.mode_changed() is None
-    assert core.handle(cmd.Land()).result == M.MAV_RESULT_ACCEPTED
+    assert core.handle(commander.Land()).result == M.MAV_RESULT_ACCEPTED
     assert core.mode_changed() is Px4Mode.AUTO_LAND

@@ -19,7 +19,7 @@ import pytest
 from mavlink_bridge import Link
 from plant_harness import M, OFFBOARD, command, free_udp_ports, heartbeat, rates, wait_for
 from pymavlink import mavutil
-from sitl_plant import commander as cmd
+from sitl_plant import commander
 from sitl_plant import telemetry
 from sitl_plant.commander import Commander
 from sitl_plant.config import Home, config_from_dict
@@ -79,7 +79,7 @@ def test_after_a_reset_the_vehicle_arms_again_and_the_critical_status_clears():
     for _ in range(5):
         core.accept_setpoint(rates_setpoint(0.0))
         core.advance(core.steps_per_tick)
-    assert core.handle(cmd.Arm()).result == M.MAV_RESULT_ACCEPTED
+    assert core.handle(commander.Arm()).result == M.MAV_RESULT_ACCEPTED
     assert core.commander.system_status == M.MAV_STATE_ACTIVE
 
 

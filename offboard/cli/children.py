@@ -41,12 +41,12 @@ def _options(kwargs: dict, sig: int) -> dict:
     return kwargs
 
 
-def spawn(cmd: Sequence[str], *, death_signal: int = signal.SIGTERM, **popen_kwargs) -> subprocess.Popen:
-    """`subprocess.Popen(cmd, **popen_kwargs)` whose child gets `death_signal` when this process dies."""
-    return subprocess.Popen(list(cmd), **_options(popen_kwargs, death_signal))
+def spawn(argv: Sequence[str], *, death_signal: int = signal.SIGTERM, **popen_kwargs) -> subprocess.Popen:
+    """`subprocess.Popen(argv, **popen_kwargs)` whose child gets `death_signal` when this process dies."""
+    return subprocess.Popen(list(argv), **_options(popen_kwargs, death_signal))
 
 
-async def spawn_async(cmd: Sequence[str], *, death_signal: int = signal.SIGTERM,
+async def spawn_async(argv: Sequence[str], *, death_signal: int = signal.SIGTERM,
                       **kwargs) -> asyncio.subprocess.Process:
-    """`asyncio.create_subprocess_exec(*cmd, **kwargs)` whose child gets `death_signal` when this process dies."""
-    return await asyncio.create_subprocess_exec(*cmd, **_options(kwargs, death_signal))
+    """`asyncio.create_subprocess_exec(*argv, **kwargs)` whose child gets `death_signal` when this process dies."""
+    return await asyncio.create_subprocess_exec(*argv, **_options(kwargs, death_signal))

@@ -82,9 +82,9 @@ def add_demo_options(p: argparse.ArgumentParser) -> None:
 
 
 def plant_command(app_port: int, plant_port: int, gcs_port: int, lockstep: bool, extra: list[str]) -> list[str]:
-    cmd = [sys.executable, "-m", "sitl_plant", "--port", str(plant_port), "--remote-port", str(app_port),
+    argv = [sys.executable, "-m", "sitl_plant", "--port", str(plant_port), "--remote-port", str(app_port),
            "--gcs-port", str(gcs_port), "--exit-when-orphaned", f"{ORPHAN_EXIT_S:g}"]
-    return cmd + (["--lockstep"] if lockstep else []) + extra
+    return argv + (["--lockstep"] if lockstep else []) + extra
 
 
 def plant_options(args: argparse.Namespace, lockstep: bool) -> list[str]:

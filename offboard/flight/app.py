@@ -104,8 +104,8 @@ class _Flight:
         self._fly_task: asyncio.Task | None = None
         self._mission_task: asyncio.Task | None = None
         self._interrupts = 0
+        self._stopping = False                  # an interrupt cancelled the mission: the group ends
         self._signal = "Ctrl-C"                 # the interrupting signal, for the lines
-        self.loops: list[asyncio.Task] = []     # every task of the group but the mission's
         self._inline_steps = False              # lockstep loop running: complete samples step at once
 
     # --- events ----------------------------------------------------------------------------------------------------
@@ -130,14 +130,15 @@ class _Flight:
         if self._fly_task is None:                   # nothing is flying yet: just stop
             self.abort(Cause.INTERRUPTED, f"interrupted ({name}) before the flight")
             if self._mission_task is not None:
+                self._stopping = True
                 self._mission_task.cancel()
         elif self._interrupts == 1:
             self.abort(Cause.INTERRUPTED, f"interrupted ({name}): landing; Ctrl-C again to stop without landing")
         else:
             self.ending.reason = "interrupted twice: stopped without landing, the vehicle's failsafe is in charge"
             self.event(self.ending.reason, "WARN")
-            for task in (*self.loops, self._mission_task):
-                task.cancel()
+            self._stopping = True
+            self._mission_task.cancel()               # the mission ends the group (`_FlightOver`)
 
     # --- receive ---------------------------------------------------------------------------------------------------
     async def receive_loop(self) -> None:
@@ -195,7 +196,7 @@ class _Flight:
     def _sample_ready(self) -> None:
         self._telemetry.set()
         if self._inline_steps and self._gate.is_set():
-            self._lockstep_step()      # in the receive path: no task switch between a sample and its setpoint
+            self.control_tick()        # in the receive path: no task switch between a sample and its setpoint
         else:
             self._sample.set()
 
@@ -232,19 +233,22 @@ class _Flight:
             self._sample.clear()
             if not self._gate.is_set():
                 await self._gate.wait()
-            self._lockstep_step()
+            self.control_tick()
 
-    def _lockstep_step(self) -> None:
+    def control_tick(self, t: float | None = None) -> None:
+        """The one entry into a control step (the clocks: offboard.flight.core.control_step). Lockstep (t None):
+        the new complete sample's step at its telemetry time, once per sample, from the receive path or the
+        lockstep task. Fixed rate (offboard.flight.realtime_loop): a step at t [s] since the loop started, on the
+        latest telemetry. The setpoint echoes the telemetry time."""
         usec = self.estimator.odometry_time_usec
-        if usec > self._stepped_usec:
+        if t is None:
+            if usec <= self._stepped_usec:
+                return
             self._stepped_usec = usec
-            self.step(usec * 1e-6, usec)
+            t = usec * 1e-6
+        self._step(t, max(usec, 0))
 
-    def _realtime_step(self, t: float) -> None:
-        """A fixed-rate step (offboard.flight.realtime_loop) at t [s] since the loop started, on the latest telemetry."""
-        self.step(t, max(self.estimator.odometry_time_usec, 0))
-
-    def step(self, t: float, time_usec: int) -> None:
+    def _step(self, t: float, time_usec: int) -> None:
         """One control step at flight time t [s]: the phase's setpoint, echoing telemetry time `time_usec`."""
         if self._t_stream0 is None:
             self._t_stream0 = t
@@ -341,11 +345,12 @@ class _Flight:
         return usec * 1e-6 if self.setup.lockstep else self.clock()
 
     async def mission(self, tg: asyncio.TaskGroup) -> None:
-        """Connect, configure, fly, shut down; then stop the other loops so the group can end."""
+        """Connect, configure, fly, shut down; then end the task group (`_FlightOver`), which cancels the other
+        loops. A second interrupt cancels this task: the group ends the same way."""
         self._mission_task = asyncio.current_task()
         try:
             if self.ending.cause is not None:          # Ctrl-C during the warm-up: nothing was sent yet
-                return
+                raise _FlightOver
             await self.connect()
             await self.configure()
             refusal = start_refusal(self.status)
@@ -357,24 +362,28 @@ class _Flight:
             # collector's generations, so a full collection during the flight scans only the flight's own objects.
             gc.collect()
             gc.freeze()
-            self.loops.append(tg.create_task(self.lockstep_loop() if self.setup.lockstep else fixed_rate_loop(
-                self.setup.rate_hz, self._realtime_step, self.loop_stats, self.watch.act, self.clock)))
-            self.loops.append(tg.create_task(self.watch.run()))
-            await self._fly_then_shutdown()
+            tg.create_task(self.lockstep_loop() if self.setup.lockstep else fixed_rate_loop(
+                self.setup.rate_hz, self.control_tick, self.loop_stats, self.watch.act, self.clock))
+            tg.create_task(self.watch.run())
+            await self._fly_then_shutdown(tg)
+        except asyncio.CancelledError:
+            if self._stopping:                        # stopped by an interrupt (`on_signal`), not from outside
+                raise _FlightOver from None
+            raise
         finally:
             gc.unfreeze()
-            for task in self.loops:
-                task.cancel()
+        raise _FlightOver
 
-    async def _fly_then_shutdown(self) -> None:
-        self._fly_task = asyncio.ensure_future(self.fly())
+    async def _fly_then_shutdown(self, tg: asyncio.TaskGroup) -> None:
+        self._fly_task = tg.create_task(self._fly())
         try:
-            await self._fly_task
+            refused = await self._fly_task
         except asyncio.CancelledError:
             if asyncio.current_task().cancelling():
                 raise                                 # the mission itself is cancelled (second Ctrl-C)
-        except FlightError as exc:
-            self.abort(exc.cause, str(exc))
+        else:
+            if refused is not None:
+                self.abort(refused.cause, str(refused))
         cause = self.ending.cause or Cause.DONE
         silent = self.clock() - self.times.last_rx_s > TELEMETRY_LOST_S
         problem = await self.shutdown.run(cause, silent, self.plan.land_timeout_s)
@@ -386,6 +395,15 @@ class _Flight:
         self.shutdown.conclude(cause, problem, self.ending, self.judge, interrupts=self._interrupts,
                                signal=self._signal, taken_over=self.watch.taken_over)
 
+    async def _fly(self) -> FlightError | None:
+        """The flight sequence as a task of the group: a step it could not take is returned, not raised (a raise
+        would end the group before the shutdown has landed the vehicle)."""
+        try:
+            await self.fly()
+        except FlightError as exc:
+            return exc
+        return None
+
     def finish_summary(self, wall_s: float) -> FlightSummary:
         track = self.control.track if self.control is not None else None
         return finish_summary(self.summary, plan=self.plan, track=track, loop=self.loop_stats,
@@ -394,10 +412,19 @@ class _Flight:
                               heartbeats=self.watch.heartbeats)
 
 
+class _FlightOver(Exception):
+    """The mission is over (flown and shut down, or stopped): raised into the task group to end it, which cancels
+    the receive, heartbeat, control and watch loops; no task is cancelled by hand."""
+
+
 async def _run_tasks(flight: _Flight) -> None:
-    async with asyncio.TaskGroup() as tg:
-        flight.loops += [tg.create_task(flight.receive_loop()), tg.create_task(flight.heartbeat_loop())]
-        tg.create_task(flight.mission(tg))
+    try:
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(flight.receive_loop())
+            tg.create_task(flight.heartbeat_loop())
+            tg.create_task(flight.mission(tg))
+    except* _FlightOver:
+        pass
 
 
 async def open_connection(setup: FlightSetup) -> MavConnection:

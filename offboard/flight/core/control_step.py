@@ -2,9 +2,18 @@
 
 `ControlStep` owns what a step touches: the controller, the divergence guard, the setpoint encoder, the reference
 (take-off + trajectory), the tracking log and the controller's dt bookkeeping. Its one entry point is
-`step(kind, t, time_usec, est, on_ground, stale)` on one clock, the flight time t [s] (telemetry time in
-lockstep, the monotonic clock in real time); `offboard.flight.app` sends what it returns and acts on its verdicts (a
-phase entered, the guard tripped, the controller failed). `offboard.flight.warm_up` runs every kernel of a step once.
+`step(kind, t, time_usec, est, on_ground, stale)`; `offboard.flight.app` reaches it through one entry of its own
+(`_Flight.control_tick`, from the lockstep receive path, the lockstep task and the fixed-rate loop alike), sends
+what it returns and acts on its verdicts (a phase entered, the guard tripped, the controller failed).
+`offboard.flight.warm_up` runs every kernel of a step once.
+
+The three clocks of a flight, each named once here, all in seconds:
+- flight time `t`: the telemetry sample's time in lockstep (the plant's simulated time), the monotonic clock in
+  real time; what the app's waits and the recording are stamped with;
+- control time `t_control = t - t_control0`: since the controller took over (the first CONTROL step); the
+  reference, the plan's phases, the guard and the tracking log run on it;
+- controller time `t_controller = t_control - held`: control time less what was not integrated (steps held on
+  stale telemetry, the excess of gaps longer than CONTROL_DT_MAX_S); what `Controller.update` is given.
 """
 from __future__ import annotations
 
@@ -62,7 +71,7 @@ class ControlStep:
         self.t_control0: float | None = None     # flight time at which the controller took over
         self._held: bool | None = None            # the ground hold last set
         self._held_s = 0.0                        # controller time not integrated (holds, long gaps)
-        self._tc_updated = 0.0                    # controller time of the last update
+        self._t_control_updated = 0.0             # control time of the last update
         self._hold_gap = False                    # steps were held since that update
 
     def start(self, reference: Trajectory, plan: FlightPlan) -> None:
@@ -86,8 +95,8 @@ class ControlStep:
         if on_ground != self._held:
             self._held = on_ground                      # integrators held while resting (AdaptiveMrise)
             self.controller.set_ground_hold(np.array([on_ground]))
-        tc = t - self.t_control0
-        phase = self.plan.phase_after_arming(tc)
+        t_control = t - self.t_control0
+        phase = self.plan.phase_after_arming(t_control)
         entered = None
         if phase is not self.phase and phase is not Phase.DONE:
             self.phase = entered = phase
@@ -95,27 +104,27 @@ class ControlStep:
             self.stats.stale_steps += 1
             self._hold_gap = True
             return StepResult(self.encoder.hold(time_usec), phase=entered)
-        ref = self.reference.sample(tc)
-        diverged = self.guard.check(tc, est, ref, self.controller.lambda_hat)
+        ref = self.reference.sample(t_control)
+        diverged = self.guard.check(t_control, est, ref, self.controller.lambda_hat)
         if diverged is not None:                        # the shutdown lands; until then the last command holds
             return StepResult(self.encoder.repeat(time_usec), phase=entered, diverged=diverged)
         try:
-            cmd = self.controller.update(self._controller_time(tc), est, ref)
+            cmd = self.controller.update(self._controller_time(t_control), est, ref)
             msg = self.encoder.command(cmd, time_usec)
         except (ValueError, ArithmeticError) as exc:    # NonFiniteCommand is a ValueError
             return StepResult(self.encoder.repeat(time_usec), phase=entered,
-                              failed=f"controller {self.controller.name} failed at t = {tc:.3f} s: {exc}")
-        self.track.record(tc, est, ref, cmd)
+                              failed=f"controller {self.controller.name} failed at t = {t_control:.3f} s: {exc}")
+        self.track.record(t_control, est, ref, cmd)
         return StepResult(msg, cmd, ref, entered)
 
-    def _controller_time(self, tc: float) -> float:
+    def _controller_time(self, t_control: float) -> float:
         """The controller's clock: controller time less the time held on stale telemetry and the excess of every
         gap longer than CONTROL_DT_MAX_S, so such a gap integrates as one control period (docs/offboard-app.md,
         "Failures and the shutdown"). The reference keeps real time."""
-        gap = tc - self._tc_updated
+        gap = t_control - self._t_control_updated
         if self._hold_gap or gap > CONTROL_DT_MAX_S:
             self.stats.long_gaps += not self._hold_gap
             self._held_s += max(0.0, gap - self.period_s)
             self._hold_gap = False
-        self._tc_updated = tc
-        return tc - self._held_s
+        self._t_control_updated = t_control
+        return t_control - self._held_s

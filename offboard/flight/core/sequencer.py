@@ -27,8 +27,7 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
-from pymavlink.dialects.v20 import common as mavlink
-
+from mavlink_bridge.codec import mavlink
 from mavlink_bridge.px4 import Px4Mode, decode_heartbeat
 
 # PX4 accepts OFFBOARD once the last setpoint is recent (offboardCheck.cpp); the v1.16 docs add that it engages
