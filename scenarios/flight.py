@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from offboard.controllers.base import Controller
 from offboard.controllers.registry import make_controller
 from offboard.flight.app import fly, open_connection
 from offboard.flight.core.flight_types import Cause, FlightOutcome, FlightSetup
@@ -141,7 +142,8 @@ class Observer:
             self.events.append(f"[{self.last_tc - self.takeoff_s:8.3f} s] {text}")
 
     # --- the record ----------------------------------------------------------------------------------------------
-    def record(self, outcome: FlightOutcome | None, scenario: Scenario, plan: FlightPlan, wall_s: float) -> dict:
+    def record(self, outcome: FlightOutcome | None, scenario: Scenario, plan: FlightPlan, wall_s: float,
+               controller: Controller) -> dict:
         windows = [{"window_s": list(w), "metrics": self.log.metrics(i)} for i, w in enumerate(self.windows)]
         diverged_at = self.log.diverged_at_s
         diverged_at = None if diverged_at is None else diverged_at - self.takeoff_s   # trajectory time
@@ -153,7 +155,8 @@ class Observer:
             name, code, reason = Cause(outcome.code).name.lower(), outcome.code, outcome.reason
             summary, loop = asdict(outcome.summary), _loop_stats(outcome)
         start = None if self.t0_plant_s is None else self.t0_plant_s + self.takeoff_s
-        return {"scenario": scenario.name, "outcome": name, "code": code, "reason": reason,
+        flown = {"name": controller.name, "gains_file": scenario.gains, "gains": controller.gain_values()}
+        return {"scenario": scenario.name, "outcome": name, "code": code, "reason": reason, "controller": flown,
                 "takeoff_s": plan.takeoff_s, "trajectory_start_plant_s": start,
                 "trajectory_start_planned_s": plan.trajectory_start_s, "flown_s": self.last_tc - self.takeoff_s,
                 "windows": windows, "diverged": diverged_at is not None, "diverged_at_s": diverged_at,
@@ -203,7 +206,7 @@ async def fly_scenario(scenario: Scenario, plan: FlightPlan, port: int, out: Pat
     # closes the connection on its way out.
     first, result = await race(fly(setup, observer, observer.report, conn=tap), observer.stopped.wait())
     outcome = result if first == 0 else None
-    record = observer.record(outcome, scenario, plan, time.monotonic() - t_wall)
+    record = observer.record(outcome, scenario, plan, time.monotonic() - t_wall, setup.controller)
     write_json(out / "flight.json", record)
     return record, recorder
 

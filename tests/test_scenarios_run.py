@@ -74,6 +74,9 @@ def test_short_scenarios_end_to_end(tmp_path):
     rms = result["criteria"][1]
     assert 0 < rms["measured"] <= 0.05 and rms["bound"] == "<= 0.05 m" and rms["passed"]
     assert result["flight"]["outcome"] == "done" and result["vehicle"]["final"]["landed_and_disarmed"]
+    flown = result["flight"]["controller"]              # the gain values flown, not only the file's name
+    from offboard.controllers.gains import load_gains
+    assert flown["name"] == "amrise" and flown["gains"]["alpha2"] == load_gains("amrise").alpha2
     assert set(result["versions"]) >= {"python", "numpy", "pymavlink", "rerun", "git_commit"}
     assert result["seed"] == 3 and result["scenario_resolved"]["name"] == "hover_ok"
     assert result["plant"]["server"]["lockstep_steps"] > 0          # the plant's statistics file was read

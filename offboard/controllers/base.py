@@ -113,6 +113,11 @@ class Controller(Protocol):
         """The adaptive gains, signals()'s name -> batch-first array ('lambda_hat_1', ...). Default: none."""
         return {}
 
+    def gain_values(self) -> dict[str, object]:
+        """The gains it flies, by field name (numbers, flags, lists), for a run's record: what was flown, not only
+        the file it came from. Default: none known."""
+        return {}
+
     def signal_layout(self) -> tuple[int, dict[str, tuple[int, int, bool]]] | None:
         """The raw row's width and signals()'s columns in it (class docstring). Default: None, no raw row."""
         return None

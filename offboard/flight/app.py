@@ -239,7 +239,10 @@ class _Flight:
         """The one entry into a control step (the clocks: offboard.flight.core.control_step). Lockstep (t None):
         the new complete sample's step at its telemetry time, once per sample, from the receive path or the
         lockstep task. Fixed rate (offboard.flight.realtime_loop): a step at t [s] since the loop started, on the
-        latest telemetry. The setpoint echoes the telemetry time."""
+        latest telemetry. The setpoint echoes the telemetry time. None once the flight is over (Phase.DONE): the
+        group's loops may still run until it has cancelled them."""
+        if self.phase is Phase.DONE:
+            return
         usec = self.estimator.odometry_time_usec
         if t is None:
             if usec <= self._stepped_usec:
