@@ -59,6 +59,7 @@ def main() -> None:
     args = ap.parse_args()
     extra = ["--duration", str(args.duration), *args.extra]
     with tempfile.TemporaryDirectory() as workdir:        # the demo writes flight.rrd into its working directory
+        run_once(["--duration", "1"], workdir)     # not timed: a cold numba cache (a fresh clone, a moved file)
         runs = [run_once(extra, workdir) for _ in range(args.repeats)]
     med = {key: statistics.median(r[key] for r in runs) for key in runs[0]}
     print(f"offboard demo {' '.join(extra)}: medians of {args.repeats} runs")
