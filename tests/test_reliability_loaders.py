@@ -192,7 +192,7 @@ LOADERS = {   # name: (loader, its error type (import path), seed document, file
     "gains-se3": (_baseline_gains("se3"), "offboard.controllers.gains:GainsError", lambda: _seed(REPO / "offboard/controllers/gains/se3.toml"),
                   "se3.toml", 200),
     "plant-config": (_config, "sitl_plant.config:ConfigError", lambda: CONFIG_SEED, "plant.toml", 400),
-    "waypoints": (_waypoints, "offboard.trajectories:TrajectoryError",
+    "waypoints": (_waypoints, "offboard.trajectories.common:TrajectoryError",
                   lambda: _seed(REPO / "scenarios/files/slalom.toml"), "waypoints.toml", 300),
     "disturbance": (_disturbance, "sitl_plant.disturbances:DisturbanceError", lambda: DISTURBANCE_SEED,
                     "disturbance.toml", 400),
