@@ -224,13 +224,14 @@ class PlantServer:
         raised here, once."""
         self._stop = stop
         self._last_client_rx = time.monotonic()      # a cold start's compile (minutes) is not a client's absence
-        async with asyncio.TaskGroup() as tg:
-            tasks = [tg.create_task(self._lockstep_clock() if self.lockstep else self._realtime())]
-            if exit_when_orphaned_s is not None:
-                tasks.append(tg.create_task(self._orphan_watch(exit_when_orphaned_s)))
-            await stop.wait()
-            for task in tasks:
-                task.cancel()
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._lockstep_clock() if self.lockstep else self._realtime())
+                if exit_when_orphaned_s is not None:
+                    tg.create_task(self._orphan_watch(exit_when_orphaned_s))
+                tg.create_task(_until(stop))           # ends the group: no task is cancelled by hand
+        except* _Stopped:
+            pass
         if self._fatal is not None:
             raise self._fatal
 
@@ -621,6 +622,15 @@ class PlantServer:
         """Answer a TIMESYNC request (tc1 = 0) with our boot time [ns] (PX4 Timesync.cpp); answers are ignored."""
         if msg.tc1 == 0:
             self._send(ls, [messages.timesync(tc1_ns=round(self.plant.t * 1e9), ts1_ns=msg.ts1)])
+
+
+class _Stopped(Exception):
+    """`stop` was set: raised into the server's task group to end it (the clock and the orphan watch with it)."""
+
+
+async def _until(stop: asyncio.Event) -> None:
+    await stop.wait()
+    raise _Stopped
 
 
 def _impairer_stats(imp: Impairer | None) -> dict[str, int]:
