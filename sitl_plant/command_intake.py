@@ -1,6 +1,8 @@
 """Commands as the plant decodes them, without I/O or state of its own: COMMAND_LONG / COMMAND_INT parameters ->
-the commander's event (arm, mode, take-off, land), or the answer of PX4's mavlink module (mavlink_receiver.cpp) for
-the commands it handles itself (message intervals, requested messages, capabilities, home).
+the commander's event (arm, mode, take-off, land, return), a `NavigatorCommand` for those the commander and the
+navigator answer together (mission start, go-to, mission item, land start, speed: `VehicleCore.navigator_command`),
+or the answer of PX4's mavlink module (mavlink_receiver.cpp) for the commands it handles itself (message intervals,
+requested messages, capabilities, home).
 
 `sitl_plant.server` routes a command here, checks the link may carry it, and sends what comes back.
 """
@@ -8,13 +10,40 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 
 from mavlink_bridge import messages, px4
 from mavlink_bridge.codec import mavlink as M
 from sitl_plant import commander, telemetry
 from sitl_plant.telemetry import Snapshot, StreamScheduler
 
-MISSION_START_TEXT = "Mission execution is not supported by sitl-plant"
+# Commands the navigator and the commander answer together (VehicleCore.navigator_command).
+NAVIGATOR_COMMANDS = frozenset({M.MAV_CMD_MISSION_START, M.MAV_CMD_DO_REPOSITION, M.MAV_CMD_DO_SET_MISSION_CURRENT,
+                                M.MAV_CMD_DO_LAND_START, M.MAV_CMD_DO_CHANGE_SPEED})
+INT32_UNSET = 2 ** 31 - 1          # COMMAND_INT x / y: INT32_MAX means "not given" (MAVLink)
+GLOBAL_FRAMES = frozenset({M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                           M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
+RELATIVE_FRAMES = frozenset({M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
+
+
+@dataclass(frozen=True)
+class NavigatorCommand:
+    """A command for `VehicleCore.navigator_command` (its parameters as COMMAND_LONG's param1..7)."""
+    command: int
+    params: tuple
+
+
+def command_int_params(msg, home_alt_amsl_m: float) -> tuple:
+    """COMMAND_INT's fields as the seven parameters of the same command in COMMAND_LONG, as PX4's receiver turns
+    it into a vehicle command: in the global frames x, y [degE7] -> param5, param6 [deg] (INT32_MAX: NaN, "not
+    given") and z -> param7 AMSL [m] (a relative altitude gets home's altitude added); other frames as they are."""
+    x, y, z = float(msg.x), float(msg.y), msg.z
+    if msg.frame in GLOBAL_FRAMES:
+        x = x * 1e-7 if msg.x != INT32_UNSET else math.nan
+        y = y * 1e-7 if msg.y != INT32_UNSET else math.nan
+        if msg.frame in RELATIVE_FRAMES and math.isfinite(z):
+            z += home_alt_amsl_m
+    return msg.param1, msg.param2, msg.param3, msg.param4, x, y, z
 
 
 def as_int(value: float) -> int | None:
@@ -26,7 +55,8 @@ def as_int(value: float) -> int | None:
 
 
 def commander_event(command: int, p: tuple):
-    """The commander event of a command, a Reply for a malformed one, or None (not the commander's)."""
+    """The commander event of a command, a NavigatorCommand, a Reply for a malformed one, or None (neither the
+    commander's nor the navigator's)."""
     if command == M.MAV_CMD_COMPONENT_ARM_DISARM:
         action = as_int(p[0])
         if action not in (0, 1):
@@ -43,6 +73,10 @@ def commander_event(command: int, p: tuple):
         return commander.Takeoff()
     if command == M.MAV_CMD_NAV_LAND:
         return commander.Land()
+    if command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:          # PX4's commander: the user's switch to Return
+        return commander.SetMode(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4.MainMode.AUTO, px4.AutoSubMode.RTL)
+    if command in NAVIGATOR_COMMANDS:
+        return NavigatorCommand(command, tuple(p))
     return None
 
 
@@ -74,6 +108,4 @@ def mavlink_command(command: int, p: tuple, streams: StreamScheduler, t: float, 
         return M.MAV_RESULT_ACCEPTED, [telemetry.autopilot_version(uid)], ()
     if command == M.MAV_CMD_GET_HOME_POSITION:
         return M.MAV_RESULT_ACCEPTED, [telemetry.home_position(snap())], ()
-    if command == M.MAV_CMD_MISSION_START:
-        return M.MAV_RESULT_DENIED, [], (MISSION_START_TEXT,)
     return M.MAV_RESULT_UNSUPPORTED, [], ()

@@ -12,7 +12,8 @@ RC, mission or GPS failures needs (px4-mavlink.md sections 2-3):
 | armed                 | SetMode(m)               | m supported, can run               | ACCEPTED, mode = m, failsafe cleared     |
 | any                   | SetMode(m)               | m not supported by the plant       | TEMPORARILY_REJECTED, "Switching to ..." |
 | disarmed              | Arm                      | OFFBOARD, no signal, not forced    | TEMPORARILY_REJECTED, "Arming denied: No offboard signal" |
-| disarmed              | Arm                      | Land mode, not forced              | TEMPORARILY_REJECTED, "Arming denied: ..." |
+| disarmed              | Arm                      | Land or Return, not forced         | TEMPORARILY_REJECTED, "Arming denied: ..." |
+| disarmed              | Arm                      | Mission without a valid mission    | TEMPORARILY_REJECTED, "Arming denied: ..." |
 | disarmed              | Arm                      | otherwise                          | ACCEPTED, armed, "Armed by external command" |
 | armed                 | Disarm                   | landed or forced                   | ACCEPTED, disarmed                        |
 | armed                 | Disarm                   | in air, not forced                 | TEMPORARILY_REJECTED, "Disarming denied: not landed" |
@@ -20,12 +21,19 @@ RC, mission or GPS failures needs (px4-mavlink.md sections 2-3):
 | armed, taken off      | Tick                     | landed for COM_DISARM_LAND         | disarmed "by landing"                     |
 | armed, not taken off  | Tick                     | armed for COM_DISARM_PRFLT         | disarmed "by auto preflight disarming"    |
 | AUTO_TAKEOFF          | TakeoffDone              |                                    | mode = Hold (the navigator's loiter)      |
+| armed                 | NavigatorMode(m)         |                                    | mode = m (a mission's RTL item: Return)  |
+| armed                 | Disarm (any cause)       |                                    | mode = the last mode set that allows arming |
 | any                   | Terminate                | the simulated state broke          | disarmed, CRITICAL until the next Arm     |
 
+After a disarm the mode returns to the last mode the user selected that allows arming and is not Takeoff
+(PX4 UserModeIntention::onDisarm, `_nav_state_after_disarming`; Hold at boot), so a vehicle that landed in Land,
+Return or a mission's land item can be armed again at once; the modes that prevent arming are PX4's
+(mode_util::getModeRequirements: Land, Return; Mission needs a valid mission).
+
 Deliberate differences from PX4, all documented in docs/sitl-plant.md: the plant flies only OFFBOARD, Hold,
-Position (as Hold: there are no sticks), Land and Takeoff, so other modes are refused even while disarmed;
-a failsafe makes its mode the user's mode (so after the landing it stays out of OFFBOARD), and after a disarm
-in Land or Takeoff the mode returns to Hold so the vehicle can be armed again.
+Position (as Hold: there are no sticks), Mission, Return, Land and Takeoff, so other modes are refused even
+while disarmed; a failsafe makes its mode the user's mode (so in the air a resumed stream does not return to
+OFFBOARD by itself).
 """
 from __future__ import annotations
 
@@ -35,7 +43,7 @@ from dataclasses import dataclass, field, replace
 from mavlink_bridge.codec import mavlink
 from mavlink_bridge.px4 import COM_DISARM_LAND_S, COM_DISARM_PRFLT_S, COM_OF_LOSS_T_S, MainMode, Px4Mode
 
-__all__ = ["Arm", "Commander", "CommanderParams", "Disarm", "Event", "FailsafeAction", "Land",
+__all__ = ["Arm", "Commander", "CommanderParams", "Disarm", "Event", "FailsafeAction", "Land", "NavigatorMode",
            "OffboardSetpoint", "Reply", "SetMode", "SetpointKind", "StatusText", "SUPPORTED_MODES", "Takeoff",
            "TakeoffDone", "Terminate", "Tick"]
 
@@ -106,6 +114,13 @@ class Land:
 
 
 @dataclass(frozen=True)
+class NavigatorMode:
+    """The navigator hands over to another mode (a mission's RETURN_TO_LAUNCH item: Return), as PX4's navigator
+    does through a vehicle command; not a user's choice, so the mode after a disarm does not change."""
+    mode: Px4Mode
+
+
+@dataclass(frozen=True)
 class OffboardSetpoint:
     """An accepted (valid) offboard setpoint message: the proof of life, in any mode."""
     kind: SetpointKind
@@ -130,7 +145,8 @@ class Terminate:
     reason: str
 
 
-Event = Arm | Disarm | SetMode | Takeoff | Land | OffboardSetpoint | Tick | TakeoffDone | Terminate
+Event = (Arm | Disarm | SetMode | Takeoff | Land | OffboardSetpoint | Tick | TakeoffDone | Terminate
+         | NavigatorMode)
 COMMAND_EVENTS = (Arm, Disarm, SetMode, Takeoff, Land)
 
 
@@ -149,15 +165,16 @@ class Reply:
 
 # Modes the plant flies (see the module docstring).
 SUPPORTED_MODES = frozenset({Px4Mode.OFFBOARD, Px4Mode.AUTO_LOITER, Px4Mode.POSCTL, Px4Mode.AUTO_LAND,
-                             Px4Mode.AUTO_TAKEOFF})
+                             Px4Mode.AUTO_TAKEOFF, Px4Mode.AUTO_MISSION, Px4Mode.AUTO_RTL})
 # PX4's mode_util::nav_state_names, used in "Switching to %s is currently not available".
 _MODE_NAMES = {Px4Mode.MANUAL: "Manual", Px4Mode.ALTCTL: "Altitude", Px4Mode.POSCTL: "Position",
                Px4Mode.ACRO: "Acro", Px4Mode.OFFBOARD: "Offboard", Px4Mode.STABILIZED: "Stabilized",
                Px4Mode.AUTO_READY: "Ready", Px4Mode.AUTO_TAKEOFF: "Takeoff", Px4Mode.AUTO_LOITER: "Hold",
                Px4Mode.AUTO_MISSION: "Mission", Px4Mode.AUTO_RTL: "Return", Px4Mode.AUTO_LAND: "Land",
                Px4Mode.AUTO_PRECLAND: "Precision Land"}
-# PX4 sets mode_req_prevent_arming for Land (mode_util::getModeRequirements).
-_PREVENT_ARMING = frozenset({Px4Mode.AUTO_LAND})
+# PX4 sets mode_req_prevent_arming for Land and Return (mode_util::getModeRequirements; also Descend, Orbit,
+# Follow Target, Precision Land, which the plant does not fly).
+_PREVENT_ARMING = frozenset({Px4Mode.AUTO_LAND, Px4Mode.AUTO_RTL})
 _ACTION_MODE = {FailsafeAction.POSITION: Px4Mode.POSCTL, FailsafeAction.LAND: Px4Mode.AUTO_LAND,
                 FailsafeAction.HOLD: Px4Mode.AUTO_LOITER}
 
@@ -182,6 +199,9 @@ class Commander:
     taken_off: bool = False                  # _have_taken_off_since_arming
     last_setpoint_t: float | None = None     # time of the last accepted offboard setpoint [s]
     last_setpoint_kind: SetpointKind | None = None
+    rtl_landing: bool = False                # Return in its final descent (EXTENDED_SYS_STATE says LANDING)
+    mission_valid: bool = False              # the navigator has a mission to fly (mode_req_mission)
+    mode_after_disarm: Px4Mode = Px4Mode.AUTO_LOITER   # PX4's _nav_state_after_disarming
     _armed_t: float = 0.0
     _landed_t: float = 0.0                   # when the land detector last said landed after being in the air
     _failsafe_t: float = 0.0
@@ -198,6 +218,10 @@ class Commander:
         if isinstance(event, TakeoffDone):
             if self.mode is Px4Mode.AUTO_TAKEOFF:
                 self.mode = Px4Mode.AUTO_LOITER
+            return Reply()
+        if isinstance(event, NavigatorMode):
+            if self.armed:
+                self.mode = event.mode
             return Reply()
         if isinstance(event, Terminate):
             reply = self._disarm(True, event.reason)
@@ -256,7 +280,7 @@ class Commander:
             return mavlink.MAV_LANDED_STATE_ON_GROUND
         if self.mode is Px4Mode.AUTO_TAKEOFF:
             return mavlink.MAV_LANDED_STATE_TAKEOFF
-        if self.mode is Px4Mode.AUTO_LAND:
+        if self.mode is Px4Mode.AUTO_LAND or (self.mode is Px4Mode.AUTO_RTL and self.rtl_landing):
             return mavlink.MAV_LANDED_STATE_LANDING
         return mavlink.MAV_LANDED_STATE_IN_AIR
 
@@ -275,6 +299,8 @@ class Commander:
                 return Reply(_REJECTED, (StatusText(_CRIT, "Arming denied: No offboard signal"),))
             if self.mode in _PREVENT_ARMING:
                 return Reply(_REJECTED, (StatusText(_CRIT, "Arming denied: Mode not suitable for arming"),))
+            if self.mode is Px4Mode.AUTO_MISSION and not self.mission_valid:
+                return Reply(_REJECTED, (StatusText(_CRIT, "Arming denied: No valid mission"),))
         self.armed, self.taken_off, self._armed_t, self.terminated = True, False, t, False
         return Reply(_OK, (StatusText(_INFO, "Armed by external command"),))
 
@@ -285,8 +311,7 @@ class Commander:
             return Reply(_REJECTED, (StatusText(_CRIT, "Disarming denied: not landed"),))
         self.armed = self.taken_off = False
         self.failsafe = self._failsafe_pending = False
-        if self.mode in (Px4Mode.AUTO_LAND, Px4Mode.AUTO_TAKEOFF):
-            self.mode = Px4Mode.AUTO_LOITER
+        self.mode = self.mode_after_disarm          # UserModeIntention::onDisarm
         return Reply(_OK, (StatusText(_INFO, f"Disarmed by {reason}"),))
 
     # --- modes -----------------------------------------------------------------------------------------------
@@ -309,11 +334,14 @@ class Commander:
 
     def _change_mode(self, t: float, mode: Px4Mode) -> Reply:
         """UserModeIntention::change: always while disarmed, while armed only if the mode can run."""
-        can_run = mode in SUPPORTED_MODES and (mode is not Px4Mode.OFFBOARD or self.offboard_signal(t)
-                                               or not self.armed)
+        can_run = mode in SUPPORTED_MODES and (not self.armed or (
+            (mode is not Px4Mode.OFFBOARD or self.offboard_signal(t))
+            and (mode is not Px4Mode.AUTO_MISSION or self.mission_valid)))
         if not can_run:
             return Reply(_REJECTED, (StatusText(_CRIT, f"Switching to {mode_name(mode)} is currently not available"),))
         self.mode = mode
+        if mode not in _PREVENT_ARMING and mode is not Px4Mode.AUTO_TAKEOFF:
+            self.mode_after_disarm = mode
         self.failsafe = self._failsafe_pending = False    # a mode change is a user takeover of a failsafe
         return Reply(_OK)
 

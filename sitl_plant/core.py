@@ -31,7 +31,10 @@ from sitl_plant.config import PlantConfig
 from sitl_plant.flight_tasks import FlightTasks
 from sitl_plant.land_detector import LandDetector
 from sitl_plant.model import IDX_P, IDX_Q, IDX_U, Plant, resting_state
-from sitl_plant.onboard import CONTROL_PERIOD_S, IDLE, OnboardController
+from sitl_plant.navigator import Home as NavHome
+from sitl_plant.navigator import Navigator, nav_params
+from sitl_plant.onboard import (CONTROL_PERIOD_S, IDLE, POSITION, SP_A, SP_P, SP_V, SP_YAW, OnboardController,
+                                empty_setpoint)
 from sitl_plant.params_protocol import ParamStore, commander_params, gains
 from sitl_plant.vehicle.px4_control import (AttitudeGains, PositionGains, Px4ControlError, RateGains,
                                             hover_thrust_normalised)
@@ -40,6 +43,7 @@ from sitl_plant.vehicle.rotations import yaw_from_quat
 # A state beyond float32 (MAVLink's float fields) is as broken as a NaN: MAVLink could not even carry it.
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 NON_FINITE_TEXT = "Simulation: vehicle state not finite"
+MAV_RESULT_CANCELLED = 6          # MAVLink's MAV_RESULT_CANCELLED; not in pymavlink's common dialect
 
 
 class PlantHook(Protocol):
@@ -86,6 +90,9 @@ class VehicleCore:
         self.commander = commander.Commander(commander_params(values))
         self.onboard = self.new_onboard()
         self.tasks = FlightTasks(**_task_params(values))
+        home = config.home
+        self.navigator = Navigator(nav_params(values), NavHome(home.lat_deg, home.lon_deg, home.alt_amsl_m),
+                                   self.tasks.land_speed)
         self.param_store.on_change = self._param_changed
         self.land_detector = LandDetector()
         self.offboard_sp: setpoints.Setpoint | None = None   # the last accepted offboard setpoint
@@ -95,6 +102,8 @@ class VehicleCore:
         self._x_before = self.plant.x[0].copy()      # the state before the last physics chunk (finite)
         self._k_in_tick = 0
         self._mode_seen = self.commander.mode
+        self._nav_mode_seen = self.commander.mode
+        self._armed_seen = False
 
     @property
     def t(self) -> float:
@@ -113,7 +122,14 @@ class VehicleCore:
         reply = self.commander.handle(self.t, event)
         if isinstance(event, commander.Arm) and reply.result == M.MAV_RESULT_ACCEPTED:
             self.onboard.reset()
+        self._mission_activity()
         return reply
+
+    def _mission_activity(self) -> None:
+        """MISSION_CURRENT says ACTIVE from the moment an armed vehicle is in Mission (PX4), not a tick later."""
+        c = self.commander
+        if c.armed and c.mode is Px4Mode.AUTO_MISSION:
+            self.navigator.activate()
 
     def accept_setpoint(self, sp: setpoints.Setpoint) -> None:
         """A valid offboard setpoint: the commander sees the stream, the on-board loops fly it from the next tick."""
@@ -131,6 +147,70 @@ class VehicleCore:
         rel = alt_amsl_m - self.config.home.alt_amsl_m
         self.tasks.takeoff_altitude_m = min(max(rel, minimum), 100.0)
         return f"Using minimum takeoff altitude: {minimum:.2f} m" if rel < minimum - 0.1 else None
+
+    def navigator_command(self, command: int, p: tuple) -> commander.Reply:
+        """The commands PX4's commander and navigator answer together, by their rules (Commander.cpp,
+        navigator_main.cpp): MISSION_START (Mission from param1, armed: ACCEPTED, else DENIED), DO_REPOSITION
+        (Hold when param2 has MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, then the go-to while armed in the air),
+        DO_SET_MISSION_CURRENT, DO_LAND_START (Mission from its marker; CANCELLED without one) and
+        DO_CHANGE_SPEED (param2 [m/s] > 0, else back to MPC_XY_CRUISE)."""
+        c, nav, t = self.commander, self.navigator, self.t
+        if command == M.MAV_CMD_MISSION_START:
+            if not nav.valid:
+                return commander.Reply(M.MAV_RESULT_DENIED, (commander.StatusText(M.MAV_SEVERITY_CRITICAL,
+                                                                      "Mission start denied! No valid mission"),))
+            first = p[0]
+            if not (math.isfinite(first) and -1 <= first < len(nav.items)):
+                return commander.Reply(M.MAV_RESULT_DENIED)
+            return self._start_mission(int(first) if first >= 0 else None)
+        if command == M.MAV_CMD_DO_LAND_START:
+            index = nav.land_start_index()
+            if index is None:
+                return commander.Reply(MAV_RESULT_CANCELLED, (commander.StatusText(M.MAV_SEVERITY_WARNING,
+                                                                         "planned mission landing not available"),))
+            return self._start_mission(index)
+        if command == M.MAV_CMD_DO_REPOSITION:
+            flags = p[1] if math.isfinite(p[1]) else 0.0
+            texts: tuple = ()
+            if int(flags + 1e-6) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE:
+                reply = c.handle(t, commander.SetMode(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 3))
+                if reply.result != M.MAV_RESULT_ACCEPTED:
+                    return commander.Reply(M.MAV_RESULT_TEMPORARILY_REJECTED,
+                                     reply.texts + (commander.StatusText(M.MAV_SEVERITY_CRITICAL,
+                                                                   "Reposition command rejected"),))
+                texts = reply.texts
+            if c.armed and not c.landed and c.mode is Px4Mode.AUTO_LOITER:
+                nav.reposition(self.plant.x[0], p[4], p[5], p[6], p[0], p[3])
+            return commander.Reply(M.MAV_RESULT_ACCEPTED, texts)
+        if command == M.MAV_CMD_DO_SET_MISSION_CURRENT:
+            seq = p[0]
+            if math.isfinite(seq) and seq == -1:
+                return commander.Reply(M.MAV_RESULT_ACCEPTED)
+            ok = math.isfinite(seq) and seq == int(seq) and nav.set_current(int(seq))
+            return commander.Reply(M.MAV_RESULT_ACCEPTED if ok else M.MAV_RESULT_DENIED)
+        if command == M.MAV_CMD_DO_CHANGE_SPEED:
+            nav.set_speed(p[1] if math.isfinite(p[1]) and p[1] > 0 else None)
+            return commander.Reply(M.MAV_RESULT_ACCEPTED)
+        raise ValueError(f"not a navigator command: {command}")
+
+    def _start_mission(self, first: int | None) -> commander.Reply:
+        """Commander's MISSION_START: Mission mode and armed (arming as the arming command would)."""
+        c = self.commander
+        mode = c.handle(self.t, commander.SetMode(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 4))
+        if mode.result != M.MAV_RESULT_ACCEPTED:
+            return commander.Reply(M.MAV_RESULT_DENIED, mode.texts)
+        if first is not None:
+            self.navigator.set_current(first)
+        arm = self.handle(commander.Arm())
+        if arm.result != M.MAV_RESULT_ACCEPTED:
+            return commander.Reply(M.MAV_RESULT_DENIED, arm.texts)
+        self._mission_activity()
+        return commander.Reply(M.MAV_RESULT_ACCEPTED, mode.texts + arm.texts)
+
+    def set_mission(self, items: list) -> None:
+        """A completed upload (or a clear) of the mission list: the navigator flies it from its first item."""
+        self.navigator.set_mission(items)
+        self.commander.mission_valid = self.navigator.valid
 
     def mode_changed(self) -> Px4Mode | None:
         """The new mode once after it changed (the plant's own modes forget their state on OFFBOARD), else None."""
@@ -166,6 +246,8 @@ class VehicleCore:
         elif c.mode is Px4Mode.OFFBOARD:
             sp_msg = self.offboard_sp
             mode, sp = (IDLE, None) if sp_msg is None else (sp_msg.control_mode, sp_msg.values)
+        elif (kind := self._navigator_kind(c.mode)) is not None:
+            mode, sp = self._navigator_setpoint(kind, x, landed)
         else:
             mode, sp, done = self.tasks.setpoint(c.mode, x, landed)
             if done:
@@ -174,11 +256,51 @@ class VehicleCore:
             self.onboard.reset()              # PX4 keeps its integrators at zero on the ground
         self._u_cmd = self.onboard.update(mode, sp if sp is not None else NO_SETPOINT, x, landed, self.tick_s)
 
+    def _navigator_kind(self, mode: Px4Mode) -> str | None:
+        """Which of the navigator's modes flies now: "mission", "rtl", "goto" (a go-to in Hold), or None."""
+        if mode is not self._nav_mode_seen:
+            self._nav_mode_seen = mode
+            self.navigator.mode_changed()
+            if mode is not Px4Mode.AUTO_LOITER:
+                self.tasks.forget()             # a later Hold holds where it is entered
+        if mode is Px4Mode.AUTO_MISSION:
+            return "mission"
+        if mode is Px4Mode.AUTO_RTL:
+            return "rtl"
+        if mode is Px4Mode.AUTO_LOITER and self.navigator.has_goto:
+            return "goto"
+        return None
+
+    def _navigator_setpoint(self, kind: str, x: np.ndarray, landed: bool) -> tuple[int, np.ndarray | None]:
+        nav = self.navigator
+        fly = nav.step(kind, x, landed, self.tick_s)
+        self.commander.rtl_landing = kind == "rtl" and nav.rtl_landing
+        if kind == "goto":
+            self.tasks.forget()                 # after the go-to, Hold holds where the vehicle then is
+        if not fly:
+            return IDLE, None
+        p, v, a, yaw = nav.setpoint()
+        sp = empty_setpoint()
+        sp[SP_P], sp[SP_V], sp[SP_A], sp[SP_YAW] = p, v, a, yaw
+        return POSITION, sp
+
+    def navigator_events(self) -> list:
+        """What the navigator has to say since the last call (missions' MISSION_CURRENT / ITEM_REACHED,
+        texts), the Return a mission's RTL item asks for applied here."""
+        out, self.navigator.outbox = self.navigator.outbox, []
+        for event in out:
+            if event[0] == "rtl":
+                self.report(self.commander.handle(self.t, commander.NavigatorMode(Px4Mode.AUTO_RTL)))
+        return [e for e in out if e[0] != "rtl"]
+
     def _after_physics(self) -> None:
         t = self.t
         # Plant.on_ground() for vehicle 0 with the ground on (always, here), without its array operations.
         landed = self.land_detector.update(t, self.plant.x[0, 2] <= 0.0)
         self.report(self.commander.handle(t, _TICK_LANDED if landed else _TICK_IN_AIR))
+        if self._armed_seen and not self.commander.armed:
+            self.navigator.on_disarm()
+        self._armed_seen = self.commander.armed
         self.advances += 1
         self.battery.update(t, self.plant.x[0, IDX_U])
         for hook in self.hooks:
@@ -202,6 +324,7 @@ class VehicleCore:
         """Apply a new parameter value to the component that uses it."""
         values = self.param_store.values
         self.commander.params = commander_params(values)
+        self.navigator.params = nav_params(values)
         for key, value in _task_params(values).items():
             setattr(self.tasks, key, value)
         try:

@@ -24,10 +24,12 @@ from typing import Callable
 from mavlink_bridge import px4
 from mavlink_bridge.codec import mavlink
 from sitl_plant.commander import CommanderParams, FailsafeAction
+from sitl_plant.navigator import NavParams
 from sitl_plant.vehicle.px4_control import (AttitudeGains, PositionGains, Px4ControlError, RateGains,
                                             pack_attitude_gains, pack_position_gains, pack_rate_gains)
 
 REAL32, INT32 = mavlink.MAV_PARAM_TYPE_REAL32, mavlink.MAV_PARAM_TYPE_INT32
+MAV_PARAM_ERROR_TYPE_MISMATCH = 7    # in MAVLink's development.xml, not yet in pymavlink's common dialect
 
 
 class ParamError(ValueError):
@@ -64,6 +66,9 @@ MPC_LAND_ALT1 = 10.0        # [m] above this height Land descends at MPC_Z_VEL_M
 MPC_LAND_ALT2 = 5.0         # [m] below this height Land descends at MPC_LAND_SPEED
 MPC_TKO_SPEED = 1.5         # [m/s] takeoff climb speed
 MIS_TAKEOFF_ALT = 2.5       # [m] takeoff altitude above home when NAV_TAKEOFF gives none
+# The navigator's (sitl_plant.navigator): PX4 v1.14 defaults (navigator_params.c, rtl_params.c,
+# mc_pos_control_params.c).
+NAV_DEFAULTS = NavParams()
 # The simulated battery (sitl_plant.battery): a 3S 2200 mAh pack, PX4 v1.13's cell voltages. PX4's own defaults
 # for capacity and resistance are -1 ("unknown", "estimate"); a simulation needs the true values.
 BAT1_N_CELLS = 3
@@ -97,6 +102,17 @@ def _all_specs() -> dict[str, ParamSpec]:
         ParamSpec("MPC_LAND_ALT2", MPC_LAND_ALT2, minimum=0.0, maximum=122.0, unit="m"),
         ParamSpec("MPC_TKO_SPEED", MPC_TKO_SPEED, minimum=0.1, maximum=5.0, unit="m/s"),
         ParamSpec("MIS_TAKEOFF_ALT", MIS_TAKEOFF_ALT, minimum=0.0, maximum=100.0, unit="m"),
+        ParamSpec("NAV_ACC_RAD", NAV_DEFAULTS.acc_rad_m, minimum=0.05, maximum=200.0, unit="m"),
+        ParamSpec("NAV_MC_ALT_RAD", NAV_DEFAULTS.mc_alt_rad_m, minimum=0.05, maximum=5.0, unit="m"),
+        ParamSpec("MPC_XY_CRUISE", NAV_DEFAULTS.xy_cruise_m_s, minimum=3.0, maximum=20.0, unit="m/s"),
+        ParamSpec("MPC_Z_V_AUTO_UP", NAV_DEFAULTS.z_v_auto_up_m_s, minimum=0.5, maximum=8.0, unit="m/s"),
+        ParamSpec("MPC_Z_V_AUTO_DN", NAV_DEFAULTS.z_v_auto_dn_m_s, minimum=0.5, maximum=4.0, unit="m/s"),
+        ParamSpec("MPC_ACC_HOR", NAV_DEFAULTS.acc_hor_m_s2, minimum=2.0, maximum=15.0, unit="m/s^2"),
+        ParamSpec("MPC_ACC_UP_MAX", NAV_DEFAULTS.acc_up_m_s2, minimum=2.0, maximum=15.0, unit="m/s^2"),
+        ParamSpec("MPC_ACC_DOWN_MAX", NAV_DEFAULTS.acc_down_m_s2, minimum=2.0, maximum=15.0, unit="m/s^2"),
+        ParamSpec("RTL_RETURN_ALT", NAV_DEFAULTS.rtl_return_alt_m, minimum=0.0, maximum=150.0, unit="m"),
+        ParamSpec("RTL_DESCEND_ALT", NAV_DEFAULTS.rtl_descend_alt_m, minimum=2.0, maximum=100.0, unit="m"),
+        ParamSpec("RTL_LAND_DELAY", NAV_DEFAULTS.rtl_land_delay_s, minimum=-1.0, maximum=300.0, unit="s"),
         # PX4's hover thrust estimator converges to the true value; the plant's position loop starts there.
         ParamSpec("MPC_THR_HOVER", 0.5, minimum=0.05, maximum=0.95),
         ParamSpec("BAT1_N_CELLS", BAT1_N_CELLS, INT32, minimum=1, maximum=16),
@@ -183,13 +199,23 @@ class ParamStore:
 
     def handle_set(self, param_id: str, wire_value: float, param_type: int) -> tuple[str | None, str | None]:
         """PARAM_SET -> (name to echo in a PARAM_VALUE or None if unknown, refusal text or None)."""
+        name, refusal, _ = self.handle_set_error(param_id, wire_value, param_type)
+        return name, refusal
+
+    def handle_set_error(self, param_id: str, wire_value: float,
+                         param_type: int) -> tuple[str | None, str | None, int | None]:
+        """`handle_set` and the MAV_PARAM_ERROR of a refusal (for PARAM_ERROR), None when the value was set."""
         spec = PARAM_SPECS.get(param_id)
         if spec is None:
-            return None, f"param {param_id}: unknown parameter"
+            return None, f"param {param_id}: unknown parameter", mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST
         if param_type not in (spec.kind, 0):      # 0: some clients leave the type unset
-            return param_id, f"param {param_id}: wrong type {param_type}, expected {spec.kind}"
+            return (param_id, f"param {param_id}: wrong type {param_type}, expected {spec.kind}",
+                    MAV_PARAM_ERROR_TYPE_MISMATCH)
         problem = self.set(param_id, decode_value(spec, wire_value))
-        return param_id, None if problem is None else f"param {param_id}: {problem}"
+        if problem is None:
+            return param_id, None, None
+        error = (mavlink.MAV_PARAM_ERROR_READ_ONLY if spec.read_only else mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE)
+        return param_id, f"param {param_id}: {problem}", error
 
 
 # --- what the plant's components read --------------------------------------------------------------------------

@@ -46,7 +46,7 @@ from mavlink_bridge.link import Link, LinkEvent
 from mavlink_bridge.signing import Signer, SigningStreams, load_key
 from mavlink_bridge.transport import Partner, UdpEndpoint
 from sitl_plant import commander, setpoints, telemetry, warm_up
-from sitl_plant.command_intake import commander_event, mavlink_command
+from sitl_plant.command_intake import NavigatorCommand, command_int_params, commander_event, mavlink_command
 from sitl_plant.config import PlantConfig
 from sitl_plant.core import PlantHook, VehicleCore
 from sitl_plant.faults import FaultInjector
@@ -153,7 +153,7 @@ class PlantServer:
         self._link_seed = seeds["link"]
         self.links: list[LinkState] = []
         self._text_id = 0                            # the last chunked STATUSTEXT's id (1..65535, cycling)
-        self.missions = MissionStore()               # stored, never executed (docs/sitl-plant.md, "Missions")
+        self.missions = MissionStore(self._missions_changed)    # the mission is flown by the core's navigator
         self._status_key = self.commander.status_key()
         self._last_client_rx = time.monotonic()      # the offboard link's last datagram (wall), or the start
         self._client_seen = False                    # a datagram came in on the offboard link
@@ -324,7 +324,8 @@ class PlantServer:
             self._snapshot = telemetry.Snapshot(self.plant.t, self.plant.x[0], self.commander, self.config.home,
                                                 self._imu_sample, self.core.onboard.attitude_sp, self._errors_comm,
                                                 self._load_permille, self.battery.state(),
-                                                self.plant.u_cmd_rad_s[0] / self._u_max)
+                                                self.plant.u_cmd_rad_s[0] / self._u_max,
+                                                self.core.navigator.status())
         return self._snapshot
 
     def _errors_comm(self) -> int:
@@ -397,12 +398,32 @@ class PlantServer:
             hook.on_event(self.plant.t, text, level)
 
     def _reply(self, reply: commander.Reply) -> None:
-        """STATUSTEXTs of a commander reply on every link, then the status heartbeat if anything changed."""
+        """STATUSTEXTs of a commander reply on every link, then the status heartbeat if anything changed, then
+        what the navigator has to say."""
         if reply.texts:
             self._broadcast([m for s in reply.texts for m in self._texts(s.text, s.severity)])
             for s in reply.texts:
                 self._event(s.text, _SEVERITY_LEVEL.get(s.severity, "INFO"))
         self._heartbeat_if_changed()
+        if self.core.navigator.outbox:
+            self._navigator_events()
+
+    def _navigator_events(self) -> None:
+        """MISSION_ITEM_REACHED once per item, MISSION_CURRENT at every change (on top of its 1 Hz stream) and the
+        navigator's texts, on every link (PX4's MavlinkMissionManager sends them on each of its links)."""
+        out = []
+        for event in self.core.navigator_events():
+            if event[0] == "reached":
+                out.append(telemetry.mission_item_reached(event[1]))
+                self._event(f"mission item {event[1]} reached", "INFO")
+            elif event[0] == "current":
+                self._snapshot = None
+                out.append(telemetry.mission_current(self.snapshot()))
+            elif event[0] == "text":
+                out += self._texts(event[2], event[1])
+                self._event(event[2], _SEVERITY_LEVEL.get(event[1], "INFO"))
+        if out:
+            self._broadcast(out)
 
     # --- receiving -----------------------------------------------------------------------------------------------
     def _on_datagram(self, ls: LinkState, data: bytes) -> None:
@@ -473,8 +494,7 @@ class PlantServer:
 
     def _on_command_int(self, ls: LinkState, msg) -> None:
         if self._for_us(msg, msg.target_system, msg.target_component):
-            params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
-            self._command(ls, msg, msg.command, params)
+            self._command(ls, msg, msg.command, command_int_params(msg, self.config.home.alt_amsl_m))
 
     def _on_set_mode(self, ls: LinkState, msg) -> None:
         """SET_MODE (deprecated): PX4 turns it into DO_SET_MODE and the commander ACKs that command."""
@@ -497,6 +517,11 @@ class PlantServer:
             if isinstance(event, commander.Reply):          # refused before reaching the commander
                 self._ack(ls, msg, command, event.result)
                 self._reply(event)
+                return
+            if isinstance(event, NavigatorCommand):
+                reply = self.core.navigator_command(event.command, event.params)
+                self._ack(ls, msg, command, reply.result)
+                self._reply(reply)
                 return
             note = self.core.takeoff_altitude(p[6]) if isinstance(event, commander.Takeoff) else None
             reply = self.core.handle(event)
@@ -587,13 +612,18 @@ class PlantServer:
             name = self.param_store.read(_param_id(msg.param_id), -1)     # PX4 answers a refused set with the value
             self._send(ls, [] if name is None else [self.param_store.value_message(name)])
             return
-        name, refusal = self.param_store.handle_set(_param_id(msg.param_id), msg.param_value, msg.param_type)
-        out = [] if name is None else [self.param_store.value_message(name)]
+        param_id = _param_id(msg.param_id)
+        name, refusal, error = self.param_store.handle_set_error(param_id, msg.param_value, msg.param_type)
+        out = []
+        if error is not None:     # MAVLink's PARAM_ERROR first: a client that knows it (MAVSDK 4) stops retrying
+            out.append(M.MAVLink_param_error_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                     param_id.encode()[:16], -1, error))
+        out += [] if name is None else [self.param_store.value_message(name)]     # PX4: the value as it is now
         if refusal is not None:
             out += self._texts(refusal, M.MAV_SEVERITY_WARNING)
         self._send(ls, out)
 
-    # missions (sitl_plant.missions: stored and returned, never executed)
+    # missions (sitl_plant.missions: stored and returned; the mission in use is flown by the core's navigator)
     def _on_mission(self, ls: LinkState, msg) -> None:
         if not self._for_us(msg, msg.target_system, msg.target_component):
             return
@@ -604,6 +634,25 @@ class PlantServer:
                                                           M.MAV_MISSION_DENIED, mission_type)])
             return
         self._send(ls, self.missions.handle(msg))
+
+    def _missions_changed(self, mission_type: int, items: list) -> None:
+        if mission_type == M.MAV_MISSION_TYPE_MISSION:
+            self.core.set_mission(items)
+            self._navigator_events()
+
+    def _on_mission_set_current(self, ls: LinkState, msg) -> None:
+        """MISSION_SET_CURRENT (deprecated; QGroundControl and MAVProxy's `wp set` still send it): PX4 answers with
+        MISSION_CURRENT, or MISSION_ACK(INVALID_SEQUENCE) for an index outside the mission."""
+        if not self._for_us(msg, msg.target_system, msg.target_component):
+            return
+        if not self._claimed(ls, "MISSION_SET_CURRENT"):
+            return
+        if self.core.navigator.set_current(msg.seq):
+            self._navigator_events()
+        else:
+            self._send(ls, [M.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                          M.MAV_MISSION_INVALID_SEQUENCE,
+                                                          M.MAV_MISSION_TYPE_MISSION)])
 
     # MAVLink FTP
     def _on_file_transfer(self, ls: LinkState, msg) -> None:
@@ -660,6 +709,7 @@ _HANDLERS = {
     M.MAVLINK_MSG_ID_PARAM_SET: PlantServer._on_param_set,
     M.MAVLINK_MSG_ID_TIMESYNC: PlantServer._on_timesync,
     M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL: PlantServer._on_file_transfer,
+    M.MAVLINK_MSG_ID_MISSION_SET_CURRENT: PlantServer._on_mission_set_current,
     **{msgid: PlantServer._on_mission for msgid in (
         M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST, M.MAVLINK_MSG_ID_MISSION_REQUEST_INT, M.MAVLINK_MSG_ID_MISSION_REQUEST,
         M.MAVLINK_MSG_ID_MISSION_COUNT, M.MAVLINK_MSG_ID_MISSION_ITEM_INT, M.MAVLINK_MSG_ID_MISSION_ITEM,

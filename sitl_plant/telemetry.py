@@ -21,6 +21,7 @@ import numpy as np
 
 from mavlink_bridge import frames, messages
 from mavlink_bridge.codec import mavlink
+from mavlink_bridge.px4 import Px4Mode
 from sitl_plant.battery import NO_BATTERY, BatteryState
 from sitl_plant.config import Home
 from sitl_plant.sensors import ImuSample
@@ -28,6 +29,8 @@ from sitl_plant.vehicle.rotations import euler_from_quat
 
 M = mavlink
 HEARTBEAT, ODOMETRY, HIGHRES_IMU = M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_ODOMETRY, M.MAVLINK_MSG_ID_HIGHRES_IMU
+MISSION_CURRENT = M.MAVLINK_MSG_ID_MISSION_CURRENT
+NO_MISSION = (0, 0, M.MISSION_STATE_NO_MISSION)
 
 # Onboard-mode default rates [Hz] (mavlink_main.cpp configure_streams_to_default, MAVLINK_MODE_ONBOARD).
 ONBOARD_RATES_HZ = {
@@ -38,7 +41,7 @@ ONBOARD_RATES_HZ = {
     M.MAVLINK_MSG_ID_HOME_POSITION: 0.5, M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
     # GPS_RAW_INT is "unlimited" (every new fix): PX4 SITL's simulated GPS (SensorGpsSim) updates at 8 Hz.
     M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5, M.MAVLINK_MSG_ID_GPS_RAW_INT: 8.0, M.MAVLINK_MSG_ID_VFR_HUD: 10.0,
-    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 10.0,
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 10.0, MISSION_CURRENT: 1.0,
 }
 # Normal-mode rates with the SITL boosts (px4-rc.mavlink raises ATTITUDE and LOCAL_POSITION_NED to 50 Hz).
 GCS_RATES_HZ = {
@@ -47,7 +50,7 @@ GCS_RATES_HZ = {
     M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0, M.MAVLINK_MSG_ID_ALTITUDE: 1.0, M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
     M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0, M.MAVLINK_MSG_ID_TIMESYNC: 10.0,
     M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5, M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0, M.MAVLINK_MSG_ID_VFR_HUD: 4.0,
-    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 1.0,
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 1.0, MISSION_CURRENT: 1.0,
 }
 # ACTUATOR_OUTPUT_STATUS is in neither default set (PX4 streams it only on request); SET_MESSAGE_INTERVAL or
 # REQUEST_MESSAGE gets it on either link.
@@ -59,9 +62,21 @@ VELOCITY_VARIANCE_M2_S2 = 1e-4
 # Earth radius for the local tangent-plane projection of GLOBAL_POSITION_INT (PX4 map_projection CONSTANTS_RADIUS).
 EARTH_RADIUS_M = 6371000.0
 PX4_VERSION = (1, 13, 3)          # reported in AUTOPILOT_VERSION: the last PX4 that takes SET_ACTUATOR_CONTROL_TARGET
-CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
+# What PX4 SITL announces (Mavlink::send_autopilot_capabilities) less what the plant does not do: no
+# FLIGHT_TERMINATION (MAV_CMD_DO_FLIGHTTERMINATION is UNSUPPORTED here). MISSION_FLOAT / MISSION_INT: both item
+# forms (sitl_plant.missions), flown by sitl_plant.navigator; MISSION_FENCE / MISSION_RALLY: the lists are stored
+# and returned (not enforced, as docs/sitl-plant.md says); FTP: the protocol is answered (every file is missing,
+# so a ground station falls back at once); SET_ACTUATOR_TARGET: SET_ACTUATOR_CONTROL_TARGET group 0 is flown.
+# Bit 1024, SET_ACTUATOR_TARGET in PX4's MAVLink headers, is RESERVED3 in pymavlink's common.xml (withdrawn from
+# the standard); PX4 still sets it.
+CAPABILITY_SET_ACTUATOR_TARGET = 1024
+CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | M.MAV_PROTOCOL_CAPABILITY_FTP
+                | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | CAPABILITY_SET_ACTUATOR_TARGET | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
 
 
 class StreamScheduler:
@@ -123,11 +138,13 @@ class Snapshot:
     only when HIGHRES_IMU is sent)."""
 
     __slots__ = ("t_s", "time_usec", "time_boot_ms", "p_ned", "v_ned", "q_ned_frd", "rates_frd", "commander", "home",
-                 "imu", "_attitude_sp", "errors_comm", "load_permille", "battery", "outputs")
+                 "imu", "_attitude_sp", "errors_comm", "load_permille", "battery", "outputs", "mission")
 
     def __init__(self, t_s: float, x: np.ndarray, commander, home: Home, imu: Callable[[], ImuSample],
                  attitude_sp_enu_flu: np.ndarray, errors_comm: Callable[[], int], load_permille: int,
-                 battery: BatteryState = NO_BATTERY, outputs: np.ndarray = MOTORS_OFF) -> None:
+                 battery: BatteryState = NO_BATTERY, outputs: np.ndarray = MOTORS_OFF,
+                 mission: tuple[int, int, int] = NO_MISSION) -> None:
+        self.mission = mission           # (seq, total, MISSION_STATE) for MISSION_CURRENT
         self.t_s = t_s
         self.time_usec = round(t_s * 1e6)
         self.time_boot_ms = int(t_s * 1e3 + 1e-6)
@@ -379,6 +396,18 @@ def system_time(s: Snapshot):
     return M.MAVLink_system_time_message(int(time.time() * 1e6), s.time_boot_ms)
 
 
+def mission_current(s: Snapshot):
+    """MISSION_CURRENT as PX4 sends it (MavlinkMissionManager): the current item, the mission's size and state;
+    mission_mode 1 while the vehicle flies the mission (AUTO.MISSION)."""
+    seq, total, state = s.mission
+    in_mission = int(s.commander.mode is Px4Mode.AUTO_MISSION)
+    return M.MAVLink_mission_current_message(seq, total, state, in_mission)
+
+
+def mission_item_reached(seq: int):
+    return M.MAVLink_mission_item_reached_message(seq)
+
+
 def autopilot_version(uid: int):
     major, minor, patch = PX4_VERSION
     version = major << 24 | minor << 16 | patch << 8 | M.FIRMWARE_VERSION_TYPE_OFFICIAL
@@ -395,5 +424,5 @@ BUILDERS: dict[int, Callable[[Snapshot], object]] = {
     M.MAVLINK_MSG_ID_TIMESYNC: timesync_request, M.MAVLINK_MSG_ID_SYSTEM_TIME: system_time,
     M.MAVLINK_MSG_ID_BATTERY_STATUS: battery_status, M.MAVLINK_MSG_ID_VFR_HUD: vfr_hud,
     M.MAVLINK_MSG_ID_GPS_RAW_INT: gps_raw_int, M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: servo_output_raw,
-    M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: actuator_output_status,
+    M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: actuator_output_status, MISSION_CURRENT: mission_current,
 }

@@ -18,8 +18,8 @@ POSITION = SetMode(CUSTOM, 3, 0)
 SP = OffboardSetpoint(SetpointKind.BODY_RATE)
 
 
-def make(mode=Px4Mode.AUTO_LOITER, armed=False, landed=True, setpoint_t=None, **params):
-    c = Commander(CommanderParams(**params), mode=mode, armed=armed, landed=landed)
+def make(mode=Px4Mode.AUTO_LOITER, armed=False, landed=True, setpoint_t=None, mission_valid=False, **params):
+    c = Commander(CommanderParams(**params), mode=mode, armed=armed, landed=landed, mission_valid=mission_valid)
     c.last_setpoint_t = setpoint_t
     if not landed:
         c.taken_off = armed
@@ -35,8 +35,16 @@ TRANSITIONS = [
     ({"mode": Px4Mode.OFFBOARD}, HOLD, OK, Px4Mode.AUTO_LOITER, False, None),
     # modes the plant cannot fly
     ({}, SetMode(CUSTOM, 1, 0), REJ, Px4Mode.AUTO_LOITER, False, "Switching to Manual is currently not available"),
-    ({}, SetMode(CUSTOM, 4, 4), REJ, Px4Mode.AUTO_LOITER, False, "Mission"),
-    ({}, SetMode(CUSTOM, 4, 0), REJ, Px4Mode.AUTO_LOITER, False, "Mission"),
+    ({}, SetMode(CUSTOM, 4, 9), REJ, Px4Mode.AUTO_LOITER, False, "Precision Land"),
+    # Mission and Return: accepted while disarmed (even without a mission, as PX4); armed, Mission needs one
+    ({}, SetMode(CUSTOM, 4, 4), OK, Px4Mode.AUTO_MISSION, False, None),
+    ({}, SetMode(CUSTOM, 4, 0), OK, Px4Mode.AUTO_MISSION, False, None),      # AUTO without a sub mode: Mission
+    ({}, SetMode(CUSTOM, 4, 5), OK, Px4Mode.AUTO_RTL, False, None),
+    ({"armed": True, "landed": False}, SetMode(CUSTOM, 4, 4), REJ, Px4Mode.AUTO_LOITER, True,
+     "Switching to Mission is currently not available"),
+    ({"armed": True, "landed": False, "mission_valid": True}, SetMode(CUSTOM, 4, 4), OK, Px4Mode.AUTO_MISSION,
+     True, None),
+    ({"armed": True, "landed": False}, SetMode(CUSTOM, 4, 5), OK, Px4Mode.AUTO_RTL, True, None),
     ({}, SetMode(CUSTOM, 4, 77), REJ, Px4Mode.AUTO_LOITER, False, "Unsupported auto mode"),
     ({}, SetMode(CUSTOM, 42, 0), REJ, Px4Mode.AUTO_LOITER, False, "Unsupported mode"),
     ({}, SetMode(0, 6, 0), OK, Px4Mode.AUTO_LOITER, False, None),       # no custom flag, no flags: no change
@@ -46,6 +54,11 @@ TRANSITIONS = [
     ({"mode": Px4Mode.OFFBOARD, "setpoint_t": 8.9}, Arm(), REJ, Px4Mode.OFFBOARD, False, "No offboard signal"),
     ({"mode": Px4Mode.OFFBOARD}, Arm(force=True), OK, Px4Mode.OFFBOARD, True, None),
     ({"mode": Px4Mode.AUTO_LAND}, Arm(), REJ, Px4Mode.AUTO_LAND, False, "Mode not suitable for arming"),
+    ({"mode": Px4Mode.AUTO_RTL}, Arm(), REJ, Px4Mode.AUTO_RTL, False, "Mode not suitable for arming"),
+    ({"mode": Px4Mode.AUTO_MISSION}, Arm(), REJ, Px4Mode.AUTO_MISSION, False, "Arming denied: No valid mission"),
+    ({"mode": Px4Mode.AUTO_MISSION, "mission_valid": True}, Arm(), OK, Px4Mode.AUTO_MISSION, True, None),
+    ({"mode": Px4Mode.AUTO_TAKEOFF}, Arm(), OK, Px4Mode.AUTO_TAKEOFF, True, None),
+    ({"mode": Px4Mode.POSCTL}, Arm(), OK, Px4Mode.POSCTL, True, None),
     ({}, Arm(), OK, Px4Mode.AUTO_LOITER, True, None),
     ({"armed": True}, Arm(), OK, Px4Mode.AUTO_LOITER, True, None),
     # disarming
@@ -53,6 +66,10 @@ TRANSITIONS = [
     ({"armed": True, "landed": False}, Disarm(), REJ, Px4Mode.AUTO_LOITER, True, "Disarming denied: not landed"),
     ({"armed": True, "landed": False}, Disarm(force=True), OK, Px4Mode.AUTO_LOITER, False, None),
     ({}, Disarm(), OK, Px4Mode.AUTO_LOITER, False, None),
+    # after a disarm: the last mode the user chose that allows arming and is not Takeoff (Hold at boot)
+    ({"armed": True, "mode": Px4Mode.AUTO_LAND}, Disarm(), OK, Px4Mode.AUTO_LOITER, False, None),
+    ({"armed": True, "mode": Px4Mode.AUTO_RTL}, Disarm(), OK, Px4Mode.AUTO_LOITER, False, None),
+    ({"armed": True, "mode": Px4Mode.AUTO_TAKEOFF}, Disarm(), OK, Px4Mode.AUTO_LOITER, False, None),
     # armed mode changes need the mode to be able to run
     ({"armed": True, "landed": False}, OFFBOARD, REJ, Px4Mode.AUTO_LOITER, True,
      "Switching to Offboard is currently not available"),
@@ -106,13 +123,14 @@ def test_offboard_loss_lands_after_com_of_loss_t():
     c.handle(6.5, SP)
     c.handle(6.6, Tick(False))
     assert c.mode is Px4Mode.AUTO_LAND
-    # landing, then COM_DISARM_LAND later the vehicle disarms and returns to Hold in STANDBY
+    # landing, then COM_DISARM_LAND later the vehicle disarms in STANDBY, back in the mode the user chose
+    # (PX4's UserModeIntention::onDisarm: the failsafe's Land was never the user's intention)
     c.handle(20.0, Tick(True))
     c.handle(21.99, Tick(True))
     assert c.armed
     texts = c.handle(22.0, Tick(True)).texts
     assert not c.armed and "Disarmed by landing" in texts[-1].text
-    assert (c.mode, c.system_status, c.failsafe) == (Px4Mode.AUTO_LOITER, mavlink.MAV_STATE_STANDBY, False)
+    assert (c.mode, c.system_status, c.failsafe) == (Px4Mode.OFFBOARD, mavlink.MAV_STATE_STANDBY, False)
 
 
 def test_failsafe_hold_delay_then_action():
