@@ -66,7 +66,7 @@ NO_CLIENT_YET_S = 900.0
 REFUSAL_TEXT_PERIOD_S = 1.0       # at most one STATUSTEXT per second per refusal reason (wall time)
 # PARAM_REQUEST_LIST is streamed, as PX4's MavlinkParametersManager does (one parameter per send() call, at the
 # link's pace), not answered at once: PARAM_LIST_BURST PARAM_VALUEs every PARAM_LIST_PERIOD_S of wall time (500/s,
-# the 58 parameters in about 0.1 s). A request while a list is under way restarts it (PX4 resets its index), so one
+# the 69 parameters in about 0.14 s). A request while a list is under way restarts it (PX4 resets its index), so one
 # datagram of 571 requests costs one list, not 571 (issue 17 case 4).
 PARAM_LIST_BURST = 5
 PARAM_LIST_PERIOD_S = 0.01

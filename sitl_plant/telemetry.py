@@ -31,6 +31,7 @@ M = mavlink
 HEARTBEAT, ODOMETRY, HIGHRES_IMU = M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_ODOMETRY, M.MAVLINK_MSG_ID_HIGHRES_IMU
 MISSION_CURRENT = M.MAVLINK_MSG_ID_MISSION_CURRENT
 NO_MISSION = (0, 0, M.MISSION_STATE_NO_MISSION)
+INT32_MAX = 2 ** 31 - 1
 
 # Onboard-mode default rates [Hz] (mavlink_main.cpp configure_streams_to_default, MAVLINK_MODE_ONBOARD).
 ONBOARD_RATES_HZ = {
@@ -101,6 +102,8 @@ class StreamScheduler:
                 self.period_s.pop(msgid, None)
                 return M.MAV_RESULT_ACCEPTED
             period = 1.0 / rate
+        elif interval_us > INT32_MAX:
+            return M.MAV_RESULT_DENIED   # MESSAGE_INTERVAL.interval_us (int32) could not say it (PX4 wraps it)
         elif interval_us > 0:
             period = interval_us * 1e-6
         else:

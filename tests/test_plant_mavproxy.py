@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pytest
 
+from sitl_plant.params_protocol import PARAM_SPECS
 from tests.plant_harness import PlantProcess
 
 MAVPROXY = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
@@ -63,7 +64,7 @@ def test_mavproxy_connect_params_wp_list_takeoff_land(tmp_path):
             con = Console(proc)
             con.expect(r"Detected vehicle 1:1", 20.0)
             t0 = time.monotonic()
-            con.expect(r"Received 58 parameters", 20.0)
+            con.expect(rf"Received {len(PARAM_SPECS)} parameters", 20.0)
             assert time.monotonic() - t0 < 5.0, "parameter download waited (MAVProxy's FTP timeout is 6 s)"
             con.send("wp list")
             con.expect(r"Requesting 0 waypoints", 10.0)
@@ -88,6 +89,68 @@ def test_mavproxy_connect_params_wp_list_takeoff_land(tmp_path):
     # SYS_STATUS came at 1 Hz all along: the fence module would have said "fence breach" at the first one
     seen = "".join(con.seen) + "".join(iter_queue(con.lines))
     assert "SYS_STATUS" in seen and "fence breach" not in seen and "fence present" not in seen
+
+
+# A QGC WPL 110 file as `wp load` reads it: take-off to 4 m, a waypoint 15 m north, the DO_LAND_START marker, a
+# waypoint 15 m north and 15 m east, land there (frame 3: global, altitude relative to home; frame 2: no position).
+MISSION_WPL = """QGC WPL 110
+0\t1\t3\t22\t0\t0\t0\t0\t47.397742\t8.545594\t4.0\t1
+1\t0\t3\t16\t0\t1.0\t0\t0\t47.397877\t8.545594\t4.0\t1
+2\t0\t2\t189\t0\t0\t0\t0\t0\t0\t0\t1
+3\t0\t3\t16\t0\t1.0\t0\t0\t47.397877\t8.545794\t4.0\t1
+4\t0\t3\t21\t0\t0\t0\t0\t47.397877\t8.545794\t0.0\t1
+"""
+
+
+def start_mavproxy(tmp_path: Path, port: int) -> subprocess.Popen:
+    return subprocess.Popen([MAVPROXY, f"--master=udpin:127.0.0.1:{port}", "--source-system=255",
+                             "--default-modules=cmdlong,param,wp,mode,arm,misc", f"--state-basedir={tmp_path}",
+                             "--nowait"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, cwd=tmp_path)
+
+
+def test_mavproxy_mission_upload_land_command_and_mode_workaround(tmp_path):
+    """`wp load` and `wp list` round trip; `land` (MAVProxy sends MAV_CMD_DO_LAND_START, not NAV_LAND) is
+    CANCELLED without a landing in the mission, as newer PX4 answers, and with the mission's DO_LAND_START marker
+    continues the mission there to its land item, lands and disarms on that spot; the README's `mode` workaround
+    (DO_SET_MODE with PX4's main and sub mode) switches to Mission and back to Hold."""
+    (tmp_path / "mission.txt").write_text(MISSION_WPL)
+    with PlantProcess(tmp_path, gcs=True) as plant:
+        proc = start_mavproxy(tmp_path, plant.gcs_remote_port)
+        try:
+            con = Console(proc)
+            con.expect(r"Detected vehicle 1:1", 20.0)
+            con.expect(rf"Received {len(PARAM_SPECS)} parameters", 20.0)
+            con.send("arm throttle")
+            con.expect(r"Armed by external command", 10.0)
+            con.send("takeoff 3")
+            con.expect(r"Mode LOITER", 20.0)
+            con.send("land")                                           # no mission yet
+            con.expect(r"AP: planned mission landing not available", 10.0)   # with COMMAND_ACK CANCELLED (6)
+            con.send("wp load mission.txt")
+            con.expect(r"Got MISSION_ACK: TYPE_MISSION: ACCEPTED", 15.0)
+            con.send("wp list")
+            con.expect(r"Requesting 5 waypoints", 10.0)
+            listed = [con.expect(rf"^{cmd} 3? ?.*", 10.0).group(0) for cmd in (22, 16, 189, 16, 21)]
+            assert "47.3978770000 8.5457940000" in listed[4]
+            con.send("long DO_SET_MODE 1 4 4")                         # the workaround: Mission
+            con.expect(r"Mode MISSION", 10.0)
+            con.send("long DO_SET_MODE 1 4 3")                         # Hold
+            con.expect(r"Mode LOITER", 10.0)
+            con.send("land")
+            con.expect(r"DO_LAND_START: ACCEPTED", 10.0)
+            con.expect(r"waypoint 2", 10.0)                            # the marker (MISSION_CURRENT)
+            con.expect(r"waypoint 4", 30.0)                            # via item 3 to the land item
+            con.expect(r"Landing detected", 40.0)
+            con.expect(r"DISARMED", 20.0)
+        finally:
+            proc.kill()
+            proc.wait(timeout=10)
+    rc, stats, _ = plant.result
+    x_east, y_north, z = stats["final_state"]["p_enu_m"]
+    # the land item's spot: 15 m north (0.000135 deg) and 15 m east (0.0002 deg of longitude at 47.4 deg)
+    assert rc == 0 and not stats["final_state"]["armed"] and z == 0.0
+    assert math.hypot(x_east - 15.04, y_north - 15.01) < 0.5
 
 
 def iter_queue(q: queue.Queue):

@@ -78,7 +78,7 @@ def test_every_command_is_acked(plant):
     home = wait_for(c, lambda m: True, "HOME_POSITION", 2.0)
     assert home.latitude == 473977420 and home.altitude == 488000
     assert command(c, M.MAV_CMD_REQUEST_MESSAGE, 99999) == M.MAV_RESULT_FAILED
-    for unsupported in (M.MAV_CMD_NAV_RETURN_TO_LAUNCH, M.MAV_CMD_DO_REPOSITION, M.MAV_CMD_PREFLIGHT_CALIBRATION,
+    for unsupported in (M.MAV_CMD_DO_FLIGHTTERMINATION, M.MAV_CMD_DO_ORBIT, M.MAV_CMD_PREFLIGHT_CALIBRATION,
                         31337):
         assert command(c, unsupported) == M.MAV_RESULT_UNSUPPORTED
     assert command(c, M.MAV_CMD_COMPONENT_ARM_DISARM, 2) == M.MAV_RESULT_UNSUPPORTED

@@ -141,7 +141,9 @@ def test_valid_frames_with_absurd_values_never_escape_a_handler():
     from sitl_plant.config import MavlinkConfig, PlantConfig
     from sitl_plant.server import _HANDLERS, PlantServer
 
-    rng = random.Random(5)
+    # The draws depend on the handler table (its size and order): seed 6 with MISSION_SET_CURRENT added is the one
+    # that also reaches GET_MESSAGE_INTERVAL after an absurd SET_MESSAGE_INTERVAL (an int32 overflow, now refused).
+    rng = random.Random(6)
     weird = [math.nan, math.inf, -math.inf, 1e38, -1e38, 0.0, 1.0, -1.0, 21196.0, 2.0 ** 31, 0.5]
 
     def value(typ: str):

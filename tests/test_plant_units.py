@@ -45,6 +45,10 @@ def test_scheduler_rates_and_intervals():
     assert s.set_interval(M.MAVLINK_MSG_ID_HEARTBEAT, 10_000, 0.0) == M.MAV_RESULT_FAILED
     assert s.set_interval(M.MAVLINK_MSG_ID_RC_CHANNELS, 10_000, 0.0) == M.MAV_RESULT_FAILED   # cannot build it
     assert s.set_interval(M.MAVLINK_MSG_ID_ODOMETRY, -7, 0.0) == M.MAV_RESULT_DENIED
+    # an interval MESSAGE_INTERVAL (int32 [us]) could not report is refused, not kept to overflow the answer
+    before = s.interval_us(M.MAVLINK_MSG_ID_ODOMETRY)
+    assert s.set_interval(M.MAVLINK_MSG_ID_ODOMETRY, 1e38, 0.0) == M.MAV_RESULT_DENIED
+    assert s.interval_us(M.MAVLINK_MSG_ID_ODOMETRY) == before
 
 
 def test_scheduler_does_not_burst_after_a_stall():
