@@ -44,3 +44,19 @@ def test_simulate_refuses_an_absurd_duration_in_one_line():
     r = offboard("simulate", "--duration", "1e12")
     assert r.returncode == 2 and r.stdout == ""
     assert r.stderr == "offboard: error: duration_s: at most 3600 s, got 1000000000000.0\n"
+
+
+def test_a_logged_path_is_flown_for_its_own_length_unless_duration_says_otherwise(tmp_path):
+    """`--trajectory ulog:LOG` without --duration: the logged path's length (issue 27 item 6), not 30 s; the
+    recording's last control step says how long was really flown."""
+    from offboard.trajectories.spec import DEFAULT_DURATION_S, from_spec, trajectory_duration
+    log = REPO / "tests" / "data" / "px4-ulog" / "sample_log_small.ulg"
+    spec = f"ulog:{log},start=0.5,end=6"
+    traj = from_spec(spec)
+    assert trajectory_duration(traj, None) == traj.duration_s == 5.5
+    assert trajectory_duration(traj, 2.0) == 2.0 and trajectory_duration(from_spec("helix"), None) == DEFAULT_DURATION_S
+    for extra, flown_s in (((), 5.5), (("--duration", "3"), 3.0)):
+        path = tmp_path / f"sim{len(extra)}.rrd"
+        r = offboard("simulate", "--trajectory", spec, "--log", str(path), *extra)
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert timed_rows(path)["/plant/position"] == 1 + round(flown_s / 2e-3)

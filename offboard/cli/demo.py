@@ -201,5 +201,5 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def add_demo_parser(sub) -> None:
     demo = sub.add_parser("demo", help="the paper's helix with adaptive MRISE against an sitl-plant subprocess")
     add_demo_options(demo)
-    add_flight_options(demo, duration=30.0)
+    add_flight_options(demo)                  # --duration: 30 s, or a logged path's own length
     demo.set_defaults(func=cmd_demo)

@@ -25,7 +25,7 @@ from offboard.flight.core.guard import GuardError, GuardLimits
 from offboard.flight.core.setpoints import SetpointMode
 from offboard.trajectories.common import TrajectoryError
 from offboard.trajectories.segments import WithTakeoff
-from offboard.trajectories.spec import from_spec
+from offboard.trajectories.spec import from_spec, trajectory_duration
 from sitl_plant.vehicle.params import DEFAULT_VEHICLE, load_vehicle
 from sitl_plant.vehicle.recording_plan import RecordingError, RecordingPlan, check_log_path
 
@@ -143,10 +143,7 @@ def flight_setup(args: argparse.Namespace, endpoint: str, lockstep: bool,
         WithTakeoff(trajectory)      # refuses now, not in the air, a trajectory a take-off cannot reach
     except TrajectoryError as exc:
         raise TrajectoryError(f"--trajectory {args.trajectory}: {exc}") from None
-    duration = args.duration
-    if duration is None:
-        finite = trajectory.duration_s is not None and math.isfinite(trajectory.duration_s)
-        duration = trajectory.duration_s if finite else 30.0
+    duration = trajectory_duration(trajectory, args.duration)
     key = load_key(args.signing_key) if args.signing_key else None
     guard = GuardLimits(tilt_max_deg=args.guard_tilt_max, position_error_max_m=args.guard_position_error_max,
                         lambda_growth_max=args.guard_lambda_growth_max)

@@ -30,7 +30,7 @@ from offboard.flight.core.flight_types import EXIT_INTERRUPTED
 from offboard.logs.ulog.reading import UlogError
 from offboard.trajectories.common import TrajectoryError
 from offboard.trajectories.segments import WithTakeoff
-from offboard.trajectories.spec import from_spec
+from offboard.trajectories.spec import from_spec, trajectory_duration
 from sitl_plant.vehicle.params import DEFAULT_VEHICLE, ParamsError, load_vehicle
 from sitl_plant.vehicle.recording_plan import check_log_path
 
@@ -92,10 +92,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     nominal = load_vehicle(args.vehicle)
     controller = make_controller(args.controller, nominal, args.gains, **_overrides(args.set))
     trajectory = from_spec(args.trajectory)
+    own_length = args.duration is None
+    args.duration = trajectory_duration(trajectory, args.duration)
     offset = 0.0
     if args.start == "ground":   # windows count from the end of the takeoff
         trajectory = WithTakeoff(trajectory)
         offset = trajectory.takeoff_duration_s
+        if own_length:
+            args.duration += offset          # the whole path after the take-off
     sensors = SensorConfig(omega_dot=args.omega_dot, omega_dot_tau_s=args.omega_dot_tau)
     true = true_vehicles(nominal, args.uncertainty, args.n, args.seed)
     if args.controller in ("amrise", "mrise"):
@@ -176,7 +180,9 @@ def _add_simulate_parser(sub) -> None:
     sim = sub.add_parser("simulate", help="in-process closed loop with metrics (no MAVLink)")
     sim.add_argument("--controller", choices=list(CONTROLLERS), default="amrise")
     sim.add_argument("--trajectory", default="helix", help="helix, hover, figure8 (with :key=value), minsnap:FILE, ulog:LOG.ulg[,key=value]")
-    sim.add_argument("--duration", type=float, default=30.0, help="[s]")
+    sim.add_argument("--duration", type=float, default=None,
+                     help="[s] of simulated time (with --start ground, the take-off included); default 30, or the "
+                          "trajectory's own length (ulog:, minsnap:) plus the take-off")
     sim.add_argument("--vehicle", default=DEFAULT_VEHICLE, help="shipped name (os4, luukkonen) or a .toml file")
     sim.add_argument("--uncertainty", type=float, default=0.0,
                      help="true = nominal x (1 + delta), delta ~ U[-u, u] per parameter (seeded)")

@@ -63,6 +63,18 @@ def _build(kind: str, opts: dict[str, float], known: dict[str, str], default_xyz
     return FigureEight(centre_enu=xyz, **args)
 
 
+DEFAULT_DURATION_S = 30.0     # the trajectory phase of a flight whose trajectory has no end (helix, hover, ...)
+
+
+def trajectory_duration(trajectory: Trajectory, requested_s: float | None) -> float:
+    """The trajectory phase [s] to fly: `requested_s` (--duration) when given, else the trajectory's own length
+    when it has one (a logged path, a waypoint file), else DEFAULT_DURATION_S."""
+    if requested_s is not None:
+        return requested_s
+    own = trajectory.duration_s
+    return own if own is not None and math.isfinite(own) else DEFAULT_DURATION_S
+
+
 def from_spec(spec: str) -> Trajectory:
     """The trajectory named by `spec` (module docstring); `TrajectoryError` naming the problem otherwise."""
     kind, _, rest = spec.strip().partition(":")
