@@ -123,14 +123,14 @@ class Observer:
             self.silence()
             self.stopped.set()
 
-    def on_event(self, text: str, level: str = "INFO") -> None:
+    def on_event(self, text: str, level: str = "INFO", t: float | None = None) -> None:
         if self.recorder is not None:
-            self.recorder.on_event(text, level)
+            self.recorder.on_event(text, level, t)
 
-    def on_statustext(self, text: str, level: str = "INFO") -> None:
+    def on_statustext(self, text: str, level: str = "INFO", t: float | None = None) -> None:
         self.statustexts.append(text)
         if self.recorder is not None:
-            self.recorder.on_statustext(text, level)
+            self.recorder.on_statustext(text, level, t)
 
     def flush(self) -> None:
         if self.recorder is not None:

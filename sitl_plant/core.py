@@ -35,7 +35,7 @@ from sitl_plant.navigator import Home as NavHome
 from sitl_plant.navigator import Navigator, nav_params
 from sitl_plant.onboard import (CONTROL_PERIOD_S, IDLE, POSITION, SP_A, SP_P, SP_V, SP_YAW, OnboardController,
                                 empty_setpoint)
-from sitl_plant.params_protocol import ParamStore, commander_params, gains
+from sitl_plant.params_protocol import INT32, PARAM_SPECS, ParamStore, commander_params, gains
 from sitl_plant.vehicle.px4_control import (AttitudeGains, PositionGains, Px4ControlError, RateGains,
                                             hover_thrust_normalised)
 from sitl_plant.vehicle.rotations import yaw_from_quat
@@ -43,6 +43,7 @@ from sitl_plant.vehicle.rotations import yaw_from_quat
 # A state beyond float32 (MAVLink's float fields) is as broken as a NaN: MAVLink could not even carry it.
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 NON_FINITE_TEXT = "Simulation: vehicle state not finite"
+INT_PARAMS = frozenset(name for name, spec in PARAM_SPECS.items() if spec.kind == INT32)
 MAV_RESULT_CANCELLED = 6          # MAVLink's MAV_RESULT_CANCELLED; not in pymavlink's common dialect
 
 
@@ -58,6 +59,10 @@ class PlantHook(Protocol):
 
     def attach_battery(self, battery: Battery) -> None:
         """Once, when the core is built: the vehicle's battery, advanced before the hooks' `on_step`. Default:
+        not recorded."""
+
+    def on_parameters(self, t: float, values: dict[str, float], int_names: frozenset[str]) -> None:
+        """At every arming, the PX4 parameters then in force (PX4 logs them at the start of its log). Default:
         not recorded."""
 
 
@@ -119,9 +124,13 @@ class VehicleCore:
     def handle(self, event) -> commander.Reply:
         """A commander event now; an accepted Arm restarts the on-board loops. The reply is returned (the caller
         ACKs it) and not reported: the caller reports it after the ACK, as PX4 orders them."""
+        was_armed = self.commander.armed
         reply = self.commander.handle(self.t, event)
         if isinstance(event, commander.Arm) and reply.result == M.MAV_RESULT_ACCEPTED:
             self.onboard.reset()
+            if not was_armed:
+                for hook in self.hooks:
+                    hook.on_parameters(self.t, dict(self.param_store.values), INT_PARAMS)
         self._mission_activity()
         return reply
 

@@ -7,6 +7,7 @@ docs/recording.md has the table of every entity path.
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -15,9 +16,10 @@ import rerun as rr
 from sitl_plant.core import PlantHook
 from sitl_plant.model import O_D2, O_THRUST, Plant
 from sitl_plant.vehicle.params import VehicleParams
-from sitl_plant.vehicle.recording import (DEFAULT_PLANT_RATE_HZ, PLANT_BATTERY, PLANT_EVENTS, PLANT_WIDTH, Decimator,
-                                          RowBuffer, Send, log_event, log_plant_statics, log_series_names, open_stream,
-                                          plant_sends, send_scalar, time_columns)
+from sitl_plant.vehicle.recording import (DEFAULT_PLANT_RATE_HZ, PLANT_BATTERY, PLANT_EVENTS, PLANT_PX4_PARAMETERS,
+                                          PLANT_WIDTH, SIM_TIMELINE, WALL_TIMELINE, Decimator, RowBuffer, Send,
+                                          log_event, log_plant_statics, log_series_names, open_stream, plant_sends,
+                                          px4_parameters_markdown, send_scalar, time_columns)
 from sitl_plant.vehicle.recording_plan import RecordingError, staging_path
 
 
@@ -83,6 +85,13 @@ class PlantRecorder(PlantHook):
 
     def on_event(self, t: float, text: str, level: str = "INFO") -> None:
         log_event(self.rec, PLANT_EVENTS, t, text, level)
+
+    def on_parameters(self, t: float, values: dict[str, float], int_names: frozenset[str]) -> None:
+        """The PX4 parameters at an arming, as a TextDocument at that time (the ULog export's parameters)."""
+        self.rec.set_time(SIM_TIMELINE, duration=t)
+        self.rec.set_time(WALL_TIMELINE, timestamp=time.time())
+        self.rec.log(PLANT_PX4_PARAMETERS, rr.TextDocument(px4_parameters_markdown(values, int_names),
+                                                           media_type="text/markdown"))
 
     def _sends(self, sim_s: np.ndarray, wall_s: np.ndarray, values: np.ndarray) -> list[Send]:
         index = time_columns(sim_s, wall_s)

@@ -55,9 +55,13 @@ def _field(ulog: ULog, topic: str, name: str, n: int = 0) -> np.ndarray:
     return np.column_stack([data[f"{name}[{i}]"] for i in range(n)]) if n else data[name]
 
 
+_topic_field = _field
+
+
 def test_the_flight_writes_the_ulog_and_its_recording(flight):
     ulg, rrd, stdout = flight
-    assert re.search(r"ulog: .*flight\.ulg \(16 topics, \d+ samples, \d+ log messages\)", stdout)
+    assert re.search(r"ulog: .*flight\.ulg \(16 topics, \d+ samples, \d+ log messages; the landing's [\d.]+ s "
+                     r"to the disarm from the plant's state\)", stdout)
     assert sorted(p.name for p in ulg.parent.iterdir()) == ["flight.rrd", "flight.ulg"]
     assert verify(rrd) is None
 
@@ -79,6 +83,10 @@ def test_values_equal_the_recordings_in_px4_frames(flight):
     ulg, rrd, _ = flight
     ulog = ULog(str(ulg))
     t, p_enu = _rrd(rrd, "estimate/position")
+    k = len(t)                          # the control steps' rows; the landing after them: test_the_landing_...
+
+    def _field(ulog, topic, name, n=0):
+        return _topic_field(ulog, topic, name, n)[:k]
     np.testing.assert_array_equal(_field(ulog, "vehicle_local_position", "timestamp"), t)
     lp = np.column_stack([_field(ulog, "vehicle_local_position", a) for a in "xyz"])
     np.testing.assert_allclose(lp, frames.vec_enu_to_ned(p_enu), **F32)
@@ -114,6 +122,31 @@ def test_values_equal_the_recordings_in_px4_frames(flight):
                                **F32)
     hover = -_field(ulog, "sensor_combined", "accelerometer_m_s2", 3)[:, 2]
     assert 9.0 < np.median(hover) < 10.6                                   # FRD specific force at hover: -g on z
+
+
+def test_the_landing_is_logged_to_the_disarm_from_the_plants_state(flight):
+    """PX4 logs from arming to disarm: after the app's last control step the vehicle's own Land brings it down, and
+    the estimate topics go on from the plant's state (its estimator's: it sends the true state) to the disarm; the
+    setpoint topics go on with NaN (PX4's Land set them, not the app); actuator_motors from the on-board outputs."""
+    ulg, rrd, _ = flight
+    ulog = ULog(str(ulg))
+    t_app, _ = _rrd(rrd, "estimate/position")
+    t_plant, p = _rrd(rrd, "plant/position")
+    disarm = next(m.timestamp for m in ulog.logged_messages if "Disarmed by" in m.message)
+    ts = _field(ulog, "vehicle_local_position", "timestamp").astype(np.int64)
+    landing = ts > t_app[-1]
+    assert landing.sum() > 250 and ts[-1] == max(t for t in t_plant if t <= disarm)     # seconds of landing, to it
+    lp = np.column_stack([_field(ulog, "vehicle_local_position", a) for a in "xyz"])[landing]
+    truth = dict(zip(t_plant, frames.vec_enu_to_ned(p)))
+    np.testing.assert_allclose(lp, np.array([truth[t] for t in ts[landing]]), **F32)
+    assert lp[0, 2] < -0.3 and lp[-1, 2] == 0.0                                            # from the air to the ground
+    for topic in ("vehicle_attitude", "vehicle_angular_velocity", "sensor_combined", "actuator_motors"):
+        assert _field(ulog, topic, "timestamp")[-1] > t_app[-1] + 1e6, topic
+    sp = _field(ulog, "trajectory_setpoint", "position", 3)
+    sp_t = _field(ulog, "trajectory_setpoint", "timestamp")
+    assert np.isnan(sp[sp_t > t_app[-1]]).all() and np.isfinite(sp[sp_t <= t_app[-1]]).all()
+    status = ulog.get_dataset("vehicle_status").data
+    assert status["arming_state"][-1] == 1 and status["timestamp"][-1] == disarm            # disarmed at the end
 
 
 def test_ground_truth_is_the_plants_part(flight):
@@ -156,6 +189,27 @@ def test_status_messages_and_parameters(flight):
     assert stamps == sorted(stamps)
     assert ulog.initial_parameters["mass_kg"] == pytest.approx(load_vehicle("os4").mass_kg)
     assert ulog.msg_info_dict["sys_name"] == "mrise-offboard"
+    # the vehicle's PX4 parameters at arming, with PX4's types (pyulog reads int32_t as int)
+    params = ulog.initial_parameters
+    assert params["MPC_XY_CRUISE"] == pytest.approx(5.0) and params["RTL_RETURN_ALT"] == pytest.approx(60.0)
+    assert params["COM_OBL_RC_ACT"] == 4 and isinstance(params["COM_OBL_RC_ACT"], int)
+    assert params["MAV_SYS_ID"] == 1 and len([n for n in params if n.isupper()]) >= 69
+
+
+def test_log_messages_at_their_true_times(flight):
+    """Messages before the first control step (the link set-up) and after the last one (the landing, the disarm)
+    carry the vehicle's time at which they came, not 0 and not the last step's time."""
+    ulg, rrd, _ = flight
+    ulog = ULog(str(ulg))
+    t_app, _ = _rrd(rrd, "estimate/position")
+    msgs = {m.message: m.timestamp for m in ulog.logged_messages}
+    landing_detected = msgs["Landing detected"]                          # the plant's, stamped by the plant
+    assert landing_detected > t_app[-1] + 1e5
+    seen = msgs["offboard: vehicle: Landing detected"]                    # the app's, as it arrived
+    assert abs(seen - landing_detected) < 0.1e6                          # not up to seconds early
+    assert msgs["offboard: disarm accepted"] > landing_detected
+    armed = msgs["offboard: armed"]
+    assert 0 < armed <= t_app[0] + 0.1e6
 
 
 def test_the_ulog_imports_back_onto_the_same_entities(flight, tmp_path):
@@ -169,6 +223,9 @@ def test_the_ulog_imports_back_onto_the_same_entities(flight, tmp_path):
     for entity in ("estimate/position", "plant/position", "reference/position", "plant/battery"):
         t0, v0 = _rrd(rrd, entity)
         t1, v1 = _rrd(out, entity)
+        if entity.startswith(("estimate", "reference")):   # the ULog goes on through the landing, to the disarm
+            assert len(t1) > len(t0)
+            t1, v1 = t1[:len(t0)], v1[:len(t0)]
         np.testing.assert_array_equal(t1, t0)
         np.testing.assert_allclose(v1, v0, rtol=1e-6, atol=1e-6)
 

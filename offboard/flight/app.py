@@ -111,7 +111,13 @@ class _Flight:
     # --- events ----------------------------------------------------------------------------------------------------
     def event(self, text: str, level: str = "INFO") -> None:
         self.report(text)
-        self.hook.on_event(text, level)
+        self.hook.on_event(text, level, self.vehicle_time())
+
+    def vehicle_time(self) -> float | None:
+        """The vehicle's clock [s] as its last telemetry sample gave it (what the recording's timeline is), None
+        before the first: a text stamped with it lands where it happened, also outside the control steps."""
+        usec = self.estimator.odometry_time_usec
+        return usec * 1e-6 if usec >= 0 else None
 
     def abort(self, cause: Cause, reason: str) -> None:
         """End the flight sequence for `cause` (the first cause wins) and go to the shutdown."""
@@ -212,7 +218,7 @@ class _Flight:
             self.summary.texts_repeated += 1
             return
         level = "WARN" if msg.severity <= mavlink.MAV_SEVERITY_WARNING else "INFO"
-        self.hook.on_statustext(text, level)
+        self.hook.on_statustext(text, level, self.vehicle_time())
         self.event(f"vehicle: {text}", level)
 
     # --- heartbeat ---------------------------------------------------------------------------------------------------

@@ -225,13 +225,15 @@ class FlightRecorder:
         self._last_t = t
         self._buf.step(self._sends)
 
-    def on_event(self, text: str, level: str = "INFO") -> None:
-        """An app event (sequencer step, warning, shutdown reason) at the last tick's time."""
-        log_event(self.rec, APP_EVENTS, self._last_t, text, level)
+    def on_event(self, text: str, level: str = "INFO", t: float | None = None) -> None:
+        """An app event (sequencer step, warning, shutdown reason) at the vehicle's time `t` [s] (its last
+        telemetry sample: true before the first and after the last control step too), else the last tick's."""
+        log_event(self.rec, APP_EVENTS, self._last_t if t is None else t, text, level)
 
-    def on_statustext(self, text: str, level: str = "INFO") -> None:
-        """A STATUSTEXT from the vehicle (level: rerun's TextLog level, e.g. from the MAV_SEVERITY)."""
-        log_event(self.rec, STATUSTEXT, self._last_t, text, level)
+    def on_statustext(self, text: str, level: str = "INFO", t: float | None = None) -> None:
+        """A STATUSTEXT from the vehicle (level: rerun's TextLog level, e.g. from the MAV_SEVERITY), at `t` as
+        `on_event`."""
+        log_event(self.rec, STATUSTEXT, self._last_t if t is None else t, text, level)
 
     def _sends(self, sim_s: np.ndarray, wall_s: np.ndarray, v: np.ndarray) -> list[Send]:
         self._last_p = v[-1, 0:3].copy()   # the landing marker's position, once the last block is taken

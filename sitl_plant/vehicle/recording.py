@@ -49,6 +49,7 @@ DISTURBANCE_M_PER_N = 1.0
 FLOWN_PATH = "world/flown_path"            # Points3D: true positions (the blueprint shows t = 0 .. cursor)
 PLANT_EVENTS = "plant/events"              # TextLog: mode, arming, failsafe, lockstep
 PLANT_PARAMETERS = "plant/parameters"      # TextDocument (static): true and nominal parameters
+PLANT_PX4_PARAMETERS = "plant/px4_parameters"   # TextDocument at each arming: the PX4 parameters then in force
 
 
 @dataclass(frozen=True)
@@ -216,6 +217,7 @@ OTHER_ENTITIES: tuple[tuple[str, str, str, str, str, str], ...] = (
     (FLOWN_PATH, "Points3D", "m", "world ENU", PLANT_RATE, _PLANT),
     (PLANT_EVENTS, "TextLog", "-", "-", "on change", _PLANT),
     (PLANT_PARAMETERS, "TextDocument", "field names", "-", ONCE, _PLANT),
+    (PLANT_PX4_PARAMETERS, "TextDocument", "PX4's units", "-", "at each arming", _PLANT),
     (ESTIMATE_POSE, "Transform3D", "m", "body FLU -> world ENU", APP_ONLY_RATE, _EST),
     (ESTIMATE_AXES, "TransformAxes3D", "m", "body FLU", f"{ONCE}; {NOT_IN_SIMULATE}", _EST),
     (DESIRED, "Points3D", "m", "world ENU", TICK_RATE, _REF),
@@ -319,6 +321,27 @@ def scalar_sends(rec: rr.RecordingStream, channels: Sequence[Channel], slices: d
                  index: list[rr.TimeColumn], values: np.ndarray) -> list[Send]:
     """One send per channel of the (n, width) block `values`."""
     return [partial(send_scalar, rec, ch.path, index, values[:, slices[ch.path]]) for ch in channels]
+
+
+def px4_parameters_markdown(values: dict[str, float], int_names: frozenset[str] = frozenset()) -> str:
+    """The PX4 parameters as a Markdown table (| name | value | type |), the form PLANT_PX4_PARAMETERS holds and
+    the ULog export reads back (INT32 parameters as integers)."""
+    lines = ["| name | value | type |", "|---|---|---|"]
+    for name in sorted(values):
+        kind = "INT32" if name in int_names else "FLOAT"
+        value = int(values[name]) if kind == "INT32" else repr(float(values[name]))
+        lines.append(f"| {name} | {value} | {kind} |")
+    return "\n".join(lines)
+
+
+def parse_px4_parameters(markdown: str) -> dict[str, int | float]:
+    """The inverse of `px4_parameters_markdown` (ints stay ints)."""
+    out: dict[str, int | float] = {}
+    for line in markdown.splitlines()[2:]:
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 3:
+            out[cells[0]] = int(cells[1]) if cells[2] == "INT32" else float(cells[1])
+    return out
 
 
 def log_event(rec: rr.RecordingStream, path: str, t: float, text: str, level: str = "INFO") -> None:

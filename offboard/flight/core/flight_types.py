@@ -75,8 +75,9 @@ class FlightHook(Protocol):
                 link_stats: Callable[[], dict]) -> None:
         """One control step: the estimate, reference and command of vehicle 0, the controller that made it (its
         signals are read only for the steps a hook keeps) and the link statistics as a zero-argument callable."""
-    def on_event(self, text: str, level: str = "INFO") -> None: ...
-    def on_statustext(self, text: str, level: str = "INFO") -> None: ...
+    # t: the vehicle's time [s] of the text (its last telemetry sample), None when there was none yet
+    def on_event(self, text: str, level: str = "INFO", t: float | None = None) -> None: ...
+    def on_statustext(self, text: str, level: str = "INFO", t: float | None = None) -> None: ...
     def flush(self) -> None: ...
 
 
@@ -86,10 +87,10 @@ class NullHook:
     def on_tick(self, *args) -> None:
         pass
 
-    def on_event(self, text: str, level: str = "INFO") -> None:
+    def on_event(self, text: str, level: str = "INFO", t: float | None = None) -> None:
         pass
 
-    def on_statustext(self, text: str, level: str = "INFO") -> None:
+    def on_statustext(self, text: str, level: str = "INFO", t: float | None = None) -> None:
         pass
 
     def flush(self) -> None:

@@ -27,7 +27,8 @@ from offboard.logs.ulog.rrd_tables import RrdTables
 from offboard.logs.ulog.writer import Topic, ULogWriter
 from sitl_plant.vehicle.mixer import Mixer
 from sitl_plant.vehicle.params import VehicleParams
-from sitl_plant.vehicle.recording import APP_EVENTS, PLANT_BATTERY, PLANT_EVENTS, PLANT_PARAMETERS, STATUSTEXT
+from sitl_plant.vehicle.recording import (APP_EVENTS, PLANT_BATTERY, PLANT_EVENTS, PLANT_PARAMETERS,
+                                          PLANT_PX4_PARAMETERS, STATUSTEXT, parse_px4_parameters)
 from sitl_plant.vehicle.recording_plan import RecordingError
 from sitl_plant.vehicle.rotations import euler_zyx, rotmats
 
@@ -146,6 +147,66 @@ def _groundtruth(rec: RrdTables) -> list[tuple[Topic, np.ndarray]]:
              angular_velocity(tp.VEHICLE_ANGULAR_VELOCITY_GROUNDTRUTH, t, w, nan))]
 
 
+def disarm_time(events: list[tuple[float, str, str]]) -> float | None:
+    """When the vehicle disarmed after its (first) arming, from the plant's events; None if it never did."""
+    armed = False
+    for t, _, text in events:
+        if text.startswith("Armed"):
+            armed = True
+        elif armed and text.startswith("Disarmed"):
+            return t
+    return None
+
+
+def _after(t: np.ndarray, t_from: float, t_to: float) -> np.ndarray:
+    return (t > t_from + 1e-9) & (t <= t_to + 1e-9)
+
+
+def landing_part(rec: RrdTables, g_m_s2: float, dt_us: int, t_from: float, t_to: float,
+                 u_max_rad_s: float) -> dict[Topic, np.ndarray]:
+    """The rows PX4 would log between the app's last control step and the disarm, while the vehicle's own Land
+    mode flies it down (the app no longer steps): the estimate topics from the plant's state, which is what the
+    plant's estimator says (it sends its true state as ODOMETRY); acceleration and angular acceleration as finite
+    differences of it; actuator_motors from the motor commands the on-board loops gave (output = u_c / u_max,
+    PX4 SITL's semantics). The setpoint topics carry NaN there: the setpoints were PX4's Land mode's, not ours,
+    and the plant does not record them."""
+    t, p = rec.scalars("plant/position")
+    keep = _after(t, t_from, t_to)
+    if not keep.any():
+        return {}
+    _, v = rec.scalars("plant/velocity")
+    _, q = rec.scalars("plant/quaternion")
+    _, w = rec.scalars("plant/body_rates")
+    a = np.gradient(v, t, axis=0) if len(t) > 1 else np.zeros_like(v)
+    w_dot = np.gradient(w, t, axis=0) if len(t) > 1 else np.zeros_like(w)
+    t, p, v, a, q, w, w_dot = (x[keep] for x in (t, p, v, a, q, w, w_dot))
+    yaw = euler_zyx(q)[:, 2]
+    f_flu = np.einsum("nji,nj->ni", rotmats(q), a + (0.0, 0.0, g_m_s2))
+    imu = _rows(tp.SENSOR_COMBINED, t)
+    imu["gyro_rad"] = frames.rates_flu_to_frd(w)
+    imu["accelerometer_m_s2"] = frames.vec_flu_to_frd(f_flu)
+    imu["gyro_integral_dt"] = imu["accelerometer_integral_dt"] = dt_us
+    out = {tp.VEHICLE_LOCAL_POSITION: local_position(tp.VEHICLE_LOCAL_POSITION, t, p, v, a, yaw),
+           tp.VEHICLE_ATTITUDE: attitude(tp.VEHICLE_ATTITUDE, t, q),
+           tp.VEHICLE_ANGULAR_VELOCITY: angular_velocity(tp.VEHICLE_ANGULAR_VELOCITY, t, w, w_dot),
+           tp.SENSOR_COMBINED: imu}
+    if rec.has("plant/motor_command"):
+        tm, u = rec.scalars("plant/motor_command")
+        km = _after(tm, t_from, t_to)
+        motors = _rows(tp.ACTUATOR_MOTORS, tm[km])
+        motors["control"] = np.nan
+        motors["control"][:, :4] = u[km] / u_max_rad_s
+        out[tp.ACTUATOR_MOTORS] = motors
+    for topic in (tp.TRAJECTORY_SETPOINT, tp.VEHICLE_LOCAL_POSITION_SETPOINT, tp.VEHICLE_ATTITUDE_SETPOINT,
+                  tp.VEHICLE_RATES_SETPOINT, tp.VEHICLE_THRUST_SETPOINT, tp.VEHICLE_TORQUE_SETPOINT):
+        rows = _rows(topic, t)
+        for name in rows.dtype.names:
+            if name not in ("timestamp", "timestamp_sample"):
+                rows[name] = np.nan
+        out[topic] = rows
+    return out
+
+
 def battery_status(rec: RrdTables) -> np.ndarray:
     """battery_status from the plant's plant/battery rows (voltage [V], current [A], used [mAh], remaining)."""
     t, b = rec.scalars(PLANT_BATTERY.path)
@@ -218,6 +279,19 @@ def export_ulog(rrd: str | os.PathLike, out: str | os.PathLike, nominal: Vehicle
     if battery:
         topics.append((tp.BATTERY_STATUS, battery_status(rec)))
     events = rec.texts(PLANT_EVENTS) or rec.texts(APP_EVENTS)
+    landing = ""
+    if truth:
+        # PX4 logs from arming to disarm (SDLOG_MODE 0): the landing after the app's last step too
+        last_step = float(topics[0][1]["timestamp"][-1]) / 1e6
+        plant_t = rec.scalars("plant/position")[0]
+        t_end = disarm_time(events)
+        t_end = float(plant_t[-1]) if t_end is None else t_end
+        true = parameters(rec.document(PLANT_PARAMETERS))
+        extra = landing_part(rec, nominal.gravity_m_s2, round(control_dt_s * 1e6), last_step, t_end,
+                             true.get("motor_speed_max_rad_s", nominal.motor_speed_max_rad_s))
+        topics = [(topic, np.concatenate((rows, extra[topic])) if topic in extra else rows) for topic, rows in topics]
+        if extra:
+            landing = f"; the landing's {t_end - last_step:.1f} s to the disarm from the plant's state"
     topics.append((tp.VEHICLE_STATUS, vehicle_status(events, first_t)))
     w = ULogWriter(start_us=0)
     for key, value in (("sys_name", "mrise-offboard"), ("ver_hw", "MRISE_SITL_PLANT"), ("sys_os_name", "Linux"),
@@ -225,6 +299,9 @@ def export_ulog(rrd: str | os.PathLike, out: str | os.PathLike, nominal: Vehicle
         w.info(key, value)
     w.info("time_ref_utc", 0)
     for name, value in parameters(rec.document(PLANT_PARAMETERS)).items():
+        w.parameter(name, value)
+    px4 = rec.timed_documents(PLANT_PX4_PARAMETERS)
+    for name, value in (parse_px4_parameters(px4[0][1]) if px4 else {}).items():   # at the (first) arming, as PX4
         w.parameter(name, value)
     for topic, rows in sorted(topics, key=lambda item: tp.FLIGHT_TOPICS.index(item[0])):
         w.data(topic, rows)
@@ -235,6 +312,7 @@ def export_ulog(rrd: str | os.PathLike, out: str | os.PathLike, nominal: Vehicle
     w.write(out)
     return (f"ulog: {out} ({len(topics)} topics, {sum(len(r) for _, r in topics)} samples, "
             f"{w.messages} log messages"
+            + landing + ("" if px4 else "; no PX4 parameters: the recording has no plant/px4_parameters")
             + ("" if battery else "; no battery_status: the recording has no plant/battery")
             + ("" if truth else "; no *_groundtruth: the recording has no plant part") + ")")
 

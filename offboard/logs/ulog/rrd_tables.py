@@ -71,6 +71,16 @@ class RrdTables:
                 out.append((float(t[i]), level, text[0]))
         return sorted(out, key=lambda item: item[0])
 
+    def timed_documents(self, entity: str) -> list[tuple[float, str]]:
+        """(sim_time [s], text) of a TextDocument logged on the timeline, in time order."""
+        out = []
+        for rb in self.batches.get(entity, []):
+            if SIM_TIMELINE not in rb.schema.names or "TextDocument:text" not in rb.schema.names:
+                continue
+            t = rb.column(SIM_TIMELINE).cast(pa.int64()).to_numpy(zero_copy_only=False) / 1e9
+            out += [(float(t[i]), text[0]) for i, text in enumerate(rb.column("TextDocument:text").to_pylist())]
+        return sorted(out, key=lambda item: item[0])
+
     def document(self, entity: str) -> str | None:
         for rb in self.statics.get(entity, []):
             if "TextDocument:text" in rb.schema.names:
