@@ -96,7 +96,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise ScenarioError("run: --ulog is made from the recording; it cannot go with --no-record")
     out = _out_dir(args.out or _timestamp_dir())
     print(f"scenarios: {len(scenarios)} scenario(s) -> {out}", flush=True)
-    if _cold_kernels():
+    if _cold_kernels(scenarios):
         print("scenarios: compiling the plant's and the app's kernels in the first flight (first run only; "
               "progress in its plant.log and app.log)", flush=True)
     t0 = time.monotonic()
@@ -120,12 +120,18 @@ def cmd_run(args: argparse.Namespace) -> int:
     return EXIT_FAILED if failed else EXIT_OK
 
 
-def _cold_kernels() -> bool:
-    """Whether a kernel of the plant's or the app's shared modules has no numba cache entry (docs/performance.md)."""
+def _cold_kernels(scenarios) -> bool:
+    """Whether the plant's or the app's warm-up of these flights would compile: from the kernels those warm-ups
+    used when they last ran here (`jit.warm`; never run: cold), not from every kernel of their modules, of which
+    the in-process batch forms are never compiled by a flight (docs/performance.md)."""
+    from offboard.controllers.registry import make_controller
     from offboard.flight.warm_up import SHARED_KERNEL_MODULES
     from sitl_plant.vehicle import jit
+    from sitl_plant.vehicle.params import load_vehicle
     from sitl_plant.warm_up import KERNEL_MODULES
-    return not all(map(jit.is_cached, jit.kernels((*KERNEL_MODULES, *SHARED_KERNEL_MODULES))))
+    apps = {(jit.module_of(make_controller(s.controller, load_vehicle(s.vehicle), s.gains)), *SHARED_KERNEL_MODULES)
+            for s in scenarios}
+    return not (jit.warm("the plant's", KERNEL_MODULES) and all(jit.warm("the app's", m) for m in apps))
 
 
 @contextlib.contextmanager

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 
 import numpy as np
 from plant_harness import REPO, PlantProcess
@@ -79,3 +80,57 @@ def test_two_lines_written_at_once_are_both_read_before_the_deadline():
     finally:
         child.kill()
         child.wait()
+
+
+def test_warm_is_from_the_kernels_a_warm_up_used_not_every_kernel_of_its_modules(tmp_path, monkeypatch):
+    """`scenarios run` asks `jit.warm` whether the flights' warm-ups would compile: a kernel of their modules that
+    no flight ever compiles (an in-process batch form) is never cached and must not make it say "compiling" on
+    every run (issue 27 item 7). Before any warm-up ran here: unknown (None), treated as cold."""
+    import io
+
+    from sitl_plant.vehicle import jit
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    from sitl_plant.vehicle import mixer
+    modules = (mixer,)
+    assert jit.warm("the test's", modules) is None
+    import numpy as np
+    from sitl_plant.vehicle.mixer import Mixer
+    from sitl_plant.vehicle.params import load_vehicle
+    with jit.compiling("the test's", modules, stream=io.StringIO()):
+        Mixer(load_vehicle("os4")).normalise(np.array([10.0]), np.zeros((1, 3)))   # uses some kernels only
+    unused = [k for k in jit.kernels(modules) if not k.overloads]
+    assert unused                                                    # kernels of the module this warm-up never ran
+    assert jit.warm("the test's", modules) is True                  # warm all the same: not what the warm-up used
+
+
+def test_demo_relays_the_plants_lines_as_they_come_while_the_app_compiles(monkeypatch):
+    """On a cold `offboard demo` the plant's compile progress came all at once after the app's own warm-up, which
+    held the event loop (issue 27 item 7). The plant is a real process here that prints a line every 0.2 s and
+    exits; the app's warm-up is replaced by a 1.5 s blocking sleep (a cold numba compile cannot be had on demand
+    in a test; that is what it stands for). Each plant line must be relayed within a moment of being printed."""
+    import asyncio
+
+    from offboard.cli import demo
+    from offboard.controllers.registry import make_controller
+    from offboard.flight.core.flight_types import FlightSetup
+    from offboard.trajectories.spec import from_spec
+    from sitl_plant.vehicle.params import load_vehicle
+
+    nominal = load_vehicle("os4")
+    setup = FlightSetup(endpoint="udpin:127.0.0.1:0", nominal=nominal, controller=make_controller("amrise", nominal),
+                        trajectory=from_spec("hover:z=2"), duration_s=1.0, connect_timeout_s=5.0)
+    warm = {}
+
+    def slow_warm_up(_setup):
+        warm["start"] = time.monotonic()
+        time.sleep(1.5)
+        warm["end"] = time.monotonic()
+    monkeypatch.setattr(demo, "warm_up", slow_warm_up)
+    plant = [sys.executable, "-c", "import time\nfor i in range(4):\n    print(f'compiling {i}/4', flush=True)\n"
+                                   "    time.sleep(0.2)"]
+    got: list[tuple[float, str]] = []
+    outcome, _ = asyncio.run(demo.run_demo(setup, plant, None, lambda line: got.append((time.monotonic(), line))))
+    relayed = [t for t, line in got if line.startswith("plant: compiling")]
+    assert len(relayed) == 4
+    assert relayed[0] < warm["end"] - 0.5 and relayed[2] < warm["end"]     # during the app's warm-up, not after it
+    assert outcome.code == demo.EXIT_NO_VEHICLE                      # the fake plant never flew: said so

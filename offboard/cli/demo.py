@@ -146,16 +146,21 @@ async def run_demo(setup: FlightSetup, plant_cmd: list[str], cpu: int | None, co
     proc = await spawn_async(plant_cmd, stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE,
                              stderr=asyncio.subprocess.STDOUT, start_new_session=True)
     try:
-        # The app's kernels now, in parallel with the plant's warm-up (fly's own then finds them loaded), and the pin
-        # only after the spawn (which would pass the mask on) and the warm-ups: on a cold cache both processes
-        # compile, and pinned to one CPU they did so in series (docs/performance.md "Cold start").
-        with jit.compiling("the app's", kernel_modules(setup)):
-            warm_up(setup)
+        # The plant's lines are relayed from its start, as they come (its compile progress on a cold cache: it used
+        # to arrive all at once after the app's own warm-up, which held the event loop). The app's kernels now, in a
+        # thread, in parallel with the plant's warm-up (fly's own then finds them loaded), and the pin only after
+        # the spawn (which would pass the mask on) and the warm-ups: on a cold cache both processes compile, and
+        # pinned to one CPU they did so in series (docs/performance.md "Cold start").
+        relay = asyncio.create_task(_relay(proc.stdout, console))
+
+        def app_warm_up() -> None:
+            with jit.compiling("the app's", kernel_modules(setup)):
+                warm_up(setup)
+        await asyncio.to_thread(app_warm_up)
         if cpu is not None:
             os.sched_setaffinity(0, {cpu})      # the plant pins itself after its own warm-up
         recorder = open_recorder()
         async with asyncio.TaskGroup() as tg:
-            relay = tg.create_task(_relay(proc.stdout, console))
             flight = tg.create_task(fly(setup, recorder, console, conn=conn))
             exited = tg.create_task(proc.wait())
             await asyncio.wait({flight, exited}, return_when=asyncio.FIRST_COMPLETED)
@@ -173,6 +178,8 @@ async def run_demo(setup: FlightSetup, plant_cmd: list[str], cpu: int | None, co
     finally:
         with contextlib.suppress(ProcessLookupError):
             await _stop(proc)
+        if not relay.done():
+            relay.cancel()
     if flight.cancelled():
         return FlightOutcome(EXIT_NO_VEHICLE, f"sitl-plant exited with status {proc.returncode} (its output is "
                                               f"above)", FlightSummary(), LoopStats()), recorder

@@ -12,13 +12,23 @@ then a line as kernels finish, and the time at the end. The count is of the kern
 hands it (module objects, so readers and tools see the imports) that have no cache entry for their current source (numba's own index file: present, of this numba version
 and of the source file's stamp). With a warm cache it prints nothing. No thread, no I/O but the writes to the
 given stream.
+
+After a warm-up, `compiling` notes which of those kernels the process really compiled or loaded (a small JSON file
+beside numba's cache of the first module): `warm(what, modules)` then tells a parent that does not run the
+warm-up itself (`scenarios run`) whether that warm-up would compile, from the kernels it uses, not from every
+kernel of the modules: some (the in-process batch forms) are never compiled by a flight and so never cached, and
+counting them made `scenarios run` say "compiling" on every run.
 """
 from __future__ import annotations
 
 import contextlib
+import json
+import os
 import sys
 import time
+import zlib
 from collections.abc import Iterable, Iterator
+from pathlib import Path
 from types import ModuleType
 from typing import TextIO
 
@@ -96,17 +106,52 @@ class _Progress(event.Listener):
         self.stream.flush()
 
 
+def _stamp(what: str, modules: tuple[ModuleType, ...]) -> Path:
+    """Where `compiling` notes the kernels a warm-up used: numba's cache directory of the first module."""
+    env = os.environ.get("NUMBA_CACHE_DIR")
+    root = Path(env) if env else Path(modules[0].__file__).parent / "__pycache__"
+    slug = "".join(c if c.isalnum() else "_" for c in what).strip("_")
+    names = " ".join(m.__name__ for m in modules)
+    return root / f"warm-up-{slug}-{zlib.crc32(names.encode()):08x}.json"
+
+
+def _note_used(what: str, modules: tuple[ModuleType, ...]) -> None:
+    used = [f"{k.__module__}:{k.__qualname__}" for k in kernels(modules) if k.overloads]
+    try:
+        path = _stamp(what, modules)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(used))
+        os.replace(tmp, path)
+    except OSError:              # a read-only checkout: `warm` then says "unknown" and the parent says it may compile
+        pass
+
+
+def warm(what: str, modules: Iterable[ModuleType]) -> bool | None:
+    """Would the warm-up `compiling(what, modules)` load every kernel it uses from numba's cache? None when no
+    warm-up of it has run here yet (nothing is known: treat as cold)."""
+    modules = tuple(modules)
+    try:
+        used = set(json.loads(_stamp(what, modules).read_text()))
+    except (OSError, ValueError):
+        return None
+    return all(is_cached(k) for k in kernels(modules) if f"{k.__module__}:{k.__qualname__}" in used)
+
+
 @contextlib.contextmanager
 def compiling(what: str, modules: Iterable[ModuleType], stream: TextIO | None = None) -> Iterator[int]:
     """Around a warm-up: once numba compiles, say so on `stream` (stderr), with the kernels of `modules` that were
     not cached as the count; silent when nothing compiles. Yields the number of those kernels."""
     out = sys.stderr if stream is None else stream
+    modules = tuple(modules)
     cold = [k for k in kernels(modules) if not is_cached(k)]
     if not cold:
         yield 0
+        _note_used(what, modules)
         return
     progress = _Progress(what, cold, out)
     with event.install_listener("numba:compile", progress):
         yield len(cold)
     if progress.started:
         progress.line(final=True)
+    _note_used(what, modules)
