@@ -313,3 +313,19 @@ def test_a_real_time_flight_that_misses_deadlines_says_so_within_two_seconds(tmp
                         r"--rt-priority", out)
     assert warning, out + err
     assert float(warning.group(1)) <= 2.0
+
+
+def test_an_unsigned_app_against_a_signed_plant_says_signing(tmp_path):
+    """The plant signs and drops unsigned commands without an answer: the app's first command times out, and its
+    one line says that the vehicle signs and which option is missing (issue 27 item 7), not only "no COMMAND_ACK"."""
+    from mavlink_bridge import write_key
+    key = tmp_path / "key.hex"
+    write_key(key, bytes(range(32)))
+    with PlantProcess(tmp_path, "--lockstep", "--signing-key", str(key)) as plant:
+        rc, out, err = finish(offboard("--udp", str(plant.remote_port), "--lockstep", "--trajectory", "hover:z=1",
+                                       "--duration", "1"))
+        _, stats, _ = plant.stop()
+    assert rc != EXIT_OK and stats["links"]["offboard"]["link"]["unsigned_refused"] > 0
+    line = [ln for ln in (out + err).splitlines() if "no COMMAND_ACK" in ln]
+    assert line and "the vehicle signs its messages (MAVLink 2 signing) and ignores unsigned commands: give " \
+                    "--signing-key with its key" in line[-1], out + err

@@ -51,6 +51,8 @@ from offboard.flight.vehicle_commands import VehicleCommands
 from offboard.flight.warm_up import kernel_modules, warm_up
 from sitl_plant.vehicle import jit
 
+MAVLINK_IFLAG_SIGNED = 0x01           # MAVLink 2 incompat_flags: the frame carries a signature
+
 INTERRUPTS = ((signal.SIGINT, "Ctrl-C"), (signal.SIGTERM, "SIGTERM"), (signal.SIGHUP, "SIGHUP"))
 
 
@@ -176,6 +178,8 @@ class _Flight:
         return msg.get_srcSystem() == self.target[0] and msg.get_srcComponent() == self.target[1]
 
     def _on_heartbeat(self, msg, now: float) -> None:
+        if self.setup.signing_key is None and msg.get_header().incompat_flags & MAVLINK_IFLAG_SIGNED:
+            self.commands.vehicle_signs = True     # our commands will go unanswered: the timeout line says why
         if self.setup.signing_key is not None and not msg.get_signed():
             return     # on a signed link HEARTBEAT may come unsigned (mavlink_bridge.signing), so anyone could forge
             #            one; armed state and mode are taken from signed ones only (counted: unsigned_accepted)
