@@ -167,8 +167,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     _check_grid(grid, base)
     out = _out_dir(args.out or _timestamp_dir() / base.name)
     n = len(grid.controllers) * len(grid.cases)
-    print(f"scenarios: sweep {base.name}: {n} flights of {grid.scenario.duration_s:g} s "
-          f"({'MAVLink' if args.mavlink else 'in-process'}) -> {out}", flush=True)
+    # how each flight is flown (over MAVLink, or the closed loop simulated without it); where the batch runs is the
+    # engine's line (a cluster): "(in-process)" here read as the engine's
+    how = "over MAVLink" if args.mavlink else "closed loop simulated, no MAVLink"
+    print(f"scenarios: sweep {base.name}: {n} flights of {grid.scenario.duration_s:g} s ({how}) -> {out}", flush=True)
     with _engine(args) as engine:
         rows, cells, wall = _sweep_on(engine, grid, out, args.mavlink)
     command = "scenarios " + " ".join(sys.argv[1:])

@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import sys
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -83,8 +84,12 @@ class _WarmUp:
         self.fn()
 
 
+DASHBOARD_PROBE_S = 3.0       # the dashboard page must answer within this to be printed
+
+
 class Engine:
-    """Runs tasks on a Dask cluster (or in this process when `client` is None). Use `Engine.open`."""
+    """Runs tasks on a Dask cluster (or in this process when `client` is None). Use `Engine.open`.
+    `note(line)` receives what a batch command should tell its user while tasks run (a lost worker)."""
 
     def __init__(self, client=None, cluster=None, description: str = "in-process") -> None:
         self.client = client
@@ -92,6 +97,8 @@ class Engine:
         self.description = description        # "in-process", "local cluster of 2 workers", "cluster tcp://..."
         self.dashboard: str | None = None
         self._warmed: set[str] = set()
+        self.note: Callable[[str], None] = lambda line: print(f"scenarios: engine: {line}", file=sys.stderr,
+                                                              flush=True)
 
     # --- opening -------------------------------------------------------------------------------------------------
     @classmethod
@@ -171,15 +178,35 @@ class Engine:
         futures = [self.client.submit(fn, task, key=f"{prefix}-{i}-{os.urandom(4).hex()}", pure=False)
                    for i, task in enumerate(tasks)]
         index = {f.key: i for i, f in enumerate(futures)}
+        seen = self._worker_names()
         try:
             for future in as_completed(futures):
                 try:
                     result = future.result()
                 except KilledWorker as exc:
                     result = Failed(f"its worker died {ALLOWED_FAILURES + 1} times while running it ({exc})")
+                seen = self._report_lost(seen, len(futures) - sum(f.done() for f in futures))
                 yield index[future.key], result
         finally:
             self.client.cancel([f for f in futures if not f.done()], force=True)
+
+
+    def _worker_names(self) -> dict[str, str]:
+        """address -> name of the workers the scheduler knows now."""
+        with contextlib.suppress(Exception):
+            self.client.sync(self.client._update_scheduler_info)     # fresh, not up to its heartbeat period old
+        with contextlib.suppress(Exception):
+            return {addr: str(w.get("name", addr)) for addr, w in self.client.scheduler_info()["workers"].items()}
+        return {}
+
+    def _report_lost(self, seen: dict[str, str], pending: int) -> dict[str, str]:
+        """Say which workers left since `seen`: the scheduler hands their tasks to the others (up to
+        ALLOWED_FAILURES + 1 deaths per task), which is why a batch goes on; silence hid it."""
+        now = self._worker_names()
+        for addr in sorted(set(seen) - set(now)):
+            self.note(f"worker {seen[addr]} ({addr}) lost; its task is retried on the {len(now)} left "
+                      f"({pending} task(s) not done yet)")
+        return {**now, **{a: n for a, n in seen.items() if a in now}}
 
 
 # --- clusters -----------------------------------------------------------------------------------------------------
@@ -219,6 +246,14 @@ def _has_bokeh() -> bool:
 
 
 def _dashboard_link(client) -> str | None:
+    """The dashboard's address when one answers there. A scheduler started without a dashboard (`dask scheduler
+    --no-dashboard`, or ours with --no-dashboard) still runs its HTTP server under the service name "dashboard"
+    (health and metrics routes), so the name alone gave an address that answers 404: ask the page itself."""
+    import urllib.request
     with contextlib.suppress(Exception):
-        return client.dashboard_link if "dashboard" in client.scheduler_info().get("services", {}) else None
+        if "dashboard" not in client.scheduler_info().get("services", {}):
+            return None
+        link = client.dashboard_link
+        with urllib.request.urlopen(link, timeout=DASHBOARD_PROBE_S) as page:
+            return link if page.status == 200 else None
     return None

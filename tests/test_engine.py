@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -94,6 +95,10 @@ def test_the_sweep_csv_is_the_same_on_every_engine(tmp_path, dask_cluster):
         res = _cli(*SWEEP, "--out", str(tmp_path / name), *engine_args)
         assert res.returncode == 0, res.stdout + res.stderr
         assert "Traceback" not in res.stderr
+        # how the flights are flown, and where the batch runs, each said once and as it is (issue 27 item 7)
+        assert "(closed loop simulated, no MAVLink)" in res.stdout and "(in-process)" not in res.stdout
+        if name == "external":
+            assert f"engine: cluster {dask_cluster['address']}" in res.stdout and "dashboard" not in res.stdout
     assert "engine: in-process" in _cli("sweep", "--seeds", "1", "--duration", "1", "--controllers", "mrise",
                                         "--levels", "0", "--out", str(tmp_path / "x"), "--jobs", "1").stdout
     for table in ("sweep_vehicles.csv", "sweep.csv"):
@@ -142,6 +147,9 @@ def test_flights_survive_a_killed_worker(tmp_path, dask_cluster):
     stdout, stderr = proc.communicate(timeout=600)
     assert proc.returncode == 0, stdout + stderr
     assert stdout.count("PASS in") == 4 and "Traceback" not in stderr
+    # the loss is said, not silent (issue 27 item 7): which worker, and that its flight is retried
+    assert re.search(r"scenarios: engine: worker w[01] \(tcp://127\.0\.0\.1:\d+\) lost; its task is retried on "
+                     r"the 1 left", stderr), stderr
     deadline = time.monotonic() + 10
     while _flight_pids(out) and time.monotonic() < deadline:     # the killed worker's children: SIGTERM, exiting
         time.sleep(0.1)
@@ -176,6 +184,14 @@ def test_without_a_dashboard_none_is_printed_and_no_fixed_http_port_is_taken():
             port = engine.client.scheduler_info()["services"].get("dashboard")
             assert port is not None and port != 8787
     assert not [w for w in caught if "already in use" in str(w.message)]
+
+
+def test_a_cluster_without_a_dashboard_prints_no_dashboard_address(dask_cluster):
+    """`dask scheduler --no-dashboard` still serves HTTP under the service name "dashboard" (health, metrics), so
+    the name alone printed an address that answers 404 (issue 27 item 7): the page itself is asked."""
+    with Engine.open(scheduler_file=dask_cluster["scheduler_file"]) as engine:
+        assert "dashboard" in engine.client.scheduler_info()["services"]         # the HTTP server is there ...
+        assert engine.dashboard is None                                           # ... but no dashboard
 
 
 def test_functions_of_main_are_refused():
