@@ -41,3 +41,16 @@ def test_every_entity_the_blueprint_names_is_documented():
         if not view.origin.startswith("/") and view.origin not in ("world",):
             named.add(view.origin)
     assert len(named) > 40 and named - documented == set()
+
+
+def test_the_small_fig_1_panels_carry_no_legend_and_the_3d_view_names_the_colours():
+    """rerun lists every series of an entity in a legend, the hidden ones too: in the small Fig. 1 panels the
+    legends covered about a third of each plot (issue 27 item 8, seen in a headless screenshot of the default
+    window, bench/screenshot.py). They are off there, and the colour key is in the 3D view's title, once."""
+    from offboard.logs.blueprint import FIG1_KEY, figure_1
+    world, grid = figure_1().contents
+    assert len(grid.contents) == 6
+    for view in grid.contents:
+        assert list(view.properties["PlotLegend"].visible.as_arrow_array().to_pylist()) == [False], view.name
+        assert FIG1_KEY not in view.name                          # short titles: they were cut off
+    assert FIG1_KEY in world.name and FIG1_KEY == "grey desired, blue true, orange estimate"

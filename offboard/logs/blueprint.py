@@ -38,10 +38,18 @@ def _pick(path: str, axis: int, name: str, color) -> rr.SeriesLines:
     return rr.SeriesLines(names=names, colors=colors, visible_series=[i == axis for i in range(len(names))])
 
 
-def _versus(title: str, curves: list[tuple[str, int, str, tuple]]) -> rrb.TimeSeriesView:
+# The small Fig. 1 panels carry no legend: rerun lists every series of an entity in it, the hidden ones too, so
+# each legend had nine entries for three curves and covered about a third of its panel at the default window
+# size (a headless screenshot, bench/screenshot.py, showed it). The colours are the same in all six and in the 3D
+# view, and the 3D view's title says them once (in each small title they were cut off).
+FIG1_KEY = "grey desired, blue true, orange estimate"
+
+
+def _versus(title: str, curves: list[tuple[str, int, str, tuple]], *, legend: bool = True) -> rrb.TimeSeriesView:
     """One series of several entities in one plot: curves of (path, axis, legend name, color)."""
     return rrb.TimeSeriesView(name=title, contents=[path for path, *_ in curves],
-                              overrides={path: _pick(path, axis, name, color) for path, axis, name, color in curves})
+                              overrides={path: _pick(path, axis, name, color) for path, axis, name, color in curves},
+                              plot_legend=None if legend else rrb.PlotLegend(visible=False))
 
 
 def _plot(title: str, *paths: str) -> rrb.TimeSeriesView:
@@ -50,19 +58,22 @@ def _plot(title: str, *paths: str) -> rrb.TimeSeriesView:
 
 def figure_1() -> rrb.Container:
     positions = [_versus(f"Fig. 1: {a} [m]", [("reference/position", i, f"{a}_d", DESIRED_COLOR),
-                                              ("plant/position", i, f"{a} true", TRUE),
-                                              ("estimate/position", i, f"{a} estimate", ESTIMATE)])
+                                                          ("plant/position", i, f"{a} true", TRUE),
+                                                          ("estimate/position", i, f"{a} estimate", ESTIMATE)],
+                         legend=False)
                  for i, a in enumerate("xyz")]
-    attitude = [_versus("Fig. 1: roll phi [rad]", [("controller/phi_d", 0, "phi_d", DESIRED_COLOR),
-                                                   ("plant/euler", 0, "phi true", TRUE),
-                                                   ("estimate/euler", 0, "phi estimate", ESTIMATE)]),
-                _versus("Fig. 1: pitch theta [rad]", [("controller/theta_d", 0, "theta_d", DESIRED_COLOR),
-                                                      ("plant/euler", 1, "theta true", TRUE),
-                                                      ("estimate/euler", 1, "theta estimate", ESTIMATE)]),
-                _versus("Fig. 1: yaw psi [rad]", [("reference/yaw", 0, "psi_d", DESIRED_COLOR),
-                                                  ("plant/euler", 2, "psi true", TRUE),
-                                                  ("estimate/euler", 2, "psi estimate", ESTIMATE)])]
-    world = rrb.Spatial3DView(name="Fig. 1: flight (ENU, m)", origin="world",
+    attitude = [_versus(f"Fig. 1: roll phi [rad]", [("controller/phi_d", 0, "phi_d", DESIRED_COLOR),
+                                                                 ("plant/euler", 0, "phi true", TRUE),
+                                                                 ("estimate/euler", 0, "phi estimate", ESTIMATE)],
+                        legend=False),
+                _versus(f"Fig. 1: pitch theta [rad]",
+                        [("controller/theta_d", 0, "theta_d", DESIRED_COLOR), ("plant/euler", 1, "theta true", TRUE),
+                         ("estimate/euler", 1, "theta estimate", ESTIMATE)], legend=False),
+                _versus(f"Fig. 1: yaw psi [rad]", [("reference/yaw", 0, "psi_d", DESIRED_COLOR),
+                                                                ("plant/euler", 2, "psi true", TRUE),
+                                                                ("estimate/euler", 2, "psi estimate", ESTIMATE)],
+                        legend=False)]
+    world = rrb.Spatial3DView(name=f"Fig. 1: flight (ENU, m); in the plots below {FIG1_KEY}", origin="world",
                               overrides={FLOWN_PATH: _UP_TO_CURSOR, DESIRED: _UP_TO_CURSOR})
     return rrb.Vertical(world, rrb.Grid(*positions, *attitude, grid_columns=3), row_shares=[0.6, 0.4])
 
