@@ -36,7 +36,7 @@ beyond the item validation of `sitl_plant.missions` (distance to home, first-way
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -54,32 +54,31 @@ YAW_TOWARDS_MIN_DIST_M = 1.0        # closer than this to the target the yaw is 
 NAV_EPSILON_POSITION_M = 0.001      # PX4 mission_block.h: an acceptance radius below this means "default"
 
 
+def _param(name: str, default: float):
+    """A NavParams field that is the PX4 parameter `name` (its ParamStore name)."""
+    return field(default=default, metadata={"param": name})
+
+
 @dataclass
 class NavParams:
-    """The navigator's PX4 parameters (ParamStore names in the comments)."""
+    """The navigator's PX4 parameters, PX4 v1.14's defaults (the field's `param` metadata: its ParamStore name)."""
 
-    acc_rad_m: float = 10.0          # NAV_ACC_RAD
-    mc_alt_rad_m: float = 0.8        # NAV_MC_ALT_RAD
-    xy_cruise_m_s: float = 5.0       # MPC_XY_CRUISE
-    z_v_auto_up_m_s: float = 3.0     # MPC_Z_V_AUTO_UP
-    z_v_auto_dn_m_s: float = 1.5     # MPC_Z_V_AUTO_DN
-    acc_hor_m_s2: float = 3.0        # MPC_ACC_HOR
-    acc_up_m_s2: float = 4.0         # MPC_ACC_UP_MAX
-    acc_down_m_s2: float = 3.0       # MPC_ACC_DOWN_MAX
-    takeoff_speed_m_s: float = 1.5   # MPC_TKO_SPEED
-    takeoff_alt_m: float = 2.5       # MIS_TAKEOFF_ALT
-    rtl_return_alt_m: float = 60.0   # RTL_RETURN_ALT
-    rtl_descend_alt_m: float = 30.0  # RTL_DESCEND_ALT
-    rtl_land_delay_s: float = 0.0    # RTL_LAND_DELAY
+    acc_rad_m: float = _param("NAV_ACC_RAD", 10.0)
+    mc_alt_rad_m: float = _param("NAV_MC_ALT_RAD", 0.8)
+    xy_cruise_m_s: float = _param("MPC_XY_CRUISE", 5.0)
+    z_v_auto_up_m_s: float = _param("MPC_Z_V_AUTO_UP", 3.0)
+    z_v_auto_dn_m_s: float = _param("MPC_Z_V_AUTO_DN", 1.5)
+    acc_hor_m_s2: float = _param("MPC_ACC_HOR", 3.0)
+    acc_up_m_s2: float = _param("MPC_ACC_UP_MAX", 4.0)
+    acc_down_m_s2: float = _param("MPC_ACC_DOWN_MAX", 3.0)
+    takeoff_speed_m_s: float = _param("MPC_TKO_SPEED", 1.5)
+    takeoff_alt_m: float = _param("MIS_TAKEOFF_ALT", 2.5)
+    rtl_return_alt_m: float = _param("RTL_RETURN_ALT", 60.0)
+    rtl_descend_alt_m: float = _param("RTL_DESCEND_ALT", 30.0)
+    rtl_land_delay_s: float = _param("RTL_LAND_DELAY", 0.0)
 
 
-# ParamStore name of each NavParams field
-PARAM_NAMES = {"acc_rad_m": "NAV_ACC_RAD", "mc_alt_rad_m": "NAV_MC_ALT_RAD", "xy_cruise_m_s": "MPC_XY_CRUISE",
-               "z_v_auto_up_m_s": "MPC_Z_V_AUTO_UP", "z_v_auto_dn_m_s": "MPC_Z_V_AUTO_DN",
-               "acc_hor_m_s2": "MPC_ACC_HOR", "acc_up_m_s2": "MPC_ACC_UP_MAX", "acc_down_m_s2": "MPC_ACC_DOWN_MAX",
-               "takeoff_speed_m_s": "MPC_TKO_SPEED", "takeoff_alt_m": "MIS_TAKEOFF_ALT",
-               "rtl_return_alt_m": "RTL_RETURN_ALT", "rtl_descend_alt_m": "RTL_DESCEND_ALT",
-               "rtl_land_delay_s": "RTL_LAND_DELAY"}
+PARAM_NAMES = {f.name: f.metadata["param"] for f in fields(NavParams)}
 
 
 def nav_params(values: dict[str, float]) -> NavParams:
@@ -418,7 +417,7 @@ class Navigator:
                 goal = np.array([self._land_xy[0], self._land_xy[1], self._land_alt])
                 if not (self.ref.at(goal) and math.hypot(x[0] - goal[0], x[1] - goal[1]) <= p.acc_rad_m):
                     self._fly_to(goal, x, None)
-                    return not landed or True
+                    return True
                 self._phase = "land"
             fly = self._descend(self._land_xy, x, landed)
             if landed:
