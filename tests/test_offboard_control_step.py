@@ -120,7 +120,8 @@ def test_a_controller_failure_is_a_verdict_not_an_exception():
         raise ZeroDivisionError("division by zero")
     ctrl.update = fails
     result = step.step(SetpointKind.CONTROL, DT, 1, resting(), False, stale=False)
-    assert result.failed == "controller amrise failed at t = 0.004 s: division by zero" and result.cmd is None
+    assert result.failed == "controller amrise failed at t = 0.004 s: ZeroDivisionError: division by zero"
+    assert result.cmd is None
     assert result.msg.get_type() == "SET_ACTUATOR_CONTROL_TARGET"          # the last command, re-stamped
 
 

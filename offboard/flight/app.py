@@ -278,7 +278,7 @@ class _Flight:
         if result.diverged is not None:
             self.abort(Cause.DIVERGED, result.diverged)        # the shutdown lands; until then the last command holds
         elif result.failed is not None:
-            self.abort(Cause.ERROR, result.failed)
+            self.abort(Cause.DIVERGED, result.failed)            # a failed controller: landed as a diverged one
         elif result.cmd is not None and self._tick_hook is not None:
             # the controller and a callable: a hook that logs at a lower rate reads them only for the steps it keeps
             self._tick_hook(time_usec * 1e-6, est, result.ref, result.cmd, self.setup.controller, self._link_stats)

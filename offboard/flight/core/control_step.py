@@ -25,7 +25,7 @@ from offboard.controllers.base import Command, Controller, Estimate, Reference, 
 from offboard.flight.core.flight_types import LoopStats
 from offboard.flight.core.guard import LAMBDA_SIGNALS, DivergenceGuard, GuardLimits
 from offboard.flight.core.sequencer import FlightPlan, Phase, SetpointKind
-from offboard.flight.core.setpoints import SetpointEncoder, SetpointMode
+from offboard.flight.core.setpoints import NonFiniteCommand, SetpointEncoder, SetpointMode
 from offboard.flight.core.summary import TrackLog
 from sitl_plant.vehicle.params import VehicleParams
 
@@ -111,9 +111,11 @@ class ControlStep:
         try:
             cmd = self.controller.update(self._controller_time(t_control), est, ref)
             msg = self.encoder.command(cmd, time_usec)
-        except (ValueError, ArithmeticError) as exc:    # NonFiniteCommand is a ValueError
+        except Exception as exc:                        # noqa: BLE001 (a plugin may raise anything: the app lands)
+            what = (f"non-finite command: {exc}" if isinstance(exc, NonFiniteCommand)
+                    else f"{type(exc).__name__}: {exc}")
             return StepResult(self.encoder.repeat(time_usec), phase=entered,
-                              failed=f"controller {self.controller.name} failed at t = {t_control:.3f} s: {exc}")
+                              failed=f"controller {self.controller.name} failed at t = {t_control:.3f} s: {what}")
         self.track.record(t_control, est, ref, cmd)
         return StepResult(msg, cmd, ref, entered)
 

@@ -30,12 +30,12 @@ class LoopStats:
 
 # --- exit codes (docs/offboard-app.md) ---------------------------------------------------------------------------
 EXIT_OK = 0               # flown, landed and disarmed
-EXIT_ERROR = 1            # internal error, or the controller produced a non-finite command
+EXIT_ERROR = 1            # internal error (a controller that fails in flight exits EXIT_DIVERGED)
 EXIT_USAGE = 2            # bad command line, file or value, or the port in use (nothing was sent)
 EXIT_NO_VEHICLE = 3       # no autopilot heartbeat, no telemetry, or not a multicopter
 EXIT_REFUSED = 4          # the vehicle refused or did not answer a step, or did not land / disarm in time
 EXIT_LOST = 5             # vehicle lost (no HEARTBEAT for 1.5 s, nothing at all for 0.5 s), or no ODOMETRY for 0.5 s
-EXIT_DIVERGED = 6         # the divergence guard (offboard.flight.core.guard) stopped the flight: landed and disarmed
+EXIT_DIVERGED = 6         # the divergence guard or a failed controller stopped the flight: landed and disarmed
 EXIT_GROUND = 7           # not flown as reported: ground contact, a hard landing, or it never took off (offboard.flight.core.outcome)
 EXIT_INTERRUPTED = 130    # Ctrl-C (128 + SIGINT): the vehicle was landed and disarmed
 
