@@ -102,6 +102,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     try:
         with _engine(args) as engine, Progress(len(scenarios), "flights") as progress:
+            engine.check_controllers(s.controller for s in scenarios)
             results = run_all(scenarios, out, engine, record=not args.no_record, progress=progress.done)
     except KeyboardInterrupt:       # the workers are gone; their flights stop on their parent-death signal
         from scenarios.runner import reap_leftovers
@@ -164,6 +165,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     print(f"scenarios: sweep {base.name}: {n} flights of {grid.scenario.duration_s:g} s "
           f"({'MAVLink' if args.mavlink else 'in-process'}) -> {out}", flush=True)
     with _engine(args) as engine:
+        engine.check_controllers(grid.controllers)
         rows, cells, wall = _sweep_on(engine, grid, out, args.mavlink)
     command = "scenarios " + " ".join(sys.argv[1:])
     written = report.write_sweep_outputs(grid, rows, cells, out, wall_s=wall, command=command, png=args.png,
@@ -185,6 +187,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     """`scenarios tune`: the study in this process, its trials' flights on the engine (docs/scaling.md)."""
     from scenarios import sweep, tune
     with _engine(args) as engine:
+        engine.check_controllers([args.controller])
         engine.warm(sweep.warm_kernels)
         return tune.cmd_tune(args, evaluate_many=tune.on_engine(engine))
 
@@ -202,6 +205,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     print(f"scenarios: compare: {len(grid.rows)} rows x {len(grid.cases)} flights under protocol {grid.protocol} "
           f"({len(tasks)} batches) -> {out}", flush=True)
     with _engine(args) as engine, Progress(len(tasks), "chunks") as progress:
+        engine.check_controllers(r.controller for r in grid.rows)
         result = compare.run_comparison(grid, engine, progress.done, "scenarios " + " ".join(sys.argv[1:]))
     for line in compare_report.write_outputs(result, out) + (compare_report.write_docs(result) if args.docs else []):
         print(f"scenarios: {line}", flush=True)
@@ -229,10 +233,13 @@ def _sweep_on(engine, grid, out: Path, mavlink: bool):
 
 
 def _check_grid(grid, base: Scenario) -> None:
-    from scenarios.schema import CONTROLLER_NAMES
+    from offboard.controllers.registry import ControllerError, make_controller
+    from sitl_plant.vehicle.params import load_vehicle
     for c in grid.controllers:
-        if c not in CONTROLLER_NAMES:
-            raise ScenarioError(f"--controllers: unknown {c!r} (known: {', '.join(CONTROLLER_NAMES)})")
+        try:
+            make_controller(c, load_vehicle(base.vehicle))       # resolved and, a plugin, trial-called now
+        except ControllerError as exc:
+            raise ScenarioError(f"--controllers: {exc}") from None
     for lv in grid.levels:
         if not 0.0 <= lv < 1.0:
             raise ScenarioError(f"--levels: expected fractions in [0, 1), got {lv:g}")

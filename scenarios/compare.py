@@ -58,10 +58,12 @@ ROWS = (Row("amrise_tuned", "adaptive MRISE, tuned", "amrise", _tuned("amrise"),
         Row("px4_tuned", "PX4 cascade, tuned", "px4", _tuned("px4"), tuned=True),
         Row("se3_tuned", "SE(3), tuned", "se3", _tuned("se3"), tuned=True),
         Row("se3i_tuned", "SE(3)+I, tuned", "se3i", _tuned("se3i"), tuned=True),
+        Row("indi_tuned", "INDI, tuned", "indi", _tuned("indi"), tuned=True),
         Row("amrise", "adaptive MRISE, shipped gains (hand-tuned)", "amrise"),
         Row("mrise", "MRISE, shipped gains (hand-tuned)", "mrise"),
         Row("px4", "PX4 defaults, untuned", "px4"),
         Row("se3", "SE(3), Lee et al. bandwidths (untuned)", "se3"),
+        Row("indi", "INDI, hand-set gains (untuned)", "indi"),
         Row("paper", "adaptive MRISE, paper gains", "amrise", "amrise_paper"))
 # Rows on request (--rows): SE(3)+I's shipped gains.
 EXTRA_ROWS = (Row("se3i", "SE(3)+I, shipped gains (untuned)", "se3i"),)
@@ -248,6 +250,17 @@ def select_rows(keys: tuple[str, ...] | None, isolation: bool = True) -> tuple[R
     return tuple(every[k] for k in keys)
 
 
+def plugin_rows(specs) -> tuple[Row, ...]:
+    """`--controller NAME` (a plugin's MODULE:NAME or entry point, or a shipped name): one extra row each with the
+    controller's own gains, labelled by its name (docs/controllers.md)."""
+    from offboard.controllers.registry import controller_info
+    rows = []
+    for spec in specs or ():
+        info = controller_info(spec)                  # ControllerError (a ValueError, one line) if it does not resolve
+        rows.append(Row(f"plugin_{info.stem}", f"{info.label}, its own gains", spec))
+    return tuple(rows)
+
+
 def missing_gain_files(rows: tuple[Row, ...]) -> list[str]:
     return [f"{r.key}: {r.gains} (run `scenarios tune {r.controller}`)" for r in rows
             if r.tuned and not Path(r.gains).is_file()]
@@ -259,6 +272,8 @@ def add_parser(sub, positive_int, float_list, str_list):
     c.add_argument("--rows", type=str_list, default=None,
                    help="row keys (default: every row and the adaptation isolation)")
     c.add_argument("--no-isolation", action="store_true", help="without the adaptation-isolation rows")
+    c.add_argument("--controller", action="append", default=None, metavar="NAME|MODULE:NAME",
+                   help="an extra row: this controller with its own gains (repeatable; docs/controllers.md)")
     c.add_argument("--levels", type=float_list, default=LEVELS, help="uncertainty fractions (default 0,0.1,0.2,0.3)")
     c.add_argument("--settings", type=str_list, default=SETTINGS, help="disturbance settings: off,step,ramp")
     c.add_argument("--vehicles", type=positive_int, default=VEHICLES, help="evaluation vehicles per cell")
@@ -282,7 +297,7 @@ def grid_from_args(args) -> Grid:
         raise ValueError(f"--levels: expected fractions in [0, 1), got {args.levels!r}")
     if not WINDOW_S[0] < args.duration <= 600.0:
         raise ValueError(f"--duration: expected ({WINDOW_S[0]:g}, 600] s, got {args.duration:g}")
-    rows = select_rows(args.rows, not args.no_isolation)
+    rows = select_rows(args.rows, not args.no_isolation) + plugin_rows(getattr(args, "controller", None))
     missing = missing_gain_files(rows)
     if missing:
         raise ValueError(f"tuned gain file missing: {missing[0]}")

@@ -94,7 +94,7 @@ def findings(comp) -> list[str]:
     from scenarios.compare import PAIRS
     out = [s for a, b in PAIRS if (s := pair_summary(comp, a, b))]
     for a, b in (("px4_tuned", "mrise_tuned"), ("px4_tuned", "amrise_tuned"), ("se3i_tuned", "amrise_tuned"),
-                 ("se3_tuned", "amrise_tuned"), ("px4", "px4_tuned")):
+                 ("se3_tuned", "amrise_tuned"), ("px4", "px4_tuned"), ("indi_tuned", "se3i_tuned")):
         if s := row_ratio(comp, a, b):
             out.append(s)
     diverged = sorted({c["row"] for c in comp.cells if c["diverged"]})

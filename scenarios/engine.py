@@ -155,6 +155,18 @@ class Engine:
         plugin = type("WarmUp", (_WarmUp, WorkerPlugin), {})(fn)
         self.client.register_plugin(plugin, name=f"warm-{key}")
 
+    def check_controllers(self, names: Iterable[str]) -> None:
+        """Every worker resolves the controllers `names` that are not shipped (a plugin's module must import on the
+        workers too: docs/controllers.md); EngineError, one line naming the first worker that cannot and why.
+        In-process there is nothing to ask: this process has resolved them already."""
+        from offboard.controllers.registry import SHIPPED
+        plugins = sorted({n for n in names if n not in SHIPPED})
+        if self.client is None or not plugins:
+            return
+        for worker, problem in sorted(self.client.run(_resolve_controllers, plugins).items()):
+            if problem:
+                raise EngineError(f"worker {worker}: {problem}")
+
     def map(self, fn: Callable, tasks: Iterable, *, key: str | None = None) -> Iterator[tuple[int, object]]:
         """(index into tasks, fn(task)) as each task completes; `Failed` for a task lost to worker deaths.
         In-process: in order. An exception raised by fn itself propagates (a bug, not a lost worker). Leaving
@@ -180,6 +192,17 @@ class Engine:
                 yield index[future.key], result
         finally:
             self.client.cancel([f for f in futures if not f.done()], force=True)
+
+
+def _resolve_controllers(names: list[str]) -> str:
+    """Run on every worker (Engine.check_controllers): '' if each name resolves there, else its one line."""
+    from offboard.controllers.registry import ControllerError, controller_info
+    for name in names:
+        try:
+            controller_info(name)
+        except ControllerError as exc:
+            return str(exc)
+    return ""
 
 
 # --- clusters -----------------------------------------------------------------------------------------------------

@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass, field
 from importlib import resources
 from pathlib import Path
 
-from offboard.controllers.registry import CONTROLLERS
+from offboard.controllers.registry import SHIPPED
 from offboard.flight.core.flight_types import Cause
 from sitl_plant.config import ConfigError, Physics, config_from_dict, section
 from sitl_plant.disturbances import Disturbance, disturbance_from_dict
@@ -47,7 +47,7 @@ from sitl_plant.vehicle.tomlfile import number_in, read_toml
 KINDS = ("flight", "sweep")
 CLOCKS = ("lockstep", "realtime")
 SETPOINT_MODES = ("actuator", "rates")
-CONTROLLER_NAMES = tuple(CONTROLLERS)
+CONTROLLER_NAMES = tuple(SHIPPED)          # the registry's; plugins (MODULE:NAME, entry points) too, checked on load
 # signal -> (metric prefix of offboard.sim.simulate / offboard.flight.core.summary, unit)
 SIGNALS = {"position": ("pos", "m"), "velocity": ("vel", "m/s"), "attitude": ("att", "deg"),
            "rates": ("rate", "rad/s")}
@@ -268,15 +268,16 @@ def _numbers(r: _Reader, key: str, count: int | None, lo: float, hi: float) -> t
     return tuple(number_in(v, lo, hi, False, lambda p, i=i: r.error(f"{key}[{i}]", p)) for i, v in enumerate(value))
 
 
-def _strings(r: _Reader, key: str, choices: tuple[str, ...]) -> tuple[str, ...] | None:
+def _strings(r: _Reader, key: str, choices: tuple[str, ...] | None) -> tuple[str, ...] | None:
     if not r.has(key):
         return None
     value = r.data[key]
     if not isinstance(value, list) or not value:
         raise r.error(key, f"expected a non-empty list of strings, got {value!r}")
     for i, item in enumerate(value):
-        if item not in choices:
-            raise r.error(f"{key}[{i}]", f"expected one of {', '.join(map(repr, choices))}, got {item!r}")
+        if not isinstance(item, str) or (choices is not None and item not in choices):
+            want = "a string" if choices is None else f"one of {', '.join(map(repr, choices))}"
+            raise r.error(f"{key}[{i}]", f"expected {want}, got {item!r}")
     if len(set(value)) != len(value):
         raise r.error(key, f"lists an entry twice: {value!r}")
     return tuple(value)
@@ -311,14 +312,26 @@ def _uncertainty(data: object, source: str) -> Uncertainty:
 
 
 def _controller(data: object, source: str, base_dir: Path) -> tuple[str, str | None, dict]:
+    """[controller] name, gains, set; or `controller = "NAME"` (a shipped name, an entry point, MODULE:NAME)."""
+    if isinstance(data, str):
+        data = {"name": data}
     r = _Reader(data, source, "controller", ("name", "gains", "set"))
-    name = r.string("name", "amrise", CONTROLLER_NAMES)
+    name = _controller_name(base_dir, r.string("name", "amrise"))
     gains = r.string("gains")
     overrides = r.table("set")
     for key, value in overrides.items():
         if isinstance(value, (dict, list)):
             raise r.error(f"set.{key}", f"expected a number, boolean or string, got {value!r}")
     return name, None if gains is None else _local(base_dir, gains), dict(overrides)
+
+
+def _controller_name(base_dir: Path, name: str) -> str:
+    """A plugin's `FILE.py:NAME` with FILE relative to the scenario file; any other name unchanged (it is resolved
+    and checked with the vehicle, `_check_controllers`)."""
+    module, sep, attr = name.rpartition(":")
+    if sep and module.endswith(".py") and not Path(module).is_absolute():
+        return f"{(base_dir / module).resolve()}:{attr}"
+    return name
 
 
 def _setpoints(data: object, source: str) -> tuple[str, float]:
@@ -398,7 +411,9 @@ def _sweep(data: object, source: str, base_dir: Path, duration_s: float) -> Swee
         checked.append(pair)
     gains = _Reader(r.table("gains"), source, "sweep.gains", CONTROLLER_NAMES)
     levels = _numbers(r, "levels", None, 0.0, 0.99) or Sweep.levels
-    return Sweep(controllers=_strings(r, "controllers", CONTROLLER_NAMES) or CONTROLLER_NAMES, levels=levels,
+    listed = _strings(r, "controllers", None)
+    return Sweep(controllers=tuple(_controller_name(base_dir, c) for c in listed) if listed else CONTROLLER_NAMES,
+                 levels=levels,
                  disturbance=_strings(r, "disturbance", DISTURBANCE_SETTINGS) or DISTURBANCE_SETTINGS,
                  seeds=r.integer("seeds", 10, 1, 10_000), start=r.string("start", "on_trajectory", SWEEP_STARTS),
                  windows_s=tuple(checked), gains={k: _local(base_dir, gains.string(k)) for k in gains.data})
@@ -429,7 +444,9 @@ def scenario_from_dict(data: dict, source: str, base_dir: Path = Path("."), defa
     finite = traj.duration_s is not None and math.isfinite(traj.duration_s)
     duration = r.number("duration_s", traj.duration_s if finite else DEFAULT_DURATION_S, 0.0, MAX_DURATION_S,
                         strict_lo=True)
-    controller, gains, overrides = _controller(r.table("controller"), source, base_dir)
+    raw = data.get("controller") if isinstance(data, dict) else None
+    controller, gains, overrides = _controller(raw if isinstance(raw, str) else r.table("controller"), source,
+                                               base_dir)
     mode, rate = _setpoints(r.table("setpoints"), source)
     sensors, link, failsafe, px4_params = _plant_tables(data, source)
     scenario = Scenario(
@@ -494,9 +511,10 @@ def _check_kind(s: Scenario, r: _Reader) -> None:
 
 
 def _check_controllers(s: Scenario, nominal: VehicleParams) -> None:
-    from offboard.controllers.registry import make_controller
+    from offboard.controllers.registry import controller_info, make_controller
     if s.kind == "sweep":
-        for name in s.sweep.controllers:
+        for i, name in enumerate(s.sweep.controllers):
+            _load(s.source, f"sweep.controllers[{i}]", lambda: controller_info(name))
             _load(s.source, f"sweep.gains.{name}", lambda: make_controller(name, nominal, s.sweep.gains.get(name)))
         return
     _load(s.source, "controller", lambda: make_controller(s.controller, nominal, s.gains, **s.gain_overrides))

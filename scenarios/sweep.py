@@ -22,11 +22,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from offboard.controllers.registry import LABELS
 from scenarios.schema import Scenario, Uncertainty
 
 # the paper's four bar-graph quantities: label, simulate metric prefix, unit
 QUANTITIES = (("P", "pos", "m"), ("V", "vel", "m/s"), ("omega", "att", "deg"), ("Omega", "rate", "rad/s"))
-CONTROLLER_LABELS = {"amrise": "adaptive MRISE", "mrise": "MRISE", "px4": "PX4 cascade", "se3": "SE(3)", "se3i": "SE(3)+I"}
+CONTROLLER_LABELS = LABELS      # the registry's labels of the shipped controllers; a plugin is shown by its name
 
 
 @dataclass(frozen=True)

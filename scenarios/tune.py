@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from offboard.controllers.registry import TuningParam
 from scenarios import mrise_space
 
 TRAIN_SEEDS = tuple(range(1001, 1009))    # 8 training vehicles, disjoint from evaluation seeds (< 1000)
@@ -49,13 +50,32 @@ class TuneError(ValueError):
     """A tuner argument is wrong (one line)."""
 
 
-@dataclass(frozen=True)
-class Param:
-    name: str          # make_controller override name
-    low: float
-    high: float
-    log: bool = False
-    fraction: bool = False   # the value is a fraction of the gain's stable interval (scenarios.mrise_space)
+# One dimension of a space: a make_controller override name, its range, log-uniform or not, and `fraction`: the
+# value is a fraction of the gain's stable interval (scenarios.mrise_space). The registry's public type, which a
+# plugin's factory declares its space with (docs/controllers.md).
+Param = TuningParam
+
+
+class _Spaces(dict):
+    """The shipped spaces by controller; any other controller whose factory declares a `tuning_space` (INDI, a
+    plugin: offboard.controllers.registry) is found here too, so the tuner searches it by the same procedure."""
+
+    def __missing__(self, controller: str) -> tuple[Param, ...]:
+        space = _declared(controller)
+        if space is None:
+            raise KeyError(controller)
+        return space.params
+
+    def __contains__(self, controller: object) -> bool:
+        return dict.__contains__(self, controller) or _declared(controller) is not None
+
+
+def _declared(controller: object):
+    from offboard.controllers.registry import ControllerError, controller_info
+    try:
+        return controller_info(controller).tuning if isinstance(controller, str) else None
+    except ControllerError:
+        return None
 
 
 # PX4 parameter metadata ranges (PX4-Autopilot src/modules/mc_pos_control/
@@ -80,8 +100,8 @@ _ADAPT = (Param("beta1", 0.01, 10.0, True), Param("beta2", 0.01, 10.0, True))
 _SE3 = (Param("kx_per_kg", 4.0, 64.0, True), Param("kv_per_kg", 1.4, 22.4, True),
         Param("kr_per_inertia", 27.0, 430.0, True), Param("komega_per_inertia", 7.8, 124.0, True))
 _SE3I = (Param("ki_per_kg", 0.5, 64.0, True), Param("kI_per_inertia", 1.0, 1000.0, True))
-SPACES: dict[str, tuple[Param, ...]] = {"amrise": _MRISE + _ADAPT, "mrise": _MRISE, "px4": _PX4, "se3": _SE3,
-                                        "se3i": _SE3 + _SE3I}
+SPACES: dict[str, tuple[Param, ...]] = _Spaces({"amrise": _MRISE + _ADAPT, "mrise": _MRISE, "px4": _PX4, "se3": _SE3,
+                                                "se3i": _SE3 + _SE3I})
 
 
 @dataclass(frozen=True)
@@ -162,10 +182,10 @@ def feasible_overrides(controller: str, overrides: dict, nominal, gains=None) ->
         if max(g.lambda1_0) > out["lambda1_max"] or max(g.lambda2_0) > out["lambda2_max"]:
             return None
     from offboard.controllers.gains import GainsError
-    from offboard.controllers.registry import make_controller
+    from offboard.controllers.registry import ControllerError, make_controller
     try:
         make_controller(controller, nominal, gains, **out)     # the gain file's own rules (se3i: Routh)
-    except GainsError:
+    except (GainsError, ControllerError):                      # a plugin's gain error comes as a ControllerError
         return None
     return out
 
@@ -309,7 +329,9 @@ def _tables(controller: str, g) -> list[str]:
     if controller == "px4":
         return [line for s in ("position", "attitude", "rate")
                 for line in ("", f"[{s}]", *(f"{k} = {_toml(v)}" for k, v in dataclasses.asdict(getattr(g, s)).items()))]
-    return ["[se3]", *(f"{k} = {_toml(v)}" for k, v in dataclasses.asdict(g).items())]
+    declared = _declared(controller)          # a declared space names its gain file's table (se3, se3i: "se3")
+    table = declared.table if declared is not None else "se3"
+    return [f"[{table}]", *(f"{k} = {_toml(v)}" for k, v in dataclasses.asdict(g).items())]
 
 
 def _toml(v) -> str:
@@ -335,7 +357,8 @@ def write_tuned(result: TuneResult, path: Path, gains: str | None = None) -> Pat
 # --- command line (registered by scenarios.cli) -------------------------------------------------------------------
 def add_parser(sub, positive_int) -> None:
     t = sub.add_parser("tune", help="tune a controller's gains: one optimiser, budget and objective for all")
-    t.add_argument("controller", help=f"one of {', '.join(SPACES)}")
+    t.add_argument("controller", help=f"one of {', '.join(SPACES)}, or a controller whose factory declares a "
+                                      "tuning_space: indi, a plugin's MODULE:NAME (docs/controllers.md)")
     t.add_argument("--budget", type=positive_int, default=24, help="trials (each one batch of flights)")
     t.add_argument("--batch", type=positive_int, default=8, help="trials asked and evaluated together")
     t.add_argument("--seed", type=int, default=0, help="sampler seed (same seed, same gains)")
@@ -351,7 +374,8 @@ def cmd_tune(args, evaluate_many: Callable = evaluate_many) -> int:
 
     from offboard.controllers.gains import GainsError
     from offboard.sim.protocol import ProtocolError, get_protocol
-    out = args.out or Path(__file__).resolve().parents[1] / "offboard" / "controllers" / "gains" / "tuned" / f"{args.controller}.toml"
+    stem = "".join(c if c.isalnum() or c in "._-" else "-" for c in args.controller)   # MODULE:NAME as a file name
+    out = args.out or Path(__file__).resolve().parents[1] / "offboard" / "controllers" / "gains" / "tuned" / f"{stem}.toml"
     try:
         if args.controller not in SPACES:
             raise TuneError(f"controller: unknown {args.controller!r} (known: {', '.join(SPACES)})")

@@ -18,7 +18,7 @@ from typing import TextIO
 
 from mavlink_bridge import EndpointError, SigningKeyError, load_key, parse_endpoint
 from mavlink_bridge.px4 import OFFBOARD_REMOTE_PORT
-from offboard.controllers.registry import CONTROLLERS, make_controller
+from offboard.controllers.registry import CONTROLLER_HELP, make_controller
 from offboard.flight.app import fly
 from offboard.flight.core.flight_types import CONNECT_TIMEOUT_S, FlightOutcome, FlightSetup
 from offboard.flight.core.guard import GuardError, GuardLimits
@@ -80,7 +80,7 @@ def _connect(text: str) -> str:
 
 
 def add_flight_options(p: argparse.ArgumentParser, *, duration: float | None = None) -> None:
-    p.add_argument("--controller", choices=list(CONTROLLERS), default="amrise")
+    p.add_argument("--controller", default="amrise", metavar="NAME|MODULE:NAME", help=CONTROLLER_HELP)
     p.add_argument("--trajectory", default=DEFAULT_TRAJECTORY,
                    help=f"helix, hover, figure8 (with :key=value), minsnap:FILE, ulog:LOG.ulg[,key=value], default "
                         f"{DEFAULT_TRAJECTORY}")

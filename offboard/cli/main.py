@@ -25,8 +25,8 @@ from offboard.cli.demo import add_demo_parser
 from offboard.cli.fly import FLIGHT_USER_ERRORS, add_fly_parser
 from offboard.controllers.gains import GainsError
 from offboard.controllers.metrics import MetricsError
-from offboard.controllers.registry import CONTROLLERS, UnknownControllerError, make_controller
-from offboard.flight.core.flight_types import EXIT_INTERRUPTED
+from offboard.controllers.registry import CONTROLLER_HELP, UnknownControllerError, controller_info, make_controller
+from offboard.flight.core.flight_types import EXIT_DIVERGED, EXIT_INTERRUPTED
 from offboard.logs.ulog.reading import UlogError
 from offboard.trajectories.common import TrajectoryError
 from offboard.trajectories.segments import WithTakeoff
@@ -105,12 +105,19 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         for finding in violations(findings):
             print(f"warning: gain check {finding.name}: {finding.message}", file=sys.stderr)
     disturbance = disturbance_from_spec(args.disturbance)
-    with jit.compiling("the simulation's", (jit.module_of(controller), *SIMULATE_KERNEL_MODULES)):
-        result = simulate(controller, trajectory, true_params=true, duration_s=args.duration, n=args.n,
-                          control_dt=args.control_dt, disturbance=disturbance, sensors=sensors, start=args.start,
-                          seed=args.seed, record_every=1 if args.n == 1 or logging else 0,
-                          signals_every=1 if logging else 0, windows=_windows(args.duration - offset, offset),
-                          threads=args.threads)
+    try:
+        with jit.compiling("the simulation's", (jit.module_of(controller), *SIMULATE_KERNEL_MODULES)):
+            result = simulate(controller, trajectory, true_params=true, duration_s=args.duration, n=args.n,
+                              control_dt=args.control_dt, disturbance=disturbance, sensors=sensors, start=args.start,
+                              seed=args.seed, record_every=1 if args.n == 1 or logging else 0,
+                              signals_every=1 if logging else 0, windows=_windows(args.duration - offset, offset),
+                              threads=args.threads)
+    except Exception as exc:                  # noqa: BLE001 (a plugin's own error: named, as a flight would)
+        if controller_info(args.controller).trusted:
+            raise
+        print(f"offboard: controller {controller.name} failed in the simulation: {type(exc).__name__}: {exc}",
+              file=sys.stderr)
+        return EXIT_DIVERGED
     print(f"{controller.name} on {args.trajectory}, {args.vehicle}, n = {args.n}, uncertainty +-{args.uncertainty:g}, "
           f"seed {args.seed}, disturbance {args.disturbance}, start {args.start}")
     print(result.table())
@@ -174,7 +181,7 @@ def _add_simulate_parser(sub) -> None:
     from offboard.sim.sensors import OMEGA_DOT_SOURCES
     from offboard.sim.simulate import STARTS
     sim = sub.add_parser("simulate", help="in-process closed loop with metrics (no MAVLink)")
-    sim.add_argument("--controller", choices=list(CONTROLLERS), default="amrise")
+    sim.add_argument("--controller", default="amrise", metavar="NAME|MODULE:NAME", help=CONTROLLER_HELP)
     sim.add_argument("--trajectory", default="helix", help="helix, hover, figure8 (with :key=value), minsnap:FILE, ulog:LOG.ulg[,key=value]")
     sim.add_argument("--duration", type=float, default=30.0, help="[s]")
     sim.add_argument("--vehicle", default=DEFAULT_VEHICLE, help="shipped name (os4, luukkonen) or a .toml file")

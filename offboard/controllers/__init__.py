@@ -1,7 +1,9 @@
 """Control laws, their gains and checks, the filters they share, and the metrics that judge them.
 
     base.py          Estimate / Reference / Command / Trajectory and the Controller protocol every law inherits
-    registry.py      `make_controller(name, nominal, gains, **overrides)` and the names of every law we fly
+    registry.py      `make_controller(name, nominal, gains, **overrides)`: every law we fly by name, shipped or a
+                     plugin (MODULE:NAME, an entry point), checked by a trial call; tuning spaces (docs/controllers.md)
+    indi.py          INDI (Smeur et al. 2016, Tal and Karaman 2021), built on the public interface only (a baseline)
     amrise.py        adaptive MRISE (the paper's law) and MRISE (lambda frozen)
     se3.py           geometric SE(3) tracking control and SE(3)+I (baselines)
     px4_cascade.py   PX4's position / attitude / rate cascade (a baseline)
