@@ -104,7 +104,16 @@ class _Lpf2:
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.sqrt(np.einsum("ni,ni->n", v, v))[:, None]
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise a x b of (N, 3) arrays (np.cross costs several times more at these sizes)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
 
 
 class Indi(Controller):
@@ -180,15 +189,18 @@ class Indi(Controller):
         # Desired attitude from the thrust direction and the reference yaw, its rate from the jerk.
         b3d = _unit(t_c)
         b1c = np.array([math.cos(ref.yaw), math.sin(ref.yaw), 0.0])
-        b2d = _unit(np.cross(b3d, b1c))
-        b1d = np.cross(b2d, b3d)
-        rd = np.stack([b1d, b2d, b3d], axis=2)
-        b3d_dot = (ref.jerk_enu - b3d * (b3d @ ref.jerk_enu)[:, None]) / np.linalg.norm(t_c, axis=1)[:, None]
-        w_ff = np.stack([-np.einsum("ni,ni->n", b2d, b3d_dot), np.einsum("ni,ni->n", b1d, b3d_dot),
-                         ref.yaw_rate * b3d[:, 2]], axis=1)
+        b2d = _unit(_cross(b3d, np.broadcast_to(b1c, b3d.shape)))
+        b1d = _cross(b2d, b3d)
+        rd = np.empty((self.n, 3, 3))
+        rd[:, :, 0], rd[:, :, 1], rd[:, :, 2] = b1d, b2d, b3d
+        b3d_dot = (ref.jerk_enu - b3d * (b3d @ ref.jerk_enu)[:, None]) / np.sqrt(np.einsum("ni,ni->n", t_c, t_c))[:, None]
+        w_ff = np.empty((self.n, 3))
+        w_ff[:, 0] = -np.einsum("ni,ni->n", b2d, b3d_dot)
+        w_ff[:, 1] = np.einsum("ni,ni->n", b1d, b3d_dot)
+        w_ff[:, 2] = ref.yaw_rate * b3d[:, 2]
         rtrd = np.einsum("nji,njk->nik", r, rd)                     # R^T R_d
         skew = np.einsum("nji,njk->nik", rd, r) - rtrd              # R_d^T R - R^T R_d
-        e_r = 0.5 * np.stack([skew[:, 2, 1], skew[:, 0, 2], skew[:, 1, 0]], axis=1)
+        e_r = 0.5 * skew[:, (2, 0, 1), (1, 2, 0)]
         rates_sp = np.einsum("nij,nj->ni", rtrd, w_ff) - g.k_att * e_r
         # Inner loop: angular-acceleration INDI (Smeur, Chu and de Croon).
         alpha_ref = g.k_rate * (rates_sp - est.omega_flu)
