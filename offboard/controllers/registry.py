@@ -174,19 +174,19 @@ def controller_info(name: str) -> ControllerInfo:
     module, sep, attr = name.rpartition(":")
     if not sep or not module or not attr:
         raise ControllerError(f"controller: unknown {name!r} (known: {', '.join(known_names())}; or MODULE:NAME)")
-    mod = _import(module)
+    mod = _import(module, f"controller {name!r}")
     if not hasattr(mod, attr):
         raise ControllerError(f"controller {name!r}: module {module} has no {attr!r}")
     return ControllerInfo(name, _callable(getattr(mod, attr), f"controller {name!r}: module {module}, {attr}"),
                           f"module {module}", False)
 
 
-def _import(module: str):
+def _import(module: str, who: str):
     try:
         if module.endswith(".py") or "/" in module:
             path = Path(module)
             if not path.is_file():
-                raise ControllerError(f"controller: module file {module}: not found")
+                raise ControllerError(f"{who}: module file {module}: not found")
             key = f"_mrise_plugin_{abs(hash(str(path.resolve())))}"
             if key in sys.modules:
                 return sys.modules[key]
@@ -203,7 +203,7 @@ def _import(module: str):
     except ControllerError:
         raise
     except Exception as exc:                                  # noqa: BLE001 (whatever the plugin's import raises)
-        raise ControllerError(f"controller: module {module} does not import: {type(exc).__name__}: {exc}") from None
+        raise ControllerError(f"{who}: module {module} does not import: {type(exc).__name__}: {exc}") from None
 
 
 def _callable(obj: object, origin: str) -> Callable:
