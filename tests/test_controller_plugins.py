@@ -296,3 +296,12 @@ def test_dask_workers_that_cannot_import_the_plugin_say_so_in_one_line(tmp_path,
         with pytest.raises(EngineError, match=r"^worker tcp://\S+: controller 'only_here_plug:make_pd': module "
                                               r"only_here_plug does not import: ModuleNotFoundError"):
             engine.check_controllers(["only_here_plug:make_pd"])
+
+
+def test_batch_quaternions_of_rotation_matrices_match_the_kernel_form():
+    from sitl_plant.vehicle.rotations import quat_from_rotmat, quats_from_rotmats, rotmats
+    q = np.random.default_rng(0).normal(size=(500, 4))
+    q = np.vstack([q / np.linalg.norm(q, axis=1)[:, None], np.eye(4), [[0.5, 0.5, 0.5, 0.5]]])
+    r = rotmats(q)
+    assert np.allclose(quats_from_rotmats(r), [quat_from_rotmat(m) for m in r], atol=1e-14, rtol=0)
+    assert np.allclose(np.abs(quats_from_rotmats(r)), np.abs(q), atol=1e-12, rtol=0)

@@ -52,7 +52,7 @@ from offboard.controllers.gain_io import check_sections, numbers_from_table, rea
 from offboard.controllers.gains import GainsError
 from sitl_plant.vehicle.mixer import Mixer
 from sitl_plant.vehicle.params import VehicleParams
-from sitl_plant.vehicle.rotations import quat_from_rotmat, rotmats
+from sitl_plant.vehicle.rotations import quats_from_rotmats, rotmats
 
 
 @dataclass(frozen=True)
@@ -211,7 +211,7 @@ class Indi(Controller):
         self._sig = {"e_x": e_x, "a_ref": a_ref, "a_f": self._acc.x, "t_c": t_c, "alpha_ref": alpha_ref,
                      "omega_dot_f": self._gyro.xd, "tau_f": self._tau.x}
         return Command(thrust_n=thrust, torque_flu_nm=torque, motor_speed_cmd_rad_s=u, saturated=sat,
-                       q_sp_enu_flu=np.stack([quat_from_rotmat(m) for m in rd]), rates_sp_flu=rates_sp)
+                       q_sp_enu_flu=quats_from_rotmats(rd), rates_sp_flu=rates_sp)
 
     def signals(self) -> dict[str, np.ndarray]:
         """e_x [m]; a_ref, a_f, t_c [m/s^2] world ENU; alpha_ref, omega_dot_f [rad/s^2], tau_f [N m] body FLU."""

@@ -170,3 +170,22 @@ def rotmats(q: np.ndarray) -> np.ndarray:
     return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
                      np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
                      np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
+
+
+def quats_from_rotmats(r: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotation matrices -> (N, 4) unit quaternions (w >= 0); `quat_from_rotmat` batched (Shepperd's
+    method per row: the trace branch if it is positive, else the largest diagonal term's; ties may pick another
+    equally valid branch, so equal to rounding, not to the bit)."""
+    r = np.asarray(r, dtype=np.float64)
+    d0, d1, d2 = r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]
+    branch = np.argmax(np.stack([np.where(d0 + d1 + d2 > 0.0, np.inf, -np.inf), d0, d1, d2], axis=1), axis=1)
+    s = 2.0 * np.sqrt(np.maximum(1.0 + np.choose(branch, (d0 + d1 + d2, d0 - d1 - d2, d1 - d0 - d2,
+                                                              d2 - d0 - d1)), 1e-300))
+    a, b, c = r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]
+    e, f, g = r[:, 0, 1] + r[:, 1, 0], r[:, 0, 2] + r[:, 2, 0], r[:, 1, 2] + r[:, 2, 1]
+    q = np.stack([np.choose(branch, (0.25 * s, a / s, b / s, c / s)),
+                  np.choose(branch, (a / s, 0.25 * s, e / s, f / s)),
+                  np.choose(branch, (b / s, e / s, 0.25 * s, g / s)),
+                  np.choose(branch, (c / s, f / s, g / s, 0.25 * s))], axis=1)
+    q *= np.where(q[:, :1] < 0.0, -1.0, 1.0)
+    return q / np.sqrt(np.einsum("ni,ni->n", q, q))[:, None]
