@@ -41,6 +41,7 @@ over the batch. Gains: offboard/controllers/gains/indi.toml, table [indi]. Units
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -80,11 +81,6 @@ class IndiGains:
             raise GainsError(f"{source}: indi.model_delay_steps: must be a whole number 0-10, got "
                              f"{g.model_delay_steps!r}")
         return g
-
-    @classmethod
-    def load(cls, path_or_name: str | Path = "indi") -> "IndiGains":
-        data, source = read_gain_file(path_or_name)
-        return cls.from_dict(data, source)
 
 
 class _Lpf2:
@@ -220,8 +216,7 @@ class Indi(Controller):
 
 def make_indi(nominal: VehicleParams, gains: str | Path | None = None, **overrides: object) -> Indi:
     """The registry's factory: `Indi` with the gain file (default the shipped indi.toml) and overrides by name."""
-    import dataclasses
-    g = IndiGains.load("indi" if gains is None else gains)
+    g = IndiGains.from_dict(*read_gain_file("indi" if gains is None else gains))
     if overrides:
         g = IndiGains.from_dict({"indi": {**dataclasses.asdict(g), **overrides}}, "<override>")
     return Indi(nominal, g)
