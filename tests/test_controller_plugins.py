@@ -193,6 +193,24 @@ def test_worked_example_and_entry_point_fly_over_mavlink_to_flight_complete(tmp_
         assert float(RMS.search(out).group(1)) < PD_RMS_BOUND_M
 
 
+def test_wrapped_shipped_law_flies_over_mavlink_to_the_same_tracking_line(tmp_path, fast_land):
+    """Lockstep flights are deterministic (the same summary to the digit run after run), so the wrapper and the law
+    it wraps must print the same tracking and timing lines."""
+    spec = plugin(tmp_path, WRAP_SE3) + ":make"
+    with PlantProcess(tmp_path, "--lockstep", "--config", fast_land) as p1, \
+            PlantProcess(tmp_path, "--lockstep", "--config", fast_land) as p2:
+        apps = [subprocess.Popen([sys.executable, "-m", "offboard.cli", "--udp", str(p.remote_port), "--lockstep",
+                                  "--duration", "4", "--controller", name], cwd=REPO, stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
+                for p, name in ((p1, spec), (p2, "se3"))]
+        results = [app.communicate(timeout=HANG_S) + (app.returncode,) for app in apps]
+    lines = []
+    for out, err, rc in results:
+        assert rc == EXIT_OK and "flight complete: landed and disarmed" in out, out + err
+        lines.append([line for line in out.splitlines() if line.startswith(("offboard: tracking", "offboard: timing"))])
+    assert lines[0] == lines[1] and len(lines[0]) == 2, lines
+
+
 FAILS_IN_FLIGHT = """
 import sys; sys.path.insert(0, {examples!r})
 import numpy as np
