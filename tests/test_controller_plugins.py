@@ -263,6 +263,23 @@ def test_scenario_file_names_a_plugin_relative_to_itself(tmp_path):
         load_scenario(bad)
 
 
+def test_scenarios_run_flies_a_plugin_over_mavlink_with_its_criteria(tmp_path):
+    import json
+    (tmp_path / "laws").mkdir()
+    (tmp_path / "laws" / "pd.py").write_text(Path(EXAMPLE).read_text())
+    path = tmp_path / "pd_hover.toml"
+    path.write_text('name = "pd_hover"\ntrajectory = "hover:z=1"\nduration_s = 3.0\ncontroller = "laws/pd.py:make_pd"\n'
+                    '[criteria]\nland_and_disarm = true\ndiverged = false\n[[criteria.error]]\nsignal = "position"\n'
+                    'window_s = [1.0, 3.0]\nmax = 0.05\n')
+    out = subprocess.run([sys.executable, "-m", "scenarios.cli", "run", str(path), "--out", str(tmp_path / "runs"),
+                          "--no-record", "--jobs", "1"], cwd=REPO, capture_output=True, text=True, timeout=HANG_S,
+                         env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert out.returncode == 0, out.stdout + out.stderr
+    result = json.loads((tmp_path / "runs" / "pd_hover" / "result.json").read_text())
+    assert result["passed"] and result["flight"]["outcome"] == "done"
+    assert result["scenario_resolved"]["controller"].endswith("laws/pd.py:make_pd")
+
+
 def test_tuner_searches_a_declared_space_and_writes_a_file_the_factory_reads(tmp_path):
     from scenarios.tune import SPACES, start_point, tune, write_tuned
     assert "indi" in SPACES and [p.name for p in SPACES["indi"]] == ["kx", "kv", "k_att", "k_rate", "filter_hz"]
