@@ -340,3 +340,25 @@ def test_batch_quaternions_of_rotation_matrices_match_the_kernel_form():
     r = rotmats(q)
     assert np.allclose(quats_from_rotmats(r), [quat_from_rotmat(m) for m in r], atol=1e-14, rtol=0)
     assert np.allclose(np.abs(quats_from_rotmats(r)), np.abs(q), atol=1e-12, rtol=0)
+
+
+def test_indi_on_the_rates_path_does_not_wind_its_torque_up():
+    """A vehicle turning at a constant 0.5 rad/s that never answers the torque (the rates path: its own rate loop
+    makes the torque): with the torque applied the increments accumulate against the model, without they do not."""
+    from offboard.controllers.base import Estimate
+    from sitl_plant.vehicle.rotations import quat_from_euler
+    nominal = load_vehicle("os4")
+    ref = from_spec("hover:z=1").sample(0.0)
+    est = Estimate(p_enu=np.array([[0.0, 0.0, 1.0]]), v_enu=np.zeros((1, 3)), a_enu=np.zeros((1, 3)),
+                   q_enu_flu=quat_from_euler(0.0, 0.0, 0.0)[None, :], omega_flu=np.array([[0.5, 0.0, 0.0]]),
+                   omega_dot_flu=np.zeros((1, 3)))
+    torque = {}
+    for applied in (True, False):
+        ctrl = make_controller("indi", nominal)
+        ctrl.reset(1, 0.0, est, ref)
+        ctrl.set_torque_applied(applied)
+        for k in range(1, 500):
+            cmd = ctrl.update(k * 0.002, est, ref)
+        torque[applied] = abs(cmd.torque_flu_nm[0, 0])
+    j_alpha = nominal.inertia_kg_m2[0] * abs(ctrl.signals()["alpha_ref"][0, 0])
+    assert torque[False] == pytest.approx(j_alpha) and torque[True] > 3 * torque[False]

@@ -126,6 +126,7 @@ class Indi(Controller):
         self._tau_m = params.motor_time_constant_s
         self._cos_tilt = math.cos(math.radians(self.gains.tilt_max_deg))
         self._delay = int(self.gains.model_delay_steps)
+        self._torque_applied = True
         self.reset(n, 0.0, None, None)
 
     def reset(self, n: int, t: float, est: Estimate | None, ref: Reference | None) -> None:
@@ -149,6 +150,10 @@ class Indi(Controller):
         self._thr.reset(thr0[:, None] / self._m * r[:, :, 2])
         self._sig: dict[str, np.ndarray] = {k: np.zeros((n, 3)) for k in
                                             ("e_x", "a_ref", "a_f", "t_c", "alpha_ref", "omega_dot_f", "tau_f")}
+
+    def set_torque_applied(self, applied: bool) -> None:
+        """False on the body-rate path (`rates_sp` is flown by the vehicle's rate loop): the inner increment off."""
+        self._torque_applied = bool(applied)
 
     def set_ground_hold(self, on_ground: np.ndarray) -> None:
         """(N,) bool: resting vehicles fly the outer loop on the model, without increments (module docstring)."""
@@ -200,7 +205,9 @@ class Indi(Controller):
         rates_sp = np.einsum("nij,nj->ni", rtrd, w_ff) - g.k_att * e_r
         # Inner loop: angular-acceleration INDI (Smeur, Chu and de Croon).
         alpha_ref = g.k_rate * (rates_sp - est.omega_flu)
-        torque = self._tau.x + j * (alpha_ref - self._gyro.xd)
+        # On the rates path the vehicle's rate loop makes the torque: no increment on a torque never applied (it
+        # would wind up against the model), just the torque of alpha_ref for the mix of the thrust.
+        torque = self._tau.x + j * (alpha_ref - self._gyro.xd) if self._torque_applied else j * alpha_ref
         u, sat = self.mixer.motor_speeds(thrust, torque)
         self._u_queue.append(u)
         self._u_queue.pop(0)
