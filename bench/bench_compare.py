@@ -1,6 +1,6 @@
 """Wall time of the whole fair comparison (issue 15): each controller's tuning run, then `scenarios compare`.
 
-    .venv/bin/python bench/bench_compare.py [--budget 48] [--controllers amrise,mrise,px4,se3,se3i] [--jobs 2]
+    .venv/bin/python bench/bench_compare.py [--budget 48] [--controllers amrise,mrise,px4,se3,se3i,indi] [--jobs 2]
     .venv/bin/python bench/bench_compare.py --quick        # one trial per controller and a one-cell comparison
 
 Tuning: `scenarios tune CONTROLLER --budget B --batch 8 --seed 0 --jobs 1` per controller (the documented
@@ -23,7 +23,10 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-CONTROLLERS = ("amrise", "mrise", "px4", "se3", "se3i")
+sys.path.insert(0, str(REPO))
+from offboard.controllers.registry import SHIPPED  # noqa: E402
+
+CONTROLLERS = tuple(SHIPPED)          # every shipped controller is a tuned row (the registry's names)
 TARGET_S = 30 * 60.0
 QUICK_COMPARE = ["--levels", "0", "--settings", "off", "--vehicles", "2", "--duration", "6", "--no-isolation"]
 
