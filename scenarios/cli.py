@@ -186,6 +186,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 def cmd_tune(args: argparse.Namespace) -> int:
     """`scenarios tune`: the study in this process, its trials' flights on the engine (docs/scaling.md)."""
     from scenarios import sweep, tune
+    if args.controller not in tune.SPACES:        # here first, before a cluster is started for it
+        sys.stderr.write(f"scenarios: error: {tune.untunable(args.controller)}\n")
+        return EXIT_USAGE
     with _engine(args) as engine:
         engine.check_controllers([args.controller])
         engine.warm(sweep.warm_kernels)

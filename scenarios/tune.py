@@ -70,6 +70,17 @@ class _Spaces(dict):
         return dict.__contains__(self, controller) or _declared(controller) is not None
 
 
+def untunable(controller: str) -> TuneError:
+    """Why `controller` cannot be tuned: it does not resolve (the registry's line), or it declares no space."""
+    from offboard.controllers.registry import ControllerError, controller_info
+    try:
+        controller_info(controller)
+    except ControllerError as exc:
+        return TuneError(str(exc))
+    return TuneError(f"controller {controller!r}: no tuning space (known: {', '.join(SPACES)}, indi; a plugin's "
+                     "factory declares one as tuning_space: docs/controllers.md)")
+
+
 def _declared(controller: object):
     from offboard.controllers.registry import ControllerError, controller_info
     try:
@@ -264,7 +275,7 @@ def tune(controller: str, *, budget: int = 48, batch: int = 8, seed: int = 0, pr
     the Task fields trajectories / duration_s / window_s (small budgets in tests)."""
     import optuna
     if controller not in SPACES:
-        raise TuneError(f"controller: unknown {controller!r} (known: {', '.join(SPACES)})")
+        raise untunable(controller)
     if not (isinstance(budget, int) and budget >= 1 and isinstance(batch, int) and batch >= 1):
         raise TuneError(f"budget and batch: must be integers >= 1, got {budget!r}, {batch!r}")
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -378,7 +389,7 @@ def cmd_tune(args, evaluate_many: Callable = evaluate_many) -> int:
     out = args.out or Path(__file__).resolve().parents[1] / "offboard" / "controllers" / "gains" / "tuned" / f"{stem}.toml"
     try:
         if args.controller not in SPACES:
-            raise TuneError(f"controller: unknown {args.controller!r} (known: {', '.join(SPACES)})")
+            raise untunable(args.controller)
         get_protocol(args.protocol)
         try:
             import optuna  # noqa: F401

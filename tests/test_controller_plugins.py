@@ -362,3 +362,12 @@ def test_indi_on_the_rates_path_does_not_wind_its_torque_up():
         torque[applied] = abs(cmd.torque_flu_nm[0, 0])
     j_alpha = nominal.inertia_kg_m2[0] * abs(ctrl.signals()["alpha_ref"][0, 0])
     assert torque[False] == pytest.approx(j_alpha) and torque[True] > 3 * torque[False]
+
+
+def test_tune_refuses_a_controller_without_a_space_or_that_does_not_resolve_before_any_cluster_starts():
+    for spec, says in ((EXAMPLE + ":make_pd", "no tuning space"), ("nothing_here:make", "module nothing_here does "
+                                                                   "not import")):
+        out = subprocess.run([sys.executable, "-m", "scenarios.cli", "tune", spec], cwd=REPO, capture_output=True,
+                             text=True, timeout=HANG_S, env={**os.environ, "PYTHONPATH": str(REPO)})
+        assert out.returncode == EXIT_USAGE and out.stderr.count("\n") == 1 and says in out.stderr, out.stderr
+        assert "engine:" not in out.stdout                     # refused before a cluster was started
