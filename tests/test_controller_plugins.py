@@ -371,3 +371,8 @@ def test_tune_refuses_a_controller_without_a_space_or_that_does_not_resolve_befo
                              text=True, timeout=HANG_S, env={**os.environ, "PYTHONPATH": str(REPO)})
         assert out.returncode == EXIT_USAGE and out.stderr.count("\n") == 1 and says in out.stderr, out.stderr
         assert "engine:" not in out.stdout                     # refused before a cluster was started
+
+
+def test_the_worked_example_in_the_docs_is_the_file():
+    docs = (REPO / "docs" / "controllers.md").read_text()
+    assert f"```python\n{Path(EXAMPLE).read_text()}```" in docs

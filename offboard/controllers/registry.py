@@ -7,9 +7,9 @@ A name is one of
 
 Each resolves to a factory with the builders' signature `factory(nominal, gains, **overrides) -> Controller`
 (`gains` a gain file path or shipped name, or None for the controller's own). `make_controller` builds it and,
-for anything not shipped, checks it before anything flies (`check_controller`: the interface, then a trial call
-on two hovering vehicles, shapes, dtypes and finite values); every problem is a `ControllerError`, one line naming
-the module and what is wrong. A factory may declare a tuning space (`factory.tuning_space = TuningSpace(...)`)
+for anything but the shipped laws on private kernels (so INDI too), checks it before anything flies
+(`check_controller`: the interface, then a trial call on two hovering vehicles, shapes, dtypes and finite values);
+every problem is a `ControllerError`, one line naming the module and what is wrong. A factory may declare a tuning space (`factory.tuning_space = TuningSpace(...)`)
 that `scenarios tune` searches by the same procedure as the shipped ones.
 """
 from __future__ import annotations
