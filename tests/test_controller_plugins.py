@@ -376,3 +376,9 @@ def test_tune_refuses_a_controller_without_a_space_or_that_does_not_resolve_befo
 def test_the_worked_example_in_the_docs_is_the_file():
     docs = (REPO / "docs" / "controllers.md").read_text()
     assert f"```python\n{Path(EXAMPLE).read_text()}```" in docs
+
+
+def test_demo_refuses_a_bad_plugin_before_it_starts_a_plant():
+    out = run("demo", "--controller", EXAMPLE + ":nope", "--no-log")
+    assert out.returncode == EXIT_USAGE and out.stderr.count("\n") == 1 and "has no 'nope'" in out.stderr
+    assert "sitl-plant" not in out.stdout and "plant" not in out.stdout     # nothing was started
