@@ -62,14 +62,14 @@ def figure_1() -> rrb.Container:
                                                           ("estimate/position", i, f"{a} estimate", ESTIMATE)],
                          legend=False)
                  for i, a in enumerate("xyz")]
-    attitude = [_versus(f"Fig. 1: roll phi [rad]", [("controller/phi_d", 0, "phi_d", DESIRED_COLOR),
+    attitude = [_versus("Fig. 1: roll phi [rad]", [("controller/phi_d", 0, "phi_d", DESIRED_COLOR),
                                                                  ("plant/euler", 0, "phi true", TRUE),
                                                                  ("estimate/euler", 0, "phi estimate", ESTIMATE)],
                         legend=False),
-                _versus(f"Fig. 1: pitch theta [rad]",
+                _versus("Fig. 1: pitch theta [rad]",
                         [("controller/theta_d", 0, "theta_d", DESIRED_COLOR), ("plant/euler", 1, "theta true", TRUE),
                          ("estimate/euler", 1, "theta estimate", ESTIMATE)], legend=False),
-                _versus(f"Fig. 1: yaw psi [rad]", [("reference/yaw", 0, "psi_d", DESIRED_COLOR),
+                _versus("Fig. 1: yaw psi [rad]", [("reference/yaw", 0, "psi_d", DESIRED_COLOR),
                                                                 ("plant/euler", 2, "psi true", TRUE),
                                                                 ("estimate/euler", 2, "psi estimate", ESTIMATE)],
                         legend=False)]
