@@ -257,7 +257,7 @@ def test_a_vehicle_that_is_not_a_multicopter_is_refused():
     (["--trajectory", "spiral"], "unknown trajectory 'spiral'"),
     (["--trajectory", "helix"], "takeoff"),
     (["--vehicle", "nosuch"], "nosuch: no such vehicle"),
-    (["--controller", "pid"], "argument --controller: invalid choice"),
+    (["--controller", "pid"], "controller: unknown 'pid' (known: "),
     (["--log", "flight.txt"], "expected a file name ending in .rrd"),
 ])
 def test_bad_values_are_one_line_and_exit_2(args, message):
