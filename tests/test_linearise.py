@@ -58,3 +58,48 @@ def test_papers_gains_are_stable_only_while_the_tanh_terms_act_linearly():
         assert sat.slowest.real > 1.0 / 1.38, alpha2     # e-folds well within the 1.38 s it takes to diverge
     ours = load_gains("amrise")
     assert linearise(HoverLoop(ours.with_overrides(**SATURATED), NOMINAL))[0].slowest.real < 0
+
+
+def test_the_sensor_delay_is_in_the_loop_and_its_growth_rate_is_the_simulated_one():
+    """With one control period of sensor delay (the realistic protocol's) the delayed sample is a state of the
+    map, hover stays a fixed point, and the linear part on the longest-lag vehicle of +-30 % (37.1 ms) grows at
+    the rate the delayed linearisation predicts (+1.38 1/s), not the delay-free one (+0.28 1/s)."""
+    from offboard.analysis.linearise import with_motor_lag
+    from offboard.sim.sensors import SensorConfig
+    delayed = SensorConfig(delay_steps=1)
+    slow = with_motor_lag(NOMINAL, 0.0371)
+    gains = load_gains("amrise").with_overrides(**SATURATED)
+    lin = linearise(HoverLoop(gains, NOMINAL, sensors=delayed), [slow])[0]
+    assert lin.a.shape == (50, 50) and lin.residual < 1e-9
+    free = linearise(HoverLoop(gains, NOMINAL), [slow])[0]
+    assert lin.slowest.real > 1.0 > free.slowest.real > 0.0
+    res = simulate(make_controller("amrise", NOMINAL, **SATURATED), _StepInX(1e-4), true_params=slow,
+                   duration_s=6.0, sensors=delayed, windows=((0.0, 6.0),), signals_every=0)
+    err = np.abs(res.p[:, 0, 0] - 1e-4)
+    edges = np.arange(3.5, 6.01, 0.5)                     # where the growing 4.7 Hz mode dominates
+    peaks = [err[(res.t >= a) & (res.t < b)].max() for a, b in zip(edges[:-1], edges[1:])]
+    rate = np.polyfit(edges[:-1], np.log(peaks), 1)[0]
+    assert rate == pytest.approx(lin.slowest.real, rel=0.15), (rate, lin.slowest)
+
+
+def test_the_lag_range_check_and_the_caps():
+    """offboard.analysis.loop_stability: the lag range of the uncertainty model, the shipped gains unstable at
+    its ends at one period of delay (issue 25 item 1), and caps that keep the small-signal loop stable."""
+    from offboard.analysis.loop_stability import check_loop, lambda_caps, motor_lag_range_s, worst_real
+    from offboard.sim.protocol import get_protocol
+    from sitl_plant.uncertainty import sample_uncertainty
+    lo, hi = motor_lag_range_s(NOMINAL, 0.3)
+    assert lo == pytest.approx(0.02 * 0.7 / 1.3) and hi == pytest.approx(0.02 * 1.3 / 0.7)
+    drawn = [p.motor_time_constant_s for p in sample_uncertainty(NOMINAL, 0.3, 400, 5)[0]]
+    assert lo <= min(drawn) and max(drawn) <= hi and min(drawn) < 1.1 * lo and max(drawn) > 0.9 * hi
+    sensors = get_protocol("realistic").sensors
+    shipped = check_loop(load_gains("amrise"), NOMINAL, level=0.3, sensors=sensors)
+    assert not shipped.ok and shipped.delay_steps == 1 and "10.8-37.1 ms" in shipped.message()
+    robust = load_gains("amrise").with_overrides(k3=3.0, k4=3.0, alpha2=40.0, kappa1=1.0, lambda2_0=0.02)
+    assert check_loop(robust, NOMINAL, level=0.3, sensors=sensors).ok
+    cap1, cap2 = lambda_caps(robust, NOMINAL, level=0.3, sensors=sensors)
+    assert 0.0 < cap2 < 0.1 and cap1 > 1.0
+    lags = [lo, 0.02, hi]
+    at = robust.with_overrides(lambda1_max=np.inf, lambda2_max=np.inf)
+    assert np.max(worst_real(at.with_overrides(lambda1_0=cap1, lambda2_0=cap2), NOMINAL, lags, sensors)) < 0
+    assert np.max(worst_real(at.with_overrides(lambda1_0=cap1, lambda2_0=cap2 + 0.05), NOMINAL, lags, sensors)) > 0

@@ -8,6 +8,8 @@ integrators, command filter, nominal mixer), and the plant integrates the held m
   plant       p (3), v (3), attitude as a rotation vector about the hover attitude (3), Omega (3), rotor speeds (4)
   controller  F_V (3), tau_Omega (3), command filter phi_d, phi_d_dot, theta_d, theta_d_dot (4)
   sensors     previous gyro sample (3), filtered Omega_dot (3)
+  delay       per delayed sample (the sensor model's `delay_steps`, one in the realistic protocol): the estimate
+              the controller will see, p, v, a, attitude (rotation vector), Omega, Omega_dot (18)
 
 (lambda-hat is held as a parameter: its rate beta eta tanh(kappa eta) is second order in eta, so about hover it
 is a pure integrator with eigenvalue 1 that nothing feeds; the anti-windup errors are zero while unsaturated.)
@@ -24,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from offboard.controllers.amrise import S_CF, S_FV, S_TAU, AdaptiveMrise
-from offboard.controllers.base import Reference
+from offboard.controllers.base import Estimate, Reference
 from offboard.controllers.gains import AmriseGains
 from offboard.sim.sensors import SensorConfig, Sensors
 from sitl_plant.model import Plant, hover_state
@@ -37,7 +39,23 @@ STATE_NAMES = (*(f"p_{a}" for a in "xyz"), *(f"v_{a}" for a in "xyz"), *(f"att_{
                *(f"F_V_{a}" for a in "xyz"), *(f"tau_Omega_{a}" for a in "xyz"),
                "phi_d", "phi_d_dot", "theta_d", "theta_d_dot",
                *(f"gyro_prev_{a}" for a in "xyz"), *(f"Omega_dot_{a}" for a in "xyz"))
-D = len(STATE_NAMES)   # 32
+D = len(STATE_NAMES)   # 32: the states without a delay
+DELAY_NAMES = (*(f"p_{a}" for a in "xyz"), *(f"v_{a}" for a in "xyz"), *(f"a_{a}" for a in "xyz"),
+               *(f"att_{a}" for a in "xyz"), *(f"Omega_{a}" for a in "xyz"), *(f"Omega_dot_{a}" for a in "xyz"))
+D_DELAY = len(DELAY_NAMES)   # 18 per delayed sample
+
+
+def state_names(delay_steps: int = 0) -> tuple[str, ...]:
+    """The names of z for a loop with `delay_steps` delayed samples (each delayed name prefixed `delayK_`)."""
+    return STATE_NAMES + tuple(f"delay{k}_{n}" for k in range(delay_steps) for n in DELAY_NAMES)
+
+
+def noise_free(sensors: SensorConfig) -> SensorConfig:
+    """`sensors` without its noise and bias terms: the linearisation is about the noise-free hover (the filter,
+    the delay and g stay)."""
+    return dataclasses.replace(sensors, accel_noise_std_m_s2=0.0, gyro_noise_std_rad_s=0.0, accel_bias_std_m_s2=0.0,
+                               gyro_bias_std_rad_s=0.0, accel_bias_walk_m_s2_per_sqrt_s=0.0,
+                               gyro_bias_walk_rad_s_per_sqrt_s=0.0)
 _CTRL = np.r_[S_FV:S_FV + 3, S_TAU:S_TAU + 3, S_CF:S_CF + 4]
 
 
@@ -56,21 +74,35 @@ class HoverLoop:
     """The closed-loop map F of one control period (module docstring) for a batch of states z, each row flown on
     its own true vehicle (a list of `VehicleParams`; the nominal one when None). Only parameters that leave the
     hover point where it is may differ from the nominal ones (the motor lag: `with_motor_lag`); `linearise`
-    reports how far z0 is from a fixed point."""
+    reports how far z0 is from a fixed point. The sensor model's noise is left out (`noise_free`); its delay
+    (`delay_steps` samples) is in z."""
 
     def __init__(self, gains: AmriseGains, nominal: VehicleParams, *, control_dt: float = 2e-3,
                  physics_dt: float = 1e-3, sensors: SensorConfig = SensorConfig()) -> None:
         self.gains, self.nominal = gains, nominal
-        self.control_dt, self.physics_dt, self.sensors = control_dt, physics_dt, sensors
+        self.control_dt, self.physics_dt, self.sensors = control_dt, physics_dt, noise_free(sensors)
         self.n_sub = int(round(control_dt / physics_dt))
         self.ref = hover_reference()
+        self.delay_steps = self.sensors.delay_steps
+        self.d = D + D_DELAY * self.delay_steps
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return state_names(self.delay_steps)
 
     def equilibrium(self, true: VehicleParams | None = None) -> np.ndarray:
-        """z at hover: the true vehicle's hover motor speed, F_V = g e3 (nominal), everything else zero."""
-        z = np.zeros(D)
+        """z at hover: the true vehicle's hover motor speed, F_V = g e3 (nominal), everything else zero; each
+        delayed sample the estimate at hover (its measured acceleration from the sensor model)."""
+        z = np.zeros(self.d)
         z[0:3] = HOVER_ENU_M
         z[12:16] = (true or self.nominal).hover_motor_speed_rad_s
         z[18] = self.nominal.gravity_m_s2
+        if self.delay_steps:
+            x = hover_state([true or self.nominal], 1, HOVER_ENU_M)
+            est = Sensors(self.sensors, 1).reset(Plant([true or self.nominal], dt=self.physics_dt, x0=x,
+                                                       ground=False))
+            for k in range(self.delay_steps):
+                z[D + D_DELAY * k:D + D_DELAY * (k + 1)] = _pack(est)[0]
         return z
 
     def step(self, z: np.ndarray, true: list[VehicleParams] | None = None) -> np.ndarray:
@@ -89,27 +121,45 @@ class HoverLoop:
         ctrl.reset(m, 0.0, est, self.ref)
         ctrl.state[:, _CTRL] = z[:, 16:26]
         sens.set_filter_state(z[:, 26:29], z[:, 29:32])
+        if self.delay_steps:
+            sens.set_delay_queue([_unpack(z[:, D + D_DELAY * k:D + D_DELAY * (k + 1)])
+                                  for k in range(self.delay_steps)])
         est = sens.measure(plant, self.control_dt)
         cmd = ctrl.update(self.control_dt, est, self.ref)
         plant.step(cmd.motor_speed_cmd_rad_s, self.n_sub)
         w_prev, omega_dot = sens.filter_state
-        out = np.empty((m, D))
+        out = np.empty((m, self.d))
         out[:, 0:6] = plant.x[:, 0:6]
         out[:, 6:9] = [_rotvec_from_quat(q) for q in plant.x[:, 6:10]]
         out[:, 9:16] = plant.x[:, 10:17]
         out[:, 16:26] = ctrl.state[:, _CTRL]
         out[:, 26:29], out[:, 29:32] = w_prev, omega_dot
+        for k, queued in enumerate(sens.delay_queue):
+            out[:, D + D_DELAY * k:D + D_DELAY * (k + 1)] = _pack(queued)
         return out
+
+
+def _pack(est: Estimate) -> np.ndarray:
+    """(N, 18) p, v, a, attitude (rotation vector), Omega, Omega_dot of an estimate."""
+    rot = np.array([_rotvec_from_quat(q) for q in est.q_enu_flu])
+    return np.concatenate([est.p_enu, est.v_enu, est.a_enu, rot, est.omega_flu, est.omega_dot_flu], axis=1)
+
+
+def _unpack(z: np.ndarray) -> Estimate:
+    return Estimate(p_enu=z[:, 0:3].copy(), v_enu=z[:, 3:6].copy(), a_enu=z[:, 6:9].copy(),
+                    q_enu_flu=np.array([_quat_from_rotvec(r) for r in z[:, 9:12]]), omega_flu=z[:, 12:15].copy(),
+                    omega_dot_flu=z[:, 15:18].copy())
 
 
 @dataclass(frozen=True)
 class Linearisation:
     """A = dF/dz at z0 (discrete, one control period) and what follows from it."""
 
-    a: np.ndarray           # (D, D)
-    z0: np.ndarray          # (D,) the point linearised about
+    a: np.ndarray           # (d, d), d = D + D_DELAY delay_steps
+    z0: np.ndarray          # (d,) the point linearised about
     residual: float         # max |F(z0) - z0|: how close z0 is to a fixed point
     control_dt: float       # [s]
+    names: tuple[str, ...] = STATE_NAMES
 
     @property
     def poles_z(self) -> np.ndarray:
@@ -140,7 +190,7 @@ class Linearisation:
         v = np.abs(vecs[:, np.argmin(np.abs(vals - z))])
         v = v / v.max()
         order = np.argsort(v)[::-1][:top]
-        return [(STATE_NAMES[i], float(v[i])) for i in order]
+        return [(self.names[i], float(v[i])) for i in order]
 
 
 # Finite-difference steps per state: small against the boundary layers 1 / kappa (eta1 ~ k1 k2 dp, eta2 ~ k3 k4 da)
@@ -148,23 +198,30 @@ class Linearisation:
 _STEP = np.array([1e-6] * 12 + [1e-4] * 4 + [1e-6] * 16)
 
 
+def _steps(d: int) -> np.ndarray:
+    return np.r_[_STEP, np.full(d - D, 1e-6)]
+
+
 def linearise(loop: HoverLoop, true: list[VehicleParams] | None = None) -> list[Linearisation]:
     """The Jacobian of `loop` at hover on each true vehicle (default: the nominal one), by central differences:
     2 D + 1 states per vehicle, every vehicle's in the same batch of the real kernels."""
     true = [loop.nominal] if true is None else list(true)
-    idx = np.arange(D)
+    d = loop.d
+    step = _steps(d)
+    idx = np.arange(d)
     z0s, batch, rows = [], [], []
     for prm in true:
         z0 = loop.equilibrium(prm)
-        b = np.repeat(z0[None, :], 2 * D + 1, axis=0)
-        b[1 + idx, idx] += _STEP
-        b[1 + D + idx, idx] -= _STEP
+        b = np.repeat(z0[None, :], 2 * d + 1, axis=0)
+        b[1 + idx, idx] += step
+        b[1 + d + idx, idx] -= step
         z0s.append(z0)
         batch.append(b)
-        rows += [prm] * (2 * D + 1)
-    f = loop.step(np.concatenate(batch), rows).reshape(len(true), 2 * D + 1, D)
-    return [Linearisation(a=((fi[1:1 + D] - fi[1 + D:]) / (2.0 * _STEP[:, None])).T, z0=z0,
-                          residual=float(np.max(np.abs(fi[0] - z0))), control_dt=loop.control_dt)
+        rows += [prm] * (2 * d + 1)
+    f = loop.step(np.concatenate(batch), rows).reshape(len(true), 2 * d + 1, d)
+    return [Linearisation(a=((fi[1:1 + d] - fi[1 + d:]) / (2.0 * step[:, None])).T, z0=z0,
+                          residual=float(np.max(np.abs(fi[0] - z0))), control_dt=loop.control_dt,
+                          names=loop.state_names)
             for fi, z0 in zip(f, z0s)]
 
 

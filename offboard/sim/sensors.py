@@ -149,6 +149,18 @@ class Sensors:
         """Copies of (previous gyro sample, omega_dot output), (N, 3) each."""
         return self._w_prev.copy(), self.estimate.omega_dot_flu.copy()
 
+    @property
+    def delay_queue(self) -> list[Estimate]:
+        """Copies of the delayed samples (`delay_steps` of them), oldest first."""
+        return [_copy(e) for e in self._queue]
+
+    def set_delay_queue(self, estimates: list[Estimate]) -> None:
+        """Overwrite the delayed samples, oldest first, `delay_steps` of them (the linearisation,
+        offboard.analysis.linearise, perturbs them)."""
+        if len(estimates) != len(self._queue):
+            raise SensorError(f"sensors: delay queue: expected {len(self._queue)} samples, got {len(estimates)}")
+        self._queue = [_copy(e) for e in estimates]
+
     def kernel_arrays(self, dt: float) -> SensorArrays:
         """The live arrays of the sensor model, for a loop that samples every dt [s] itself (offboard.sim.fused_loop)
         and draws the noise from `rng` in `measure`'s order (`SensorArrays.noise`)."""
