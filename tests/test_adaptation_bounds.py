@@ -58,3 +58,27 @@ def test_without_the_cap_beta1_10_runs_away():
     # the same flight with lambda1_max = inf: lambda_hat_1 leaves the cap far behind (the test above is not vacuous)
     _, lam1, _, _ = _lambda_range(duration_s=10.0, beta1=10.0, lambda1_max=math.inf)
     assert np.nanmax(lam1) > 10 * load_gains("amrise").lambda1_max
+
+
+def test_the_eta2_dead_zone_keeps_lambda_hat_2_off_its_cap_under_imu_noise_at_no_cost():
+    """Issue 25 item 5: under PX4 SITL's IMU noise |kappa2 eta2| > 1 on almost every step, so without a dead-zone
+    lambda-hat-2 ends at its cap on every axis of a nominal realistic flight; with the shipped dead-zone (3 x the
+    measured eta2 noise) it ends below the cap, position RMS unchanged within 0.02 cm."""
+    from offboard.sim.protocol import get_protocol
+    proto = get_protocol("realistic")
+    traj = from_spec("helix:z=2")
+    off = proto.offset_s(traj)
+    out = {}
+    for dz in (0.0, None):
+        over = {} if dz is None else {"deadzone2": dz}
+        ctrl = make_controller("amrise", NOMINAL, **over)
+        res = simulate(ctrl, traj, true_params=NOMINAL, duration_s=30.0 + off, sensors=proto.sensors,
+                       start=proto.start, windows=((5.0 + off, 30.0 + off),), seed=1, record_every=0,
+                       signals_every=0)
+        out[dz] = (ctrl.gains, ctrl.lambda_hat()["lambda_hat_2"][0], next(iter(res.metrics.values()))["pos_rms_m"][0])
+    g, lam_off, rms_off = out[0.0]
+    g_dz, lam_on, rms_on = out[None]
+    assert g_dz.deadzone2 > 0 and g.deadzone2 == 0.0
+    assert np.all(lam_off >= g.lambda2_max - 1e-12)                   # without: at the cap on every axis
+    assert np.all(lam_on < g_dz.lambda2_max)                          # with: below it on every axis
+    assert abs(rms_on - rms_off) < 2e-4

@@ -54,7 +54,8 @@ G_GRAVITY, G_DRAG = 39, 40                          # nominal g [m/s^2], 40:43 K
 G_TORQUE_APPLIED = 43                               # 1: the vehicle realises our torque, 0: set_torque_applied(False)
 G_L1MIN, G_L2MIN = 44, 45                           # projection floors of lambda_hat_1, lambda_hat_2
 G_LAG_A, G_LAG_B = 46, 49                           # 46:49, 49:52 the vehicle's rate-loop lag a / t + b [s] (rate_path)
-G_DIM = 52
+G_DZ1, G_DZ2 = 52, 53                               # adaptation dead-zones on |eta1|, |eta2| (0: off, the paper)
+G_DIM = 54
 
 # --- state columns (per vehicle) --------------------------------------------------------------------------------
 S_FV, S_TAU, S_LAM1, S_LAM2 = 0, 3, 6, 9   # F_V [m/s^2], tau_Omega [rad/s^2], lambda_hat_1, lambda_hat_2
@@ -104,9 +105,11 @@ def thrust_attitude(fx: float, fy: float, fz: float, yaw: float, tan_tilt: float
 
 
 @njit(cache=True)
-def _rise_update(st, base, lam0, eta, norm, g, gi, lam_min, dt, adapt, aw_base, aw_gain, o, o_eta):
+def _rise_update(st, base, lam0, eta, norm, g, gi, lam_min, dz, dt, adapt, aw_base, aw_gain, o, o_eta):
     """One RISE integrator (F_V or tau_Omega) and its lambda-hat, per axis; lambda-hat projected onto
-    [lam_min, lambda_max] after each step (docs/control-law-choices.md section 7).
+    [lam_min, lambda_max] after each step (docs/control-law-choices.md section 7). The adaptation term
+    beta eta s(eta) acts only where |eta| > dz (a dead-zone at the sensor-noise level, section 12; dz = 0: the
+    paper's law); the leakage always acts.
 
     gi indexes (alpha, alpha_F or alpha_tau, kappa, beta, lambda_max, sigma, lambda_0[3]) in g.
     """
@@ -117,7 +120,8 @@ def _rise_update(st, base, lam0, eta, norm, g, gi, lam_min, dt, adapt, aw_base, 
         dot = -alpha_n * norm * s - (alpha + 1.0) * eta[k] - lam * s
         st[base + k] += dt * dot + aw_gain * st[aw_base + k]
         if adapt:
-            lam += dt * (beta * eta[k] * s - sigma * (lam - g[gi + 6 + k]))
+            grow = beta * eta[k] * s if abs(eta[k]) > dz else 0.0
+            lam += dt * (grow - sigma * (lam - g[gi + 6 + k]))
             st[lam0 + k] = min(max(lam, lam_min), lam_max)
         o[o_eta + k] = eta[k]
 
@@ -225,7 +229,7 @@ def _step_one(st, o, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q
         o[O_XI1 + k], o[O_XI2 + k] = ep, ev + k1 * ep
         eta[k] = (a[k] - ad[k]) + (k1 + k2) * ev + k1 * k2 * ep
     fv_norm = math.sqrt(st[S_FV] ** 2 + st[S_FV + 1] ** 2 + st[S_FV + 2] ** 2)
-    _rise_update(st, S_FV, S_LAM1, eta, fv_norm, g, G_A1, g[G_L1MIN], dt, adapt, S_AWF, aw_gain, o, O_ETA1)
+    _rise_update(st, S_FV, S_LAM1, eta, fv_norm, g, G_A1, g[G_L1MIN], g[G_DZ1], dt, adapt, S_AWF, aw_gain, o, O_ETA1)
     if held:
         _ground_hold(st, g, ad, v)
     # --- thrust and desired attitude, command filter
@@ -249,7 +253,8 @@ def _step_one(st, o, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q
         o[O_XI3 + k], o[O_XI4 + k] = e[k], ed[k] + k3 * e[k]
         eta[k] = edd[k] + (k3 + k4) * ed[k] + k3 * k4 * e[k]
     tau_norm = math.sqrt(st[S_TAU] ** 2 + st[S_TAU + 1] ** 2 + st[S_TAU + 2] ** 2)
-    _rise_update(st, S_TAU, S_LAM2, eta, tau_norm, g, G_A2, g[G_L2MIN], dt_att, adapt, S_AWT, min(g[G_AW] * dt_att, 1.0), o,
+    _rise_update(st, S_TAU, S_LAM2, eta, tau_norm, g, G_A2, g[G_L2MIN], g[G_DZ2], dt_att, adapt, S_AWT,
+                 min(g[G_AW] * dt_att, 1.0), o,
                  O_ETA2)
     # --- body torque I W^-1 tau_Omega, rate setpoint W^-1 (omega_d_dot - k3 xi3) (+ its lead on the rate path),
     # attitude setpoint
@@ -302,6 +307,7 @@ def pack_gains(gains: AmriseGains, nominal: VehicleParams, mixer: Mixer) -> np.n
     g[G_GRAVITY], g[G_DRAG:G_DRAG + 3] = nominal.gravity_m_s2, np.asarray(nominal.drag_n_per_m_s) / nominal.mass_kg
     g[G_TORQUE_APPLIED] = 1.0
     g[G_L1MIN], g[G_L2MIN] = gains.lambda1_min, gains.lambda2_min
+    g[G_DZ1], g[G_DZ2] = gains.deadzone1, gains.deadzone2
     g[G_LAG_A:G_LAG_A + 3], g[G_LAG_B:G_LAG_B + 3] = rate_lag_coefficients(nominal)
     return g
 

@@ -52,6 +52,7 @@ class AmriseGains:
     lambda1_min: float = _g("position", default=0.0)   # projection floor of lambda_hat_1 [m/s^3]
     lambda1_max: float = _g("position", strict=True, allow_inf=True, default=math.inf)  # cap [m/s^3]; inf = off
     sigma1: float = _g("position", default=0.0)   # sigma-leakage towards lambda1_0 [1/s]; 0 = off (the paper)
+    deadzone1: float = _g("position", default=0.0)   # no adaptation of lambda_hat_1 while |eta1| <= it [m/s^3]
     # [attitude] eqs. (xi3), (xi4), (eta2), (tauomega), (lamda2hatdot)
     k3: float = _g("attitude", strict=True)       # [1/s]
     k4: float = _g("attitude", strict=True)       # [1/s]
@@ -63,6 +64,7 @@ class AmriseGains:
     lambda2_min: float = _g("attitude", default=0.0)   # [rad/s^3]
     lambda2_max: float = _g("attitude", strict=True, allow_inf=True, default=math.inf)
     sigma2: float = _g("attitude", default=0.0)   # [1/s]
+    deadzone2: float = _g("attitude", default=0.0)   # [rad/s^3]; at the IMU noise level of eta2 (section 12)
     # [command_filter] second-order filter on phi_d, theta_d supplying their first two derivatives
     omega_n_rad_s: float = _g("command_filter", strict=True)
     zeta: float = _g("command_filter", strict=True)
