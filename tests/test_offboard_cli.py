@@ -60,3 +60,35 @@ def test_a_logged_path_is_flown_for_its_own_length_unless_duration_says_otherwis
         r = offboard("simulate", "--trajectory", spec, "--log", str(path), *extra)
         assert r.returncode == 0, r.stdout + r.stderr
         assert timed_rows(path)["/plant/position"] == 1 + round(flown_s / 2e-3)
+
+
+def test_simulate_protocol_flies_the_comparisons_flight_and_says_the_full_loop_check():
+    """`offboard simulate --protocol realistic` is the flight `scenarios compare` flies (the same protocol object:
+    sensors, delay, take-off, onset): the same RMS to the printed digit as simulate() with that protocol, and it
+    says the full-loop check over the lag range of the level flown (the shipped gains fail it at 30 %)."""
+    import math
+
+    from offboard.controllers.registry import make_controller
+    from offboard.sim.protocol import get_protocol
+    from offboard.sim.simulate import simulate
+    from offboard.trajectories.spec import from_spec
+    from sitl_plant.uncertainty import sample_uncertainty
+    from sitl_plant.vehicle.params import load_vehicle
+    r = offboard("simulate", "--protocol", "realistic", "--trajectory", "helix:z=2", "--duration", "20",
+                 "--uncertainty", "0.3", "--seed", "3", "--disturbance", "paper:0.5:5")
+    assert r.returncode == 0, r.stderr
+    assert "protocol realistic: PX4 SITL IMU noise" in r.stdout
+    assert "warning: gain check full_loop:" in r.stderr and "UNSTABLE" in r.stderr and "10.8-37.1 ms" in r.stderr
+    rms = float(next(line for line in r.stdout.splitlines() if "pos_rms_m" in line).split()[-1])
+    nominal = load_vehicle("os4")
+    proto = get_protocol("realistic")
+    traj = from_spec("helix:z=2")
+    off = proto.offset_s(traj)
+    res = simulate(make_controller("amrise", nominal), traj, true_params=sample_uncertainty(nominal, 0.3, 1, 3)[0],
+                   duration_s=20.0, sensors=proto.sensors, start=proto.start, seed=3,
+                   disturbance=proto.paper_disturbance(0.5, 5.0, off), windows=((off + 5.0, 20.0),),
+                   record_every=0, signals_every=0)
+    want = float(next(iter(res.metrics.values()))["pos_rms_m"][0])
+    assert math.isclose(rms, want, rel_tol=1e-3), (rms, want)
+    bad = offboard("simulate", "--protocol", "realistic", "--start", "ground")
+    assert bad.returncode == 2 and bad.stderr.strip().endswith("give one or the other")

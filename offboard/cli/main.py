@@ -70,6 +70,25 @@ def _overrides(items: Sequence[str]) -> dict[str, object]:
     return out
 
 
+def _say_gain_checks(gains, nominal, uncertainty: float, sensors, control_dt: float) -> str:
+    """The gain checks of an MRISE gain set for this flight: Condition 2 and the per-loop checks
+    (offboard.controllers.gain_checks) and the full loop linearised over the motor-lag range of the vehicles
+    flown at this sensor model's delay (offboard.analysis.loop_stability), each violated one a warning on stderr
+    now; returns the full-loop line, which the run's summary prints whatever it says."""
+    from offboard.analysis.loop_stability import check_loop
+    from offboard.controllers.gain_checks import check_gains, violations
+    level = uncertainty or 0.0
+    findings = check_gains(gains, nominal, uncertainty=uncertainty or 0.1,
+                           omega_dot_tau_s=sensors.omega_dot_tau_s if sensors.omega_dot == "filtered" else 0.0,
+                           delay_s=control_dt * (sensors.delay_steps + 0.5))
+    for finding in violations(findings):
+        print(f"warning: gain check {finding.name}: {finding.message}", file=sys.stderr)
+    result = check_loop(gains, nominal, level=level, sensors=sensors, control_dt=control_dt)
+    if not result.ok:
+        print(f"warning: gain check full_loop: {result.message()}", file=sys.stderr)
+    return f"gain check full_loop: {result.message()}"
+
+
 def _windows(duration: float, offset: float) -> tuple[tuple[float, float], ...]:
     """5-15 s and 15 s-end of a flight of `duration` [s] that starts at `offset` (control-law.md section 6)."""
     end = offset + duration
@@ -81,7 +100,6 @@ def _windows(duration: float, offset: float) -> tuple[tuple[float, float], ...]:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from offboard.controllers.gain_checks import check_gains, violations
     from offboard.sim.inputs import disturbance_from_spec, true_vehicles
     from offboard.sim.sensors import SensorConfig
     from offboard.sim.simulate import KERNEL_MODULES as SIMULATE_KERNEL_MODULES, simulate
@@ -94,25 +112,36 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     trajectory = from_spec(args.trajectory)
     own_length = args.duration is None
     args.duration = trajectory_duration(trajectory, args.duration)
+    protocol = None
+    if args.protocol is not None:             # the same protocol objects as `scenarios compare` and `tune`
+        from offboard.sim.protocol import get_protocol
+        protocol = get_protocol(args.protocol)
+        given = [o for o, v, d in (("--start", args.start, None), ("--omega-dot", args.omega_dot, None),
+                                   ("--omega-dot-tau", args.omega_dot_tau, None)) if v is not d]
+        if given:
+            raise UsageError(f"{given[0]}: the protocol {protocol.name!r} sets it; give one or the other")
+        args.start = protocol.start
+    start = args.start or "on_trajectory"
     offset = 0.0
-    if args.start == "ground":   # windows count from the end of the takeoff
+    if start == "ground":   # windows count from the end of the takeoff
         trajectory = WithTakeoff(trajectory)
         offset = trajectory.takeoff_duration_s
         if own_length:
             args.duration += offset          # the whole path after the take-off
-    sensors = SensorConfig(omega_dot=args.omega_dot, omega_dot_tau_s=args.omega_dot_tau)
+    if protocol is not None:
+        sensors = protocol.sensors
+    else:
+        sensors = SensorConfig(omega_dot=args.omega_dot or "filtered",
+                               omega_dot_tau_s=0.005 if args.omega_dot_tau is None else args.omega_dot_tau)
     true = true_vehicles(nominal, args.uncertainty, args.n, args.seed)
+    loop_check = None
     if args.controller in ("amrise", "mrise"):
-        findings = check_gains(controller.gains, nominal, uncertainty=args.uncertainty or 0.1,
-                               omega_dot_tau_s=args.omega_dot_tau if args.omega_dot == "filtered" else 0.0,
-                               delay_s=args.control_dt / 2)
-        for finding in violations(findings):
-            print(f"warning: gain check {finding.name}: {finding.message}", file=sys.stderr)
-    disturbance = disturbance_from_spec(args.disturbance)
+        loop_check = _say_gain_checks(controller.gains, nominal, args.uncertainty, sensors, args.control_dt)
+    disturbance = disturbance_from_spec(args.disturbance, protocol, offset)
     try:
         with jit.compiling("the simulation's", (jit.module_of(controller), *SIMULATE_KERNEL_MODULES)):
             result = simulate(controller, trajectory, true_params=true, duration_s=args.duration, n=args.n,
-                              control_dt=args.control_dt, disturbance=disturbance, sensors=sensors, start=args.start,
+                              control_dt=args.control_dt, disturbance=disturbance, sensors=sensors, start=start,
                               seed=args.seed, record_every=1 if args.n == 1 or logging else 0,
                               signals_every=1 if logging else 0, windows=_windows(args.duration - offset, offset),
                               threads=args.threads)
@@ -122,8 +151,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(f"offboard: controller {controller.name} failed in the simulation: {type(exc).__name__}: {exc}",
               file=sys.stderr)
         return EXIT_DIVERGED
+    if protocol is not None:
+        print(f"protocol {protocol.name}: {protocol.description} (the disturbance's t0 and the windows count from "
+              f"the end of the {offset:.2f} s take-off)")
     print(f"{controller.name} on {args.trajectory}, {args.vehicle}, n = {args.n}, uncertainty +-{args.uncertainty:g}, "
-          f"seed {args.seed}, disturbance {args.disturbance}, start {args.start}")
+          f"seed {args.seed}, disturbance {args.disturbance}, start {start}")
+    if loop_check:
+        print(loop_check)
     print(result.table())
     if logging:                               # vehicle 0, with its own true parameters
         from offboard.sim.record import log_sim_result
@@ -190,6 +224,10 @@ def _add_simulate_parser(sub) -> None:
     sim.add_argument("--duration", type=float, default=None,
                      help="[s] of simulated time (with --start ground, the take-off included); default 30, or the "
                           "trajectory's own length (ulog:, minsnap:) plus the take-off")
+    sim.add_argument("--protocol", default=None, metavar="NAME",
+                     help="fly under a named test protocol (offboard.sim.protocol: idealised, realistic, "
+                          "realistic_ramp): "
+                          "its sensor model, delay, start and disturbance onset, as `scenarios compare` and `tune`")
     sim.add_argument("--vehicle", default=DEFAULT_VEHICLE, help="shipped name (os4, luukkonen) or a .toml file")
     sim.add_argument("--uncertainty", type=float, default=0.0,
                      help="true = nominal x (1 + delta), delta ~ U[-u, u] per parameter (seeded)")
@@ -200,11 +238,12 @@ def _add_simulate_parser(sub) -> None:
     sim.add_argument("--n", type=int, default=1, help="number of vehicles (one uncertainty sample each)")
     sim.add_argument("--threads", type=int, default=1, metavar="T",
                      help="run a batch (--n > 1, no --log) on T threads (the same metrics; not px4)")
-    sim.add_argument("--start", choices=STARTS, default="on_trajectory")
+    sim.add_argument("--start", choices=STARTS, default=None, help="default on_trajectory")
     sim.add_argument("--control-dt", type=float, default=2e-3, help="[s] (physics runs at 1 ms)")
-    sim.add_argument("--omega-dot", choices=OMEGA_DOT_SOURCES, default="filtered",
-                     help="angular acceleration: dirty derivative of the gyro, or the plant's exact value")
-    sim.add_argument("--omega-dot-tau", type=float, default=0.005, help="dirty-derivative time constant [s]")
+    sim.add_argument("--omega-dot", choices=OMEGA_DOT_SOURCES, default=None,
+                     help="angular acceleration: dirty derivative of the gyro (default), or the plant's exact value")
+    sim.add_argument("--omega-dot-tau", type=float, default=None,
+                     help="dirty-derivative time constant [s] (default 0.005)")
     sim.add_argument("--log", default=None, metavar="FILE.rrd",
                      help="write a rerun recording of vehicle 0 (the entity paths of a MAVLink flight)")
     sim.add_argument("--spawn", action="store_true", help="show the recording in a live rerun viewer")
@@ -235,8 +274,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     simulating = argv[0] in ("simulate", "-h", "--help")
     errors = (*USER_ERRORS, *FLIGHT_USER_ERRORS, UsageError)
     if simulating:
+        from offboard.sim.protocol import ProtocolError
         from offboard.sim.sensors import SensorError
-        errors = (*errors, SensorError)
+        errors = (*errors, SensorError, ProtocolError)
     try:
         args = build_parser(with_simulate=simulating).parse_args(argv)
         return args.func(args)

@@ -12,8 +12,10 @@ from sitl_plant.uncertainty import sample_uncertainty
 from sitl_plant.vehicle.params import VehicleParams
 
 
-def disturbance_from_spec(spec: str) -> Disturbance | None:
-    """none | paper[:AMPLITUDE_N[:T0_S]]: the paper's d_1 = A [sin t, cos t, sin t] N from t0 (0.5 N, 15 s)."""
+def disturbance_from_spec(spec: str, protocol=None, offset_s: float = 0.0) -> Disturbance | None:
+    """none | paper[:AMPLITUDE_N[:T0_S]]: the paper's d_1 = A [sin t, cos t, sin t] N from t0 (0.5 N, 15 s); with
+    a protocol (offboard.sim.protocol.Protocol) t0 counts from the end of the take-off (`offset_s`) and the onset
+    is the protocol's (step or ramp)."""
     kind, *rest = spec.split(":")
     if kind == "none" and not rest:
         return None
@@ -22,6 +24,9 @@ def disturbance_from_spec(spec: str) -> Disturbance | None:
             values = [float(v) for v in rest]
         except ValueError:
             raise SimulationError(f"--disturbance: expected paper[:AMPLITUDE_N[:T0_S]], got {spec!r}") from None
+        if protocol is not None:
+            amplitude, t0 = (values + [0.5, 15.0][len(values):])[:2]
+            return protocol.paper_disturbance(amplitude, t0, offset_s)
         return disturbances.paper_sinusoid(*values)
     raise SimulationError(f"--disturbance: expected none or paper[:AMPLITUDE_N[:T0_S]], got {spec!r}")
 
