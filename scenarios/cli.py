@@ -221,8 +221,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
     for line in compare_report.write_outputs(result, out) + (compare_report.write_docs(result) if args.docs else []):
         print(f"scenarios: {line}", flush=True)
     diverged = sum(c["diverged"] for c in result.cells)
-    print(f"scenarios: compare done in {result.wall_s:.1f} s; {diverged} of {len(result.flights)} flights "
-          "diverged (shown in the tables)", flush=True)
+    failures = sum(c["failures"] for c in result.cells)
+    print(f"scenarios: compare done in {result.wall_s:.1f} s; {failures} of {len(result.flights)} flights failed "
+          f"({diverged} diverged, {failures - diverged} above 10 cm RMS; counted in the tables)", flush=True)
     return EXIT_OK
 
 

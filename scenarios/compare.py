@@ -1,21 +1,29 @@
 """`scenarios compare`: the comparison of issue 15, every row flown the same way under one named protocol.
 
-Rows (ROWS): every controller with its tuned gain file (`offboard/controllers/gains/tuned/*.toml`, from `scenarios tune`) and
-with its untuned defaults, each labelled; then the adaptation isolation (ISOLATION): adaptive MRISE against frozen
-MRISE at the same gains over a small grid of lambda1(0) with alpha_F on and off (the "best fixed lambda" is the
-tuned MRISE row).
+Rows (ROWS): every controller with its tuned gain file (`offboard/controllers/gains/tuned/*.toml`, from
+`scenarios tune`) and with its untuned defaults, each labelled; then the adaptation isolation (ISOLATION): adaptive
+MRISE against frozen MRISE at the same gains over a small grid of lambda1(0) with alpha_F on and off (the "best
+fixed lambda" is the tuned MRISE row).
+
+Beside each adaptive row with finite caps, the same gains frozen at lambda = its caps (`frozen_at_cap`: what the
+adaptation adds apart from the projection; issue 25 item 5). Rows are a registry (`register_row`): a new controller
+joins the comparison with one call.
 
 Cells: uncertainty level x disturbance setting ("off"; "step": the paper's 0.5 N sinusoid switched on at 15 s;
-"ramp": the same ramped on over 2 s), `vehicles` evaluation vehicles each (seeds from EVAL_SEED0, disjoint from
-the tuner's TRAIN_SEEDS). A vehicle is `sample_uncertainty(nominal, level, 1, seed)`: the same vehicle in every row
-and setting. Every flight is the helix lifted 2 m, started on the ground under the protocol (`offboard.sim.protocol`,
-default "realistic": PX4 SITL IMU noise and bias walk, one control period of delay, take-off), DURATION_S of
-trajectory time after the take-off, position RMS over WINDOW_S (trajectory time).
+"ramp": the same ramped on over 2 s), `vehicles` evaluation vehicles each. Vehicle i at level u is
+`sample_uncertainty(nominal, u, 1, vehicle_seed(u, i))`, seed round(1000 u) * 1000 + i: independent draws at every
+level (issue 25 item 4: the levels no longer share 30 directions scaled), disjoint from the tuner's training seeds
+(1001-1008 at 10 %, 3001-3040 at 30 %); the same vehicle in every row and setting of a level. Every flight is the
+helix lifted 2 m, started on the ground under the protocol (`offboard.sim.protocol`, default "realistic": PX4 SITL IMU
+noise and bias walk, one control period of delay, take-off), DURATION_S of trajectory time after the take-off,
+position RMS over WINDOW_S (trajectory time).
 
-Statistics (scenarios.stats): per cell the mean position RMS of the flights that did not diverge with its 95 %
-t-interval, and the diverged count (never averaged in); per (level, setting) a paired t-test of adaptive against
-frozen MRISE on the same vehicles and the same sensor-noise streams (a chunk's noise seed depends only on the
-chunk's index, and every row is cut into the same chunks), over the pairs where neither diverged.
+Statistics (scenarios.stats) count every flight. A flight FAILED if it diverged or its position RMS exceeds
+FAILURE_M (10 cm). Per cell: failures k / n with a Wilson 95 % interval; the median position RMS over all flights
+(failures as +inf) with its order-statistic 95 % interval; the mean with its t-interval only where no flight failed.
+Per pair of rows (PAIRS) and (level, setting), on the same vehicles and the same sensor-noise streams (a chunk's
+noise seed depends only on the chunk's index, and every row is cut into the same chunks): the exact McNemar test
+on the failures and the exact Wilcoxon signed-rank test on the RMS (failures +inf), over every pair.
 """
 from __future__ import annotations
 
@@ -30,7 +38,8 @@ TUNED_DIR = Path(__file__).resolve().parents[1] / "offboard" / "controllers" / "
 LEVELS = (0.0, 0.1, 0.2, 0.3)
 SETTINGS = ("off", "step", "ramp")
 VEHICLES = 30
-EVAL_SEED0 = 1                       # evaluation seeds EVAL_SEED0.. (< 1000; the tuner trains on 1001-1008)
+EVAL_SEED0 = 1                       # vehicle i of a level: seed round(1000 level) * 1000 + EVAL_SEED0 + i
+FAILURE_M = 0.10                     # a flight with position RMS above this (or diverged) failed [m]
 TRAJECTORY = "helix:z=2"
 DURATION_S = 30.0                    # trajectory time after the take-off [s]
 WINDOW_S = (5.0, 30.0)               # RMS window, trajectory time [s]
@@ -53,20 +62,79 @@ def _tuned(controller: str) -> str:
     return str(TUNED_DIR / f"{controller}.toml")
 
 
-ROWS = (Row("amrise_tuned", "adaptive MRISE, tuned", "amrise", _tuned("amrise"), tuned=True),
-        Row("mrise_tuned", "MRISE (best fixed lambda), tuned", "mrise", _tuned("mrise"), tuned=True),
-        Row("px4_tuned", "PX4 cascade, tuned", "px4", _tuned("px4"), tuned=True),
-        Row("se3_tuned", "SE(3), tuned", "se3", _tuned("se3"), tuned=True),
-        Row("se3i_tuned", "SE(3)+I, tuned", "se3i", _tuned("se3i"), tuned=True),
-        Row("indi_tuned", "INDI, tuned", "indi", _tuned("indi"), tuned=True),
-        Row("amrise", "adaptive MRISE, shipped gains (hand-tuned)", "amrise"),
-        Row("mrise", "MRISE, shipped gains (hand-tuned)", "mrise"),
-        Row("px4", "PX4 defaults, untuned", "px4"),
-        Row("se3", "SE(3), Lee et al. bandwidths (untuned)", "se3"),
-        Row("indi", "INDI, hand-set gains (untuned)", "indi"),
-        Row("paper", "adaptive MRISE, paper gains", "amrise", "amrise_paper"))
-# Rows on request (--rows): SE(3)+I's shipped gains.
-EXTRA_ROWS = (Row("se3i", "SE(3)+I, shipped gains (untuned)", "se3i"),)
+# The row registry, in table order: tuned rows first, then untuned ones (`register_row` adds one; a controller
+# that joins the comparison registers its tuned and untuned rows and, for the tuned one, its gain file from
+# `scenarios tune`; a plugin row for one run: --controller).
+ROWS: list[Row] = []
+EXTRA_ROWS: list[Row] = []           # on request only (--rows)
+
+
+def register_row(row: Row, *, before: str | None = None, extra: bool = False) -> Row:
+    """Add `row` to the registry (the default rows, or EXTRA_ROWS), at the end or before the row `before`."""
+    target = EXTRA_ROWS if extra else ROWS
+    if any(r.key == row.key for r in (*ROWS, *EXTRA_ROWS)):
+        raise ValueError(f"compare: row {row.key!r} is registered already")
+    keys = [r.key for r in target]
+    target.insert(keys.index(before) if before in keys else len(target), row)
+    return row
+
+
+for _row in (Row("amrise_tuned", "adaptive MRISE, tuned", "amrise", _tuned("amrise"), tuned=True),
+             Row("mrise_tuned", "MRISE (best fixed lambda), tuned", "mrise", _tuned("mrise"), tuned=True),
+             Row("px4_tuned", "PX4 cascade, tuned", "px4", _tuned("px4"), tuned=True),
+             Row("se3_tuned", "SE(3), tuned", "se3", _tuned("se3"), tuned=True),
+             Row("se3i_tuned", "SE(3)+I, tuned", "se3i", _tuned("se3i"), tuned=True),
+             Row("indi_tuned", "INDI, tuned", "indi", _tuned("indi"), tuned=True),
+             Row("amrise", "adaptive MRISE, shipped gains (hand-tuned)", "amrise"),
+             Row("mrise", "MRISE, shipped gains (hand-tuned)", "mrise"),
+             Row("px4", "PX4 defaults, untuned", "px4"),
+             Row("se3", "SE(3), Lee et al. bandwidths (untuned)", "se3"),
+             Row("indi", "INDI, hand-set gains (untuned)", "indi"),
+             Row("paper", "adaptive MRISE, paper gains", "amrise", "amrise_paper")):
+    register_row(_row)
+register_row(Row("se3i", "SE(3)+I, shipped gains (untuned)", "se3i"), extra=True)
+
+
+def vehicle_seed(level: float, i: int) -> int:
+    """The seed of evaluation vehicle i (1-based) at `level`: independent draws per level (module docstring)."""
+    if not 1 <= i <= 999:
+        raise ValueError(f"compare: vehicle index must be in 1..999, got {i}")
+    return int(round(1000 * level)) * 1000 + i
+
+
+def caps_of(row: Row) -> tuple[float, float] | None:
+    """(lambda1_max, lambda2_max) of an adaptive MRISE row's gains, None for other rows or infinite caps."""
+    if row.controller != "amrise":
+        return None
+    from offboard.controllers.registry import make_controller
+    from sitl_plant.vehicle.params import load_vehicle
+    try:
+        g = make_controller("amrise", load_vehicle("os4"), row.gains, **dict(row.overrides)).gains
+    except (ValueError, OSError):
+        return None
+    if not (math.isfinite(g.lambda1_max) and math.isfinite(g.lambda2_max)):
+        return None
+    return g.lambda1_max, g.lambda2_max
+
+
+def frozen_at_cap(row: Row) -> Row | None:
+    """MRISE with `row`'s gains and lambda frozen at its caps (None where the caps are infinite: the paper's)."""
+    caps = caps_of(row)
+    if caps is None:
+        return None
+    over = {**dict(row.overrides), "lambda1_0": caps[0], "lambda2_0": caps[1]}
+    return Row(f"{row.key}_atcap", f"{row.label}: frozen at its caps ({caps[0]:.3g}, {caps[1]:.3g})", "mrise",
+               row.gains, tuple(sorted(over.items())), row.tuned)
+
+
+def with_cap_rows(rows) -> tuple[Row, ...]:
+    """`rows` with the frozen-at-cap row after each adaptive row that has finite caps."""
+    out = []
+    for r in rows:
+        out.append(r)
+        if not r.key.endswith("_atcap") and (f := frozen_at_cap(r)) is not None:
+            out.append(f)
+    return tuple(out)
 # Adaptation isolation on the shipped gains, (lambda1(0), alpha_F): low / shipped lambda1(0), alpha_F off / shipped
 # (the shipped pair itself is the amrise / mrise rows); the adaptive arm with beta1 = 1 (the shipped 0.1 barely
 # moves lambda-hat-1: issue 15), the frozen arm the same gains with adapt = false.
@@ -84,9 +152,11 @@ def isolation_rows() -> tuple[Row, ...]:
     return tuple(out)
 
 
-# the paired tests: (adaptive row, frozen row)
+# the paired tests: (adaptive row, frozen row); each adaptive row also against itself frozen at its caps
+_ADAPTIVE = ("amrise_tuned", "amrise", *(f"iso_adapt_l{lam:g}_af{af:g}" for lam, af in ISO_GRID))
 PAIRS = (("amrise_tuned", "mrise_tuned"), ("amrise", "mrise"),
-         *((f"iso_adapt_l{lam:g}_af{af:g}", f"iso_frozen_l{lam:g}_af{af:g}") for lam, af in ISO_GRID))
+         *((f"iso_adapt_l{lam:g}_af{af:g}", f"iso_frozen_l{lam:g}_af{af:g}") for lam, af in ISO_GRID),
+         *((k, f"{k}_atcap") for k in _ADAPTIVE))
 
 
 @dataclass(frozen=True)
@@ -100,12 +170,16 @@ class Grid:
     window_s: tuple[float, float] = WINDOW_S
 
     @property
-    def seeds(self) -> tuple[int, ...]:
+    def index(self) -> tuple[int, ...]:
+        """The vehicles' indices 1..vehicles (vehicle_seed turns one into a seed at a level)."""
         return tuple(range(EVAL_SEED0, EVAL_SEED0 + self.vehicles))
+
+    def seeds_at(self, level: float) -> tuple[int, ...]:
+        return tuple(vehicle_seed(level, i) for i in self.index)
 
     @property
     def cases(self) -> list[tuple[float, str, int]]:
-        return [(lv, s, sd) for lv in self.levels for s in self.settings for sd in self.seeds]
+        return [(lv, s, sd) for lv in self.levels for s in self.settings for sd in self.seeds_at(lv)]
 
 
 @dataclass(frozen=True)
@@ -149,15 +223,27 @@ def run_chunk(chunk: Chunk) -> list[dict]:
     off = proto.offset_s(traj)
     params = [sample_uncertainty(nominal, lv, 1, sd)[0][0] for lv, _, sd in chunk.cases]
     ctrl = make_controller(row.controller, nominal, row.gains, **dict(row.overrides))
+    g = getattr(ctrl, "gains", None)
     res = simulate(ctrl, traj, true_params=params, duration_s=grid.duration_s + off, sensors=proto.sensors,
                    start=proto.start, disturbance=[disturbance_for(s, off) for _, s, _ in chunk.cases],
                    windows=((grid.window_s[0] + off, grid.window_s[1] + off),), seed=chunk.noise_seed,
                    record_every=0, signals_every=0)
     pos = next(iter(res.metrics.values()))["pos_rms_m"]
-    return [{"row": row.key, "level": lv, "setting": s, "seed": sd, "diverged": bool(res.diverged[i]),
+    lam = ctrl.lambda_hat() if row.controller == "amrise" else None   # at the end of the flight
+    out = []
+    for i, (lv, s, sd) in enumerate(chunk.cases):
+        f = {"row": row.key, "level": lv, "setting": s, "seed": sd, "diverged": bool(res.diverged[i]),
              "t_diverged_s": float(res.t_diverged[i]) - off, "pos_rms_m": float(pos[i]),
-             "saturated_s": float(res.metrics["run"]["saturated_s"][i])}
-            for i, (lv, s, sd) in enumerate(chunk.cases)]
+             "saturated_s": float(res.metrics["run"]["saturated_s"][i]),
+             "lambda1_end": math.nan, "lambda2_end": math.nan, "lambda1_at_cap": math.nan,
+             "lambda2_at_cap": math.nan}
+        if lam is not None:
+            l1, l2 = lam["lambda_hat_1"][i], lam["lambda_hat_2"][i]
+            f.update(lambda1_end=float(l1.max()), lambda2_end=float(l2.max()),
+                     lambda1_at_cap=float(np.mean(l1 >= g.lambda1_max * (1 - 1e-9))),
+                     lambda2_at_cap=float(np.mean(l2 >= g.lambda2_max * (1 - 1e-9))))
+        out.append(f)
+    return out
 
 
 def warm_kernels() -> None:
@@ -182,28 +268,49 @@ def run_flights(grid: Grid, engine, progress=None) -> list[dict]:
 
 
 # --- statistics -----------------------------------------------------------------------------------------------
-def _flew(f: dict) -> bool:
-    return not f["diverged"] and math.isfinite(f["pos_rms_m"])
+def failed(f: dict) -> bool:
+    """Diverged, not finite, or position RMS above FAILURE_M."""
+    return bool(f["diverged"]) or not math.isfinite(f["pos_rms_m"]) or f["pos_rms_m"] > FAILURE_M
+
+
+def _rms_or_inf(f: dict) -> float:
+    return math.inf if failed(f) else f["pos_rms_m"]
 
 
 def cells(grid: Grid, flights: list[dict]) -> list[dict]:
-    """Per (row, level, setting): n, diverged, mean position RMS of the rest with its 95 % t-interval."""
-    from scenarios.stats import mean_ci
+    """Per (row, level, setting): n, failures with their Wilson interval, diverged, the median RMS (failures
+    +inf) with its order-statistic interval, the mean with its t-interval where no flight failed, and for
+    adaptive rows the share of lambda-hat axes at their cap at the end of the flights."""
+    from scenarios.stats import mean_ci, median_ci, wilson
+    by: dict = {}
+    for f in flights:
+        by.setdefault((f["row"], f["level"], f["setting"]), []).append(f)
     out = []
     for row in grid.rows:
         for lv in grid.levels:
             for s in grid.settings:
-                cell = [f for f in flights if f["row"] == row.key and f["level"] == lv and f["setting"] == s]
-                ok = [f["pos_rms_m"] for f in cell if _flew(f)]
-                mean, low, high = mean_ci(ok)
-                out.append({"row": row.key, "level": lv, "setting": s, "n": len(cell),
-                            "diverged": len(cell) - len(ok), "mean_m": mean, "ci_low_m": low, "ci_high_m": high})
+                cell = by.get((row.key, lv, s), [])
+                k = sum(failed(f) for f in cell)
+                w_lo, w_hi = wilson(k, len(cell))
+                med, m_lo, m_hi = median_ci([_rms_or_inf(f) for f in cell])
+                mean, low, high = mean_ci([f["pos_rms_m"] for f in cell]) if k == 0 else (math.nan,) * 3
+                l2 = [f["lambda2_at_cap"] for f in cell if math.isfinite(f.get("lambda2_at_cap", math.nan))]
+                l1 = [f["lambda1_at_cap"] for f in cell if math.isfinite(f.get("lambda1_at_cap", math.nan))]
+                out.append({"row": row.key, "level": lv, "setting": s, "n": len(cell), "failures": k,
+                            "failure_ci_low": w_lo, "failure_ci_high": w_hi,
+                            "diverged": sum(bool(f["diverged"]) for f in cell),
+                            "median_m": med, "median_ci_low_m": m_lo, "median_ci_high_m": m_hi,
+                            "mean_m": mean, "ci_low_m": max(low, 0.0) if math.isfinite(low) else low,
+                            "ci_high_m": high,
+                            "lambda1_at_cap": float(np.mean(l1)) if l1 else math.nan,
+                            "lambda2_at_cap": float(np.mean(l2)) if l2 else math.nan})
     return out
 
 
 def paired_tests(grid: Grid, flights: list[dict]) -> list[dict]:
-    """Per pair in PAIRS (both rows in the grid) and (level, setting): the paired t-test adaptive - frozen."""
-    from scenarios.stats import paired_t
+    """Per pair in PAIRS (both rows in the grid) and (level, setting), over every vehicle: McNemar on the failures,
+    Wilcoxon signed-rank on the RMS (failures +inf), and the relative difference of the medians."""
+    from scenarios.stats import mcnemar, wilcoxon
     keys = {r.key for r in grid.rows}
     by = {(f["row"], f["level"], f["setting"], f["seed"]): f for f in flights}
     out = []
@@ -212,12 +319,21 @@ def paired_tests(grid: Grid, flights: list[dict]) -> list[dict]:
             continue
         for lv in grid.levels:
             for s in grid.settings:
-                pairs = [(by[(a, lv, s, sd)], by[(b, lv, s, sd)]) for sd in grid.seeds]
-                both = [(fa["pos_rms_m"], fb["pos_rms_m"]) for fa, fb in pairs if _flew(fa) and _flew(fb)]
-                test = paired_t([x for x, _ in both], [y for _, y in both])
-                mean_b = float(np.mean([y for _, y in both])) if both else math.nan
-                out.append({"adaptive": a, "frozen": b, "level": lv, "setting": s, "excluded": len(pairs) - len(both),
-                            **test, "rel_diff": test["mean_diff"] / mean_b if mean_b else math.nan})
+                pairs = [(by[(a, lv, s, sd)], by[(b, lv, s, sd)]) for sd in grid.seeds_at(lv)]
+                ra = [_rms_or_inf(fa) for fa, _ in pairs]
+                rb = [_rms_or_inf(fb) for _, fb in pairs]
+                mc = mcnemar([failed(fa) for fa, _ in pairs], [failed(fb) for _, fb in pairs])
+                wx = wilcoxon(ra, rb)
+                ma, mb = float(np.median(ra)), float(np.median(rb))
+                rel = (ma - mb) / mb if math.isfinite(ma) and math.isfinite(mb) and mb > 0 else math.nan
+                out.append({"adaptive": a, "frozen": b, "level": lv, "setting": s, "n": len(pairs),
+                            "failures_a": sum(failed(fa) for fa, _ in pairs),
+                            "failures_b": sum(failed(fb) for _, fb in pairs),
+                            "only_a_failed": mc["only_a"], "only_b_failed": mc["only_b"],
+                            "mcnemar_p": mc["p_two_sided"], "wilcoxon_n": wx["n_nonzero"],
+                            "median_diff": wx["median_diff"], "p_less": wx["p_less"],
+                            "p_two_sided": wx["p_two_sided"], "rel_diff": rel,
+                            "identical": all(fa["pos_rms_m"] == fb["pos_rms_m"] for fa, fb in pairs)})
     return out
 
 
@@ -240,10 +356,11 @@ def run_comparison(grid: Grid, engine, progress=None, command: str = "") -> Comp
 
 
 def select_rows(keys: tuple[str, ...] | None, isolation: bool = True) -> tuple[Row, ...]:
-    """The rows named by key (default: ROWS and, with `isolation`, the isolation rows), in the order given."""
-    every = {r.key: r for r in (*ROWS, *EXTRA_ROWS, *isolation_rows())}
+    """The rows named by key (default: ROWS and, with `isolation`, the isolation rows, each adaptive row followed
+    by its frozen-at-cap row), in the order given."""
+    every = {r.key: r for r in with_cap_rows((*ROWS, *EXTRA_ROWS, *isolation_rows()))}
     if not keys:
-        return (*ROWS, *isolation_rows()) if isolation else ROWS
+        return with_cap_rows((*ROWS, *isolation_rows()) if isolation else ROWS)
     unknown = [k for k in keys if k not in every]
     if unknown:
         raise ValueError(f"--rows: unknown {', '.join(map(repr, unknown))} (known: {', '.join(every)})")

@@ -19,129 +19,256 @@ SETTING_TEXT = {"off": "no disturbance", "step": "0.5 N, step onset at 15 s", "r
 
 
 def _cm(x: float) -> str:
+    if x == math.inf:
+        return "inf"
     return "n/a" if not math.isfinite(x) else f"{100 * x:.3g}"
 
 
+def _pct(x: float) -> str:
+    return f"{100 * x:.0f} %"
+
+
 def cell_text(c: dict) -> str:
-    """`mean [low, high] cm`, plus the diverged count; "all diverged" when none flew."""
-    div = f" ({c['diverged']}/{c['n']} diverged)" if c["diverged"] else ""
-    if not math.isfinite(c["mean_m"]):
-        return f"all {c['n']} diverged"
-    ci = f" [{_cm(c['ci_low_m'])}, {_cm(c['ci_high_m'])}]" if math.isfinite(c["ci_low_m"]) else ""
-    return f"{_cm(c['mean_m'])}{ci}{div}"
+    """`median [low, high] cm`, then the failures `k/n failed [Wilson interval]` (a failure: diverged or RMS above
+    FAILURE_M, counted as +inf in the median); "all n failed" when every flight did. Every bound printed is a
+    measured RMS or a proportion in [0, 1]: none is negative."""
+    n, k = c["n"], c["failures"]
+    if n and k == n:
+        return f"all {n} failed"
+    ci = (f" [{_cm(c['median_ci_low_m'])}, {_cm(c['median_ci_high_m'])}]"
+          if math.isfinite(c["median_ci_low_m"]) else "")
+    fail = f"; {k}/{n} failed [{_pct(c['failure_ci_low'])}, {_pct(c['failure_ci_high'])}]" if k else ""
+    return f"{_cm(c['median_m'])}{ci}{fail}"
 
 
 def _labels(comp) -> dict[str, str]:
     return {r.key: r.label for r in comp.grid.rows}
 
 
+def identical_rows(comp) -> dict[str, str]:
+    """{row: the earlier row it equals flight for flight} (e.g. a tuned file equal to the shipped gains)."""
+    rms: dict[str, list] = {}
+    for f in comp.flights:
+        rms.setdefault(f["row"], []).append((f["level"], f["setting"], f["seed"], f["pos_rms_m"], f["diverged"]))
+    out, seen = {}, []
+    for r in comp.grid.rows:
+        same = next((k for k in seen if rms.get(k) == rms.get(r.key)), None)
+        if same is not None:
+            out[r.key] = same
+        else:
+            seen.append(r.key)
+    return out
+
+
 def cell_table(comp, keys, setting: str) -> list[str]:
     g = comp.grid
     get = {(c["row"], c["level"], c["setting"]): c for c in comp.cells}
+    same = identical_rows(comp)
+    lab = _labels(comp)
     lines = ["| row | " + " | ".join(f"{100 * lv:g} %" for lv in g.levels) + " |",
              "|---|" + "---|" * len(g.levels)]
     for k in keys:
-        lines.append(f"| {_labels(comp)[k]} | " + " | ".join(cell_text(get[(k, lv, setting)]) for lv in g.levels)
-                     + " |")
+        if k in same:
+            lines.append(f"| {lab[k]} | identical to \"{lab[same[k]]}\" in every flight |" + " |" * (len(g.levels) - 1))
+            continue
+        lines.append(f"| {lab[k]} | " + " | ".join(cell_text(get[(k, lv, setting)]) for lv in g.levels) + " |")
     return lines
+
+
+def mean_table(comp, keys, setting: str) -> list[str]:
+    """Mean [t-interval] only where no flight of the cell failed ("-" elsewhere)."""
+    g = comp.grid
+    get = {(c["row"], c["level"], c["setting"]): c for c in comp.cells}
+
+    def text(c):
+        if c["failures"] or not math.isfinite(c["mean_m"]):
+            return "-"
+        ci = f" [{_cm(c['ci_low_m'])}, {_cm(c['ci_high_m'])}]" if math.isfinite(c["ci_low_m"]) else ""
+        return f"{_cm(c['mean_m'])}{ci}"
+    lab = _labels(comp)
+    same = identical_rows(comp)
+    return ["| row | " + " | ".join(f"{100 * lv:g} %" for lv in g.levels) + " |",
+            "|---|" + "---|" * len(g.levels),
+            *(f"| {lab[k]} | " + " | ".join(text(get[(k, lv, setting)]) for lv in g.levels) + " |"
+              for k in keys if k not in same)]
+
+
+def _p(x: float) -> str:
+    return f"{x:.2g}" if math.isfinite(x) else "n/a"
 
 
 def tests_table(comp) -> list[str]:
     lab = _labels(comp)
-    lines = ["| adaptive vs frozen | uncertainty | disturbance | pairs | adaptive - frozen [cm] (95 % CI) | "
-             "relative | one-sided p |", "|---|---|---|---|---|---|---|"]
+    lines = ["| A vs B | uncertainty | disturbance | pairs | failures A / B (only A, only B) | McNemar p | "
+             "median A - B [cm] | relative (medians) | Wilcoxon one-sided p (A smaller) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for t in comp.tests:
-        ci = f"{100 * t['mean_diff']:+.3f} [{100 * t['ci_low']:+.3f}, {100 * t['ci_high']:+.3f}]" \
-            if math.isfinite(t["ci_low"]) else "n/a"
+        if t["identical"]:
+            lines.append(f"| {lab[t['adaptive']]} vs {lab[t['frozen']]} | {100 * t['level']:g} % | {t['setting']} | "
+                         f"{t['n']} | identical flights | - | 0 | - | - |")
+            continue
         rel = f"{100 * t['rel_diff']:+.1f} %" if math.isfinite(t["rel_diff"]) else "n/a"
-        p = f"{t['p_less']:.2g}" if math.isfinite(t["p_less"]) else "n/a"
-        excl = f" ({t['excluded']} excluded: diverged)" if t["excluded"] else ""
+        md = t["median_diff"]
+        md_text = f"{100 * md:+.3f}" if math.isfinite(md) else ("+inf" if md == math.inf else
+                                                                  "-inf" if md == -math.inf else "n/a")
         lines.append(f"| {lab[t['adaptive']]} vs {lab[t['frozen']]} | {100 * t['level']:g} % | {t['setting']} | "
-                     f"{t['n']}{excl} | {ci} | {rel} | {p} |")
+                     f"{t['n']} | {t['failures_a']} / {t['failures_b']} ({t['only_a_failed']}, "
+                     f"{t['only_b_failed']}) | {_p(t['mcnemar_p'])} | {md_text} | {rel} | {_p(t['p_less'])} |")
     return lines
 
 
 def pair_summary(comp, a: str, b: str) -> str | None:
-    """One sentence per pair from its tests: significant cells in each direction and the range of the effect."""
-    tests = [t for t in comp.tests if t["adaptive"] == a and t["frozen"] == b and math.isfinite(t["rel_diff"])]
+    """One sentence per pair: failures, significant Wilcoxon cells each way, the range of the median effect."""
+    tests = [t for t in comp.tests if t["adaptive"] == a and t["frozen"] == b]
     if not tests:
         return None
+    lab = _labels(comp)
+    if all(t["identical"] for t in tests):
+        return f"{lab[a]} and {lab[b]} flew identical flights in every cell."
     better = sum(t["p_less"] < 0.05 for t in tests)
     worse = sum(t["p_less"] > 0.95 for t in tests)
-    rel = [100 * t["rel_diff"] for t in tests]
-    lab = _labels(comp)
-    return (f"{lab[a]} against {lab[b]}: significantly smaller error (one-sided p < 0.05) in {better} of "
-            f"{len(tests)} cells, significantly larger in {worse}; the difference in mean position RMS ranges from "
-            f"{min(rel):+.1f} % to {max(rel):+.1f} % (median {float(np.median(rel)):+.1f} %).")
+    fa, fb = sum(t["failures_a"] for t in tests), sum(t["failures_b"] for t in tests)
+    mc = sum(t["mcnemar_p"] < 0.05 for t in tests)
+    rel = [100 * t["rel_diff"] for t in tests if math.isfinite(t["rel_diff"])]
+    span = (f"; the median RMS differs by {min(rel):+.1f} % to {max(rel):+.1f} % "
+            f"(median {float(np.median(rel)):+.1f} %) "
+            "over the cells where both medians are finite") if rel else ""
+    return (f"{lab[a]} against {lab[b]}: failures {fa} against {fb} of {sum(t['n'] for t in tests)} flights each "
+            f"(McNemar p < 0.05 in {mc} of {len(tests)} cells); Wilcoxon signed-rank: A significantly smaller "
+            f"(one-sided p < 0.05) in {better} cells, significantly larger in {worse}{span}.")
 
 
 def row_ratio(comp, a: str, b: str) -> str | None:
-    """"a / b" mean-RMS ratio range over the cells where both flew."""
+    """"a / b" median-RMS ratio range over the cells where both medians are finite."""
     get = {(c["row"], c["level"], c["setting"]): c for c in comp.cells}
     keys = {r.key for r in comp.grid.rows}
     if not {a, b} <= keys:
         return None
-    ratios = [get[(a, lv, s)]["mean_m"] / get[(b, lv, s)]["mean_m"] for lv in comp.grid.levels
+    ratios = [get[(a, lv, s)]["median_m"] / get[(b, lv, s)]["median_m"] for lv in comp.grid.levels
               for s in comp.grid.settings]
     ratios = [r for r in ratios if math.isfinite(r)]
     if not ratios:
         return None
     lab = _labels(comp)
-    return f"{lab[a]} / {lab[b]}: mean-RMS ratio {min(ratios):.2f}-{max(ratios):.2f} over the cells where both flew."
+    return (f"{lab[a]} / {lab[b]}: median-RMS ratio {min(ratios):.2f}-{max(ratios):.2f} over the cells where both "
+            "are finite.")
+
+
+def condition2_lines(comp) -> list[str]:
+    """Where each MRISE row's alpha_F, alpha_tau violate Condition 2 (gaincon3) at the levels flown (item 8)."""
+    from offboard.controllers.registry import make_controller
+    from offboard.controllers.gain_checks import uncertainty_bounds
+    from sitl_plant.vehicle.params import load_vehicle
+    out = []
+    for r in comp.grid.rows:
+        if r.controller not in ("amrise", "mrise") or r.key.endswith("_atcap"):
+            continue
+        try:
+            g = make_controller(r.controller, load_vehicle("os4"), r.gains, **dict(r.overrides)).gains
+        except (ValueError, OSError):
+            continue
+        bad = []
+        for lv in comp.grid.levels:
+            d1, d2 = uncertainty_bounds(lv)
+            if g.alpha_f < d1 or g.alpha_tau < d2:
+                bad.append(f"{100 * lv:g} % (needs alpha_F >= {d1:.3g}, alpha_tau >= {d2:.3g})")
+        if bad:
+            out.append(f"{r.label}: alpha_F = {g.alpha_f:.3g}, alpha_tau = {g.alpha_tau:.3g} violate Condition 2 at "
+                       + ", ".join(bad) + ": the paper's guarantee does not cover those columns.")
+    return out
+
+
+def adaptation_lines(comp) -> list[str]:
+    """lambda-hat at the end of the flights of each adaptive row: the share of axes at the cap."""
+    out = []
+    lab = _labels(comp)
+    for r in comp.grid.rows:
+        cs = [c for c in comp.cells if c["row"] == r.key and math.isfinite(c.get("lambda2_at_cap", math.nan))]
+        if not cs or r.controller != "amrise":
+            continue
+        l1 = float(np.mean([c["lambda1_at_cap"] for c in cs]))
+        l2 = float(np.mean([c["lambda2_at_cap"] for c in cs]))
+        out.append(f"{lab[r.key]}: at the end of its flights lambda-hat-1 is at its cap on {_pct(l1)} of the axes, "
+                   f"lambda-hat-2 on {_pct(l2)}.")
+    return out
 
 
 def findings(comp) -> list[str]:
-    from scenarios.compare import PAIRS
-    out = [s for a, b in PAIRS if (s := pair_summary(comp, a, b))]
+    from scenarios.compare import FAILURE_M, PAIRS
+    keys = {r.key for r in comp.grid.rows}
+    out = [s for a, b in PAIRS if {a, b} <= keys and (s := pair_summary(comp, a, b))]
     for a, b in (("px4_tuned", "mrise_tuned"), ("px4_tuned", "amrise_tuned"), ("se3i_tuned", "amrise_tuned"),
                  ("se3_tuned", "amrise_tuned"), ("px4", "px4_tuned"), ("indi_tuned", "se3i_tuned")):
         if s := row_ratio(comp, a, b):
             out.append(s)
-    diverged = sorted({c["row"] for c in comp.cells if c["diverged"]})
     lab = _labels(comp)
-    for k in diverged:
-        n = sum(c["diverged"] for c in comp.cells if c["row"] == k)
-        tot = sum(c["n"] for c in comp.cells if c["row"] == k)
-        out.append(f"{lab[k]}: {n} of {tot} flights diverged (counted, not averaged).")
+    for r in comp.grid.rows:
+        n = sum(c["failures"] for c in comp.cells if c["row"] == r.key)
+        if n:
+            tot = sum(c["n"] for c in comp.cells if c["row"] == r.key)
+            d = sum(c["diverged"] for c in comp.cells if c["row"] == r.key)
+            out.append(f"{lab[r.key]}: {n} of {tot} flights failed ({d} diverged, {n - d} above "
+                       f"{100 * FAILURE_M:g} cm RMS).")
+    out += adaptation_lines(comp) + condition2_lines(comp)
     return [f"- {s}" for s in out]
 
 
 def provenance_lines(comp) -> list[str]:
-    """The tuned gain files' provenance comments (budget, final objective, wall time)."""
+    """The tuned gain files' provenance comments (budget, objectives, gate, wall time)."""
     out = []
     for r in comp.grid.rows:
-        if r.tuned and Path(r.gains).is_file():
+        if r.tuned and not r.key.endswith("_atcap") and Path(r.gains).is_file():
             meta = dict(m.groups() for m in re.finditer(r"^# (\w+): (.*)$", Path(r.gains).read_text(), re.M))
-            out.append(f"| {r.label} | `{Path(r.gains).relative_to(ROOT) if Path(r.gains).is_relative_to(ROOT) else r.gains}` "
-                       f"| {meta.get('budget_trials', '?')} | {meta.get('feasible_trials', 'not recorded')} | {_cm(float(meta.get('start_objective_m', 'nan')))} | "
-                       f"{_cm(float(meta.get('final_objective_m', 'nan')))} | {meta.get('wall_s', '?')} |")
+            path = Path(r.gains).relative_to(ROOT) if Path(r.gains).is_relative_to(ROOT) else r.gains
+            out.append(f"| {r.label} | `{path}` | {meta.get('budget_trials', '?')} | "
+                       f"{meta.get('points_refused_by_the_gate', 'not recorded')} | "
+                       f"{_cm(float(meta.get('start_objective_m', 'nan')))} | "
+                       f"{_cm(float(meta.get('final_objective_m', 'nan')))} | "
+                       f"{_cm(float(meta.get('start_objective_10pct_m', 'nan')))} | "
+                       f"{_cm(float(meta.get('final_objective_10pct_m', 'nan')))} | "
+                       f"{meta.get('checked_lag_range_ms', '-')} | {meta.get('wall_s', '?')} |")
     if not out:
         return []
-    return ["| row | gain file | trials | feasible trials (flown) | start objective [cm] | tuned objective [cm] | "
-            "tuning wall [s] |", "|---|---|---|---|---|---|---|", *out]
+    return ["| row | gain file | trials flown | points refused by the gate | start objective [cm] | tuned objective "
+            "[cm] | start, +-10 % part [cm] | tuned, +-10 % part [cm] | lag range checked [ms] | tuning wall [s] |",
+            "|---|---|---|---|---|---|---|---|---|---|", *out]
+
+
+def _vehicles_text(g) -> str:
+    seeds = [f"{100 * lv:g} %: {g.seeds_at(lv)[0]}-{g.seeds_at(lv)[-1]}" for lv in g.levels]
+    return "; ".join(seeds)
 
 
 def markdown_body(comp, heading: str = "##") -> list[str]:
     from offboard.sim.protocol import get_protocol
-    from scenarios.compare import TRAJECTORY, isolation_rows
+    from scenarios.compare import FAILURE_M, TRAJECTORY, isolation_rows
     g = comp.grid
+    iso_keys = {r.key for r in isolation_rows()}
     main = [r.key for r in g.rows if not r.key.startswith("iso_")]
-    iso = [r.key for r in isolation_rows() if r.key in {x.key for x in g.rows}]
+    iso = [r.key for r in g.rows if r.key.startswith("iso_")]
     lines = [f"Command: `{comp.command}`; wall time {comp.wall_s:.0f} s{comp.meta.get('load', '')}.", "",
              f"Protocol **{g.protocol}** ({get_protocol(g.protocol).description}); trajectory `{TRAJECTORY}` "
-             f"for {g.duration_s:g} s after the take-off; {g.vehicles} evaluation vehicles per cell (seeds "
-             f"{g.seeds[0]}-{g.seeds[-1]}, the same vehicles in every row); the cell is the mean position RMS over "
-             f"{g.window_s[0]:g}-{g.window_s[1]:g} s of the flights that did not diverge, with its 95 % "
-             "t-interval in brackets [cm]; diverged flights are counted beside it.", ""]
+             f"for {g.duration_s:g} s after the take-off; {g.vehicles} evaluation vehicles per cell, independent "
+             f"draws at each level (seeds {_vehicles_text(g)}; the same vehicles in every row and disturbance "
+             f"setting of a level). A flight **failed** if it diverged or its position RMS over "
+             f"{g.window_s[0]:g}-{g.window_s[1]:g} s exceeds {100 * FAILURE_M:g} cm. Each cell: the median position "
+             "RMS over all its flights (failures counted as +inf) with its order-statistic 95 % interval [cm], "
+             "then the failures k/n with their Wilson 95 % interval. Means only where no flight failed (below).",
+             ""]
+    del iso_keys
     for s in g.settings:
         lines += [f"{heading} Position RMS [cm], {SETTING_TEXT[s]}", "", *cell_table(comp, main, s), ""]
+    lines += [f"{heading} Mean position RMS [cm] with 95 % t-interval, where no flight failed", ""]
+    for s in g.settings:
+        lines += [f"{SETTING_TEXT[s][0].upper()}{SETTING_TEXT[s][1:]}:", "", *mean_table(comp, main, s), ""]
     if iso:
         lines += [f"{heading} Adaptation isolated (shipped gains, lambda1(0) and alpha_F varied)", ""]
         for s in g.settings:
             lines += [f"{SETTING_TEXT[s][0].upper()}{SETTING_TEXT[s][1:]}:", "", *cell_table(comp, iso, s), ""]
     if comp.tests:
-        lines += [f"{heading} Paired t-tests, adaptive against frozen MRISE (same vehicles, same noise)", "",
-                  "Negative differences: adaptive better. One-sided p of H0 \"adaptive is not better\".", "",
+        lines += [f"{heading} Paired tests (same vehicles, same noise, every flight)", "",
+                  "McNemar (exact, two-sided) on the failures; Wilcoxon signed-rank (exact, failures +inf) on the RMS, "
+                  "one-sided p of \"A is smaller\". Negative differences: A better.", "",
                   *tests_table(comp), ""]
     prov = provenance_lines(comp)
     if prov:
@@ -152,47 +279,70 @@ def markdown_body(comp, heading: str = "##") -> list[str]:
 
 def readme_table(comp) -> list[str]:
     """The README's compact table: the main rows, 0.5 N step disturbance (or the first setting)."""
+    from scenarios.compare import FAILURE_M
     g = comp.grid
     s = "step" if "step" in g.settings else g.settings[0]
     main = [r.key for r in g.rows if not r.key.startswith("iso_")]
-    out = [f"Mean position RMS [cm] with 95 % t-interval, {SETTING_TEXT[s]}, protocol **{g.protocol}**, "
-           f"{g.vehicles} vehicles per cell (`{comp.command}`; every cell, setting and the paired tests in "
-           "[docs/paper-comparison.md](docs/paper-comparison.md)):", "", *cell_table(comp, main, s), ""]
+    out = [f"Median position RMS [cm] with its 95 % order-statistic interval, and the failed flights (diverged or "
+           f"above {100 * FAILURE_M:g} cm RMS) with their Wilson 95 % interval; {SETTING_TEXT[s]}, protocol "
+           f"**{g.protocol}**, {g.vehicles} independent vehicles per cell (`{comp.command}`; every cell, setting, "
+           "the means and the paired tests in [docs/paper-comparison.md](docs/paper-comparison.md)):", "",
+           *cell_table(comp, main, s), ""]
     return out + [line[2:] for line in findings(comp)[:2]] + [""]
 
 
 def figure(comp, path: Path) -> None:
+    """Medians with their order-statistic intervals on a log axis (bounds are measured RMS values, never <= 0),
+    a cell with failures marked (an open marker at the top with k/n; a cell whose median is a failure drawn only
+    as that mark); rows identical to an earlier one drawn once (their label names both)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     g = comp.grid
-    main = [r.key for r in g.rows if not r.key.startswith("iso_")]
+    same = identical_rows(comp)
+    lab = _labels(comp)
+    main = [r.key for r in g.rows if not r.key.startswith("iso_") and r.key not in same]
+    merged = {k: " = ".join([lab[k], *(lab[x] for x, y in same.items() if y == k)]) for k in main}
     get = {(c["row"], c["level"], c["setting"]): c for c in comp.cells}
-    fig, axes = plt.subplots(1, len(g.settings), figsize=(4.4 * len(g.settings), 3.8), squeeze=False, sharey=True)
+    fig, axes = plt.subplots(1, len(g.settings), figsize=(4.6 * len(g.settings), 4.2), squeeze=False, sharey=True)
     x = np.array([100 * lv for lv in g.levels])
     for ax, s in zip(axes[0], g.settings):
         for k, key in enumerate(main):
             cs = [get[(key, lv, s)] for lv in g.levels]
-            m = np.array([100 * c["mean_m"] for c in cs])
-            lo = np.array([100 * c["ci_low_m"] for c in cs])
-            hi = np.array([100 * c["ci_high_m"] for c in cs])
-            style = "-" if key.endswith("_tuned") else "--"
-            ax.errorbar(x + 0.3 * (k - len(main) / 2), m, yerr=[np.nan_to_num(m - lo), np.nan_to_num(hi - m)],
-                        fmt="o" + style, ms=3, capsize=2, label=_labels(comp)[key], color=f"C{k % 10}")
-            for xi, c in zip(x, cs):
-                if c["diverged"]:
-                    ax.annotate(f"{c['diverged']}/{c['n']} div.", (xi, 0.02), xycoords=("data", "axes fraction"),
-                                fontsize=6, color=f"C{k % 10}", rotation=90)
+            xs = x + 0.35 * (k - len(main) / 2)
+            med = np.array([100 * c["median_m"] for c in cs])
+            lo = np.array([100 * c["median_ci_low_m"] for c in cs])
+            hi = np.array([100 * c["median_ci_high_m"] for c in cs])
+            finite = np.isfinite(med)
+            lo = np.where(np.isfinite(lo), lo, med)
+            hi_f = np.where(np.isfinite(hi), hi, np.nan)
+            colour = f"C{k % 10}"
+            style = "-" if key.endswith("_tuned") or "_tuned_" in key else "--"
+            ax.plot(xs[finite], med[finite], "o" + style, ms=3, color=colour, label=merged[key])
+            for xi, m, l, h in zip(xs[finite], med[finite], lo[finite], hi_f[finite]):
+                ax.plot([xi, xi], [l, h if np.isfinite(h) else ax.get_ylim()[1] if False else l], color=colour,
+                        lw=0.8)
+                if np.isfinite(h):
+                    ax.plot([xi, xi], [l, h], color=colour, lw=0.8)
+                else:
+                    ax.annotate("", (xi, 1.0), xycoords=("data", "axes fraction"), xytext=(xi, m),
+                                textcoords="data", arrowprops=dict(arrowstyle="->", color=colour, lw=0.8))
+            for xi, c in zip(xs, cs):
+                if c["failures"]:
+                    ax.plot([xi], [0.97], marker="x", color=colour, transform=ax.get_xaxis_transform(), ms=5)
+                    ax.annotate(f"{c['failures']}/{c['n']}", (xi, 0.93), xycoords=("data", "axes fraction"),
+                                fontsize=6, color=colour, rotation=90, ha="center", va="top")
         ax.set_yscale("log")
         ax.set_title(SETTING_TEXT[s], fontsize=9)
         ax.set_xlabel("uncertainty [%]")
         ax.grid(alpha=0.3, which="both")
-    axes[0][0].set_ylabel("position RMS [cm]")
+    axes[0][0].set_ylabel("median position RMS [cm]")
     handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=7, frameon=False)
-    fig.suptitle(f"Mean position RMS {g.window_s[0]:g}-{g.window_s[1]:g} s with 95 % t-intervals, {g.vehicles} "
-                 f"vehicles per point, protocol {g.protocol} (solid: tuned, dashed: untuned)", fontsize=9)
-    fig.tight_layout(rect=(0, 0.16, 1, 1))
+    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=7, frameon=False)
+    fig.suptitle(f"Median position RMS {g.window_s[0]:g}-{g.window_s[1]:g} s with 95 % order-statistic intervals "
+                 f"(an arrow: the upper bound is a failure), {g.vehicles} vehicles per point, protocol {g.protocol}; "
+                 "x and k/n: failed flights (diverged or > 10 cm)", fontsize=8)
+    fig.tight_layout(rect=(0, 0.24, 1, 0.95))
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120)
     plt.close(fig)
