@@ -1,16 +1,22 @@
-"""Wall time of the whole fair comparison (issue 15): each controller's tuning run, then `scenarios compare`.
+"""Wall time of the whole fair comparison (issues 15, 25): each controller's tuning run, then `scenarios compare`.
 
-    .venv/bin/python bench/bench_compare.py [--budget 48] [--controllers amrise,mrise,px4,se3,se3i,indi] [--jobs 2]
+    .venv/bin/python bench/bench_compare.py [--budget N] [--controllers amrise,mrise,px4,se3,se3i,indi] [--jobs 2]
+    .venv/bin/python bench/bench_compare.py --install      # the regeneration: tuned files and docs written
     .venv/bin/python bench/bench_compare.py --quick        # one trial per controller and a one-cell comparison
 
-Tuning: `scenarios tune CONTROLLER --budget B --batch 8 --seed 0 --jobs 1` per controller (the documented
-command of docs/paper-comparison.md), one after the other, each writing into a temporary folder (the shipped
-tuned files are not touched). Comparison: `scenarios compare --jobs J` over every row (on the shipped tuned files,
-without --docs). Target (issue 15): the whole, tuning included, under 30 minutes on 2 cores (measured piecewise in
-docs/paper-comparison.md, "Wall times": about 17 minutes, loaded). `--quick` (budget 1, and a comparison of 2
-vehicles at 0 % without the disturbance, 6 s, no isolation rows) tries the script in under a minute. Each measurement is a whole CLI process (imports and numba
-cache loads included); the load average is printed with each line, since other work on a 2-core machine moves
-these numbers a lot: compare them only with a floor measured in the same run (/work/shared/bench/).
+Tuning: `scenarios tune CONTROLLER --batch 8 --seed 0 --jobs J` per controller (the documented command of
+docs/paper-comparison.md; the budget is the tuner's own, growing with the search dimension, unless --budget), one
+after the other on a local Dask cluster of J workers. Without --install each writes into a temporary folder (the
+shipped tuned files are not touched) and the comparison (`scenarios compare --jobs J`, every row, no --docs) runs
+on the shipped tuned files; with --install the tuned files go to offboard/controllers/gains/tuned/ and the comparison
+runs on
+them with --docs (docs/paper-comparison.md, the README's table and the figure regenerated): one invocation is the
+whole regeneration. Target (issues 15, 25): the whole, tuning included, under 30 minutes on 2 cores. `--quick`
+(budget 1, and a comparison of 2 vehicles at 0 % without the disturbance, 6 s, no isolation rows) tries the
+script in about a minute. Each measurement is a whole CLI process (imports and numba cache loads included); the
+load average is printed with each line, since other work on a 2-core machine moves these numbers a lot: compare
+them only with a floor measured in the same run (/work/shared/bench/). Each tuner's last lines (its objectives,
+its stability check) are printed under its time.
 """
 from __future__ import annotations
 
@@ -31,13 +37,16 @@ TARGET_S = 30 * 60.0
 QUICK_COMPARE = ["--levels", "0", "--settings", "off", "--vehicles", "2", "--duration", "6", "--no-isolation"]
 
 
-def _timed(label: str, args: list[str]) -> float:
+def _timed(label: str, args: list[str], tail: int = 0) -> float:
     load = os.getloadavg()[0]
     t0 = time.perf_counter()
-    res = subprocess.run([sys.executable, "-m", "scenarios.cli", *args], cwd=REPO, capture_output=True, text=True)
+    res = subprocess.run([sys.executable, "-m", "scenarios.cli", *args], cwd=REPO, capture_output=True, text=True,
+                         env={**os.environ, "PYTHONPATH": str(REPO)})
     wall = time.perf_counter() - t0
     print(f"{label:<48} {wall:8.1f} s  (exit {res.returncode}; load {load:.1f} before, "
           f"{os.getloadavg()[0]:.1f} after)", flush=True)
+    for line in res.stdout.strip().splitlines()[-tail:] if tail else []:
+        print(f"    {line}", flush=True)
     if res.returncode != 0:
         print(res.stderr.strip().splitlines()[-1] if res.stderr.strip() else "(no stderr)", flush=True)
     return wall
@@ -45,29 +54,39 @@ def _timed(label: str, args: list[str]) -> float:
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--budget", type=int, default=48, help="tuning trials per controller (default 48)")
+    p.add_argument("--budget", type=int, default=None,
+                   help="tuning trials per controller (default: the tuner's, growing with the dimension)")
     p.add_argument("--controllers", default=",".join(CONTROLLERS), help="controllers to tune (comma-separated)")
     p.add_argument("--jobs", type=int, default=2, help="workers of the comparison (default 2)")
     p.add_argument("--quick", action="store_true", help="budget 1 and a one-cell comparison: a try in minutes")
     p.add_argument("--no-compare", action="store_true", help="time the tuning runs only")
+    p.add_argument("--install", action="store_true",
+                   help="write the tuned files into offboard/controllers/gains/tuned/ and regenerate the docs "
+                        "(compare --docs)")
     args = p.parse_args()
     budget = 1 if args.quick else args.budget
     controllers = [c for c in args.controllers.split(",") if c]
     unknown = sorted(set(controllers) - set(CONTROLLERS))
-    if unknown or budget < 1 or args.jobs < 1:
+    if unknown or (budget is not None and budget < 1) or args.jobs < 1:
         p.error(f"--controllers: unknown {', '.join(unknown)}" if unknown else "--budget and --jobs: must be >= 1")
-    print(f"bench_compare: {os.cpu_count()} cores, tuning budget {budget}{' (quick)' if args.quick else ''}",
-          flush=True)
+    if args.install and args.quick:
+        p.error("--install and --quick: a quick run would install one-trial gains")
+    print(f"bench_compare: {os.cpu_count()} cores, tuning budget {budget or 'the tuner default'}"
+          f"{' (quick)' if args.quick else ''}{', installing' if args.install else ''}", flush=True)
     total = 0.0
+    tuned_dir = REPO / "offboard" / "controllers" / "gains" / "tuned"
     with tempfile.TemporaryDirectory() as tmp:
         for c in controllers:
-            total += _timed(f"tune {c} (budget {budget}, batch 8, jobs 1)",
-                            ["tune", c, "--budget", str(budget), "--batch", "8", "--seed", "0", "--jobs", "1",
-                             "--out", str(Path(tmp) / f"{c}.toml")])
+            out = tuned_dir / f"{c}.toml" if args.install else Path(tmp) / f"{c}.toml"
+            total += _timed(f"tune {c} (budget {budget or 'default'}, batch 8, jobs {args.jobs})",
+                            ["tune", c, *(["--budget", str(budget)] if budget else []), "--batch", "8", "--seed", "0",
+                             "--jobs", str(args.jobs), "--no-dashboard", "--out", str(out)], tail=2)
         if not args.no_compare:
-            total += _timed(f"compare (jobs {args.jobs}{', quick grid' if args.quick else ''})",
-                            ["compare", "--jobs", str(args.jobs), "--no-dashboard", "--out", str(Path(tmp) / "cmp"),
-                             *(QUICK_COMPARE if args.quick else [])])
+            total += _timed(f"compare (jobs {args.jobs}{', quick grid' if args.quick else ''}"
+                            f"{', --docs' if args.install else ''})",
+                            ["compare", "--jobs", str(args.jobs), "--no-dashboard",
+                             "--out", str(REPO / "runs" / "bench_compare" if args.install else Path(tmp) / "cmp"),
+                             *(["--docs"] if args.install else []), *(QUICK_COMPARE if args.quick else [])], tail=1)
     verdict = "" if args.quick or args.no_compare else (
         f"; target {TARGET_S:.0f} s: {'met' if total < TARGET_S else 'NOT met'} ({total / TARGET_S:.2f} of it)")
     print(f"{'total':<48} {total:8.1f} s{verdict}", flush=True)

@@ -1,166 +1,153 @@
-"""The (adaptive) MRISE search space of `scenarios tune`, feasible by construction (issue 15).
+"""The (adaptive) MRISE search space of `scenarios tune` and its gate: the full closed loop over the motor-lag
+range of the vehicles flown (issue 25; `offboard.analysis.loop_stability`).
 
-Drawn uniformly in a box, almost no MRISE gain set passes the controller's own conditions (1 feasible trial of 48),
-so the sampler draws one fraction u in [0, 1] per gain instead, and `gains_from_fractions` maps them to gains in a
-fixed order (ORDER), each inside the interval its conditions allow given the gains drawn before it, intersected
-with the documented box (BOX). The intervals come from the checks themselves (`offboard.controllers.gain_checks`: the stable
-range of the lag-limited loops, the Routh bound, Condition 2's delta, the lambda cap), with the setting the tuner
-gates with (CHECKS); `scenarios.tune.feasible_overrides` stays the final gate.
+The space is a box of the gains themselves (BOX; rates and tanh slopes on a log scale, LOG), with alpha_F and
+alpha_tau starting at Condition 2's delta at CONDITION2_LEVEL, and lambda1(0), lambda2(0) drawn last as fractions
+of the gain set's projection caps (`lambda_caps`: the largest lambda-hat keeping the small-signal loop stable at
+every lag). A point of the box is flown only if the gate passes (`gate`): Condition 2 at CONDITION2_LEVEL, and the
+full loop linearised about hover stable at LAG_POINTS motor lags over the range of CHECK_LEVEL (10.8-37.1 ms on
+os4) at the protocol's sensor delay, in both regimes of the tanh terms (linear part; small signal at lambda(0)),
+with caps above zero. The old per-loop intervals (the lag-limited loops of offboard.controllers.gain_checks, each
+loop alone) refused k1 >= 8, which the full loop calls stable, and ignored the delay and the lag range; they are
+gone.
 
-Position loop, with a = alpha1 + 1 and (lo, hi) the lag-limited stable range of a for (k1, k2). About hover the
-loop gain is a + kappa1 (alpha_F g + lambda1) (`lambda_max_lag_limited`), and it must stay below hi:
-  k1         the box
-  k2         the box, up to the largest k2 whose stable range leaves room R for the smallest tanh term (bisected)
-  alpha1     a in [max(lo, Routh bound, 1 + box low), min(hi - R, 1 + box high)],  R = kappa1_low (delta_1 g + L)
-  kappa1     log, [box low, min(box high, H / (delta_1 g + L))],  H = hi - a (the headroom left)
-  alpha_f    [delta_1, min(box high, (H / kappa1 - L) / g)]: Condition 2 below, the headroom above
-  lambda1_0  [0, the gain set's lag-limited cap, rounded down as feasible_overrides rounds it] (drawn last)
-with L = LAMBDA_ROOM, the least lambda cap left. Attitude loop, the same with k3, k4, alpha2, kappa2 (R = kappa2_low
-L: about hover tau_Omega = 0, so alpha_tau is not in the loop gain), alpha_tau in [delta_2, box high] and lambda2_0.
-A fraction maps linearly onto its interval (kappa: logarithmically), the gain rounded to 12 significant digits;
-`fractions_from_gains` is the inverse (the tuner's start point). beta1, beta2 (amrise) have no stability
-condition: they stay plain box parameters of scenarios.tune.
+The gate is cheap (a linearisation is one batch of one control period: about 20 ms for the check, 0.3 s with the
+caps), so the tuner asks again instead of flying a point that fails it (scenarios.tune).
 """
 from __future__ import annotations
 
 import math
-from functools import lru_cache
 
 import numpy as np
 
-BOX = {"k1": (1.0, 10.0), "k2": (0.5, 10.0), "alpha1": (0.0, 20.0), "alpha_f": (0.0, 1.0), "kappa1": (0.5, 20.0),
-       "lambda1_0": (0.0, 5.0), "k3": (2.0, 30.0), "k4": (2.0, 30.0), "alpha2": (0.0, 100.0),
-       "alpha_tau": (0.0, 1.0), "kappa2": (1.0, 60.0), "lambda2_0": (0.0, 5.0)}
-ORDER = ("k1", "k2", "alpha1", "kappa1", "alpha_f", "k3", "k4", "alpha2", "alpha_tau", "kappa2", "lambda1_0",
-         "lambda2_0")
-POSITION = frozenset({"k1", "k2", "alpha1", "kappa1", "alpha_f", "lambda1_0"})
-LOG = frozenset({"kappa1", "kappa2"})
-# The tuner's gate (feasible_overrides): Condition 2 at +-10 %, a 5 ms gyro filter and half a 2 ms control period.
-CHECKS = {"uncertainty": 0.1, "omega_dot_tau_s": 0.005, "delay_s": 0.001}
-LAMBDA_ROOM = 0.05            # the least lambda cap [m/s^3], [rad/s^3] a draw leaves (the cap must stay > 0)
-_K_BISECTIONS = 12            # k2 (k4) at its largest usable value to 2e-4 of the box
-_COARSE = np.logspace(-2, 4, 151)   # alpha + 1 grid of that bisection (a subset is conservative: see there)
+BOX = {"k1": (1.0, 12.0), "k2": (0.5, 10.0), "alpha1": (0.0, 20.0), "alpha_f": (0.0, 1.0), "kappa1": (0.2, 20.0),
+       "k3": (1.0, 30.0), "k4": (1.0, 30.0), "alpha2": (0.0, 100.0), "alpha_tau": (0.0, 1.0), "kappa2": (1.0, 60.0)}
+LOG = frozenset({"k1", "k2", "kappa1", "k3", "k4", "kappa2"})
+FRACTIONS = ("lambda1_frac", "lambda2_frac")   # lambda(0) / cap, in [0, 1]
+ORDER = (*BOX, *FRACTIONS)
+CONDITION2_LEVEL = 0.1    # Condition 2 (gaincon3) is required at +-10 %; where it fails at 20-30 % is reported
+CHECK_LEVEL = 0.3         # the lag range checked: the largest uncertainty the comparison flies
 
 
-def gains_from_fractions(fractions: dict[str, float], base, nominal) -> dict[str, float]:
-    """The gains (make_controller overrides) of `fractions` (ORDER -> [0, 1]; values outside are clipped), on the
-    base gain set `base` (AmriseGains: its command filter) and the vehicle `nominal` (its motor lag)."""
-    out: dict[str, float] = {}
-    for name in ORDER:
-        lo, hi = _interval(name, out, base, nominal)
-        u = min(max(float(fractions[name]), 0.0), 1.0)
-        x = lo * (hi / lo) ** u if name in LOG else lo + u * (hi - lo)
-        # 12 digits, so that the start point maps back to its gains exactly; kept inside the interval's ends
-        out[name] = min(max(float(f"{x:.12g}"), lo), hi)
+def box_low(name: str) -> float:
+    """The box's low end, Condition 2's delta for alpha_F and alpha_tau."""
+    from offboard.controllers.gain_checks import uncertainty_bounds
+    d1, d2 = uncertainty_bounds(CONDITION2_LEVEL)
+    lo = BOX[name][0]
+    return {"alpha_f": max(lo, d1), "alpha_tau": max(lo, d2)}.get(name, lo)
+
+
+def floor_cap(cap: float) -> float:
+    """A cap as written into the gain file: rounded down to 3 significant digits (so the file's cap is stable)."""
+    if not math.isfinite(cap) or cap <= 0:
+        return cap
+    scale = 10.0 ** (math.floor(math.log10(cap)) - 2)
+    return math.floor(cap / scale) * scale
+
+
+def caps(gains, nominal, sensors) -> tuple[float, float]:
+    from offboard.analysis.loop_stability import lambda_caps
+    c1, c2 = lambda_caps(gains, nominal, level=CHECK_LEVEL, sensors=sensors)
+    return floor_cap(c1), floor_cap(c2)
+
+
+def check(gains, nominal, sensors):
+    from offboard.analysis.loop_stability import check_loop
+    return check_loop(gains, nominal, level=CHECK_LEVEL, sensors=sensors)
+
+
+def gate(gains, nominal, sensors, *, with_caps: bool = True):
+    """(ok, reason, (cap1, cap2)): Condition 2 at CONDITION2_LEVEL, the full-loop check, caps > 0 and lambda(0)
+    under them. `gains` has its lambda(0); with_caps False trusts the gain set's own lambda_max (a file written
+    by the tuner) and checks the small-signal loop at the caps instead of bisecting them again."""
+    from offboard.controllers.gain_checks import check_gains, violations
+    bad = [f for f in violations(check_gains(gains, nominal, uncertainty=CONDITION2_LEVEL))
+           if f.name.startswith("condition2")]
+    if bad:
+        return False, bad[0].message, (math.nan, math.nan)
+    res = check(gains, nominal, sensors)
+    if not res.ok:
+        return False, res.message(), (math.nan, math.nan)
+    if with_caps:
+        c1, c2 = caps(gains, nominal, sensors)
+    else:
+        c1, c2 = gains.lambda1_max, gains.lambda2_max
+    if not (c1 > 0 and c2 > 0):
+        return False, f"no lambda-hat keeps the small-signal loop stable (caps {c1:.3g}, {c2:.3g})", (c1, c2)
+    if max(gains.lambda1_0) > c1 or max(gains.lambda2_0) > c2:
+        return False, f"lambda(0) above its cap ({c1:.3g}, {c2:.3g})", (c1, c2)
+    if not with_caps:      # the given caps must keep the small-signal loop stable
+        at_caps = gains.with_overrides(lambda1_max=math.inf, lambda2_max=math.inf).with_overrides(
+            lambda1_0=c1, lambda2_0=c2)
+        res_caps = check(at_caps, nominal, sensors)
+        if not res_caps.ok:
+            return False, "at the caps: " + res_caps.message(), (c1, c2)
+    return True, res.message(), (c1, c2)
+
+
+def gains_from_point(values: dict, base, nominal, sensors) -> dict | None:
+    """The make_controller overrides of a point (BOX gains and FRACTIONS), lambda_max set to the caps; None if the
+    caps are not positive (no lambda(0) is feasible)."""
+    plain = {k: float(values[k]) for k in BOX if k in values}
+    extra = {k: v for k, v in values.items() if k not in BOX and k not in FRACTIONS}
+    g = base.with_overrides(**plain, lambda1_max=math.inf, lambda2_max=math.inf, lambda1_0=0.0, lambda2_0=0.0,
+                            lambda1_min=0.0, lambda2_min=0.0)
+    c1, c2 = caps(g, nominal, sensors)
+    if not (c1 > 0 and c2 > 0):
+        return None
+    lam1 = float(f"{min(max(values['lambda1_frac'], 0.0), 1.0) * c1:.6g}")
+    lam2 = float(f"{min(max(values['lambda2_frac'], 0.0), 1.0) * c2:.6g}")
+    return {**plain, **extra, "lambda1_0": min(lam1, c1), "lambda2_0": min(lam2, c2), "lambda1_max": c1,
+            "lambda2_max": c2, "lambda1_min": 0.0, "lambda2_min": 0.0}
+
+
+def point_from_gains(g, nominal, sensors) -> dict:
+    """The point of a gain set (AmriseGains): its BOX gains clipped to the box, its lambda(0) over the caps."""
+    out = {k: min(max(float(getattr(g, k)), box_low(k)), BOX[k][1]) for k in BOX}
+    base = g.with_overrides(**out, lambda1_max=math.inf, lambda2_max=math.inf, lambda1_0=0.0, lambda2_0=0.0,
+                            lambda1_min=0.0, lambda2_min=0.0)
+    c1, c2 = caps(base, nominal, sensors)
+    out["lambda1_frac"] = min(1.0, max(g.lambda1_0) / c1) if c1 > 0 else 0.0
+    out["lambda2_frac"] = min(1.0, max(g.lambda2_0) / c2) if c2 > 0 else 0.0
     return out
 
 
-def fractions_from_gains(gains: dict[str, float], base, nominal) -> dict[str, float]:
-    """The inverse of gains_from_fractions: each gain's place in its interval, clipped to [0, 1]."""
-    out: dict[str, float] = {}
-    for name in ORDER:
-        lo, hi = _interval(name, gains, base, nominal)
-        x = gains[name]
-        if hi <= lo:
-            u = 0.0
-        elif name in LOG:
-            u = math.log(x / lo) / math.log(hi / lo)
-        else:
-            u = (x - lo) / (hi - lo)
-        out[name] = float(min(max(u, 0.0), 1.0))
-    return out
+REPAIR_MARGIN = 0.5       # [1/s]: a repaired start's largest pole real part is at most -REPAIR_MARGIN
 
 
-def _interval(name: str, drawn: dict[str, float], base, nominal) -> tuple[float, float]:
-    """The interval of gain `name` given the gains before it in ORDER (`drawn`; later entries are not read)."""
-    from offboard.controllers.gain_checks import lambda_max_lag_limited, uncertainty_bounds
-    g_acc = nominal.gravity_m_s2
-    d1, d2 = uncertainty_bounds(CHECKS["uncertainty"])
-    box_lo, box_hi = BOX[name]
-    if name in ("k1", "k3"):
-        return box_lo, box_hi
-    if name == "alpha_tau":
-        return max(box_lo, d2), box_hi
-    if name in ("k2", "k4"):
-        return box_lo, _largest_usable_k(name, drawn, base, nominal)
-    if name in ("alpha1", "alpha2"):
-        a_lo, a_hi = _alpha_span(name, drawn, base, nominal)
-        return a_lo - 1.0, a_hi - 1.0
-    position = name in POSITION
-    if name in ("kappa1", "kappa2", "alpha_f"):
-        head = _range(name, drawn, base, nominal)[1] - drawn["alpha1" if position else "alpha2"] - 1.0
-        if name == "kappa1":
-            return box_lo, min(box_hi, head / (d1 * g_acc + LAMBDA_ROOM))
-        if name == "kappa2":
-            return box_lo, min(box_hi, head / LAMBDA_ROOM)
-        return d1, max(d1, min(box_hi, (head / drawn["kappa1"] - LAMBDA_ROOM) / g_acc))   # max: rounding at the top
-    # lambda1_0, lambda2_0 (drawn last): up to the gain set's cap, rounded down as feasible_overrides rounds it
-    g = base.with_overrides(**{k: v for k, v in drawn.items() if k in ORDER[:-2]}, lambda1_max=math.inf,
-                            lambda2_max=math.inf)
-    cap = lambda_max_lag_limited(g, nominal, omega_dot_tau_s=CHECKS["omega_dot_tau_s"],
-                                 delay_s=CHECKS["delay_s"])[0 if position else 1]
-    return box_lo, min(box_hi, math.floor(cap * 100) / 100)
+def margin(values: dict, base, nominal, sensors) -> float:
+    """The gate's margin of a point without its lambda(0): the largest pole real part [1/s] over the lags of both
+    regimes (linear part; small signal at lambda-hat = 0, the alpha_F term alone); > 0 fails the gate."""
+    from offboard.analysis.loop_stability import LINEAR, lag_grid_s, worst_real
+    plain = {k: float(values[k]) for k in BOX if k in values}
+    g = base.with_overrides(**plain, lambda1_max=math.inf, lambda2_max=math.inf, lambda1_0=0.0, lambda2_0=0.0,
+                            lambda1_min=0.0, lambda2_min=0.0)
+    lags = lag_grid_s(nominal, CHECK_LEVEL)
+    return float(max(np.max(worst_real(g, nominal, lags, sensors)),
+                     np.max(worst_real(g.with_overrides(**LINEAR), nominal, lags, sensors))))
 
 
-def _range(name: str, drawn: dict[str, float], base, nominal, *, k: float | None = None,
-           coarse: bool = False) -> tuple[float, float]:
-    """The lag-limited stable range of alpha + 1 of the loop `name` belongs to (k2 or k4 replaced by `k`)."""
-    position = name in POSITION
-    ka = drawn["k1" if position else "k3"]
-    kb = drawn["k2" if position else "k4"] if k is None else k
-    filt = (base.omega_n_rad_s, base.zeta) if position else (CHECKS["omega_dot_tau_s"], CHECKS["delay_s"])
-    return _cached_range(position, float(ka), float(kb), *map(float, filt), nominal.motor_time_constant_s, coarse)
-
-
-@lru_cache(maxsize=4096)
-def _cached_range(position: bool, ka: float, kb: float, f1: float, f2: float, tau_m: float,
-                  coarse: bool) -> tuple[float, float]:
-    """gain_checks.stable_range of the position (f1, f2 = command filter omega_n, zeta) or attitude loop (f1, f2 =
-    gyro filter, delay); coarse: on _COARSE, not bisected. Cached: a draw asks for the same range several times."""
-    from types import SimpleNamespace
-
-    from offboard.controllers.gain_checks import attitude_loop, position_loop, stable_range
-    vehicle = SimpleNamespace(motor_time_constant_s=tau_m)
-    loop = (position_loop(SimpleNamespace(omega_n_rad_s=f1, zeta=f2), vehicle) if position
-            else attitude_loop(vehicle, f1, f2))
-    return stable_range(ka, kb, *loop, **({"bisect": False, "grid": _COARSE} if coarse else {}))
-
-
-def _alpha_span(name: str, drawn: dict[str, float], base, nominal, *, k: float | None = None,
-                coarse: bool = False) -> tuple[float, float]:
-    """[lowest, highest] alpha + 1 a draw may take: stable, above the Routh bound and the box's low end, leaving
-    the room R for the tanh term below the top of the stable range, inside the box."""
-    from offboard.controllers.gain_checks import routh_min, uncertainty_bounds
-    position = name in POSITION
-    ka = drawn["k1" if position else "k3"]
-    kb = drawn["k2" if position else "k4"] if k is None else k
-    lo, hi = _range(name, drawn, base, nominal, k=k, coarse=coarse)
-    if math.isnan(lo):
-        return math.nan, math.nan
-    box_lo, box_hi = BOX["alpha1" if position else "alpha2"]
-    room = BOX["kappa1"][0] * (uncertainty_bounds(CHECKS["uncertainty"])[0] * nominal.gravity_m_s2
-                               + LAMBDA_ROOM) if position else BOX["kappa2"][0] * LAMBDA_ROOM
-    routh = routh_min(ka, kb) * (1.0 + 1e-9)          # strictly above it
-    return max(lo, routh, 1.0 + box_lo), min(hi - room, 1.0 + box_hi)
-
-
-def _largest_usable_k(name: str, drawn: dict[str, float], base, nominal) -> float:
-    """The largest k2 (k4) in the box for which alpha1 (alpha2) has a non-empty span, bisected with the stable
-    range on _COARSE (whose stable points lie inside the bisected range, so a k usable there is usable). The span
-    shrinks as the k grows (a larger k k' / (k + k') needs more loop gain, the lag caps it); the box's low end if
-    even that has none (the gate then refuses the draw)."""
-    box_lo, box_hi = BOX[name]
-    alpha = "alpha1" if name == "k2" else "alpha2"
-
-    def usable(k: float) -> bool:
-        lo, hi = _alpha_span(alpha, drawn, base, nominal, k=k, coarse=True)
-        return lo < hi
-    if usable(box_hi):
-        return box_hi
-    if not usable(box_lo):
-        return box_lo
-    good, bad = box_lo, box_hi
-    for _ in range(_K_BISECTIONS):
-        mid = 0.5 * (good + bad)
-        good, bad = (mid, bad) if usable(mid) else (good, mid)
-    return good
+def repair(point: dict, space, base, nominal, sensors, *, step: float = 0.1, min_step: float = 0.0125,
+           max_evals: int = 2000) -> tuple[dict, float, int]:
+    """A start that fails the gate moved into it: a compass search on `margin` over the BOX coordinates of
+    `space` (scenarios.tune.Param, unit coordinates), no flight, until the margin is below -REPAIR_MARGIN.
+    Returns (point, margin, evaluations)."""
+    from scenarios.tune import unit_of, value_of
+    params = [p for p in space if p.name in BOX]
+    best, m = dict(point), margin(point, base, nominal, sensors)
+    evals = 1
+    while m > -REPAIR_MARGIN and step >= min_step and evals < max_evals:
+        moved = False
+        for p in params:
+            for sign in (1.0, -1.0):
+                x = value_of(p, unit_of(p, best[p.name]) + sign * step)
+                if x == best[p.name]:
+                    continue
+                cand = {**best, p.name: x}
+                mc = margin(cand, base, nominal, sensors)
+                evals += 1
+                if mc < m:
+                    best, m, moved = cand, mc, True
+        if not moved:
+            step /= 2.0
+    return best, m, evals

@@ -1,20 +1,32 @@
-"""`scenarios tune CONTROLLER`: one tuner, one budget, one objective for every controller (issue 15).
+"""`scenarios tune CONTROLLER`: one tuner, one procedure, one objective for every controller (issues 15, 25).
 
-Objective (lower is better, metres): over a training set of uncertain vehicles, each flown on the helix and on a
-figure-eight (both from `offboard.trajectories`, the helix lifted 2 m so that it can start from the ground) under a
-named protocol (`offboard.sim.protocol`, default "realistic") with the paper's 0.5 N sinusoid from 10 s of trajectory
-time, the mean over every flight of its position RMS over 5-15 s, a diverged flight counted as DIVERGED_M, plus
-SATURATION_M_PER_S per second the mixer saturated. A gain set that fails the controller's own stability
-conditions is not flown and scores INFEASIBLE_M (the trial still uses its share of the budget).
+Objective (lower is better, metres): over a training set of uncertain vehicles (TRAIN_VEHICLES), each flown on the
+helix and on a figure-eight (both from `offboard.trajectories`, the helix lifted 2 m so that it can start from the
+ground) under a named protocol (`offboard.sim.protocol`, default "realistic") with the paper's 0.5 N sinusoid from 10 s
+of trajectory time, the mean over every flight of its position RMS over 5-15 s, a diverged flight counted as
+DIVERGED_M, plus SATURATION_M_PER_S per second the mixer saturated. The training set spans what the comparison
+reports (issue 25 item 3): the 8 vehicles at +-10 % of issue 15 (TRAIN_SEEDS) and, among the 40 draws
+TRAIN_SEEDS_30 at +-30 %, the 4 with the shortest and the longest motor lag of those with thrust to spare (the lag
+extremes). The part of the objective over the +-10 % vehicles alone is issue 15's objective ("objective_10pct"),
+reported beside it. Not trained on: the 30 % vehicles that hover at 93 % of their top motor speed (thrust / weight
+1.15); with 2 of them in the training set every MRISE trial but a few lost one (1 m each), and the tuner traded
+the rest for them (tuned MRISE 6.0 cm on the +-10 % vehicles instead of 1.8; docs/paper-comparison.md).
 
-Search: optuna's TPE sampler (seeded, multivariate), `budget` trials asked in batches of `batch` and told back,
-each trial one batch of flights (the training vehicles x the two trajectories, every vehicle of a trajectory in
-one `offboard.sim.simulate` batch). The first trial is the controller's shipped (or given) starting gains, so the
-result is never worse than the start on the training set. Each controller searches only its documented ranges
-(SPACES, with their sources); the MRISE variants draw each constrained gain as a fraction of the interval their
-own stability conditions leave it (scenarios.mrise_space), since a box of their gains is almost all infeasible,
-and `space_overrides` maps a point of the space to gains. Training seeds (TRAIN_SEEDS) are disjoint from the comparison's evaluation seeds
-(1-999 by convention: the sweeps use seeds from 1).
+Procedure (PROCEDURE; the same for every controller, written into the gain file's provenance):
+1. the budget is counted in flown trials and grows with the search dimension d: budget_for(d) = BUDGET_BASE +
+   BUDGET_PER_DIM d unless given;
+2. the start (the controller's shipped gains) is flown first (trial 0, whatever the gate says: the reference);
+   then its 2 d coordinate neighbours (each coordinate moved by NEIGHBOUR_STEP of its range, log scale where the
+   range is), then optuna's TPE sampler (seeded, multivariate) up to TPE_SHARE of the budget;
+3. a second stage, a compass search from the best point so far: every coordinate +-step (starting at
+   COMPASS_STEP of its range), moving to the best improvement, halving the step when none improves;
+4. every point passes the controller's gate before it is flown (MRISE variants: Condition 2 at +-10 % and the full
+   loop over the motor-lag range of +-30 % at the protocol's delay, scenarios.mrise_space; SE(3)+I its Routh
+   bounds; PX4 its parameter ranges). A point that fails is told INFEASIBLE_M and not flown: it costs no budget
+   (at most MAX_ASKS_PER_TRIAL asks per flown trial). The best trial is the best that passed the gate.
+
+Each controller searches only its documented ranges (SPACES, with their sources). Training seeds are disjoint from
+the comparison's evaluation seeds (scenarios.compare: level k's seeds k * 100000 + 1..999).
 
 The seam for parallel execution: `evaluate_many(fn, tasks)` maps the plain, picklable function `evaluate(task)`
 over a list of `Task`s and returns the results in order. It runs them serially here; a Dask engine plugs in by
@@ -28,6 +40,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -35,25 +48,53 @@ import numpy as np
 from offboard.controllers.registry import TuningParam
 from scenarios import mrise_space
 
-TRAIN_SEEDS = tuple(range(1001, 1009))    # 8 training vehicles, disjoint from evaluation seeds (< 1000)
+TRAIN_SEEDS = tuple(range(1001, 1009))    # 8 training vehicles at +-10 %, disjoint from evaluation seeds
 TRAIN_LEVEL = 0.10                        # +-10 % uniform on every parameter (the paper's level)
+TRAIN_LEVEL_WIDE = 0.30                   # the largest level the comparison reports
+TRAIN_SEEDS_30 = tuple(range(3001, 3041))  # the draws the lag extremes at +-30 % are picked from
+TRAIN_EXTREMES = 2                        # that many with the shortest and as many with the longest lag
+TRAIN_HOVER_SPEED_MAX = 0.8               # of the top motor speed, for those (thrust / weight >= 1.56)
 TRAJECTORIES = ("helix:z=2", "figure8")
 DURATION_S = 15.0                         # trajectory time per flight [s]
 WINDOW_S = (5.0, 15.0)                    # RMS window, trajectory time [s]
 DISTURBANCE_N, DISTURBANCE_T0_S = 0.5, 10.0
 DIVERGED_M = 1.0                          # a diverged flight's RMS in the objective [m]
 SATURATION_M_PER_S = 0.01                 # objective per second saturated [m/s]
-INFEASIBLE_M = 2.0                        # objective of gains that fail the controller's stability conditions
+INFEASIBLE_M = 2.0                        # objective told for gains that fail the controller's gate (not flown)
+BUDGET_BASE, BUDGET_PER_DIM = 20, 11      # flown trials: BUDGET_BASE + BUDGET_PER_DIM x dimension
+NEIGHBOUR_STEP = 0.15                     # the start's coordinate neighbours, a fraction of each coordinate's range
+TPE_SHARE = 0.6                           # of the budget flown by the seeded TPE stage; the rest: compass search
+COMPASS_STEP, COMPASS_MIN_STEP = 0.1, 0.01
+MAX_ASKS_PER_TRIAL = 40                   # points that fail the gate, at most, per flown trial
+PROCEDURE = (f"start, its 2d coordinate neighbours (+-{NEIGHBOUR_STEP:g} of each range), TPE(multivariate) to "
+             f"{TPE_SHARE:g} of the budget, then compass search from the best (step {COMPASS_STEP:g} of each range, "
+             f"halved when no move improves, down to {COMPASS_MIN_STEP:g}); budget {BUDGET_BASE} + {BUDGET_PER_DIM} "
+             "d flown trials; points failing the gate not flown")
 
 
 class TuneError(ValueError):
     """A tuner argument is wrong (one line)."""
 
 
-# One dimension of a space: a make_controller override name, its range, log-uniform or not, and `fraction`: the
-# value is a fraction of the gain's stable interval (scenarios.mrise_space). The registry's public type, which a
-# plugin's factory declares its space with (docs/controllers.md).
+# One dimension of a space: a make_controller override name, its range, log-uniform or not. The registry's public
+# type, which a plugin's factory declares its space with (docs/controllers.md); its `fraction` flag is not used
+# here (the MRISE fractions are named in scenarios.mrise_space.FRACTIONS).
 Param = TuningParam
+
+
+def unit_of(p: Param, x: float) -> float:
+    """x as a coordinate in [0, 1] of p's range (log scale where p.log)."""
+    if p.high <= p.low:
+        return 0.0
+    u = math.log(x / p.low) / math.log(p.high / p.low) if p.log else (x - p.low) / (p.high - p.low)
+    return min(max(u, 0.0), 1.0)
+
+
+def value_of(p: Param, u: float) -> float:
+    """The value at coordinate u of p's range (12 significant digits, inside the range)."""
+    u = min(max(u, 0.0), 1.0)
+    x = p.low * (p.high / p.low) ** u if p.log else p.low + u * (p.high - p.low)
+    return min(max(float(f"{x:.12g}"), p.low), p.high)
 
 
 class _Spaces(dict):
@@ -101,18 +142,47 @@ _PX4 = (Param("position__mpc_xy_p", 0.0, 2.0), Param("position__mpc_z_p", 0.1, 1
         Param("rate__mc_rollrate_d", 0.0, 0.01))
 _PX4_TIED = {"attitude__mc_roll_p": "attitude__mc_pitch_p", "rate__mc_rollrate_p": "rate__mc_pitchrate_p",
              "rate__mc_rollrate_i": "rate__mc_pitchrate_i", "rate__mc_rollrate_d": "rate__mc_pitchrate_d"}
-# MRISE: every constrained gain as a fraction of the interval its own stability conditions (offboard.controllers.gain_checks)
-# leave it given the gains before it, inside a box of positive gains around the shipped ones (a decade either way
-# where it is a rate): scenarios.mrise_space, feasible by construction; feasible_overrides still gates every trial.
-_MRISE = tuple(Param(name, 0.0, 1.0, fraction=True) for name in mrise_space.ORDER)
+# MRISE: a box of the gains (a decade either way of the shipped ones where it is a rate), alpha_F and alpha_tau
+# from Condition 2's delta at +-10 %, lambda(0) as fractions of the full-loop caps: scenarios.mrise_space.
+_MRISE = (*(Param(name, mrise_space.box_low(name), hi, name in mrise_space.LOG)
+            for name, (_, hi) in mrise_space.BOX.items()),
+          *(Param(name, 0.0, 1.0) for name in mrise_space.FRACTIONS))
 _ADAPT = (Param("beta1", 0.01, 10.0, True), Param("beta2", 0.01, 10.0, True))
 # SE(3): per-unit gains a factor 4 either side of Lee et al.'s bandwidths (se3.toml); se3i adds the integrators,
 # feasible only inside their Routh bounds (Se3IGains).
 _SE3 = (Param("kx_per_kg", 4.0, 64.0, True), Param("kv_per_kg", 1.4, 22.4, True),
         Param("kr_per_inertia", 27.0, 430.0, True), Param("komega_per_inertia", 7.8, 124.0, True))
 _SE3I = (Param("ki_per_kg", 0.5, 64.0, True), Param("kI_per_inertia", 1.0, 1000.0, True))
-SPACES: dict[str, tuple[Param, ...]] = _Spaces({"amrise": _MRISE + _ADAPT, "mrise": _MRISE, "px4": _PX4, "se3": _SE3,
-                                                "se3i": _SE3 + _SE3I})
+SPACES: dict[str, tuple[Param, ...]] = _Spaces({"amrise": _MRISE + _ADAPT, "mrise": _MRISE, "px4": _PX4,
+                                                "se3": _SE3, "se3i": _SE3 + _SE3I})
+MRISE_FAMILY = ("amrise", "mrise")
+
+
+def budget_for(dimension: int) -> int:
+    return BUDGET_BASE + BUDGET_PER_DIM * dimension
+
+
+@lru_cache(maxsize=4)
+def lag_extremes(vehicle: str = "os4", level: float = TRAIN_LEVEL_WIDE, seeds: tuple[int, ...] = TRAIN_SEEDS_30,
+                 k: int = TRAIN_EXTREMES) -> tuple[int, ...]:
+    """The seeds of the k shortest- and k longest-lag vehicles among `seeds` at `level` (sample_uncertainty), of
+    those that hover below TRAIN_HOVER_SPEED_MAX of their top motor speed (a vehicle at 93 % of it, thrust / weight
+    1.16, has no authority left to track with: it would train for saturation, not for lag)."""
+    from sitl_plant.uncertainty import sample_uncertainty
+    from sitl_plant.vehicle.params import load_vehicle
+    nominal = load_vehicle(vehicle)
+    drawn = [(sd, sample_uncertainty(nominal, level, 1, sd)[0][0]) for sd in seeds]
+    usable = [(sd, p.motor_time_constant_s) for sd, p in drawn
+              if p.hover_motor_speed_rad_s <= TRAIN_HOVER_SPEED_MAX * p.motor_speed_max_rad_s]
+    usable.sort(key=lambda x: x[1])
+    return tuple(sd for sd, _ in (*usable[:k], *usable[-k:]))
+
+
+def train_vehicles(seeds: tuple[int, ...] = TRAIN_SEEDS, wide: bool = True) -> tuple[tuple[float, int], ...]:
+    """(level, seed) of every training vehicle: `seeds` at TRAIN_LEVEL, and with `wide` the lag extremes at
+    TRAIN_LEVEL_WIDE."""
+    out = tuple((TRAIN_LEVEL, sd) for sd in seeds)
+    return out + (tuple((TRAIN_LEVEL_WIDE, sd) for sd in lag_extremes()) if wide else ())
 
 
 @dataclass(frozen=True)
@@ -121,19 +191,20 @@ class Task:
 
     controller: str
     overrides: tuple[tuple[str, float], ...]   # make_controller overrides
-    seeds: tuple[int, ...] = TRAIN_SEEDS
-    level: float = TRAIN_LEVEL
+    vehicles: tuple[tuple[float, int], ...] = ()   # (level, seed) per training vehicle; () = train_vehicles()
     protocol: str = "realistic"
     vehicle: str = "os4"
     gains: str | None = None                   # base gain file (path or shipped name); None: the controller's own
     trajectories: tuple[str, ...] = TRAJECTORIES
     duration_s: float = DURATION_S             # trajectory time per flight [s]
     window_s: tuple[float, float] = WINDOW_S
+    gate: bool = True                          # False: fly even if the gate fails (the start, trial 0)
 
 
 def evaluate(task: Task) -> dict:
-    """Fly `task` (every seed on every trajectory, one simulate batch per trajectory) and score it: {"objective",
-    "feasible", "pos_rms_m" (per flight), "diverged" (count), "saturated_s" (mean)}."""
+    """Fly `task` (every vehicle on every trajectory, one simulate batch per trajectory) and score it:
+    {"objective", "objective_10pct" (the +-10 % vehicles alone), "feasible" (the gate passed), "flown",
+    "pos_rms_m" (per flight), "diverged" (count), "saturated_s" (mean)}."""
     from offboard.controllers.gains import GainsError
     from offboard.controllers.registry import make_controller
     from offboard.sim.protocol import get_protocol
@@ -144,14 +215,19 @@ def evaluate(task: Task) -> dict:
 
     nominal = load_vehicle(task.vehicle)
     try:
-        overrides = feasible_overrides(task.controller, dict(task.overrides), nominal, task.gains)
+        overrides = feasible_overrides(task.controller, dict(task.overrides), nominal, task.gains, task.protocol)
     except GainsError:
         overrides = None
+    feasible = overrides is not None
+    if not feasible and task.gate:
+        return {"objective": INFEASIBLE_M, "objective_10pct": INFEASIBLE_M, "feasible": False, "flown": False,
+                "pos_rms_m": [], "diverged": 0, "saturated_s": 0.0}
     if overrides is None:
-        return {"objective": INFEASIBLE_M, "feasible": False, "pos_rms_m": [], "diverged": 0, "saturated_s": 0.0}
+        overrides = dict(task.overrides)
     proto = get_protocol(task.protocol)
-    params = [sample_uncertainty(nominal, task.level, 1, seed)[0][0] for seed in task.seeds]
-    rms, diverged, saturated = [], 0, []
+    vehicles = task.vehicles or train_vehicles()
+    params = [sample_uncertainty(nominal, lv, 1, sd)[0][0] for lv, sd in vehicles]
+    rms, diverged, saturated, narrow = [], 0, [], []
     for spec in task.trajectories:
         traj = from_spec(spec)
         off = proto.offset_s(traj)
@@ -159,44 +235,54 @@ def evaluate(task: Task) -> dict:
         res = simulate(ctrl, traj, true_params=params, duration_s=task.duration_s + off, sensors=proto.sensors,
                        start=proto.start, windows=((task.window_s[0] + off, task.window_s[1] + off),),
                        disturbance=proto.paper_disturbance(DISTURBANCE_N, DISTURBANCE_T0_S, off),
-                       seed=min(task.seeds), record_every=0, signals_every=0)
+                       seed=min(sd for _, sd in vehicles), record_every=0, signals_every=0)
         window = next(iter(res.metrics.values()))["pos_rms_m"]
         rms += [DIVERGED_M if d or not math.isfinite(r) else float(r) for r, d in zip(window, res.diverged)]
         diverged += int(res.diverged.sum())
         saturated += list(res.metrics["run"]["saturated_s"])
-    sat = float(np.mean(saturated))
-    return {"objective": float(np.mean(rms)) + SATURATION_M_PER_S * sat, "feasible": True, "pos_rms_m": rms,
-            "diverged": diverged, "saturated_s": sat}
+        narrow += [lv <= TRAIN_LEVEL for lv, _ in vehicles]
+    sat = np.asarray(saturated, dtype=float)
+    rms_a, narrow_a = np.asarray(rms), np.asarray(narrow)
+    objective = float(rms_a.mean()) + SATURATION_M_PER_S * float(sat.mean())
+    obj10 = (float(rms_a[narrow_a].mean()) + SATURATION_M_PER_S * float(sat[narrow_a].mean())
+             if narrow_a.any() else math.nan)
+    return {"objective": objective, "objective_10pct": obj10, "feasible": feasible, "flown": True,
+            "pos_rms_m": rms, "diverged": diverged, "saturated_s": float(sat.mean())}
 
 
-def feasible_overrides(controller: str, overrides: dict, nominal, gains=None) -> dict | None:
-    """The overrides completed as the controller needs them, or None if they fail its own stability conditions:
-    MRISE variants the gain checks (Condition 2 at +-10 %, the lag-limited loops with a 5 ms gyro filter and half
-    a 2 ms period) and lambda_0 within the lag-limited lambda bound, which becomes the gain set's projection cap;
-    se3i its Routh bounds (raised by make_controller); PX4 only its parameter ranges (the search space)."""
+def feasible_overrides(controller: str, overrides: dict, nominal, gains=None, protocol: str = "realistic",
+                       why: list | None = None) -> dict | None:
+    """The overrides completed as the controller needs them, or None if they fail its gate (module docstring):
+    MRISE variants scenarios.mrise_space.gate (Condition 2 at +-10 %, the full loop over the +-30 % lag range at
+    the protocol's delay; the projection caps are the full-loop caps, computed unless the overrides carry them);
+    se3i its Routh bounds (raised by make_controller); PX4 only its parameter ranges (the search space). `why`,
+    if given, gets the reason of a refusal."""
+    from offboard.controllers.registry import make_controller
+    from offboard.controllers.gains import GainsError
+    from offboard.controllers.registry import ControllerError
     out = dict(overrides)
     for src, dst in _PX4_TIED.items():
         if src in out:
             out[dst] = out[src]
-    if controller in ("amrise", "mrise"):
-        from offboard.controllers.gain_checks import check_gains, lambda_max_lag_limited, violations
+    if controller in MRISE_FAMILY:
         from offboard.controllers.gains import load_gains
+        from offboard.sim.protocol import get_protocol
+        sensors = get_protocol(protocol).sensors
         base = load_gains(controller if gains is None else gains)
-        g = base.with_overrides(**out, lambda1_max=math.inf, lambda2_max=math.inf)
-        if violations(check_gains(g, nominal, **mrise_space.CHECKS)):
+        given = "lambda1_max" in out and "lambda2_max" in out
+        g = base.with_overrides(**out) if given else base.with_overrides(**out, lambda1_max=math.inf,
+                                                                         lambda2_max=math.inf)
+        ok, reason, (c1, c2) = mrise_space.gate(g, nominal, sensors, with_caps=not given)
+        if not ok:
+            if why is not None:
+                why.append(reason)
             return None
-        cap1, cap2 = lambda_max_lag_limited(g, nominal, omega_dot_tau_s=mrise_space.CHECKS["omega_dot_tau_s"],
-                                            delay_s=mrise_space.CHECKS["delay_s"])
-        if not (max(g.lambda1_0) <= cap1 and max(g.lambda2_0) <= cap2):
-            return None
-        out.update(lambda1_max=math.floor(cap1 * 100) / 100, lambda2_max=math.floor(cap2 * 100) / 100)
-        if max(g.lambda1_0) > out["lambda1_max"] or max(g.lambda2_0) > out["lambda2_max"]:
-            return None
-    from offboard.controllers.gains import GainsError
-    from offboard.controllers.registry import ControllerError, make_controller
+        out.update(lambda1_max=c1, lambda2_max=c2)
     try:
         make_controller(controller, nominal, gains, **out)     # the gain file's own rules (se3i: Routh)
-    except (GainsError, ControllerError):                      # a plugin's gain error comes as a ControllerError
+    except (GainsError, ControllerError) as exc:               # a plugin's gain error comes as a ControllerError
+        if why is not None:
+            why.append(str(exc))
         return None
     return out
 
@@ -229,92 +315,248 @@ class TuneResult:
     best: dict                     # evaluate() of the best trial
     start: dict                    # evaluate() of the starting gains (trial 0)
     provenance: dict = field(default_factory=dict)
-    history: list[float] = field(default_factory=list)   # objective per trial, in order
+    history: list[float] = field(default_factory=list)   # objective per flown trial, in order
 
 
-def start_point(controller: str, gains: str | None = None, start: dict | None = None) -> dict:
+def start_point(controller: str, gains: str | None = None, start: dict | None = None,
+                protocol: str = "realistic") -> dict:
     """The starting gains as search-space values: the gain file's (default: the controller's shipped one) with
     `start` (gain values, make_controller names) on top."""
     from offboard.controllers.registry import make_controller
     from sitl_plant.vehicle.params import load_vehicle
     nominal = load_vehicle("os4")
     g = make_controller(controller, nominal, gains, **(start or {})).gains
-    out = {}
-    for p in SPACES[controller]:
-        if controller == "px4":
-            section, _, name = p.name.partition("__")
-            value = getattr(getattr(g, section), name)
-        else:
-            value = getattr(g, p.name)
-            value = max(value) if isinstance(value, tuple) else value
-        out[p.name] = float(value)
-    if any(p.fraction for p in SPACES[controller]):
-        out.update(mrise_space.fractions_from_gains(out, g, nominal))
-    return {p.name: min(max(out[p.name], p.low), p.high) for p in SPACES[controller]}
-
-
-def space_overrides(controller: str, values: dict, gains: str | None = None) -> dict:
-    """The make_controller overrides of a point of SPACES[controller]: fractions mapped to gains
-    (mrise_space.gains_from_fractions, on the base gain file), the other values as they are."""
     space = SPACES[controller]
-    if not any(p.fraction for p in space):
+    if controller in MRISE_FAMILY:
+        from offboard.sim.protocol import get_protocol
+        out = mrise_space.point_from_gains(g, nominal, get_protocol(protocol).sensors)
+        out.update({p.name: float(getattr(g, p.name)) for p in space if p.name not in out})
+    else:
+        out = {}
+        for p in space:
+            if controller == "px4":
+                section, _, name = p.name.partition("__")
+                value = getattr(getattr(g, section), name)
+            else:
+                value = getattr(g, p.name)
+            out[p.name] = float(value)
+    return {p.name: min(max(out[p.name], p.low), p.high) for p in space}
+
+
+def space_overrides(controller: str, values: dict, gains: str | None = None,
+                    protocol: str = "realistic") -> dict | None:
+    """The make_controller overrides of a point of SPACES[controller] (MRISE: mrise_space.gains_from_point, the
+    lambda(0) fractions over the full-loop caps; None when no lambda is feasible); others: the values as they are."""
+    if controller not in MRISE_FAMILY:
         return dict(values)
     from offboard.controllers.gains import load_gains
+    from offboard.sim.protocol import get_protocol
     from sitl_plant.vehicle.params import load_vehicle
-    fractions = {p.name: values[p.name] for p in space if p.fraction}
-    plain = {p.name: values[p.name] for p in space if not p.fraction}
     base = load_gains(controller if gains is None else gains)
-    return {**mrise_space.gains_from_fractions(fractions, base, load_vehicle("os4")), **plain}
+    return mrise_space.gains_from_point(values, base, load_vehicle("os4"), get_protocol(protocol).sensors)
 
 
-def tune(controller: str, *, budget: int = 48, batch: int = 8, seed: int = 0, protocol: str = "realistic",
+def start_overrides(controller: str, gains: str | None = None, start: dict | None = None) -> dict:
+    """The start's own gains as overrides (flown as trial 0 as they are, not through the space's caps)."""
+    from offboard.controllers.registry import make_controller
+    from sitl_plant.vehicle.params import load_vehicle
+    g = make_controller(controller, load_vehicle("os4"), gains, **(start or {})).gains
+    if controller in MRISE_FAMILY:
+        names = [*mrise_space.BOX, "lambda1_0", "lambda2_0", "lambda1_max", "lambda2_max", "lambda1_min",
+                 "lambda2_min", *(p.name for p in SPACES[controller] if p.name.startswith("beta"))]
+        return {n: (max(getattr(g, n)) if isinstance(getattr(g, n), tuple) else float(getattr(g, n)))
+                for n in names}
+    return dict(start_point(controller, gains, start))
+
+
+def neighbours(space: Sequence[Param], point: dict, step: float) -> list[dict]:
+    """The 2 d points one coordinate +-step (of its range) away from `point`, those that differ from it."""
+    out = []
+    for p in space:
+        for sign in (1.0, -1.0):
+            x = value_of(p, unit_of(p, point[p.name]) + sign * step)
+            if x != point[p.name]:
+                out.append({**point, p.name: x})
+    return out
+
+
+class _Study:
+    """The optuna study and the flown trials, one point at a time through the gate."""
+
+    def __init__(self, controller, space, sampler, batch, gains, protocol, vehicles, flights, evaluate_many, log):
+        import optuna
+        self.optuna = optuna
+        self.study = optuna.create_study(direction="minimize", sampler=sampler)
+        self.controller, self.space, self.batch, self.gains, self.protocol = controller, space, batch, gains, protocol
+        self.vehicles, self.flights, self.evaluate_many, self.log = vehicles, flights or {}, evaluate_many, log
+        self.results: list[dict] = []        # flown, in order
+        self.points: list[dict] = []         # their points
+        self.refused = 0
+        self.asked = 0
+        self.t0 = time.perf_counter()
+
+    def task(self, overrides: dict, gate: bool = True) -> Task:
+        return Task(self.controller, tuple(sorted(overrides.items())), self.vehicles, self.protocol,
+                    gains=self.gains, gate=gate, **self.flights)
+
+    def gated(self, values: dict) -> dict | None:
+        from sitl_plant.vehicle.params import load_vehicle
+        ov = space_overrides(self.controller, values, self.gains, self.protocol)
+        if ov is None:
+            return None
+        return feasible_overrides(self.controller, ov, load_vehicle("os4"), self.gains, self.protocol)
+
+    def fly(self, trials: list, points: list[dict], tasks: list[Task]) -> None:
+        for trial, point, res in zip(trials, points, self.evaluate_many(evaluate, tasks)):
+            # a flown point that failed the gate (the start) is told the infeasible score: never the best
+            self.study.tell(trial, res["objective"] if res["feasible"] else INFEASIBLE_M)
+            self.results.append(res)
+            self.points.append(point)
+        if self.log:
+            self.log(f"{self.controller}: {len(self.results)} trials flown ({self.refused} points refused by the "
+                     f"gate), best {self.best_value() * 100:.3f} cm ({time.perf_counter() - self.t0:.0f} s)")
+
+    def run(self, n: int, fixed: list[dict] | None = None, ask_limit: int | None = None) -> None:
+        """Fly n more trials: the `fixed` points first (each once, if it passes the gate), then the sampler's."""
+        fixed = list(fixed or [])
+        goal = len(self.results) + n
+        limit = ask_limit if ask_limit is not None else MAX_ASKS_PER_TRIAL * n
+        asked = 0
+        while len(self.results) < goal and (fixed or asked < limit):
+            trials, points, tasks = [], [], []
+            while len(trials) < min(self.batch, goal - len(self.results)) and (fixed or asked < limit):
+                if fixed:
+                    self.study.enqueue_trial(fixed.pop(0))
+                trial = self.study.ask()
+                asked += 1
+                values = {p.name: trial.suggest_float(p.name, p.low, p.high, log=p.log) for p in self.space}
+                ov = self.gated(values)
+                if ov is None:
+                    self.study.tell(trial, INFEASIBLE_M)
+                    self.refused += 1
+                    continue
+                trials.append(trial)
+                points.append(values)
+                tasks.append(self.task(ov))
+            if trials:
+                self.fly(trials, points, tasks)
+        self.asked += asked
+
+    def best_index(self) -> int | None:
+        ok = [i for i, r in enumerate(self.results) if r["feasible"]]
+        return min(ok, key=lambda i: self.results[i]["objective"]) if ok else None
+
+    def best_value(self) -> float:
+        i = self.best_index()
+        return self.results[i]["objective"] if i is not None else math.nan
+
+
+def tune(controller: str, *, budget: int | None = None, batch: int = 8, seed: int = 0, protocol: str = "realistic",
          gains: str | None = None, start: dict | None = None, seeds: tuple[int, ...] = TRAIN_SEEDS,
-         flights: dict | None = None, evaluate_many: Callable = evaluate_many,
+         wide: bool = True, flights: dict | None = None, evaluate_many: Callable = evaluate_many,
          log: Callable[[str], None] | None = None) -> TuneResult:
-    """Tune `controller` with `budget` trials (module docstring); `start` overrides the starting point, `flights`
-    the Task fields trajectories / duration_s / window_s (small budgets in tests)."""
+    """Tune `controller` with `budget` flown trials (default budget_for(dimension); module docstring); `start`
+    overrides the starting point, `seeds` / `wide` the training vehicles, `flights` the Task fields trajectories /
+    duration_s / window_s (small budgets in tests)."""
     import optuna
     if controller not in SPACES:
         raise untunable(controller)
+    space = SPACES[controller]
+    budget = budget_for(len(space)) if budget is None else budget
     if not (isinstance(budget, int) and budget >= 1 and isinstance(batch, int) and batch >= 1):
         raise TuneError(f"budget and batch: must be integers >= 1, got {budget!r}, {batch!r}")
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    sampler = optuna.samplers.TPESampler(seed=seed, multivariate=True, n_startup_trials=min(10, budget))
-    study = optuna.create_study(direction="minimize", sampler=sampler)
-    study.enqueue_trial(start_point(controller, gains, start))
-    space = SPACES[controller]
-    results: list[dict] = []
-    t0 = time.perf_counter()
-    while len(results) < budget:
-        trials = [study.ask() for _ in range(min(batch, budget - len(results)))]
-        values = [{p.name: t.suggest_float(p.name, p.low, p.high, log=p.log) for p in space} for t in trials]
-        tasks = [Task(controller, tuple(sorted(space_overrides(controller, v, gains).items())), seeds, TRAIN_LEVEL,
-                      protocol, gains=gains, **(flights or {})) for v in values]
-        for trial, res in zip(trials, evaluate_many(evaluate, tasks)):
-            study.tell(trial, res["objective"])
-            results.append(res)
+    seeding = 1 + 2 * len(space)
+    sampler = optuna.samplers.TPESampler(seed=seed, multivariate=True, n_startup_trials=min(seeding, budget))
+    st = _Study(controller, space, sampler, batch, gains, protocol, train_vehicles(seeds, wide), flights,
+                evaluate_many, log)
+    # 1. the start, flown whatever the gate says (the reference), trial 0
+    start_pt = start_point(controller, gains, start, protocol)
+    st.study.enqueue_trial(start_pt)
+    first = st.study.ask()
+    values = {p.name: first.suggest_float(p.name, p.low, p.high, log=p.log) for p in space}
+    ov = st.gated(values)
+    start_feasible = ov is not None
+    st.fly([first], [values], [st.task(ov if ov is not None else start_overrides(controller, gains, start),
+                                       gate=False)])
+    centre, repaired = start_pt, ""
+    if not start_feasible and controller in MRISE_FAMILY:
+        # 1b. a start outside the gate is moved into it first (no flight; mrise_space.repair), and flown
+        from offboard.controllers.gains import load_gains
+        from offboard.sim.protocol import get_protocol
+        from sitl_plant.vehicle.params import load_vehicle
+        centre, m, evals = mrise_space.repair(start_pt, space, load_gains(controller if gains is None else gains),
+                                              load_vehicle("os4"), get_protocol(protocol).sensors)
+        changed = {k: round(v, 4) for k, v in centre.items() if v != start_pt[k]}
+        repaired = f"margin {m:+.2f} 1/s after {evals} linearisations, moved {changed}"
         if log:
-            log(f"{controller}: {len(results)}/{budget} trials, best {study.best_value * 100:.3f} cm "
-                f"({time.perf_counter() - t0:.0f} s)")
-    best = study.best_trial
-    prov = {"library": f"optuna {optuna.__version__}", "sampler": "TPESampler(multivariate=True, "
-            f"n_startup_trials={min(10, budget)})", "seed": seed, "budget_trials": budget, "batch": batch,
-            "flights_per_trial": len(seeds) * len(tasks[0].trajectories), "protocol": protocol,
-            "objective": (f"mean position RMS {tasks[0].window_s[0]:g}-{tasks[0].window_s[1]:g} s of "
-                          f"{tasks[0].duration_s:g} s flights over {', '.join(tasks[0].trajectories)} x "
-                          f"{len(seeds)} vehicles +-{TRAIN_LEVEL * 100:g} %, {DISTURBANCE_N:g} N paper sinusoid "
-                          f"from {DISTURBANCE_T0_S:g} s; diverged = {DIVERGED_M:g} m; + {SATURATION_M_PER_S:g} m "
-                          f"per s saturated; infeasible = {INFEASIBLE_M:g} m"),
-            "training_seeds": f"{min(seeds)}-{max(seeds)}",
-            "feasible_trials": sum(r["feasible"] for r in results),
-            "trials_with_a_diverged_flight": sum(r["diverged"] > 0 for r in results),
-            "start_objective_m": results[0]["objective"],
-            "final_objective_m": best.value, "wall_s": round(time.perf_counter() - t0, 1)}
-    if any(p.fraction for p in space):
-        prov["search_space"] = ("each constrained gain a fraction of its stable interval given the gains before it "
+            log(f"{controller}: the start fails the gate; repaired ({repaired})")
+        st.run(1, fixed=[centre], ask_limit=0)
+    # 2. the centre's coordinate neighbours, then TPE
+    n_tpe = max(0, int(round(TPE_SHARE * budget)) - len(st.results))
+    st.run(min(n_tpe, budget - len(st.results)), fixed=neighbours(space, centre, NEIGHBOUR_STEP))
+    # 3. compass search from the best
+    step, moves = COMPASS_STEP, 0
+    while len(st.results) < budget and step >= COMPASS_MIN_STEP:
+        i = st.best_index()
+        if i is None:
+            st.run(budget - len(st.results))
+            break
+        centre, value = st.points[i], st.results[i]["objective"]
+        cand = neighbours(space, centre, step)
+        before = len(st.results)
+        st.run(min(len(cand), budget - len(st.results)), fixed=cand, ask_limit=0)
+        new = st.best_index()
+        if new is not None and st.results[new]["objective"] < value and new >= before:
+            moves += 1
+        else:
+            step /= 2.0
+        if len(st.results) == before:     # every neighbour refused by the gate
+            step /= 2.0
+    best_i = st.best_index()
+    if best_i is None:
+        raise TuneError(f"{controller}: no trial passed the gate in {st.asked + 1} points")
+    best_pt, best = st.points[best_i], st.results[best_i]
+    best_ov = st.gated(best_pt)
+    res0 = st.results[0]
+    vehicles = train_vehicles(seeds, wide)
+    flights_per_trial = len(vehicles) * len((flights or {}).get("trajectories", TRAJECTORIES))
+    window = (flights or {}).get("window_s", WINDOW_S)
+    dur = (flights or {}).get("duration_s", DURATION_S)
+    wide_seeds = [sd for lv, sd in vehicles if lv > TRAIN_LEVEL]
+    prov = {"library": f"optuna {optuna.__version__}",
+            "sampler": f"TPESampler(multivariate=True, n_startup_trials={min(seeding, budget)}) then compass search",
+            "procedure": PROCEDURE, "seed": seed, "budget_trials": budget, "batch": batch,
+            "flights_per_trial": flights_per_trial, "protocol": protocol,
+            "objective": (f"mean position RMS {window[0]:g}-{window[1]:g} s of {dur:g} s flights over "
+                          f"{', '.join((flights or {}).get('trajectories', TRAJECTORIES))} x {len(vehicles)} vehicles "
+                          f"({len(seeds)} at +-{TRAIN_LEVEL * 100:g} %"
+                          + (f", {len(wide_seeds)} lag extremes at +-{TRAIN_LEVEL_WIDE * 100:g} %"
+                             if wide_seeds else "")
+                          + f"), {DISTURBANCE_N:g} N paper sinusoid from {DISTURBANCE_T0_S:g} s; diverged = "
+                          f"{DIVERGED_M:g} m; + {SATURATION_M_PER_S:g} m per s saturated"),
+            "training_seeds": f"{min(seeds)}-{max(seeds)} at {TRAIN_LEVEL:g}"
+                              + (f"; {','.join(map(str, wide_seeds))} at {TRAIN_LEVEL_WIDE:g}" if wide_seeds else ""),
+            "trials_flown": len(st.results), "points_refused_by_the_gate": st.refused,
+            "trials_with_a_diverged_flight": sum(r["diverged"] > 0 for r in st.results),
+            "compass_moves": moves, "compass_final_step": step,
+            "start_passes_gate": start_feasible, **({"start_repaired": repaired} if repaired else {}),
+            "start_objective_m": res0["objective"], "start_objective_10pct_m": res0["objective_10pct"],
+            "final_objective_m": best["objective"], "final_objective_10pct_m": best["objective_10pct"],
+            "wall_s": round(time.perf_counter() - st.t0, 1)}
+    if controller in MRISE_FAMILY:
+        from offboard.sim.protocol import get_protocol
+        from sitl_plant.vehicle.params import load_vehicle
+        nominal = load_vehicle("os4")
+        from offboard.controllers.registry import make_controller
+        chk = mrise_space.check(make_controller(controller, nominal, gains, **best_ov).gains, nominal,
+                                get_protocol(protocol).sensors)
+        prov["search_space"] = ("a box of the gains, lambda(0) a fraction of the full-loop caps "
                                 "(scenarios/mrise_space.py)")
-    return TuneResult(controller, space_overrides(controller, best.params, gains), results[best.number], results[0],
-                      prov, [r["objective"] for r in results])
+        prov["stability_check"] = chk.message()
+        prov["checked_lag_range_ms"] = f"{chk.lags_s[0] * 1e3:.2f}-{chk.lags_s[-1] * 1e3:.2f}"
+        prov["checked_delay_steps"] = chk.delay_steps
+    return TuneResult(controller, best_ov, best, res0, prov, [r["objective"] for r in st.results])
 
 
 def gain_file_text(result: TuneResult, gains: str | None = None) -> str:
@@ -322,8 +564,7 @@ def gain_file_text(result: TuneResult, gains: str | None = None) -> str:
     it does not depend on the defaults of a later version)."""
     from offboard.controllers.registry import make_controller
     from sitl_plant.vehicle.params import load_vehicle
-    ctrl = make_controller(result.controller, load_vehicle("os4"), gains,
-                           **feasible_overrides(result.controller, result.best_overrides, load_vehicle("os4"), gains))
+    ctrl = make_controller(result.controller, load_vehicle("os4"), gains, **result.best_overrides)
     lines = [f"# {result.controller} gains tuned by `scenarios tune {result.controller}` (scenarios/tune.py).",
              *(f"# {k}: {v}" for k, v in result.provenance.items()), ""]
     return "\n".join(lines + _tables(result.controller, ctrl.gains)) + "\n"
@@ -370,7 +611,8 @@ def add_parser(sub, positive_int) -> None:
     t = sub.add_parser("tune", help="tune a controller's gains: one optimiser, budget and objective for all")
     t.add_argument("controller", help=f"one of {', '.join(SPACES)}, or a controller whose factory declares a "
                                       "tuning_space: indi, a plugin's MODULE:NAME (docs/controllers.md)")
-    t.add_argument("--budget", type=positive_int, default=24, help="trials (each one batch of flights)")
+    t.add_argument("--budget", type=positive_int, default=None,
+                   help=f"flown trials (default {BUDGET_BASE} + {BUDGET_PER_DIM} x the search dimension)")
     t.add_argument("--batch", type=positive_int, default=8, help="trials asked and evaluated together")
     t.add_argument("--seed", type=int, default=0, help="sampler seed (same seed, same gains)")
     t.add_argument("--protocol", default="realistic", help="offboard.sim.protocol name (default realistic)")
@@ -386,7 +628,8 @@ def cmd_tune(args, evaluate_many: Callable = evaluate_many) -> int:
     from offboard.controllers.gains import GainsError
     from offboard.sim.protocol import ProtocolError, get_protocol
     stem = "".join(c if c.isalnum() or c in "._-" else "-" for c in args.controller)   # MODULE:NAME as a file name
-    out = args.out or Path(__file__).resolve().parents[1] / "offboard" / "controllers" / "gains" / "tuned" / f"{stem}.toml"
+    tuned = Path(__file__).resolve().parents[1] / "offboard" / "controllers" / "gains" / "tuned"
+    out = args.out or tuned / f"{stem}.toml"
     try:
         if args.controller not in SPACES:
             raise untunable(args.controller)
@@ -403,6 +646,12 @@ def cmd_tune(args, evaluate_many: Callable = evaluate_many) -> int:
     except (TuneError, GainsError, ProtocolError) as exc:
         sys.stderr.write(f"scenarios: error: {exc}\n")
         return 2
-    print(f"{args.controller}: start {result.start['objective'] * 100:.3f} cm -> tuned "
-          f"{result.best['objective'] * 100:.3f} cm ({result.best['diverged']} diverged); wrote {out}")
+    pv = result.provenance
+    print(f"{args.controller}: start {result.start['objective'] * 100:.3f} cm"
+          f"{'' if pv['start_passes_gate'] else ' (fails the gate)'} -> tuned {result.best['objective'] * 100:.3f} cm "
+          f"({result.best['diverged']} diverged); on the +-10 % vehicles alone (issue 15's objective) "
+          f"{result.start['objective_10pct'] * 100:.3f} -> {result.best['objective_10pct'] * 100:.3f} cm; "
+          f"{pv['trials_flown']} trials flown, {pv['points_refused_by_the_gate']} refused by the gate; wrote {out}")
+    if "stability_check" in pv:
+        print(f"{args.controller}: {pv['stability_check']}")
     return 0
