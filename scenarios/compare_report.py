@@ -298,13 +298,17 @@ def figure(comp, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
+    from scenarios.compare import FAILURE_M
     g = comp.grid
     same = identical_rows(comp)
     lab = _labels(comp)
     main = [r.key for r in g.rows if not r.key.startswith("iso_") and r.key not in same]
     merged = {k: " = ".join([lab[k], *(lab[x] for x, y in same.items() if y == k)]) for k in main}
     get = {(c["row"], c["level"], c["setting"]): c for c in comp.cells}
-    fig, axes = plt.subplots(1, len(g.settings), figsize=(4.6 * len(g.settings), 4.2), squeeze=False, sharey=True)
+    width = max(11.0, 4.6 * len(g.settings))
+    fig, axes = plt.subplots(1, len(g.settings), figsize=(width, 4.2 + 0.16 * len(main)), squeeze=False,
+                             sharey=True)
     x = np.array([100 * lv for lv in g.levels])
     for ax, s in zip(axes[0], g.settings):
         for k, key in enumerate(main):
@@ -320,8 +324,6 @@ def figure(comp, path: Path) -> None:
             style = "-" if key.endswith("_tuned") or "_tuned_" in key else "--"
             ax.plot(xs[finite], med[finite], "o" + style, ms=3, color=colour, label=merged[key])
             for xi, m, l, h in zip(xs[finite], med[finite], lo[finite], hi_f[finite]):
-                ax.plot([xi, xi], [l, h if np.isfinite(h) else ax.get_ylim()[1] if False else l], color=colour,
-                        lw=0.8)
                 if np.isfinite(h):
                     ax.plot([xi, xi], [l, h], color=colour, lw=0.8)
                 else:
@@ -333,16 +335,25 @@ def figure(comp, path: Path) -> None:
                     ax.annotate(f"{c['failures']}/{c['n']}", (xi, 0.93), xycoords=("data", "axes fraction"),
                                 fontsize=6, color=colour, rotation=90, ha="center", va="top")
         ax.set_yscale("log")
+        ax.axhline(100 * FAILURE_M, color="0.4", ls=":", lw=0.8)        # the failure threshold
+        ax.yaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+        ax.yaxis.set_minor_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
         ax.set_title(SETTING_TEXT[s], fontsize=9)
         ax.set_xlabel("uncertainty [%]")
         ax.grid(alpha=0.3, which="both")
+    finite = [100 * c["median_m"] for c in comp.cells if c["row"] in main and math.isfinite(c["median_m"])]
+    if finite:                                   # room above the data for the failure marks, the 10 cm line in view
+        axes[0][0].set_ylim(0.8 * min(finite), 2.5 * max(max(finite), 100 * FAILURE_M))
     axes[0][0].set_ylabel("median position RMS [cm]")
     handles, labels = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=7, frameon=False)
     fig.suptitle(f"Median position RMS {g.window_s[0]:g}-{g.window_s[1]:g} s with 95 % order-statistic intervals "
-                 f"(an arrow: the upper bound is a failure), {g.vehicles} vehicles per point, protocol {g.protocol}; "
-                 "x and k/n: failed flights (diverged or > 10 cm)", fontsize=8)
-    fig.tight_layout(rect=(0, 0.24, 1, 0.95))
+                 f"(an arrow: the upper bound is a failure), {g.vehicles} vehicles per point, protocol {g.protocol}\n"
+                 "x and k/n at the top: failed flights (diverged or > 10 cm RMS, the dotted line); solid: tuned, "
+                 "dashed: untuned",
+                 fontsize=8)
+    legend_share = min(0.45, 0.03 * (len(main) + 1) / 2 + 0.06)
+    fig.tight_layout(rect=(0, legend_share, 1, 0.93))
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120)
     plt.close(fig)
