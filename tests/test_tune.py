@@ -46,16 +46,15 @@ def test_every_search_space_contains_the_shipped_start_and_training_seeds_are_no
 
 def test_training_spans_the_lag_extremes_of_the_widest_level():
     """Issue 25 item 3: besides the +-10 % vehicles, the shortest- and longest-lag vehicles at +-30 % (of those
-    with thrust to track with) and the two that hover closest to their top motor speed."""
-    from scenarios.tune import authority_extremes
+    with thrust to track with)."""
     from sitl_plant.uncertainty import sample_uncertainty
     vehicles = train_vehicles()
     wide = [sd for lv, sd in vehicles if lv == 0.3]
-    assert len(wide) == 6 and wide[:4] == list(lag_extremes()) and set(authority_extremes()) <= set(wide)
+    assert len(wide) == 4 and wide == list(lag_extremes())
     drawn = [sample_uncertainty(NOMINAL, 0.3, 1, sd)[0][0] for sd in wide]
-    lags = [p.motor_time_constant_s for p in drawn[:4]]
+    lags = [p.motor_time_constant_s for p in drawn]
     assert lags[0] < 0.013 and lags[3] > 0.032                                   # 20 ms nominal
-    assert max(p.hover_motor_speed_rad_s / p.motor_speed_max_rad_s for p in drawn) > 0.9
+    assert max(p.hover_motor_speed_rad_s / p.motor_speed_max_rad_s for p in drawn) <= 0.8
 
 
 def test_neighbours_move_one_coordinate_each():
