@@ -29,6 +29,21 @@ CONDITION2_LEVEL = 0.1    # Condition 2 (gaincon3) is required at +-10 %; where 
 CHECK_LEVEL = 0.3         # the lag range checked: the largest uncertainty the comparison flies
 
 
+def unit_of(p, x: float) -> float:
+    """x as a coordinate in [0, 1] of the range of p (a tuning dimension: low, high, log)."""
+    if p.high <= p.low:
+        return 0.0
+    u = math.log(x / p.low) / math.log(p.high / p.low) if p.log else (x - p.low) / (p.high - p.low)
+    return min(max(u, 0.0), 1.0)
+
+
+def value_of(p, u: float) -> float:
+    """The value at coordinate u of the range of p (12 significant digits, inside the range)."""
+    u = min(max(u, 0.0), 1.0)
+    x = p.low * (p.high / p.low) ** u if p.log else p.low + u * (p.high - p.low)
+    return min(max(float(f"{x:.12g}"), p.low), p.high)
+
+
 def box_low(name: str) -> float:
     """The box's low end, Condition 2's delta for alpha_F and alpha_tau."""
     from offboard.controllers.gain_checks import uncertainty_bounds
@@ -132,7 +147,6 @@ def repair(point: dict, space, base, nominal, sensors, *, step: float = 0.1, min
     """A start that fails the gate moved into it: a compass search on `margin` over the BOX coordinates of
     `space` (scenarios.tune.Param, unit coordinates), no flight, until the margin is below -REPAIR_MARGIN.
     Returns (point, margin, evaluations)."""
-    from scenarios.tune import unit_of, value_of
     params = [p for p in space if p.name in BOX]
     best, m = dict(point), margin(point, base, nominal, sensors)
     evals = 1

@@ -47,6 +47,7 @@ import numpy as np
 
 from offboard.controllers.registry import TuningParam
 from scenarios import mrise_space
+from scenarios.mrise_space import unit_of, value_of
 
 TRAIN_SEEDS = tuple(range(1001, 1009))    # 8 training vehicles at +-10 %, disjoint from evaluation seeds
 TRAIN_LEVEL = 0.10                        # +-10 % uniform on every parameter (the paper's level)
@@ -80,21 +81,6 @@ class TuneError(ValueError):
 # type, which a plugin's factory declares its space with (docs/controllers.md); its `fraction` flag is not used
 # here (the MRISE fractions are named in scenarios.mrise_space.FRACTIONS).
 Param = TuningParam
-
-
-def unit_of(p: Param, x: float) -> float:
-    """x as a coordinate in [0, 1] of p's range (log scale where p.log)."""
-    if p.high <= p.low:
-        return 0.0
-    u = math.log(x / p.low) / math.log(p.high / p.low) if p.log else (x - p.low) / (p.high - p.low)
-    return min(max(u, 0.0), 1.0)
-
-
-def value_of(p: Param, u: float) -> float:
-    """The value at coordinate u of p's range (12 significant digits, inside the range)."""
-    u = min(max(u, 0.0), 1.0)
-    x = p.low * (p.high / p.low) ** u if p.log else p.low + u * (p.high - p.low)
-    return min(max(float(f"{x:.12g}"), p.low), p.high)
 
 
 class _Spaces(dict):
