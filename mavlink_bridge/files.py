@@ -67,3 +67,91 @@ def read_input(path: str | os.PathLike, max_bytes: int, what: str = "") -> bytes
 
 def _too_large(path: Path, what: str, max_bytes: int) -> InputFileError:
     return InputFileError(f"{path}: {_subject(what)} larger than {max_bytes:,} bytes")
+
+
+# --- writing --------------------------------------------------------------------------------------------------------
+# Issue 28: run as root, `scenarios sweep --png /dev/full` replaced the device node with a PNG, because a write
+# through a temporary file and os.replace renames over whatever the path names. So every writer of the project
+# goes through `check_output` (before a run starts: a bad path is one line at once, not a traceback after an hour)
+# and `write_replacing` (at the end: checked again just before the rename, which replaces only a regular file).
+
+
+class OutputFileError(ValueError):
+    """An output path that must not be written; the message is one line naming the path (and flag) and why."""
+
+
+def _output_refusal(path: Path, what: str, overwrite: bool, parents: bool = False) -> str | None:
+    """Why `path` must not be (re)placed by a file of ours, or None: absent, or a regular file (`overwrite`)."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        st = None
+    except OSError as exc:
+        return f"cannot look at it: {exc.strerror or exc}"
+    if st is not None:
+        if stat.S_ISLNK(st.st_mode):
+            try:
+                target = os.readlink(path)
+            except OSError:
+                target = "?"
+            return f"is a symbolic link (to {target}), not a regular file: not replaced; name the file itself"
+        if not stat.S_ISREG(st.st_mode):
+            kind = next((name for test, name in _KINDS if test(st.st_mode)), "something else")
+            return f"is {kind}, not a regular file (only a regular file is replaced)"
+        if not overwrite:
+            return "exists (not overwritten)"
+    parent = path.parent
+    while parents and not os.path.lexists(parent) and parent != parent.parent:
+        parent = parent.parent                  # the folders a writer will make: the first one there must do
+    try:
+        pst = os.stat(parent)
+    except OSError:
+        pst = None
+    if pst is None or not stat.S_ISDIR(pst.st_mode) or not os.access(parent, os.W_OK | os.X_OK):
+        return f"directory {parent} does not exist or is not writable"
+    return None
+
+
+def check_output(path: str | os.PathLike, what: str = "", *, overwrite: bool = True, parents: bool = False) -> Path:
+    """`path` if a file of ours may be written there: absent (in a writable folder) or a regular file we may
+    replace (`overwrite`); OutputFileError with one line otherwise. Devices, FIFOs, sockets, directories and
+    symbolic links are refused. `what` names it in the message ("--png", "plant stats"); `parents`: folders that
+    do not exist yet will be made (the nearest existing one must be a writable folder)."""
+    path = Path(path)
+    refusal = _output_refusal(path, what, overwrite, parents)
+    if refusal is not None:
+        raise OutputFileError(f"{what + ' ' if what else ''}{path}: {refusal}")
+    return path
+
+
+def write_replacing(path: str | os.PathLike, content: str | bytes, what: str = "", *, fsync: bool = True) -> None:
+    """Write `content` to `path` completely or not at all: a temporary file beside it, then a rename that replaces
+    only what `check_output` allows (checked again just before it). OutputFileError for a refused path, OSError
+    (one line with the path) for a failed write; the temporary file never stays behind."""
+    import tempfile
+    path = check_output(path, what)
+    data = content.encode() if isinstance(content, str) else content
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise OSError(exc.errno, f"{what + ' ' if what else ''}{path}: cannot write: {exc.strerror}") from None
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            if fsync:
+                os.fsync(f.fileno())
+        replace_checked(tmp, path, what)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def replace_checked(tmp: str | os.PathLike, path: str | os.PathLike, what: str = "") -> None:
+    """os.replace(tmp, path) after `check_output(path)`: a finished temporary file (ours) takes the place of an
+    absent or regular file only. The caller removes `tmp` on an error."""
+    check_output(path, what)
+    try:
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise OSError(exc.errno, f"{what + ' ' if what else ''}{path}: cannot write: {exc.strerror}") from None

@@ -130,6 +130,7 @@ class LinkStats:
     bad_signatures: int = 0
     replayed: int = 0
     stale: int = 0                  # signed more than 60 s before our clock
+    late: int = 0                   # signed longer ago than the freshness window (signing.py rule 5)
     wrong_link: int = 0             # a signed stream that belongs to another link (signing.py rule 3)
     unsigned_accepted: int = 0      # allow-listed unsigned frames on a signed link (not an error)
     streams: dict[tuple[int, int], StreamStats] = field(default_factory=dict)
@@ -137,8 +138,8 @@ class LinkStats:
     ERROR_COUNTERS = ("duplicates", "junk", "truncated", "bad_headers", "mavlink1", "oversized", "capped",
                       "unknown_ids",
                       "crc_failures", "decode_errors", "unsigned_refused", "bad_signatures", "replayed", "stale",
-                      "wrong_link")
-    SIGNING_REFUSALS = ("unsigned_refused", "bad_signatures", "replayed", "stale", "wrong_link")
+                      "late", "wrong_link")
+    SIGNING_REFUSALS = ("unsigned_refused", "bad_signatures", "replayed", "stale", "late", "wrong_link")
 
     @property
     def errors(self) -> int:

@@ -15,7 +15,13 @@ Acceptance rules (https://mavlink.io/en/guide/message_signing.html, in the order
   3. a stream (sender link id, sysid, compid) arrives on one link of this process only, and a (sysid, compid)
      sends on one link id per local link: a frame sniffed on one link and replayed to another, or a plant's
      ground-station HEARTBEAT replayed to its offboard client, is `wrong_link`;
-  4. per stream the timestamp must be newer than the last one accepted on any link of the process (replay).
+  4. per stream the timestamp must be newer than the last one accepted on any link of the process (replay);
+  5. freshness (issue 28): when the Signer has a `freshness` window, a frame signed longer ago than that on our
+     wall clock is `late` (a relay or a host on the path holding frames back). Real-time flights use
+     FRESHNESS_REALTIME_S; lockstep runs have no wall-clock window (the plant does not advance without a setpoint,
+     and a compile or a loaded machine may stall either process for seconds), their freshness is the simulated
+     time a setpoint echoes (sitl_plant.server). Checked after the signature, before the replay table, so a late
+     frame moves no stream forward.
 The replay table (SigningStreams) is one per process: every Signer of the process is given the same one. Nothing
 is persisted: after a restart the 60 s window is what refuses old frames (docs/security.md says what that leaves).
 Unsigned frames are accepted only for the message ids in `allow_unsigned`, and only when they are truly unsigned
@@ -26,6 +32,7 @@ from __future__ import annotations
 
 import enum
 import hashlib
+import math
 import os
 import stat
 import time
@@ -40,6 +47,11 @@ MAX_KEY_FILE_BYTES = 4096       # 64 hex digits and a newline, with room for com
 SIGNING_EPOCH_UNIX_S = 1420070400            # 2015-01-01 00:00:00 UTC
 TIMESTAMP_UNITS_PER_S = 100_000              # 10 us
 REPLAY_WINDOW = 60 * TIMESTAMP_UNITS_PER_S        # the spec's one minute; 6000 * 1000 in mavlink_signature_check
+# How long a signed frame may have been under way, real time (docs/security.md, "Fresh signatures"): 12 control
+# periods at the app's 250 Hz and 12 plant ticks. A held-back setpoint does its harm in tenths of a second (issue 28:
+# 0.4 s tilted the vehicle past 60 deg), while loopback delivers in tens of microseconds; the rest is room for a
+# process that the scheduler kept off the CPU (a loaded 2-core machine: refused frames are counted, not fatal).
+FRESHNESS_REALTIME_S = 0.05
 # The unsigned allow-list this project uses. PX4 (PR #25284, docs/en/mavlink/message_signing.md) also lets
 # ADSB_VEHICLE and COLLISION through; pass `allow_unsigned=` to widen it.
 UNSIGNED_ALLOWLIST = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
@@ -55,6 +67,7 @@ class Verdict(enum.Enum):
     OK = "ok"
     BAD_SIGNATURE = "bad_signatures"
     STALE = "stale"                     # more than REPLAY_WINDOW behind the local timestamp
+    LATE = "late"                       # signed longer ago than the freshness window, on our wall clock
     WRONG_LINK = "wrong_link"           # its stream belongs to another link of this process
     REPLAYED = "replayed"
 
@@ -143,11 +156,13 @@ def signature_ok(key: bytes, frame: bytes) -> bool:
 class Signer:
     """Signing state of one link: key, our link id and timestamp; the process's replay table `streams`.
 
-    `clock` gives the wall clock as a signing timestamp (tests pass a fixed one)."""
+    `clock` gives the wall clock as a signing timestamp (tests pass a fixed one); `freshness_s`, if given, is rule
+    5's window [s] (None: no freshness check, only the 60 s replay window)."""
 
     def __init__(self, key: bytes, *, link_id: int = 0, sign_outgoing: bool = True,
                  allow_unsigned: frozenset[int] = UNSIGNED_ALLOWLIST, timestamp: int | None = None,
-                 streams: SigningStreams | None = None, clock: Callable[[], int] = now_timestamp):
+                 streams: SigningStreams | None = None, clock: Callable[[], int] = now_timestamp,
+                 freshness_s: float | None = None):
         if len(key) != KEY_LEN:
             raise SigningKeyError(f"a signing key has {KEY_LEN} bytes, got {len(key)}")
         if not 0 <= link_id <= 255:
@@ -157,6 +172,10 @@ class Signer:
         self.sign_outgoing = sign_outgoing
         self.allow_unsigned = frozenset(allow_unsigned)
         self.clock = clock
+        if freshness_s is not None and not (math.isfinite(freshness_s) and freshness_s > 0):
+            raise ValueError(f"freshness_s must be a positive number of seconds, got {freshness_s!r}")
+        self.freshness_s = freshness_s
+        self._freshness = None if freshness_s is None else int(freshness_s * TIMESTAMP_UNITS_PER_S)
         self.timestamp = clock() if timestamp is None else int(timestamp)   # the newest signed or accepted
         self.streams = SigningStreams() if streams is None else streams
         self.streams.register(link_id)
@@ -179,6 +198,8 @@ class Signer:
         timestamp = int.from_bytes(frame[-12:-6], "little")
         if timestamp + REPLAY_WINDOW < self.local_timestamp():
             return Verdict.STALE
+        if self._freshness is not None and timestamp + self._freshness < self.clock():
+            return Verdict.LATE
         verdict = self.streams.check(self.link_id, (link_id, sysid, compid), timestamp)
         if verdict is Verdict.OK and timestamp > self.timestamp:
             self.timestamp = timestamp      # never sign with a timestamp older than one we have accepted

@@ -8,6 +8,10 @@ A bound endpoint may be given a `remote` to send to before anyone has talked to 
 127.0.0.1:14540 straight away). Once a partner is known, replies go to the address datagrams come from.
 
 Partner policies for bound endpoints (`Partner`):
+  PINNED talk to the configured `remote` only (issue 28: each process talks to the peer it was configured for). The
+        socket is connected to it when it opens, so the kernel drops every other sender from the first datagram on:
+        a local process that speaks first cannot take the link, and a relay has nobody to relay to. The default of
+        both our processes; the other policies are for clients whose port is not known in advance.
   PX4   PX4's rule (mavlink_receiver.cpp Run()): latch the first sender on a loopback address, or the first sender
         from any host once 3 s (PARTNER_LATCH_ANY_HOST_S) have passed since the endpoint opened; ignore input
         until then ("only start accepting messages once we're sure who we talk to"). After latching, datagrams
@@ -123,6 +127,7 @@ class EndpointClosed(ConnectionError):
 
 
 class Partner(enum.Enum):
+    PINNED = "pinned"
     PX4 = "px4"
     FIRST = "first"
     LAST = "last"
@@ -230,6 +235,8 @@ class UdpEndpoint(asyncio.DatagramProtocol):
             remote = (r.host, r.port)
         if spec.mode == "connect":
             remote = (spec.host, spec.port)
+        elif partner is Partner.PINNED and remote is None:
+            raise EndpointError(f"endpoint {spec}: a pinned partner needs a remote address")
         loop = asyncio.get_running_loop()
         self = cls(spec, remote, partner, queue_len, latch_any_host_after_s, rx_rate_hz, latch_when)
         try:
@@ -251,7 +258,22 @@ class UdpEndpoint(asyncio.DatagramProtocol):
                                                           f"(is another plant or offboard app running?)") from None
             raise OSError(exc.errno, f"udp {spec}: {exc.strerror}") from None
         self._opened_at = loop.time()
+        if partner is Partner.PINNED:       # numeric, as datagrams' sources are compared with it
+            info = await loop.getaddrinfo(remote[0], remote[1], type=socket.SOCK_DGRAM)
+            self.partner = self.remote = (info[0][4][0], info[0][4][1])
+            self._connect(self.partner)
         return self
+
+    def describe(self) -> str:
+        """'udp 127.0.0.1:14580 <-> 127.0.0.1:14540 (pinned)': our address, the partner's and the rule, for logs."""
+        host, port = self.local_address
+        if self.partner is not None:
+            how = {Partner.PINNED: "pinned", Partner.PX4: "latched, PX4's rule", Partner.FIRST: "latched first",
+                   Partner.LAST: "latest sender"}[self.policy] if self.spec.mode == "bind" else "udpout"
+            peer = f"{self.partner[0]}:{self.partner[1]} ({how})"
+        else:
+            peer = "no partner yet" + (f", sending to {self.remote[0]}:{self.remote[1]}" if self.remote else "")
+        return f"udp {host}:{port} <-> {peer}"
 
     # --- asyncio.DatagramProtocol ------------------------------------------------------------------------------
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
@@ -280,7 +302,7 @@ class UdpEndpoint(asyncio.DatagramProtocol):
         if self.policy is Partner.LAST:
             self.partner = source
             return True
-        if self.partner is not None:
+        if self.partner is not None:      # PINNED always has one: a datagram queued before connect() is foreign
             self.stats.foreign_ignored += 1
             return False
         if self.policy is Partner.PX4 and not _is_loopback(source[0]):

@@ -174,10 +174,12 @@ def _loop_stats(outcome: FlightOutcome) -> dict:
 
 
 # --- the process ---------------------------------------------------------------------------------------------------
-def flight_setup(scenario: Scenario, port: int) -> FlightSetup:
+def flight_setup(scenario: Scenario, port: int, peer_port: int | None = None) -> FlightSetup:
+    """`port`: the app's; `peer_port`: the plant's offboard port, the only sender taken (None: the first)."""
     nominal = scenario.nominal_params()
     controller = make_controller(scenario.controller, nominal, scenario.gains, **scenario.gain_overrides)
-    return FlightSetup(endpoint=f"udpin:127.0.0.1:{port}", nominal=nominal, controller=controller,
+    peer = None if peer_port is None else f"127.0.0.1:{peer_port}"
+    return FlightSetup(endpoint=f"udpin:127.0.0.1:{port}", peer=peer, nominal=nominal, controller=controller,
                        trajectory=from_spec(scenario.trajectory), duration_s=scenario.duration_s,
                        rate_hz=scenario.rate_hz, mode=SetpointMode(scenario.setpoint_mode),
                        lockstep=scenario.clock == "lockstep", connect_timeout_s=CONNECT_TIMEOUT_S,
@@ -189,10 +191,10 @@ def emit(kind: str, value) -> None:
 
 
 async def fly_scenario(scenario: Scenario, plan: FlightPlan, port: int, out: Path,
-                       recording: RecordingPlan | None) -> tuple[dict, object]:
+                       recording: RecordingPlan | None, peer_port: int | None = None) -> tuple[dict, object]:
     """Fly and write flight.json; the record and the recorder (still open). The runner starts the plant on the
     "ready" line, before rerun is imported and the recorder opened, so the two overlap the plant's start-up."""
-    setup = flight_setup(scenario, port)
+    setup = flight_setup(scenario, port, peer_port)
     try:
         conn = await open_connection(setup)
     except OSError as exc:
@@ -242,6 +244,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m scenarios.flight", description=__doc__.splitlines()[0])
     p.add_argument("scenario", type=Path, help="scenario file (.toml) or resolved scenario (.json)")
     p.add_argument("--port", type=int, required=True, help="the app's UDP port (the plant sends to it)")
+    p.add_argument("--peer-port", type=int, default=None,
+                   help="the plant's offboard port: the only sender taken (default: the first whole frame's)")
     p.add_argument("--out", type=Path, required=True, help="the run folder")
     p.add_argument("--record", action="store_true", help="write flight.rrd (rerun) with the plant's part")
     p.add_argument("--cpu", type=int, default=None, help="pin this process to one CPU")
@@ -252,7 +256,8 @@ def main(argv: list[str] | None = None) -> int:
         scenario = _load(args.scenario)
         plan = flight_plan(scenario)
         recording = RecordingPlan.make(args.out / "flight.rrd") if args.record else None
-        record, recorder = asyncio.run(fly_scenario(scenario, plan, args.port, args.out, recording))
+        record, recorder = asyncio.run(fly_scenario(scenario, plan, args.port, args.out, recording,
+                                                           peer_port=args.peer_port))
     except (ScenarioError, RecordingError) as exc:
         emit("error", str(exc))
         return 2

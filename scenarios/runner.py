@@ -106,8 +106,9 @@ def plant_config(s: Scenario, plan: FlightPlan, ports: Ports, cpu: int | None) -
             config[key] = table
     config["lockstep"] = {"enabled": s.clock == "lockstep", "period_s": 1.0 / s.rate_hz,
                           "timeout_s": LOCKSTEP_TIMEOUT_S}
+    # The ground station of a run only listens: its link takes no flight-critical input from anyone (issue 28).
     config["mavlink"] = {"offboard_port": ports.plant, "offboard_remote_port": ports.app, "gcs_port": ports.gcs,
-                         "gcs_remote_port": ports.station}
+                         "gcs_remote_port": ports.station, "gcs_read_only": True}
     return config
 
 
@@ -209,7 +210,7 @@ class _Run:
         write_atomic(d / "plant.toml", dumps_toml(self.config, f"sitl-plant configuration of scenario {s.name}"))
         write_json(d / "scenario.json", s.to_dict())
         argv = [sys.executable, "-m", "scenarios.flight", str(d / "scenario.json"), "--port", str(self.ports.app),
-               "--out", str(d)]
+                "--peer-port", str(self.ports.plant), "--out", str(d)]
         argv += (["--record"] if self.record else []) + ([] if self.cpu is None else ["--cpu", str(self.cpu)])
         self.worker = await _spawn(argv, d / "app.log", stdin=asyncio.subprocess.PIPE,
                                    stdout=asyncio.subprocess.PIPE)

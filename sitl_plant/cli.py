@@ -83,6 +83,12 @@ def _parser() -> _Parser:
     p.add_argument("--open-gcs-link", action="store_true",
                    help="take setpoints, arming, modes and PARAM_SET on the ground-station link from any sender, "
                         "not only from --gcs-remote-port (docs/security.md)")
+    p.add_argument("--gcs-read-only", action="store_true",
+                   help="no setpoints, arming, modes or PARAM_SET on the ground-station link from anyone: telemetry "
+                        "and parameter reads only (what `offboard demo` and `scenarios run` use)")
+    p.add_argument("--latch-first", action="store_true",
+                   help="PX4's rule on the offboard link: the first sender owns it (default: only the app at "
+                        "--remote-host:--remote-port; docs/security.md)")
     p.add_argument("--failsafe", choices=sorted(FAILSAFE_ACTIONS), help="offboard-loss action, default land")
     p.add_argument("--failsafe-hold-delay", type=_number(False), metavar="S",
                    help="hold this long before the failsafe action (COM_FAIL_ACT_T), default 0")
@@ -130,6 +136,10 @@ def _with_flags(config: PlantConfig, args: argparse.Namespace) -> PlantConfig:
                              ("signing_key", args.signing_key)) if v is not None}
     if args.open_gcs_link:
         mav["open_gcs_link"] = True
+    if args.gcs_read_only:
+        mav["gcs_read_only"] = True
+    if args.latch_first:
+        mav["offboard_latch_first"] = True
     if args.no_gcs:
         mav["gcs"] = False
     config = r(config, mavlink=r(config.mavlink, **mav))

@@ -17,7 +17,7 @@ File layout (every table and key optional; docs/sitl-plant.md has a commented ex
     [params]   PX4 parameters by name, e.g. MPC_LAND_SPEED = 0.5 (sitl_plant.params_protocol)
     [lockstep] enabled, period_s, timeout_s
     [mavlink]  bind_host, remote_host, offboard_port, offboard_remote_port, gcs_port, gcs_remote_port, gcs,
-               open_gcs_link, signing_key (a file)
+               open_gcs_link, gcs_read_only, offboard_latch_first, signing_key (a file)
     [physics]  dt_s
     [faults]   motor_effectiveness, motor_fault_t0_s, [[faults.sensor]] (sitl_plant.faults: injected faults, tests)
     cpu = 0                         # pin the process to this CPU (os.sched_setaffinity); unset: no pinning
@@ -102,6 +102,12 @@ class MavlinkConfig:
     # Flight-critical input (setpoints, arming, modes, PARAM_SET) on the ground-station link only from
     # remote_host:gcs_remote_port (docs/security.md, "Plant links"); true takes it from whoever latched the link.
     open_gcs_link: bool = False
+    # No flight-critical input on the ground-station link from anyone, its configured peer included: telemetry and
+    # parameter reads only (`offboard demo` and `scenarios run`, which need no ground station, start it so).
+    gcs_read_only: bool = False
+    # The offboard link talks to remote_host:offboard_remote_port only (pinned, issue 28); true: PX4's rule, the
+    # first sender owns it (a client on a port the plant was not told, e.g. `offboard --connect udpout:...`).
+    offboard_latch_first: bool = False
     signing_key: str | None = None            # path of a 32-byte (raw or hex) key file
 
 
@@ -326,6 +332,8 @@ def check(config: PlantConfig) -> None:
     rules.append((abs(period_steps - round(period_steps)) < 1e-9 * max(1.0, period_steps), "lockstep.period_s",
                   f"must be a whole number of physics steps ({config.physics.dt_s:g} s)"))
     m = config.mavlink
+    rules.append((not (m.open_gcs_link and m.gcs_read_only), "mavlink.gcs_read_only",
+                  "cannot go with open_gcs_link (one opens the ground-station link, the other closes it)"))
     for key in ("offboard_port", "offboard_remote_port", "gcs_port", "gcs_remote_port"):
         rules.append((1 <= getattr(m, key) <= 65535, f"mavlink.{key}", "must be a UDP port 1..65535"))
     link = config.link

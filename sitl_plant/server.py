@@ -1,8 +1,12 @@
 """The `sitl-plant` process: the uncertain quadrotor behind a PX4-like MAVLink face, on two UDP links.
 
 Links (as PX4 SITL instance 0): offboard/API 14580 -> 127.0.0.1:14540 and ground station 18570 -> 127.0.0.1:14550,
-each bound on loopback by default, sysid 1 / compid 1, latching its partner by PX4's rule
-(`mavlink_bridge.transport.Partner.PX4`: a second client on the same port gets nothing).
+each bound on loopback by default, sysid 1 / compid 1. The offboard link talks to its configured remote only
+(`Partner.PINNED`, issue 28; `--latch-first`: PX4's first-sender rule); the ground-station link latches its partner
+by PX4's rule (`mavlink_bridge.transport.Partner.PX4`: a second client on the same port gets nothing) and takes
+flight-critical input from its configured peer only (docs/security.md, "Plant links"). Who each link talks to is
+said on stderr and in the recording when it is known, and a ground station that latches mid-flight is announced
+on both links (`_watch_partner`).
 
 Clocks:
 - real time: one control tick every 4 ms of wall time on a monotonic deadline schedule (k-th tick due at
@@ -30,7 +34,7 @@ rule) and the links stay up.
 from __future__ import annotations
 
 import asyncio
-import contextlib
+import errno
 import functools
 import json
 import math
@@ -42,8 +46,9 @@ from dataclasses import asdict, dataclass, field
 
 from mavlink_bridge import messages, px4
 from mavlink_bridge.codec import mavlink
+from mavlink_bridge.files import OutputFileError, write_replacing
 from mavlink_bridge.link import Link, LinkEvent
-from mavlink_bridge.signing import Signer, SigningStreams, load_key
+from mavlink_bridge.signing import FRESHNESS_REALTIME_S, Signer, SigningStreams, load_key
 from mavlink_bridge.transport import Partner, UdpEndpoint
 from sitl_plant import commander, setpoints, telemetry, warm_up
 from sitl_plant.command_intake import NavigatorCommand, command_int_params, commander_event, mavlink_command
@@ -56,7 +61,6 @@ from sitl_plant.missions import MissionStore
 from sitl_plant.model import IDX_P, IDX_Q, IDX_V, IDX_W
 from sitl_plant.sensors import Sensors
 from sitl_plant.vehicle import jit
-from sitl_plant.vehicle.recording_plan import staging_path
 
 M = mavlink
 MAX_REALTIME_LAG_S = 0.1          # a real-time tick later than this drops the lost time instead of catching up
@@ -88,6 +92,8 @@ class ServerStats:
     realtime_overruns: int = 0        # real-time ticks dropped after a lag over MAX_REALTIME_LAG_S
     handler_errors: int = 0           # decoded messages whose values could not be used (counted, dropped)
     unclaimed_refused: int = 0        # flight-critical input on a link its configured peer has not claimed
+    read_only_refused: int = 0        # flight-critical input on a read-only ground-station link (gcs_read_only)
+    stale_setpoints: int = 0          # signed lockstep: a setpoint echoing telemetry older than the window (refused)
 
 
 @dataclass
@@ -100,6 +106,8 @@ class LinkState:
     impair_out: Impairer | None = None
     refusal_text_t: dict[str, float] = field(default_factory=dict)
     open_input: bool = True           # flight-critical input from whoever latched it (the offboard link)
+    read_only: bool = False           # no flight-critical input from anyone (gcs_read_only)
+    announced: tuple | None = None    # the partner last said on stderr (`_watch_partner`)
     param_list_next: int | None = None   # index of the next PARAM_VALUE of a list under way, None: none
 
 
@@ -174,6 +182,7 @@ class PlantServer:
         self._stop = asyncio.Event()
         self._fatal: Exception | None = None
         self._load_permille = 0
+        self.say = None                              # a line for the plant's console (stderr), set by `run`
 
     # --- lifecycle -----------------------------------------------------------------------------------------------
     async def open(self) -> None:
@@ -187,12 +196,18 @@ class PlantServer:
             plan.append(("gcs", m.gcs_port, m.gcs_remote_port, telemetry.GCS_RATES_HZ))
         try:
             for i, (name, port, remote_port, rates) in enumerate(plan):
+                pinned = name == "offboard" and not m.offboard_latch_first
                 endpoint = await _DispatchingEndpoint.open(f"udpin:{m.bind_host}:{port}",
-                                                           remote=(m.remote_host, remote_port), partner=Partner.PX4)
-                signer = None if key is None else Signer(key, link_id=i, streams=streams)
+                                                           remote=(m.remote_host, remote_port),
+                                                           partner=Partner.PINNED if pinned else Partner.PX4)
+                # Real time: a signed frame older than the freshness window is refused (a relay holding frames
+                # back); lockstep: the setpoints' echoed time is the freshness (_on_setpoint), not the wall clock.
+                signer = None if key is None else Signer(key, link_id=i, streams=streams,
+                                                         freshness_s=None if self.lockstep else FRESHNESS_REALTIME_S)
                 link = Link(px4.PX4_SYSID, px4.PX4_COMPID, signer=signer)
                 state = LinkState(name, link, endpoint, telemetry.StreamScheduler(rates),
-                                  open_input=name != "gcs" or m.open_gcs_link)
+                                  open_input=name != "gcs" or m.open_gcs_link,
+                                  read_only=name == "gcs" and m.gcs_read_only)
                 imp = self.config.link
                 if name == "offboard" and imp.active:
                     state.impair_in = Impairer(imp, self._link_seed) if imp.applies("in") else None
@@ -212,9 +227,13 @@ class PlantServer:
         """PX4's boot line per link ("mode: Onboard, ... on udp port 14580 remote port 14540"), on one line."""
         m = self.config.mavlink
         clock = (f"lockstep {self.config.lockstep.period_s * 1e3:g} ms" if self.lockstep else "real time")
-        parts = [f"mode: Onboard, on udp port {m.offboard_port} remote port {m.offboard_remote_port}"]
+        rule = "latches the first sender" if m.offboard_latch_first else \
+            f"talks to {m.remote_host}:{m.offboard_remote_port} only"
+        parts = [f"mode: Onboard, on udp port {m.offboard_port} remote port {m.offboard_remote_port} ({rule})"]
         if m.gcs:
-            parts.append(f"mode: Normal, on udp port {m.gcs_port} remote port {m.gcs_remote_port}")
+            gcs = ("read-only" if m.gcs_read_only else "open to any sender" if m.open_gcs_link
+                   else f"commands from {m.remote_host}:{m.gcs_remote_port} only")
+            parts.append(f"mode: Normal, on udp port {m.gcs_port} remote port {m.gcs_remote_port} ({gcs})")
         signed = ", signed" if m.signing_key else ""
         return f"sitl-plant {self.params.name} ({clock}{signed}, {m.bind_host}): " + "; ".join(parts)
 
@@ -426,8 +445,27 @@ class PlantServer:
             self._broadcast(out)
 
     # --- receiving -----------------------------------------------------------------------------------------------
+    def _watch_partner(self, ls: LinkState) -> None:
+        """Say who `ls` talks to once it is known or changes (the console and the recording); a ground station
+        that latches while the vehicle is armed is announced on every link too (STATUSTEXT WARNING), so the
+        offboard app's log names it as well."""
+        partner = ls.endpoint.partner
+        ls.announced = partner
+        host, port = partner
+        text = f"{ls.name} link: partner {host}:{port} ({ls.endpoint.describe().rsplit('(', 1)[-1]}"
+        armed = self.commander.armed
+        level = "WARN" if armed and ls.name == "gcs" else "INFO"
+        if level == "WARN":
+            text += " while a flight is in progress"
+            self._broadcast(self._texts(f"GCS {host}:{port} connected in flight", M.MAV_SEVERITY_WARNING))
+        if self.say is not None:
+            self.say(f"sitl-plant: {text}")
+        self._event(text, level)
+
     def _on_datagram(self, ls: LinkState, data: bytes) -> None:
         """Every datagram an endpoint accepted, in arrival order (impaired: delivered when due)."""
+        if ls.endpoint.partner != ls.announced and ls.endpoint.partner is not None:
+            self._watch_partner(ls)
         if ls.name == "offboard":
             self._last_client_rx = time.monotonic()
             self._client_seen = True
@@ -469,6 +507,8 @@ class PlantServer:
         """May `ls` carry flight-critical input now? The ground-station link only from its configured peer
         (remote_host:gcs_remote_port) unless opened (docs/security.md, "Plant links"); a refusal is counted,
         reported on that link (STATUSTEXT, at most once a second) and logged as a plant event."""
+        if ls.read_only:
+            return self._refuse_read_only(ls, what)
         if ls.open_input or ls.endpoint.partner == ls.endpoint.remote:
             return True
         self.stats.unclaimed_refused += 1
@@ -480,6 +520,18 @@ class PlantServer:
             host, port = ls.endpoint.partner or ("?", 0)
             self._event(f"{text} from {host}:{port}, not its peer {ls.endpoint.remote[0]}:{ls.endpoint.remote[1]}",
                         "WARN")
+        return False
+
+    def _refuse_read_only(self, ls: LinkState, what: str) -> bool:
+        """`_claimed` on a read-only ground-station link: False, counted, said as a refusal is."""
+        self.stats.read_only_refused += 1
+        now = time.monotonic()
+        if now - ls.refusal_text_t.get("read-only", -math.inf) >= REFUSAL_TEXT_PERIOD_S:
+            ls.refusal_text_t["read-only"] = now
+            text = f"Refused: {ls.name} link read-only ({what})"
+            self._send(ls, self._texts(text, M.MAV_SEVERITY_WARNING))
+            host, port = ls.endpoint.partner or ("?", 0)
+            self._event(f"{text} from {host}:{port}", "WARN")
         return False
 
     def _ack(self, ls: LinkState, msg, command: int, result: int) -> None:
@@ -549,9 +601,14 @@ class PlantServer:
                 ls.refusal_text_t[decoded.reason] = now
                 self._send(ls, self._texts(decoded.reason, M.MAV_SEVERITY_WARNING))
             return
+        lockstep = self.lockstep and ls.name == "offboard"
+        if lockstep and ls.link.signer is not None and \
+                decoded.echo_time_s < self._last_odometry_t - FRESHNESS_REALTIME_S:
+            self.stats.stale_setpoints += 1   # signed lockstep: freshness in simulated time (docs/security.md)
+            return
         self.stats.setpoints_accepted += 1
         self.core.accept_setpoint(decoded)
-        if self.lockstep and ls.name == "offboard":
+        if lockstep:
             self._lockstep_step(ls, decoded)
 
     def _lockstep_step(self, ls: LinkState, sp: setpoints.Setpoint) -> None:
@@ -746,6 +803,7 @@ async def run(config: PlantConfig, *, hooks: tuple[PlantHook, ...] = (), banner=
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         loop.add_signal_handler(sig, stop.set)
     if banner is not None:
+        server.say = banner
         banner(server.banner())
     try:
         await server.serve(stop, exit_when_orphaned_s)
@@ -758,13 +816,9 @@ async def run(config: PlantConfig, *, hooks: tuple[PlantHook, ...] = (), banner=
 
 def write_stats(path: str, stats: dict) -> None:
     """The --stats file, written next to its place and renamed over it, so that a reader never sees half of it
-    and an existing file is replaced only by a complete one; OSError names the path."""
-    tmp = staging_path(path)
+    and an existing file is replaced only by a complete one, and only a regular file (mavlink_bridge.files: a
+    device node or a symbolic link put there since the start is refused); OSError names the path."""
     try:
-        with open(tmp, "w") as f:
-            json.dump(stats, f, indent=1)
-        os.replace(tmp, path)
-    except OSError as exc:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise OSError(exc.errno, f"--stats {path}: cannot write: {exc.strerror or exc}") from None
+        write_replacing(path, json.dumps(stats, indent=1), "--stats", fsync=False)
+    except OutputFileError as exc:
+        raise OSError(errno.EEXIST, str(exc)) from None

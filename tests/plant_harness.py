@@ -97,6 +97,10 @@ class PlantProcess:
         if self.proc.poll() is None:
             self.stop()
 
+    def app_link(self) -> list[str]:
+        """The offboard app's link options for this plant: bind its remote port, take the plant's port only."""
+        return ["--udp", str(self.remote_port), "--peer", str(self.port)]
+
     def client(self, *, sysid: int = 245, compid: int = 190, port: int | None = None):
         """A mavutil client bound on the plant's remote port, after the first HEARTBEAT."""
         c = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port or self.remote_port}", source_system=sysid,

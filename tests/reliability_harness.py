@@ -246,10 +246,11 @@ class Plant:
 
 
 class App:
-    """`offboard --udp PORT ...` (the fly subcommand) with its stdout and stderr read by threads."""
+    """`offboard --udp PORT --peer PEER ...` (the fly subcommand) with its stdout and stderr read by threads.
+    `peer`: the plant's offboard port (the only sender the app takes), or "any" (the first whole frame's)."""
 
-    def __init__(self, port: int | str, *args: str, cpu: int | None = None) -> None:
-        self.cmd = [sys.executable, "-m", "offboard.cli", "--udp", str(port), *args]   # port: PORT or HOST:PORT
+    def __init__(self, port: int | str, *args: str, peer: int | str = "any", cpu: int | None = None) -> None:
+        self.cmd = [sys.executable, "-m", "offboard.cli", "--udp", str(port), "--peer", str(peer), *args]
         self.cpu = cpu
         self.proc: subprocess.Popen | None = None
         self.out: Lines | None = None
@@ -336,7 +337,7 @@ def start_flight(workdir: Path, config: dict, app_args: Iterable[str], *, lockst
         gcs.close()
         raise
     mode = ["--lockstep"] if lockstep else []
-    app = App(plant.app_port, *mode, *app_args, cpu=cpu if lockstep else None).start()
+    app = App(plant.app_port, *mode, *app_args, peer=plant.port, cpu=cpu if lockstep else None).start()
     return Flight(plant, app, gcs)
 
 

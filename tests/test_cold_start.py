@@ -51,7 +51,7 @@ def test_inline_kernels_are_not_counted_and_a_called_kernel_is_cached():
 
 def test_the_app_waits_for_a_plant_that_starts_late_and_says_so(tmp_path):
     plant = PlantProcess(tmp_path, "--lockstep")
-    app = offboard("--udp", str(plant.remote_port), "--lockstep", "--trajectory", "hover:z=1", "--duration", "1")
+    app = offboard(*plant.app_link(), "--lockstep", "--trajectory", "hover:z=1", "--duration", "1")
     try:
         waited = wait_line(app, r"waiting for the vehicle's heartbeat .*sitl-plant may still be compiling")
     except BaseException:

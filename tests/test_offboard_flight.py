@@ -69,7 +69,7 @@ def test_helix_in_lockstep_flies_lands_and_disarms_in_both_modes(tmp_path, fast_
     (each pair of processes in lockstep is one request-response chain, so two chains share the two CPUs)."""
     with PlantProcess(tmp_path, "--lockstep", "--config", fast_land) as p_act, \
             PlantProcess(tmp_path, "--lockstep", "--config", fast_land) as p_rates:
-        apps = {mode: offboard("--udp", str(plant.remote_port), "--lockstep", "--mode", mode)
+        apps = {mode: offboard(*plant.app_link(), "--lockstep", "--mode", mode)
                 for mode, plant in (("actuator", p_act), ("rates", p_rates))}
         results = {mode: finish(app) for mode, app in apps.items()}
         plants = {"actuator": p_act.stop(), "rates": p_rates.stop()}
@@ -93,7 +93,7 @@ def test_a_lockstep_flight_is_deterministic(tmp_path, fast_land):
     finals = []
     for _ in range(2):
         with PlantProcess(tmp_path, "--lockstep", "--config", fast_land) as plant:
-            rc, out, err = finish(offboard("--udp", str(plant.remote_port), "--lockstep", "--trajectory",
+            rc, out, err = finish(offboard(*plant.app_link(), "--lockstep", "--trajectory",
                                            "figure8", "--duration", "2"))
             _, stats, _ = plant.stop()
         assert rc == EXIT_OK, out + err
@@ -107,7 +107,7 @@ def test_plant_killed_mid_flight_ends_the_app_with_a_clear_reason_and_a_valid_re
     from offboard.logs.rrd import verify
     log = tmp_path / "flight.rrd"
     with PlantProcess(tmp_path, "--lockstep", "--config", fast_land) as plant:
-        app = offboard("--udp", str(plant.remote_port), "--lockstep", "--log", str(log))
+        app = offboard(*plant.app_link(), "--lockstep", "--log", str(log))
         wait_line(app, r"\] track: ")
         plant.proc.kill()
         t_kill = time.monotonic()
@@ -123,7 +123,7 @@ def test_plant_killed_mid_flight_ends_the_app_with_a_clear_reason_and_a_valid_re
 def test_app_killed_mid_flight_leaves_the_landing_to_the_plant_failsafe(tmp_path, fast_land):
     with PlantProcess(tmp_path, "--lockstep", "--config", fast_land, gcs=True) as plant:
         gcs = plant.client(port=plant.gcs_remote_port)
-        app = offboard("--udp", str(plant.remote_port), "--lockstep", "--trajectory", "hover:z=1.5",
+        app = offboard(*plant.app_link(), "--lockstep", "--trajectory", "hover:z=1.5",
                        "--duration", "60")
         wait_line(app, r"\] track: ")
         app.kill()
@@ -138,7 +138,7 @@ def test_app_killed_mid_flight_leaves_the_landing_to_the_plant_failsafe(tmp_path
 
 def test_ctrl_c_mid_flight_lands_and_disarms(tmp_path, fast_land):
     with PlantProcess(tmp_path, "--lockstep", "--config", fast_land) as plant:
-        app = offboard("--udp", str(plant.remote_port), "--lockstep", "--trajectory", "hover:z=1.5",
+        app = offboard(*plant.app_link(), "--lockstep", "--trajectory", "hover:z=1.5",
                        "--duration", "60")
         wait_line(app, r"\] track: ")
         app.send_signal(signal.SIGINT)
@@ -151,7 +151,7 @@ def test_ctrl_c_mid_flight_lands_and_disarms(tmp_path, fast_land):
 def test_a_real_time_flight_at_a_fixed_rate(tmp_path, fast_land):
     """`offboard --udp` without --lockstep against a real-time plant: the fixed-rate loop flies it too."""
     with PlantProcess(tmp_path, "--config", fast_land) as plant:
-        rc, out, err = finish(offboard("--udp", str(plant.remote_port), "--trajectory", "hover:z=1",
+        rc, out, err = finish(offboard(*plant.app_link(), "--trajectory", "hover:z=1",
                                        "--duration", "1"))
         prc, stats, _ = plant.stop()
     assert rc == EXIT_OK, out + err
@@ -161,11 +161,13 @@ def test_a_real_time_flight_at_a_fixed_rate(tmp_path, fast_land):
 
 
 def test_a_signed_link_flies_with_the_app_talking_first(tmp_path, fast_land):
-    """--connect udpout: the app sends first and the plant latches it (its remote port has nobody); signed."""
+    """--connect udpout: the app sends first from a port of its own, so the plant is asked to latch its first
+    sender (--latch-first, PX4's rule; its remote port has nobody); signed."""
     from mavlink_bridge import write_key
     key = tmp_path / "key.hex"
     write_key(key, bytes(range(32)))
-    with PlantProcess(tmp_path, "--lockstep", "--config", fast_land, "--signing-key", str(key)) as plant:
+    with PlantProcess(tmp_path, "--lockstep", "--latch-first", "--config", fast_land, "--signing-key",
+                      str(key)) as plant:
         rc, out, err = finish(offboard("--connect", f"udpout:127.0.0.1:{plant.port}", "--lockstep", "--signing-key",
                                        str(key), "--trajectory", "hover:z=1", "--duration", "1"))
         _, stats, _ = plant.stop()
@@ -181,7 +183,8 @@ def test_no_vehicle_on_the_port_times_out_clearly():
     # A cold numba cache (a fresh clone running this file alone) adds the "compiling ..." notice lines first.
     lines = [line for line in err.splitlines() if not line.startswith(("compiling ", "compiled "))]
     assert lines == [f"offboard: error: no vehicle on udpin:127.0.0.1:{port}: no HEARTBEAT from an autopilot within "
-                     f"0.5 s (expected PX4 or `sitl-plant` sending to this port) (exit 3)"]
+                     f"0.5 s (expected PX4 or `sitl-plant` sending to this port); link udp 127.0.0.1:{port} <-> "
+                     f"127.0.0.1:14580 (pinned) (exit 3)"]
     assert "Traceback" not in out
 
 
@@ -225,9 +228,10 @@ class FakeVehicle(threading.Thread):
 
 
 def fly_against_fake_vehicle(mav_type: int = M.MAV_TYPE_QUADROTOR) -> tuple[int, str, str]:
-    """`offboard --udp PORT` against a FakeVehicle of `mav_type`: (exit status, stdout, stderr)."""
+    """`offboard --udp PORT --peer any` against a FakeVehicle of `mav_type` (it sends from a port of its own):
+    (exit status, stdout, stderr)."""
     (port,) = free_udp_ports(1)
-    app = offboard("--udp", str(port))
+    app = offboard("--udp", str(port), "--peer", "any")
     vehicle = FakeVehicle(port, mav_type)
     vehicle.start()
     try:
@@ -272,7 +276,7 @@ def test_sigterm_and_sighup_mid_flight_land_like_ctrl_c_and_finish_the_recording
     from offboard.logs.rrd import verify
     log = tmp_path / "flight.rrd"
     with PlantProcess(tmp_path, "--lockstep", "--config", fast_land) as plant:
-        app = offboard("--udp", str(plant.remote_port), "--lockstep", "--trajectory", "hover:z=1.5",
+        app = offboard(*plant.app_link(), "--lockstep", "--trajectory", "hover:z=1.5",
                        "--duration", "60", "--log", str(log))
         wait_line(app, r"\] track: ")
         app.send_signal(sig)
@@ -301,7 +305,7 @@ def test_a_real_time_flight_that_misses_deadlines_says_so_within_two_seconds(tmp
     """The app descheduled for 300 ms (SIGSTOP, as a loaded machine does) right after OFFBOARD, about 1 s into
     its control loop: the warning names the fixes while it flies (issue 17)."""
     with PlantProcess(tmp_path, "--config", fast_land) as plant:
-        app = offboard("--udp", str(plant.remote_port), "--trajectory", "hover:z=1", "--duration", "2")
+        app = offboard(*plant.app_link(), "--trajectory", "hover:z=1", "--duration", "2")
         before = wait_line(app, r"\] mode OFFBOARD")
         os.kill(app.pid, signal.SIGSTOP)
         time.sleep(0.3)

@@ -76,7 +76,8 @@ def test_an_app_started_during_a_failsafe_landing_refuses(tmp_path, reliability)
     try:
         assert flight.app.out.wait(r"\] track: ") is not None, flight.app.text
         flight.app.kill()
-        second = App(flight.plant.app_port, "--trajectory", "hover:z=2", "--duration", "5").start()
+        second = App(flight.plant.app_port, "--trajectory", "hover:z=2", "--duration", "5",
+                     peer=flight.plant.port).start()
         rc = second.wait()
         armed_meanwhile = flight.gcs.state.armed or flight.gcs.state.failsafe
         down = flight.gcs.wait(lambda s: s.down_and_disarmed, timeout=90.0)

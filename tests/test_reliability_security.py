@@ -68,7 +68,7 @@ def test_both_processes_bind_loopback_unless_told_and_say_so_in_help(tmp_path, r
     for bind, expected in ((None, "127.0.0.1"), ("0.0.0.0", "0.0.0.0")):
         plant = Plant(tmp_path / f"plant-{bind}", {}, *(["--bind", bind] if bind else [])).start()
         app_spec = f"{bind}:{plant.app_port}" if bind else str(plant.app_port)
-        app = App(app_spec, "--connect-timeout", "30").start()
+        app = App(app_spec, "--connect-timeout", "30", peer=plant.port).start()
         try:
             assert app.out.wait(r"vehicle \d+/\d+ on", timeout=HANG_S), app.text
             # A latched socket is connect()ed to its partner (mavlink_bridge.transport), which fixes its local

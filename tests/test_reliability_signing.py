@@ -133,7 +133,7 @@ def test_a_signed_land_command_replayed_in_a_later_flight_is_refused(tmp_path, r
     fly = [*app_args, "--lockstep", "--trajectory", "hover:z=1", "--duration", "20"]
     raw = socket.socket(socket.AF_INET, socket.SOCK_RAW, socket.IPPROTO_RAW)
     try:
-        first = App(plant.app_port, *fly).start()
+        first = App(plant.app_port, *fly, peer=plant.port).start()
         assert first.out.wait(r"\] track: "), first.text
         # signed when sent: a frame signed at the start of the test may be older than 60 s here on a busy machine
         land = gcs_link.encode(mm.command_long(C.MAV_CMD_DO_SET_MODE, [1, 4, 6], target_system=1,
@@ -141,7 +141,7 @@ def test_a_signed_land_command_replayed_in_a_later_flight_is_refused(tmp_path, r
         station.conn.port.sendto(land, ("127.0.0.1", plant.gcs_port))
         rc1 = first.wait()
         assert station.wait(lambda s: s.down_and_disarmed, timeout=HANG_S)
-        second = App(plant.app_port, *fly).start()
+        second = App(plant.app_port, *fly, peer=plant.port).start()
         assert second.out.wait(r"\] track: "), second.text
         for _ in range(10):
             station.conn.port.sendto(land, ("127.0.0.1", plant.gcs_port))

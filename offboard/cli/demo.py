@@ -74,6 +74,9 @@ def add_demo_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gcs-port", type=_port, default=GCS_LOCAL_PORT, metavar="PORT",
                    help=f"the plant's ground-station port (sends to {GCS_REMOTE_PORT}), default {GCS_LOCAL_PORT} "
                         "(0: a free port)")
+    p.add_argument("--gcs-control", action="store_true",
+                   help="let the ground station at the plant's GCS remote port (14550) command the vehicle; by "
+                        "default the demo's GCS link is read-only (telemetry), as nothing needs it")
     p.add_argument("--cpu", type=_cpu, default="auto", metavar="auto|off|N",
                    help="pin app and plant to one CPU: auto = the app's current CPU in lockstep only")
     p.add_argument("--no-log", action="store_true", help=f"do not write the recording ({DEMO_LOG} by default)")
@@ -81,10 +84,14 @@ def add_demo_options(p: argparse.ArgumentParser) -> None:
                    help="extra sitl-plant argument (repeatable), e.g. --plant-arg=--uncertainty=0.1")
 
 
-def plant_command(app_port: int, plant_port: int, gcs_port: int, lockstep: bool, extra: list[str]) -> list[str]:
+def plant_command(app_port: int, plant_port: int, gcs_port: int, lockstep: bool, extra: list[str],
+                  gcs_control: bool = False) -> list[str]:
     argv = [sys.executable, "-m", "sitl_plant", "--port", str(plant_port), "--remote-port", str(app_port),
-           "--gcs-port", str(gcs_port), "--exit-when-orphaned", f"{ORPHAN_EXIT_S:g}"]
-    return argv + (["--lockstep"] if lockstep else []) + extra
+            "--gcs-port", str(gcs_port), "--exit-when-orphaned", f"{ORPHAN_EXIT_S:g}"]
+    # The demo needs no ground station: its link gives telemetry only, unless --plant-arg=--open-gcs-link (or a
+    # GCS of your own: --gcs-control) asks otherwise (issue 28: binding the GCS port must take nothing).
+    gcs = [] if gcs_control or "--open-gcs-link" in extra else ["--gcs-read-only"]
+    return argv + (["--lockstep"] if lockstep else []) + gcs + extra
 
 
 def plant_options(args: argparse.Namespace, lockstep: bool) -> list[str]:
@@ -193,14 +200,16 @@ def cmd_demo(args: argparse.Namespace) -> int:
     free = iter(free_udp_ports(given.count(0)))
     app_port, plant_port, gcs_port = (port or next(free) for port in given)
     plan = recording_plan(args)
-    setup = flight_setup(args, f"udpin:127.0.0.1:{app_port}", lockstep, connect_timeout_s=PLANT_START_TIMEOUT_S)
+    setup = flight_setup(args, f"udpin:127.0.0.1:{app_port}", lockstep, connect_timeout_s=PLANT_START_TIMEOUT_S,
+                         peer=f"127.0.0.1:{plant_port}")
     check_recording_space(plan, setup)
     # --spawn: the viewer first, the plant streams to it; else the recorder (rerun's import) while the plant boots
     spawned = make_recorder(plan, True, setup) if args.spawn else None
     plan = spawned.plan if spawned is not None else plan
     extra = plant_options(args, lockstep) + list(args.plant_arg) + (plan.plant_args() if plan else [])
     outcome, recorder = asyncio.run(run_demo(
-        setup, plant_command(app_port, plant_port, gcs_port, lockstep, extra), _demo_cpu(args.cpu, lockstep),
+        setup, plant_command(app_port, plant_port, gcs_port, lockstep, extra, args.gcs_control),
+        _demo_cpu(args.cpu, lockstep),
         Console(), lambda: spawned if spawned is not None else make_recorder(plan, False, setup)))
     return report_outcome(outcome, recorder, (args.ulog, setup))
 

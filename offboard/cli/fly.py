@@ -17,7 +17,7 @@ import time
 from typing import TextIO
 
 from mavlink_bridge import EndpointError, SigningKeyError, load_key, parse_endpoint
-from mavlink_bridge.px4 import OFFBOARD_REMOTE_PORT
+from mavlink_bridge.px4 import OFFBOARD_LOCAL_PORT, OFFBOARD_REMOTE_PORT
 from offboard.controllers.registry import CONTROLLER_HELP, make_controller
 from offboard.flight.app import fly
 from offboard.flight.core.flight_types import CONNECT_TIMEOUT_S, FlightOutcome, FlightSetup
@@ -29,6 +29,7 @@ from offboard.trajectories.spec import from_spec, trajectory_duration
 from sitl_plant.vehicle.params import DEFAULT_VEHICLE, load_vehicle
 from sitl_plant.vehicle.recording_plan import RecordingError, RecordingPlan, check_log_path
 
+DEFAULT_PEER_HOST = "127.0.0.1"      # --peer PORT: the vehicle on this host
 DEFAULT_TRAJECTORY = "helix:z=2"     # the paper's helix lifted 2 m: it starts on the ground otherwise
 MAX_RATE_HZ = 1000.0                 # the plant's physics step is 1 ms
 
@@ -79,6 +80,17 @@ def _connect(text: str) -> str:
     return str(spec)
 
 
+def _peer(text: str) -> str | None:
+    """--peer HOST:PORT | PORT | any -> "HOST:PORT" (loopback for a bare port), or None for `any`."""
+    if text.strip().lower() == "any":
+        return None
+    try:
+        spec = parse_endpoint(f"udpout:{text}" if ":" in text else f"udpout:{DEFAULT_PEER_HOST}:{text}")
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).replace("udpout:", "")) from None
+    return f"{spec.host}:{spec.port}"
+
+
 def add_flight_options(p: argparse.ArgumentParser, *, duration: float | None = None) -> None:
     p.add_argument("--controller", default="amrise", metavar="NAME|MODULE:NAME", help=CONTROLLER_HELP)
     p.add_argument("--trajectory", default=DEFAULT_TRAJECTORY,
@@ -125,6 +137,11 @@ def add_fly_parser(sub) -> None:
                            f"interface)")
     link.add_argument("--connect", type=_connect, default=None, metavar="udpout:HOST:PORT",
                       help="talk first to a vehicle listening at HOST:PORT")
+    fly_p.add_argument("--peer", type=_peer, default=f"{DEFAULT_PEER_HOST}:{OFFBOARD_LOCAL_PORT}",
+                       metavar="[HOST:]PORT|any",
+                       help=f"with --udp: the vehicle's address, the only sender taken (default "
+                            f"{DEFAULT_PEER_HOST}:{OFFBOARD_LOCAL_PORT}, PX4 SITL's and sitl-plant's); any: the first "
+                            f"sender of a whole MAVLink frame, as MAVSDK (docs/security.md)")
     fly_p.add_argument("--lockstep", action="store_true",
                        help="one control step per telemetry sample (docs/lockstep.md) instead of a fixed rate")
     fly_p.add_argument("--connect-timeout", type=number_arg(0.0), default=CONNECT_TIMEOUT_S, metavar="S",
@@ -134,8 +151,9 @@ def add_fly_parser(sub) -> None:
 
 
 def flight_setup(args: argparse.Namespace, endpoint: str, lockstep: bool,
-                 connect_timeout_s: float = CONNECT_TIMEOUT_S) -> FlightSetup:
-    """Load and check everything (ParamsError, GainsError, TrajectoryError, ... one line each)."""
+                 connect_timeout_s: float = CONNECT_TIMEOUT_S, peer: str | None = None) -> FlightSetup:
+    """Load and check everything (ParamsError, GainsError, TrajectoryError, ... one line each); `peer`: the
+    vehicle's "HOST:PORT" (FlightSetup.peer)."""
     nominal = load_vehicle(args.vehicle)
     controller = make_controller(args.controller, nominal, args.gains)
     trajectory = from_spec(args.trajectory)
@@ -147,9 +165,9 @@ def flight_setup(args: argparse.Namespace, endpoint: str, lockstep: bool,
     key = load_key(args.signing_key) if args.signing_key else None
     guard = GuardLimits(tilt_max_deg=args.guard_tilt_max, position_error_max_m=args.guard_position_error_max,
                         lambda_growth_max=args.guard_lambda_growth_max)
-    return FlightSetup(endpoint=endpoint, nominal=nominal, controller=controller, trajectory=trajectory,
-                       duration_s=duration, rate_hz=args.rate, mode=SetpointMode(args.mode), lockstep=lockstep,
-                       signing_key=key, connect_timeout_s=connect_timeout_s, guard=guard)
+    return FlightSetup(endpoint=endpoint, peer=peer, nominal=nominal, controller=controller,
+                       trajectory=trajectory, duration_s=duration, rate_hz=args.rate, mode=SetpointMode(args.mode),
+                       lockstep=lockstep, signing_key=key, connect_timeout_s=connect_timeout_s, guard=guard)
 
 
 def recording_plan(args: argparse.Namespace) -> RecordingPlan | None:
@@ -223,7 +241,7 @@ def report_outcome(outcome: FlightOutcome, recorder, ulog: tuple[str, FlightSetu
 def cmd_fly(args: argparse.Namespace) -> int:
     endpoint = args.connect or args.udp or str(parse_endpoint(f"udpin:127.0.0.1:{OFFBOARD_REMOTE_PORT}"))
     plan = recording_plan(args)
-    setup = flight_setup(args, endpoint, args.lockstep, args.connect_timeout)
+    setup = flight_setup(args, endpoint, args.lockstep, args.connect_timeout, peer=args.peer)
     check_recording_space(plan, setup)
     recorder = make_recorder(plan, args.spawn, setup)
     outcome = asyncio.run(fly(setup, recorder, Console()))

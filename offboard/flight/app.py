@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 from mavlink_bridge import EndpointClosed, MavConnection, Partner, Px4Mode, Signer, mavlink, messages
 from mavlink_bridge.px4 import CLIENT_COMPID, CLIENT_SYSID, HEARTBEAT_PERIOD_S
+from mavlink_bridge.signing import FRESHNESS_REALTIME_S
 from offboard.flight.core.control_step import ControlStep, StepResult
 from offboard.flight.core.ending import Ending, internal_error
 from offboard.flight.core.estimator import Estimator
@@ -320,14 +321,28 @@ class _Flight:
 
     async def connect(self) -> None:
         """Until the vehicle's first HEARTBEAT; then its control step, addressed to it."""
-        await wait_for_vehicle(self._vehicle_seen, self.setup.endpoint, self.setup.connect_timeout_s, self.event)
+        try:
+            await wait_for_vehicle(self._vehicle_seen, self.setup.endpoint, self.setup.connect_timeout_s, self.event)
+        except FlightError as exc:
+            raise FlightError(exc.cause, f"{exc}; {self._link_hint()}") from None
         refusal = type_refusal(self.status, self.target)
         if refusal is not None:
             raise FlightError(Cause.NO_VEHICLE, refusal)
         self.control = ControlStep(self.setup.controller, self.setup.nominal, self.setup.mode, self.setup.rate_hz,
                                    self.setup.guard, target=self.target, lockstep=self.setup.lockstep,
                                    stats=self.loop_stats)
-        self.event(f"vehicle {self.target[0]}/{self.target[1]} on {self.setup.endpoint}")
+        self.event(f"vehicle {self.target[0]}/{self.target[1]} on {self.setup.endpoint}; link "
+                   f"{self.conn.endpoint.describe()}")
+
+    def _link_hint(self) -> str:
+        """Who the link talks to and what the signing rules refused, for a vehicle that never answered (a wrong
+        --peer, a relay whose frames came late)."""
+        stats = self.conn.link.stats
+        refused = {name: getattr(stats, name) for name in stats.SIGNING_REFUSALS if getattr(stats, name)}
+        text = f"link {self.conn.endpoint.describe()}"
+        if refused:
+            text += "; refused by the signing rules: " + ", ".join(f"{v} {k}" for k, v in refused.items())
+        return text
 
     async def configure(self) -> None:
         """Telemetry at the control rate, then wait for the first complete sample (kicking a lockstep plant)."""
@@ -442,7 +457,13 @@ async def _run_tasks(flight: _Flight) -> None:
 
 async def open_connection(setup: FlightSetup) -> MavConnection:
     """The app's end of the link (OSError, e.g. AddressInUseError, with a one-line message)."""
-    signer = Signer(setup.signing_key) if setup.signing_key is not None else None
+    # Real time: a signed frame older than the freshness window is refused (a relay holding frames back); lockstep
+    # needs none: every step waits for the telemetry it answers (docs/security.md, "Fresh signatures").
+    signer = None if setup.signing_key is None else Signer(
+        setup.signing_key, freshness_s=None if setup.lockstep else FRESHNESS_REALTIME_S)
+    if setup.peer is not None and not setup.endpoint.startswith("udpout"):
+        return await MavConnection.open(setup.endpoint, sysid=CLIENT_SYSID, compid=CLIENT_COMPID,
+                                        partner=Partner.PINNED, remote=setup.peer, signer=signer)
     return await MavConnection.open(setup.endpoint, sysid=CLIENT_SYSID, compid=CLIENT_COMPID,
                                     partner=Partner.FIRST, signer=signer, latch_on_frame=True)
 

@@ -113,6 +113,9 @@ class FlightSetup:
     connect_timeout_s: float = CONNECT_TIMEOUT_S   # for the first autopilot HEARTBEAT
     prestream_s: float = 1.0
     guard: GuardLimits = GuardLimits()  # the divergence guard's limits (offboard.flight.core.guard)
+    # The vehicle's address "HOST:PORT" for a bound endpoint: the app talks to it only (issue 28, docs/security.md);
+    # None: the first sender of a whole frame (signed with the key, if any) is taken for the vehicle.
+    peer: str | None = None
 
 
 @dataclass
