@@ -3,8 +3,9 @@
     scenarios run FILE|NAME... [--all] [--out DIR] [ENGINE] [--no-record]
     scenarios sweep [FILE|NAME] [--controllers amrise,mrise] [--levels 0,0.1] [--disturbance off,on]
                     [--seeds 10] [--duration 30] [--out DIR] [ENGINE] [--mavlink] [--png FILE]
-    ENGINE: [--jobs N | --cluster tcp://HOST:8786 | --scheduler-file FILE] [--no-dashboard] (scenarios.engine:
-    default a local Dask cluster of one worker per core; --jobs 1 in this process)
+    ENGINE: [--jobs N | --cluster tls://HOST:8786 | --scheduler-file FILE] [--tls-ca-file F --tls-cert F
+            [--tls-key F]] [--dashboard] (scenarios.engine: default a local Dask cluster of one worker per core,
+            TLS with this run's certificates; --jobs 1 in this process)
     scenarios tune CONTROLLER [--budget 48] [--seed 0] [ENGINE]
     scenarios compare [--rows KEYS] [--levels 0,0.1,0.2,0.3] [--settings off,step,ramp] [--vehicles 30]
                       [--protocol realistic] [--out DIR] [--docs] [ENGINE]
@@ -25,12 +26,22 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from mavlink_bridge.files import OutputFileError, check_output
 from offboard.cli.fly import number_arg
-from scenarios.engine import EngineError
+from scenarios.engine import EngineError, TlsFiles
 from scenarios.schema import MAX_DURATION_S, Scenario, ScenarioError, find_scenario, load_scenario, shipped_scenarios
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 DEFAULT_SWEEP = "paper_sweep"
+# Batch sizes (issue 28: `compare --vehicles 1e9`, `sweep --seeds 1e9` allocated gigabytes in seconds, `tune --jobs
+# 100000` was accepted). Each limit is far above what a run needs (the paper's sweep: 10 seeds; the comparison: 30
+# vehicles; a tune: 24 trials of 8) and below what one machine can hold: a vehicle's state and results are a few
+# kB per second flown, a trial a batch of flights, a local worker a process of about 150 MB.
+MAX_VEHICLES = 10_000           # compare --vehicles: per cell
+MAX_SEEDS = 10_000              # sweep --seeds: per cell
+MAX_TRIALS = 10_000             # tune --budget
+MAX_BATCH = 1_000               # tune --batch: trials asked and flown together
+LOCAL_JOBS_PER_CORE = 4         # --jobs on a local cluster: more workers than this per core only queue for a CPU
 
 
 class _Parser(argparse.ArgumentParser):
@@ -140,8 +151,17 @@ def _engine(args: argparse.Namespace):
     """The execution engine the options name, its address printed; a cluster that does not answer is a usage
     error (EngineError, one line, exit 2)."""
     from scenarios.engine import Engine
+    tls = None
+    if args.tls_ca_file or args.tls_cert or args.tls_key:
+        if not (args.tls_ca_file and args.tls_cert):
+            raise EngineError("--tls-ca-file and --tls-cert go together (and --tls-key, unless the key is in the "
+                              "certificate file)")
+        if args.cluster is None and args.scheduler_file is None:
+            raise EngineError("--tls-* are for an existing cluster (--cluster, --scheduler-file); the local one "
+                              "makes its own certificates")
+        tls = TlsFiles(args.tls_ca_file, args.tls_cert, args.tls_key)
     with Engine.open(args.jobs, cluster=args.cluster, scheduler_file=args.scheduler_file,
-                     dashboard=not args.no_dashboard) as engine:
+                     dashboard=args.dashboard, security=tls) as engine:
         dashboard = f"; dashboard {engine.dashboard}" if engine.dashboard else ""
         print(f"scenarios: engine: {engine.description}{dashboard}", flush=True)
         yield engine
@@ -153,10 +173,17 @@ def _add_engine_options(p: argparse.ArgumentParser, what: str) -> None:
                        help=f"{what} at a time on a local Dask cluster (default: one worker per core); "
                             "1: in this process, no cluster")
     where.add_argument("--cluster", metavar="ADDRESS", default=None,
-                       help="an existing Dask scheduler, e.g. tcp://host:8786 (docs/scaling.md)")
+                       help="an existing Dask scheduler, tls://host:8786 (or tcp://, unauthenticated: whoever "
+                            "reaches it runs code on its workers; docs/scaling.md, docs/security.md)")
     where.add_argument("--scheduler-file", metavar="FILE", type=Path, default=None,
                        help="an existing Dask cluster's scheduler file (dask scheduler --scheduler-file)")
-    p.add_argument("--no-dashboard", action="store_true", help="no Dask dashboard for the local cluster")
+    p.add_argument("--tls-ca-file", metavar="FILE", type=Path, default=None,
+                   help="an existing TLS cluster's CA certificate (PEM); without --tls-*, Dask's own configuration")
+    p.add_argument("--tls-cert", metavar="FILE", type=Path, default=None, help="our client certificate (PEM)")
+    p.add_argument("--tls-key", metavar="FILE", type=Path, default=None, help="its private key (PEM)")
+    p.add_argument("--dashboard", action="store_true",
+                   help="serve the local cluster's Dask dashboard (on loopback; off by default)")
+    p.add_argument("--no-dashboard", action="store_true", help=argparse.SUPPRESS)   # the default now; kept
 
 
 # --- sweep -------------------------------------------------------------------------------------------------------
@@ -316,9 +343,36 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _check_limits(args: argparse.Namespace) -> None:
+    """The batch sizes and output files of a command, before anything runs (ScenarioError: one line naming the
+    flag and its limit)."""
+    import os
+    cores = len(os.sched_getaffinity(0))
+    limits = [("vehicles", "--vehicles", MAX_VEHICLES, "vehicles per cell"),
+              ("seeds", "--seeds", MAX_SEEDS, "seeds per cell"),
+              ("budget", "--budget", MAX_TRIALS, "trials"),
+              ("batch", "--batch", MAX_BATCH, "trials at a time")]
+    if getattr(args, "cluster", None) is None and getattr(args, "scheduler_file", None) is None:
+        limits.append(("jobs", "--jobs", LOCAL_JOBS_PER_CORE * cores,
+                       f"local workers ({LOCAL_JOBS_PER_CORE} per core, {cores} cores here)"))
+    for dest, flag, limit, what in limits:
+        value = getattr(args, dest, None)
+        if isinstance(value, int) and value > limit:
+            raise ScenarioError(f"{flag} {value}: at most {limit:,} {what}")
+    for dest, flag in (("png", "--png"), ("out", "--out")):
+        path = getattr(args, dest, None)
+        if path is None or (dest == "out" and args.command != "tune"):   # run/sweep/compare --out: a folder
+            continue
+        try:
+            check_output(path, flag, parents=True)
+        except OutputFileError as exc:
+            raise ScenarioError(str(exc)) from None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
+        _check_limits(args)
         return args.func(args)
     except (ScenarioError, EngineError) as exc:
         sys.stderr.write(f"scenarios: error: {exc}\n")

@@ -8,6 +8,15 @@
 `Engine.open(jobs=1)` runs every task in this process, in order, with no cluster (debugging, tests). The local
 default is just a cluster this command started itself: the same submit / as-completed path as an external one.
 
+Security (issue 28, docs/security.md "Batches"): a Dask client that reaches a scheduler can run any code on every
+worker, as the workers' user. So the local cluster talks TLS with certificates made for this run only
+(`distributed.Security.temporary()`: a fresh CA, one certificate signed by it, kept in memory and handed to the
+workers): a client without that certificate (another user's process on this machine, a stray script) fails the
+handshake and runs nothing. Its dashboard is off unless asked (`dashboard=True`) and bound to loopback. An
+external cluster's security is its own: `security` (the --tls-* flags, `TlsFiles`) or, without it, what Dask's
+configuration says (`distributed.comm.tls.*`, DASK_DISTRIBUTED__COMM__TLS__* variables); a tcp:// address is
+unauthenticated and `describe()` says so.
+
 Rules a task function follows (docs/scaling.md): it is a module-level function of an installed module (nothing
 from `__main__`: a worker imports it by name), it takes one picklable task and returns a picklable result, and
 it is worth shipping (about a second of work or more). A worker that dies under a task has it rerun on another
@@ -16,8 +25,12 @@ worker once (`ALLOWED_FAILURES`); a task that kills its worker twice comes back 
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import os
+import re
+import socket
+import struct
 import sys
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
@@ -27,12 +40,89 @@ from pathlib import Path
 # default (3) would fly a flight that crashes its worker four times.
 ALLOWED_FAILURES = 1
 CONNECT_TIMEOUT_S = 10.0        # an external scheduler that does not answer within this is a usage error
+# The first thing a Dask server sends on a TCP connection is its handshake, framed by an 8-byte length. A server
+# of something else (HTTP, ssh, ...) answers with text, which Dask would read as a length of petabytes and try to
+# allocate (issue 28): so the first 8 bytes are read here first, and anything above this is "not Dask".
+PROBE_MAX_FRAME_BYTES = 64 * 2**20
+PROBE_TIMEOUT_S = 5.0
+MAX_SCHEDULER_FILE_BYTES = 1 * 2**20     # a scheduler file is a few hundred bytes of JSON
+_ADDRESS = re.compile(r"^(tcp|tls)://(\[[0-9a-fA-F:.]+\]|[A-Za-z0-9_.-]+):(\d{1,5})$")
 # Environment of local worker processes: one numba / BLAS thread each, since one worker runs per core.
 WORKER_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
 class EngineError(Exception):
     """The cluster cannot be used (unreachable address, unreadable scheduler file): one line, exit status 2."""
+
+
+@dataclass(frozen=True)
+class TlsFiles:
+    """The certificate files for an external TLS cluster (PEM): its CA, our client certificate and key."""
+
+    ca_file: Path
+    cert: Path
+    key: Path | None = None
+
+
+def cluster_address(text: str, what: str = "--cluster") -> tuple[str, str, int]:
+    """'tcp://HOST:PORT' or 'tls://HOST:PORT' -> (scheme, host, port); EngineError (one line) otherwise."""
+    m = _ADDRESS.match(text.strip()) if isinstance(text, str) and len(text) <= 300 else None
+    if m is None:
+        raise EngineError(f"{what} {str(text)[:80]!r}: expected tcp://HOST:PORT or tls://HOST:PORT")
+    port = int(m.group(3))
+    if not 1 <= port <= 65535:
+        raise EngineError(f"{what} {text}: port {port} is out of range 1-65535")
+    return m.group(1), m.group(2).strip("[]"), port
+
+
+def read_scheduler_file(path: Path | str) -> str:
+    """The scheduler address in a Dask scheduler file (JSON with "address"), checked; EngineError otherwise."""
+    what = f"--scheduler-file {path}"
+    try:
+        st = os.stat(path)
+        if not os.path.isfile(path):
+            raise EngineError(f"{what}: not a regular file")
+        if st.st_size > MAX_SCHEDULER_FILE_BYTES:
+            raise EngineError(f"{what}: {st.st_size} bytes, a scheduler file has at most {MAX_SCHEDULER_FILE_BYTES}")
+        with open(path, "rb") as f:
+            data = f.read(MAX_SCHEDULER_FILE_BYTES + 1)
+    except FileNotFoundError:
+        raise EngineError(f"{what}: no such file") from None
+    except OSError as exc:
+        raise EngineError(f"{what}: cannot read it: {exc.strerror or exc}") from None
+    try:
+        info = json.loads(data)
+    except (ValueError, RecursionError) as exc:
+        raise EngineError(f"{what}: not JSON ({str(exc).splitlines()[0][:80]})") from None
+    address = info.get("address") if isinstance(info, dict) else None
+    if not isinstance(address, str):
+        raise EngineError(f"{what}: no \"address\" string in it (is it a Dask scheduler file?)")
+    cluster_address(address, f"{what}: address")
+    return address
+
+
+def probe_scheduler(address: str, what: str, timeout_s: float = PROBE_TIMEOUT_S) -> None:
+    """For tcp://: connect and read the server's first 8 bytes, which a Dask server sends at once (its handshake's
+    frame length); EngineError unless they look like Dask. tls:// is left to the TLS handshake."""
+    scheme, host, port = cluster_address(address, what)
+    if scheme != "tcp":
+        return
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s) as s:
+            head = b""
+            while len(head) < 8:
+                chunk = s.recv(8 - len(head))
+                if not chunk:
+                    break
+                head += chunk
+    except TimeoutError:
+        raise EngineError(f"{what}: the server at {host}:{port} sent nothing within {timeout_s:g} s: not a Dask "
+                          f"scheduler") from None
+    except OSError as exc:
+        raise EngineError(f"{what}: no Dask scheduler answered ({exc.strerror or exc})") from None
+    if len(head) < 8 or not 0 < struct.unpack("<Q", head)[0] <= PROBE_MAX_FRAME_BYTES:
+        raise EngineError(f"{what}: the server at {host}:{port} does not speak Dask's protocol (it sent "
+                          f"{head[:8]!r})")
 
 
 @dataclass(frozen=True)
@@ -96,6 +186,7 @@ class Engine:
         self.cluster = cluster                # the LocalCluster this engine started, closed with it
         self.description = description        # "in-process", "local cluster of 2 workers", "cluster tcp://..."
         self.dashboard: str | None = None
+        self.authenticated = client is None      # in-process: nobody to authenticate
         self._warmed: set[str] = set()
         self.note: Callable[[str], None] = lambda line: print(f"scenarios: engine: {line}", file=sys.stderr,
                                                               flush=True)
@@ -104,9 +195,11 @@ class Engine:
     @classmethod
     @contextlib.contextmanager
     def open(cls, jobs: int | None = None, *, cluster: str | None = None, scheduler_file: Path | str | None = None,
-             dashboard: bool = True, in_process: bool | None = None) -> Iterator["Engine"]:
+             dashboard: bool = False, in_process: bool | None = None,
+             security: TlsFiles | None = None) -> Iterator["Engine"]:
         """The engine for one command: in-process (`in_process`, by default jobs == 1 and no cluster named), an
-        existing cluster, or a LocalCluster of `jobs` workers (default: one per core) closed on exit."""
+        existing cluster (`security`: its TLS files; see the module docstring), or a LocalCluster of `jobs` workers
+        (default: one per core) with temporary TLS certificates, closed on exit; `dashboard` for the local one."""
         if in_process is None:
             in_process = cluster is None and scheduler_file is None and jobs == 1
         if in_process:
@@ -116,14 +209,19 @@ class Engine:
         import distributed
         with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES}):
             if cluster is not None or scheduler_file is not None:
-                client = _connect(cluster, scheduler_file)
-                engine = cls(client, None, f"cluster {client.scheduler.address}")
+                client = _connect(cluster, scheduler_file, security)
+                address = client.scheduler.address
+                tls = address.startswith("tls://")
+                engine = cls(client, None, f"cluster {address}" + ("" if tls else " (unauthenticated: tcp)"))
+                engine.authenticated = tls
             else:
                 dashboard = dashboard and _has_bokeh()
-                local = _local_cluster(jobs or default_jobs(), dashboard)
-                client = distributed.Client(local)
+                sec = distributed.Security.temporary()
+                local = _local_cluster(jobs or default_jobs(), dashboard, sec)
+                client = distributed.Client(local, security=sec)
                 engine = cls(client, local, f"local cluster of {len(local.workers)} worker(s) at "
-                                            f"{local.scheduler_address}")
+                                            f"{local.scheduler_address} (TLS, this run's certificates)")
+                engine.authenticated = True
             try:
                 client.run_on_scheduler(_set_allowed_failures, ALLOWED_FAILURES)
                 client.run(_one_thread)
@@ -233,29 +331,47 @@ def _resolve_controllers(names: list[str]) -> str:
 
 
 # --- clusters -----------------------------------------------------------------------------------------------------
-def _connect(address: str | None, scheduler_file: Path | str | None):
+def _security(files: TlsFiles | None):
+    """distributed.Security for the --tls-* files (checked readable first), or None: Dask's configuration."""
+    if files is None:
+        return None
+    import distributed
+    for flag, path in (("--tls-ca-file", files.ca_file), ("--tls-cert", files.cert), ("--tls-key", files.key)):
+        if path is not None and not os.path.isfile(path):
+            raise EngineError(f"{flag} {path}: no such file")
+    return distributed.Security(tls_ca_file=str(files.ca_file), tls_client_cert=str(files.cert),
+                                tls_client_key=None if files.key is None else str(files.key),
+                                require_encryption=True)
+
+
+def _connect(address: str | None, scheduler_file: Path | str | None, files: TlsFiles | None = None):
     import distributed
     what = f"--cluster {address}" if address is not None else f"--scheduler-file {scheduler_file}"
-    if scheduler_file is not None and not Path(scheduler_file).is_file():
-        raise EngineError(f"{what}: no such file")
+    if scheduler_file is not None:
+        address = read_scheduler_file(scheduler_file)
+    probe_scheduler(address, what)
+    security = _security(files)
+    if address.startswith("tcp://") and security is not None:
+        raise EngineError(f"{what}: the --tls-* files need a tls:// address")
     try:
-        return distributed.Client(address, scheduler_file=None if address else str(scheduler_file),
-                                  timeout=CONNECT_TIMEOUT_S)
-    except (OSError, TimeoutError, ValueError) as exc:
+        kwargs = {} if security is None else {"security": security}
+        return distributed.Client(address, timeout=CONNECT_TIMEOUT_S, **kwargs)
+    except (OSError, TimeoutError, ValueError, TypeError) as exc:   # TypeError: tls:// without TLS settings
         raise EngineError(f"{what}: no Dask scheduler answered within {CONNECT_TIMEOUT_S:g} s "
                           f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else 'no detail'})") from None
 
 
-def _local_cluster(jobs: int, dashboard: bool):
-    """A LocalCluster on loopback: scheduler and dashboard on ports the kernel picks (two runs at once do not
-    clash), `jobs` worker processes with one thread each; `dashboard` False: no dashboard (the caller checks that
-    bokeh, an optional Dask extra it needs, is there)."""
+def _local_cluster(jobs: int, dashboard: bool, security):
+    """A LocalCluster on loopback, TLS with `security` (Security.temporary()): scheduler and dashboard on ports
+    the kernel picks (two runs at once do not clash), `jobs` worker processes with one thread each; `dashboard`
+    False: no dashboard (the caller checks that bokeh, an optional Dask extra it needs, is there)."""
     import distributed
     # The scheduler serves HTTP (health, metrics) even without a dashboard, on distributed's default port 8787
     # when dashboard_address is None (a second run warns "Port 8787 is already in use"): so always port 0, and
     # the dashboard itself switched off by the scheduler's own flag.
     return distributed.LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                    scheduler_port=0, dashboard_address="127.0.0.1:0",
+                                    protocol="tls://", security=security, scheduler_port=0,
+                                    dashboard_address="127.0.0.1:0",
                                     scheduler_kwargs={"dashboard": dashboard}, silence_logs=logging.ERROR,
                                     env=dict(WORKER_ENV))
 
