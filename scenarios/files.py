@@ -8,28 +8,21 @@ import math
 import os
 import platform
 import subprocess
-import tempfile
 from importlib import metadata
 from pathlib import Path
 
 import numpy as np
 
+from mavlink_bridge.files import write_replacing
+
 REPO_DIR = Path(__file__).resolve().parent.parent
 
 
-def write_atomic(path: Path, content: str | bytes) -> None:
-    """Write `content` to `path` through a temporary file in the same folder and `os.replace`."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(content.encode() if isinstance(content, str) else content)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+def write_atomic(path: Path, content: str | bytes, what: str = "") -> None:
+    """Write `content` to `path` through a temporary file in the same folder and a rename that replaces only an
+    absent or regular file (`mavlink_bridge.files.write_replacing`: a device node, a directory or a symbolic link
+    at `path` is refused with OutputFileError, issue 28)."""
+    write_replacing(path, content, what)
 
 
 def _jsonable(value):

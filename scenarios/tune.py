@@ -34,6 +34,7 @@ import numpy as np
 
 from offboard.controllers.registry import TuningParam
 from scenarios import mrise_space
+from scenarios.files import write_atomic
 
 TRAIN_SEEDS = tuple(range(1001, 1009))    # 8 training vehicles, disjoint from evaluation seeds (< 1000)
 TRAIN_LEVEL = 0.10                        # +-10 % uniform on every parameter (the paper's level)
@@ -360,7 +361,7 @@ def write_tuned(result: TuneResult, path: Path, gains: str | None = None) -> Pat
     from offboard.controllers.registry import make_controller
     from sitl_plant.vehicle.params import load_vehicle
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(gain_file_text(result, gains))
+    write_atomic(path, gain_file_text(result, gains), "--out")   # a regular file only (issue 28)
     make_controller(result.controller, load_vehicle("os4"), path)
     return path
 

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from mavlink_bridge.files import replace_checked
 from sitl_plant.core import PlantHook
 from sitl_plant.model import O_D2, O_THRUST, Plant
 from sitl_plant.vehicle.params import VehicleParams
@@ -113,7 +114,7 @@ class PlantRecorder(PlantHook):
             self.rec.flush()
             self.rec.disconnect()
             if staged is not None and keep:
-                os.replace(*staged)
+                replace_checked(*staged, "--log")
             ok = True
         except (RuntimeError, OSError) as exc:   # rerun's writer stopped (a full disk, the file gone), or the rename
             raise RecordingError(f"{self.label}: the plant's part could not be written: {exc} (disk full?)") from None

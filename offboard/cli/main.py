@@ -25,6 +25,7 @@ from offboard.cli.demo import add_demo_parser
 from offboard.cli.fly import FLIGHT_USER_ERRORS, add_fly_parser
 from offboard.controllers.gains import GainsError
 from offboard.controllers.metrics import MetricsError
+from mavlink_bridge.files import OutputFileError
 from offboard.controllers.registry import CONTROLLER_HELP, UnknownControllerError, controller_info, make_controller
 from offboard.flight.core.flight_types import EXIT_DIVERGED, EXIT_INTERRUPTED
 from offboard.logs.ulog.reading import UlogError
@@ -38,7 +39,7 @@ from sitl_plant.vehicle.recording_plan import check_log_path
 # The in-process closed loop (offboard.sim.simulate, the plant's physics) is imported only by `simulate`: a flight
 # against a real PX4 never loads it.
 USER_ERRORS = (GainsError, ParamsError, TrajectoryError, MetricsError, UnknownControllerError,
-               UlogError)
+               UlogError, OutputFileError)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from mavlink_bridge.files import replace_checked
 from offboard.controllers.base import Command, Controller, Estimate, Reference, Trajectory
 from offboard.logs.blueprint import default_blueprint
 from offboard.logs.rrd import merge_parts, part_state, rerun_binary
@@ -287,7 +288,7 @@ class FlightRecorder:
             return f"nothing flew: {self.log_path} left as it was"
         state = part_state(plant, rows)
         if state == "missing":    # the app's part alone is the whole recording, footer included
-            app.replace(self.log_path)
+            replace_checked(app, self.log_path, "--log")
             return state
         try:
             merge_parts([app, plant], self.log_path)

@@ -13,7 +13,9 @@ from pathlib import Path
 from rerun.chunk import RrdReader
 from rerun.error_utils import RerunWarning
 
+from mavlink_bridge.files import replace_checked
 from sitl_plant.vehicle.recording import PLANT_CHANNELS, RecordingError
+from sitl_plant.vehicle.recording_plan import staging_path
 
 
 # --- the rerun CLI (merge, verify) -----------------------------------------------------------------------------
@@ -48,9 +50,17 @@ def merge_parts(parts: list[Path], out: Path) -> None:
     """`rerun rrd merge` of the parts into `out` (complete, with footer); partial parts contribute what they hold.
     (`rerun rrd route`, which copies messages without decoding them at a fifth of the CPU, panics in rerun 0.41 on
     an app part of a MAVLink flight while building the footer: "assertion `left == right` failed", route.rs:257.)"""
-    res = _rerun("rrd", "merge", "--continue-on-error", *parts, "-o", out)
-    if res.returncode != 0:
-        raise RecordingError(f"--log {out}: rerun rrd merge failed: {_last_line(res.stderr)}")
+    staged = staging_path(out)         # merged beside `out`, renamed over it only if it is a regular file (or none)
+    try:
+        res = _rerun("rrd", "merge", "--continue-on-error", *parts, "-o", staged)
+        if res.returncode != 0:
+            raise RecordingError(f"--log {out}: rerun rrd merge failed: {_last_line(res.stderr)}")
+        try:
+            replace_checked(staged, out, "--log")
+        except (OSError, ValueError) as exc:
+            raise RecordingError(str(exc)) from None
+    finally:
+        Path(staged).unlink(missing_ok=True)
 
 
 def has_footer(path: str | os.PathLike) -> bool:

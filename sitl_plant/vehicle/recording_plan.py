@@ -15,6 +15,8 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
+from mavlink_bridge.files import OutputFileError, check_output
+
 # Disk use of a recording [bytes per second of simulated flight], measured on a 25 s lockstep hover at 250 Hz
 # (December 2026): the app's part 0.40 MB/s, the plant's 0.14 MB/s, and the merged file their sum, written while
 # both parts still exist. `--log-rate` scales the rows, and so roughly the size.
@@ -40,14 +42,12 @@ def check_log_path(path: str | os.PathLike, suffix: str = ".rrd", option: str = 
 
 def writable_file(path: str | Path, option: str, error: type[Exception] = RecordingError) -> Path:
     """An output file named by `option`: a regular file or none yet, in an existing, writable directory (`error`
-    with one line otherwise; a directory or a FIFO would fail later with a traceback, or block)."""
-    p = Path(path)
-    if p.is_dir() or (p.exists() and not p.is_file()):
-        raise error(f"{option} {path}: is a directory or not a regular file")
-    parent = p.resolve().parent
-    if not parent.is_dir() or not os.access(parent, os.W_OK):
-        raise error(f"{option} {path}: directory {parent} does not exist or is not writable")
-    return p
+    with one line otherwise: a directory or a FIFO would fail later with a traceback, or block; a device node or a
+    symbolic link would be replaced by the final rename, issue 28). `mavlink_bridge.files.check_output`'s rule."""
+    try:
+        return check_output(path, option)
+    except OutputFileError as exc:
+        raise error(str(exc)) from None
 
 
 def staging_path(path: str | Path) -> Path:

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mavlink_bridge.files import write_replacing
+
 MAGIC = b"ULog\x01\x12\x35"
 FILE_VERSION = 1
 # ULog field type -> numpy dtype (little endian, as PX4 writes on every target it runs on).
@@ -128,8 +130,8 @@ class ULogWriter:
         return [items[i] for i in order]
 
     def write(self, path: str | os.PathLike) -> Path:
+        """The log, whole, at `path` (a temporary file renamed over an absent or regular file only:
+        mavlink_bridge.files.write_replacing)."""
         path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_bytes(self.to_bytes())
-        tmp.replace(path)
+        write_replacing(path, self.to_bytes(), "ULog", fsync=False)
         return path
