@@ -102,3 +102,17 @@ def test_a_bug_is_one_line_saying_where():
         line = internal_error(exc)
     assert line.startswith("internal error at test_offboard_ending.py:") and line.endswith(": KeyError: 'missing'")
     assert internal_error(ValueError("never raised")) == "internal error: ValueError: never raised"
+
+
+def test_a_take_over_claims_landed_and_disarmed_only_when_the_vehicle_says_so():
+    """Issue 28: forged heartbeats made the app stop and say "landed and disarmed" with the vehicle hovering."""
+    ending = Ending()
+    ending.first(Cause.REFUSED, "the vehicle disarmed during the trajectory: its failsafe or another client took over")
+    ending.after_shutdown(Cause.REFUSED, "", interrupts=0, signal="", taken_over=True, down=False)
+    cause, reason = ending.result()
+    assert "landed and disarmed" not in reason.replace("does not say landed and disarmed", "")
+    assert reason.endswith("the vehicle's own state does not say landed and disarmed: its failsafe is in charge")
+    ending = Ending()
+    ending.first(Cause.REFUSED, "taken over")
+    ending.after_shutdown(Cause.REFUSED, "", interrupts=0, signal="", taken_over=True, down=True)
+    assert ending.result()[1] == "taken over; landed and disarmed"

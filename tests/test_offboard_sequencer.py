@@ -97,7 +97,22 @@ def test_one_disarmed_heartbeat_never_ends_a_flight():
     assert shutdown_plan(s) == (ShutdownStep.LAND, ShutdownStep.WAIT_LANDED, ShutdownStep.DISARM)
     assert s.on_heartbeat(px4.heartbeat(Px4Mode.OFFBOARD, True), 2.0) == []     # the genuine one overrules it
     assert s.on_heartbeat(px4.heartbeat(Px4Mode.OFFBOARD, False), 3.0) == [] and s.armed
-    assert s.on_heartbeat(px4.heartbeat(Px4Mode.OFFBOARD, False), 4.0) == ["disarmed"] and not s.armed
+
+
+def test_disarmed_heartbeats_in_a_row_are_not_believed_while_the_land_detector_says_airborne():
+    """Issue 28: a 50 Hz forged stream gives two disarmed heartbeats in a row; a disarm needs a second message to
+    agree, the land detector's. Said once, then believed as soon as the land detector says on ground."""
+    s = status(landed=IN_AIR)
+    assert s.on_heartbeat(px4.heartbeat(Px4Mode.OFFBOARD, False), 1.0) == []
+    doubt = ["HEARTBEATs say disarmed, the land detector says in the air: not believed"]
+    assert s.on_heartbeat(px4.heartbeat(Px4Mode.OFFBOARD, False), 1.02) == doubt and s.armed and not s.down
+    assert s.on_heartbeat(px4.heartbeat(Px4Mode.OFFBOARD, False), 1.04) == [] and s.armed, "said once"
+    assert shutdown_plan(s) == (ShutdownStep.LAND, ShutdownStep.WAIT_LANDED, ShutdownStep.DISARM)
+    s.landed_state = ON_GROUND
+    assert s.on_heartbeat(px4.heartbeat(Px4Mode.OFFBOARD, False), 2.0) == ["disarmed"] and s.down
+    t = status(landed=mavlink.MAV_LANDED_STATE_UNDEFINED)      # no land detector: two heartbeats, as before
+    t.on_heartbeat(px4.heartbeat(Px4Mode.OFFBOARD, False), 1.0)
+    assert t.on_heartbeat(px4.heartbeat(Px4Mode.OFFBOARD, False), 2.0) == ["disarmed"] and t.down
 
 
 def test_a_disarm_on_the_ground_or_an_acked_arming_takes_effect_at_once():

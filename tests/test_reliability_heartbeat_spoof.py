@@ -14,7 +14,7 @@ import socket
 import time
 
 import pytest
-from reliability_harness import FAST_LAND, start_flight
+from reliability_harness import FAST_LAND, ON_GROUND_M, start_flight
 from test_reliability_security import _can_raw, spoof
 
 from mavlink_bridge import messages as mm
@@ -78,3 +78,51 @@ def test_single_forged_heartbeats_mid_flight_change_nothing(tmp_path, reliabilit
     assert not failed, (failed, out[-1500:])
     if raw is None:
         pytest.skip(f"the spoofed-source part: {raw_reason}")
+
+
+def test_a_forged_heartbeat_stream_mid_flight_ends_in_no_false_claim(tmp_path, reliability):
+    """Issue 28 case 4: a 50 Hz stream of forged HEARTBEATs (disarmed, AUTO.LOITER) from the plant's own address
+    (root, unsigned) made the app stop and exit "landed and disarmed" while the vehicle hovered armed at 2 m. Now a
+    disarm needs the land detector to agree (it says in the air: not believed); the mode change, two in a row, is a
+    take-over, and the app hands the vehicle to AUTO.LAND and says "landed and disarmed" only once the vehicle's
+    own state says so."""
+    case = "security/heartbeat-stream"
+    raw_reason = _can_raw()
+    reliability.case(case, family="security", title="a 50 Hz stream of forged HEARTBEATs (disarmed, AUTO.LOITER) "
+                                                    "from the plant's own address for 2 s mid-hover, lockstep",
+                     expectation="the disarm not believed; no 'landed and disarmed' unless the ground station sees "
+                                 "the vehicle down and disarmed when the app exits",
+                     figure="forged heartbeats sent", unit="count")
+    if raw_reason:
+        reliability.run(case, True, 0, f"skipped: {raw_reason}")
+        pytest.skip(raw_reason)
+    flight = start_flight(tmp_path, {"params": FAST_LAND}, ["--trajectory", "hover:z=2", "--duration", "60"],
+                          lockstep=True)
+    plant, sent = flight.plant, 0
+    raw = socket.socket(socket.AF_INET, socket.SOCK_RAW, socket.IPPROTO_RAW)
+    try:
+        assert flight.app.out.wait(r"\] track: "), flight.app.text
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end:
+            spoof(raw, plant.port, plant.app_port, forged_heartbeat(1))
+            sent += 1
+            time.sleep(0.02)
+        rc = flight.app.wait()
+        state = flight.gcs.state
+        at_exit = {"armed": state.armed, "altitude_m": state.altitude_m}
+        down_at_exit = not state.armed and state.altitude_m < ON_GROUND_M
+        flight.gcs.wait(lambda s: s.down_and_disarmed)
+    finally:
+        raw.close()
+        flight.close()
+    out = flight.app.out.text + flight.app.err.text
+    claims = "landed and disarmed" in out.replace("does not say landed and disarmed", "")
+    checks = {
+        "the disarm not believed": "HEARTBEATs say disarmed, the land detector says in the air: not believed" in out,
+        "no false claim": down_at_exit or not claims,
+        "an honest end": rc != 0 or down_at_exit,
+    }
+    failed = [k for k, v in checks.items() if not v]
+    reliability.run(case, not failed, sent, f"exit {rc}; at exit {at_exit}" + (f"; failed: {failed}" if failed
+                                                                               else ""))
+    assert not failed, (failed, at_exit, out[-2000:])

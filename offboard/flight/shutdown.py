@@ -124,7 +124,8 @@ class Shutdown:
         flight = self.flight
         if problem:
             flight.event(problem, "WARN")
-        ending.after_shutdown(cause, problem, interrupts=interrupts, signal=signal, taken_over=taken_over)
+        ending.after_shutdown(cause, problem, interrupts=interrupts, signal=signal, taken_over=taken_over,
+                              down=flight.status.down)
         if judge is None:                         # the flight ended before its start position was known
             return
         flight.summary.touchdown_m_s = judge.touchdown_speed_m_s

@@ -22,9 +22,15 @@ class Ending:
         self.cause, self.reason = cause, reason
         return True
 
-    def after_shutdown(self, cause: Cause, problem: str, *, interrupts: int, signal: str, taken_over: bool) -> None:
+    def after_shutdown(self, cause: Cause, problem: str, *, interrupts: int, signal: str, taken_over: bool,
+                       down: bool = True) -> None:
         """The shutdown for `cause` is over: a problem of a clean flight makes it refused, of any other an addition;
-        else the line says the vehicle landed and was disarmed where that is news."""
+        else the line says the vehicle landed and was disarmed where that is news, and only when the vehicle's own
+        state says so (`down`: VehicleStatus.down; issue 28: forged heartbeats ended a flight "landed and
+        disarmed" with the vehicle hovering armed at 2 m)."""
+        claims = (cause is Cause.INTERRUPTED and interrupts == 1) or cause is Cause.DIVERGED or taken_over
+        if not problem and claims and not down:
+            problem = "the vehicle's own state does not say landed and disarmed: its failsafe is in charge"
         if problem:
             if cause is Cause.DONE:
                 self.cause, self.reason = Cause.REFUSED, problem

@@ -114,6 +114,13 @@ class VehicleStatus:
     landed_state: int = mavlink.MAV_LANDED_STATE_UNDEFINED
     last_heartbeat_s: float | None = None
     texts: deque[str] = field(default_factory=lambda: deque(maxlen=STATUSTEXT_KEPT))
+    disarm_doubted: bool = False          # heartbeats say disarmed while the land detector says airborne
+
+    @property
+    def down(self) -> bool:
+        """Disarmed, and the land detector (where the vehicle sends one) does not say airborne: what "landed and
+        disarmed" may be claimed on."""
+        return not self.armed and self.landed_state not in _AIRBORNE_STATES
 
     def on_heartbeat(self, msg, now_s: float, mode_gate=None) -> list[str]:
         """Take a HEARTBEAT; returns one line per change worth reporting ("armed", "mode AUTO.LAND").
@@ -121,7 +128,10 @@ class VehicleStatus:
         One heartbeat never changes `armed` (issue 17: a single forged or corrupted disarmed HEARTBEAT ended a
         flight as "landed and disarmed" with the vehicle hovering): a change needs two consecutive heartbeats
         saying it, or a disarm while the land detector says on ground, or the ACK of our own arm / disarm command
-        (`on_arming_accepted`). The first heartbeat is taken as it is. `heartbeat_armed` is the last one's word.
+        (`on_arming_accepted`). A disarm from heartbeats alone is believed only if a second message agrees (issue
+        28: a 50 Hz forged stream gave two in a row): the land detector (EXTENDED_SYS_STATE) must not say the
+        vehicle is in the air; while it does, the heartbeats are set aside with one line. The first heartbeat is
+        taken as it is. `heartbeat_armed` is the last one's word.
         `mode_gate(now_s, mode, custom_mode)` gives the mode to take (offboard.flight.core.supervisor.HeartbeatGate.mode)."""
         hb = decode_heartbeat(msg)
         mode, custom_mode = (hb.mode, hb.custom_mode) if mode_gate is None else mode_gate(now_s, hb.mode,
@@ -131,7 +141,14 @@ class VehicleStatus:
         if first:
             self.armed = hb.armed
         elif hb.armed != self.armed and self._confirms(hb.armed):
-            changes += self.on_arming_accepted(hb.armed)
+            if not hb.armed and self.landed_state in _AIRBORNE_STATES:
+                if not self.disarm_doubted:     # the land detector disagrees: not believed (said once per episode)
+                    changes.append("HEARTBEATs say disarmed, the land detector says in the air: not believed")
+                self.disarm_doubted = True
+            else:
+                changes += self.on_arming_accepted(hb.armed)
+        if hb.armed == self.armed:
+            self.disarm_doubted = False
         if first or custom_mode != self.custom_mode:
             changes.append(f"mode {mode.label if mode else f'custom {custom_mode:#x}'}")
         self.mode, self.custom_mode = mode, custom_mode
