@@ -136,11 +136,14 @@ def write_replacing(path: str | os.PathLike, content: str | bytes, what: str = "
     except OSError as exc:
         raise OSError(exc.errno, f"{what + ' ' if what else ''}{path}: cannot write: {exc.strerror}") from None
     try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            if fsync:
-                os.fsync(f.fileno())
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+                f.flush()
+                if fsync:
+                    os.fsync(f.fileno())
+        except OSError as exc:           # a full disk, a quota: the path named, once
+            raise OSError(exc.errno, f"{what + ' ' if what else ''}{path}: cannot write: {exc.strerror}") from None
         replace_checked(tmp, path, what)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

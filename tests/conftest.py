@@ -5,8 +5,8 @@
   with `--reliability`, with `--reliability-results DIR`, or when its files are named on the command
   line (`pytest tests/test_reliability_kill.py`).
 - `--cpu-hog N` starts N CPU burners (tests/burners.py spin, nice 0) for the whole session and stops them at its
-  end, to run the timing-sensitive tests (marker `timing`: `pytest -m timing --cpu-hog 2`) on a busy machine
-  (issue 17, item 9). They die with the session even if it is killed (PR_SET_PDEATHSIG).
+  end, to run the suite on a busy machine (issue 17, item 9). The wall-clock sensitive tests (marker `timing`)
+  are deselected by the plain command (pyproject.toml addopts, issue 28) and run with `pytest -m timing`. They die with the session even if it is killed (PR_SET_PDEATHSIG).
 - The `reliability` fixture collects one record per run of each case (passed, the case's figure, a note); with
   `--reliability-results DIR` they are written to DIR/reliability-results.json at the end of the session, and
   `scripts/reliability_report.py` turns that file into docs/reliability.md. A run is recorded before the test's

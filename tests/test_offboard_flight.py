@@ -148,6 +148,7 @@ def test_ctrl_c_mid_flight_lands_and_disarms(tmp_path, fast_land):
     assert err == f"offboard: error: interrupted (Ctrl-C): landed and disarmed (exit {EXIT_INTERRUPTED})\n"
 
 
+@pytest.mark.timing
 def test_a_real_time_flight_at_a_fixed_rate(tmp_path, fast_land):
     """`offboard --udp` without --lockstep against a real-time plant: the fixed-rate loop flies it too."""
     with PlantProcess(tmp_path, "--config", fast_land) as plant:

@@ -144,7 +144,29 @@ def test_missed_deadlines_are_warned_about_once_within_two_seconds():
     assert found[0] is None and found[1].verdict is Verdict.DEADLINES
     assert found[1].text.startswith("missing control deadlines: 16% of the slots at t = 1.5 s; the machine is too "
                                     "busy for 250 Hz in real time: fly in lockstep (--lockstep)")
-    assert watch.observe(2.1, 100) is None                                       # said once
+    assert watch.observe(2.1, 60) is None                                        # said once
+
+
+def test_starvation_hands_over_after_a_bounded_number_of_misses():
+    """Issue 28: 100 slots at 250 Hz missed within any 1 s is the hand-over (STARVED, once); a 300 ms stall (75
+    slots, the issue-17 case) is not."""
+    from offboard.flight.core.supervisor import DeadlineWatch
+    watch = DeadlineWatch(0.004)
+    assert watch.starved_limit == 100
+    first = watch.observe(1.0, 75)                # a 300 ms stall: at most the warning
+    assert first is None or first.verdict is Verdict.DEADLINES
+    for k in range(1, 200):                      # then one miss per wake-up, 24 ms apart: 25 in the 0.6 s after
+        found = watch.observe(1.0 + 0.024 * k, 1)
+        if found is not None and found.verdict is Verdict.STARVED:
+            break
+    assert found.verdict is Verdict.STARVED and 75 + k == 100, k
+    assert found.text.startswith("starved of CPU: 100 of the last 250 control slots missed at t = 1.6 s: handing "
+                                 "the vehicle to AUTO.LAND")
+    assert watch.observe(1.7, 50) is None                                        # once
+    old = DeadlineWatch(0.004)
+    old.observe(1.0, 75)
+    old.observe(2.1, 60)                          # the 75 of a second earlier have left the window
+    assert not old.starved
 
 
 # --- the heartbeat gate: one heartbeat never changes the mode, an impostor's is ignored --------------------------

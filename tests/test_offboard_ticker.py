@@ -19,6 +19,7 @@ def run(coro):
 
 
 @pytest.mark.parametrize("timerfd", [True, False])
+@pytest.mark.timing
 def test_slots_follow_the_schedule_and_a_stall_counts_the_missed_ones(timerfd):
     async def main():
         ticker = Ticker(PERIOD_S)
@@ -51,6 +52,7 @@ def test_the_schedule_does_not_drift():
     assert now >= t0 + k * PERIOD_S and k >= 50
 
 
+@pytest.mark.timing
 def test_the_real_time_loop_steps_once_per_wake_up_and_counts_the_slots_it_skipped():
     stats, times, found = LoopStats(), [], []
 

@@ -85,7 +85,8 @@ def test_defaults_are_px4_sitl():
     config = _with_flags(PlantConfig(), _parser().parse_args([]))
     server = PlantServer(config)
     assert server.banner() == ("sitl-plant os4 (real time, 127.0.0.1): mode: Onboard, on udp port 14580 remote "
-                               "port 14540; mode: Normal, on udp port 18570 remote port 14550")
+                               "port 14540 (talks to 127.0.0.1:14540 only); mode: Normal, on udp port 18570 remote "
+                               "port 14550 (commands from 127.0.0.1:14550 only)")
     c = server.commander
     assert (c.armed, c.mode.label, server.plant.x[0, 2]) == (False, "AUTO.LOITER", 0.0)
 

@@ -147,7 +147,8 @@ def test_parameter_protocol(plant):
 
 
 def test_second_client_gets_no_control(plant):
-    """PX4 latches the first partner; a later client on another port is ignored (no ACK, no mode change)."""
+    """The offboard link talks to its configured peer only (pinned, issue 28); a client on another port is ignored
+    (no ACK, no mode change)."""
     intruder = __import__("pymavlink.mavutil", fromlist=["x"]).mavlink_connection(
         f"udpout:127.0.0.1:{plant.port}", source_system=200, source_component=190, dialect="common")
     intruder.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)

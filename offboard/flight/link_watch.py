@@ -70,6 +70,8 @@ class LinkWatch:
         elif finding.verdict is Verdict.TAKEN_OVER:
             self.taken_over = True
             self.abort(Cause.REFUSED, finding.text)
+        elif finding.verdict is Verdict.STARVED:      # the shutdown lands it (AUTO.LAND), as after the guard
+            self.abort(Cause.DIVERGED, finding.text)
         else:
             self.event(finding.text, "INFO" if finding.verdict is Verdict.FRESH else "WARN")
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import enum
 import math
+from collections import deque
 from dataclasses import dataclass
 
 from mavlink_bridge.px4 import Px4Mode
@@ -57,6 +58,7 @@ class Verdict(enum.Enum):
     FRESH = "fresh"                  # telemetry back: control again
     TAKEN_OVER = "taken over"        # the vehicle's failsafe or another client has it (exit 4)
     DEADLINES = "deadlines"          # real time: the control loop misses its slots (a warning)
+    STARVED = "starved"              # real time: so many missed that the vehicle goes to PX4's Land (exit 6)
     HEARTBEAT_IGNORED = "heartbeat ignored"   # an impostor's, or an unconfirmed mode change (a warning)
 
 
@@ -250,6 +252,16 @@ class HeartbeatGate:
 # A real-time flight on a busy machine misses control slots; say so while it flies, not only in the summary.
 DEADLINE_WINDOW_S = 0.5         # misses are counted per window of this long ...
 DEADLINE_MISS_FRACTION = 0.1    # ... and warned about (once) when this share of a window's slots was missed
+# Starvation (issue 28: at load 8-12 a real-time flight climbed to 31 m before the divergence guard's landing took
+# effect, the guard's own Land command as late as the control it replaced). The app hands the vehicle to PX4's
+# Land, which the vehicle flies on board whatever the app's CPU, once it has missed STARVED_FRACTION of the slots
+# of the last STARVED_WINDOW_S: 100 slots at 250 Hz, 0.4 s of the last second flown on a held command. That is
+# 20 times the 20 ms of delay direct actuator control no longer survives (docs/reliability.md) and well past the
+# 300 ms stall a flight recovers from (the issue-17 case, 75 slots); a machine that loses more than that keeps
+# losing it. Bounded: the rule acts at the first wake-up that brings the count to 100, i.e. after at most 100
+# misses plus the slots of that one wake-up's stall.
+STARVED_WINDOW_S = 1.0
+STARVED_FRACTION = 0.4
 
 
 class DeadlineWatch:
@@ -262,8 +274,30 @@ class DeadlineWatch:
         self._window_end = DEADLINE_WINDOW_S
         self._missed = 0
         self.warned = False
+        self.starved = False
+        self.starved_limit = max(1, round(STARVED_FRACTION * STARVED_WINDOW_S / period_s))   # 100 at 250 Hz
+        self._recent: deque[tuple[float, int]] = deque()      # (t, missed) of the last STARVED_WINDOW_S
+        self._recent_sum = 0
+
+    def _starvation(self, t: float, missed: int) -> Finding | None:
+        """STARVED once the misses of the last STARVED_WINDOW_S reach `starved_limit` (the rule above)."""
+        if missed:
+            self._recent.append((t, missed))
+            self._recent_sum += missed
+        while self._recent and self._recent[0][0] <= t - STARVED_WINDOW_S:
+            self._recent_sum -= self._recent.popleft()[1]
+        if self.starved or self._recent_sum < self.starved_limit:
+            return None
+        self.starved = True
+        slots = STARVED_WINDOW_S / self.period_s
+        return Finding(Verdict.STARVED, f"starved of CPU: {self._recent_sum} of the last {slots:.0f} control slots "
+                                        f"missed at t = {t:.1f} s: handing the vehicle to AUTO.LAND (fly in lockstep, "
+                                        f"or with real-time priority, on a machine this busy)")
 
     def observe(self, t: float, missed: int) -> Finding | None:
+        starved = self._starvation(t, missed)
+        if starved is not None:
+            return starved
         self._missed += missed
         if t < self._window_end or self.warned:
             return None
