@@ -505,33 +505,24 @@ class PlantServer:
 
     def _claimed(self, ls: LinkState, what: str) -> bool:
         """May `ls` carry flight-critical input now? The ground-station link only from its configured peer
-        (remote_host:gcs_remote_port) unless opened (docs/security.md, "Plant links"); a refusal is counted,
-        reported on that link (STATUSTEXT, at most once a second) and logged as a plant event."""
+        (remote_host:gcs_remote_port) unless opened, and from nobody when read-only (docs/security.md, "Plant
+        links"); a refusal is counted, reported on that link (STATUSTEXT, at most once a second) and logged as a
+        plant event."""
         if ls.read_only:
-            return self._refuse_read_only(ls, what)
-        if ls.open_input or ls.endpoint.partner == ls.endpoint.remote:
+            self.stats.read_only_refused += 1
+            reason, peer = "read-only", ""
+        elif ls.open_input or ls.endpoint.partner == ls.endpoint.remote:
             return True
-        self.stats.unclaimed_refused += 1
+        else:
+            self.stats.unclaimed_refused += 1
+            reason, peer = "unclaimed", f", not its peer {ls.endpoint.remote[0]}:{ls.endpoint.remote[1]}"
         now = time.monotonic()
-        if now - ls.refusal_text_t.get("unclaimed", -math.inf) >= REFUSAL_TEXT_PERIOD_S:
-            ls.refusal_text_t["unclaimed"] = now
-            text = f"Refused: {ls.name} link unclaimed ({what})"
+        if now - ls.refusal_text_t.get(reason, -math.inf) >= REFUSAL_TEXT_PERIOD_S:
+            ls.refusal_text_t[reason] = now
+            text = f"Refused: {ls.name} link {reason} ({what})"
             self._send(ls, self._texts(text, M.MAV_SEVERITY_WARNING))
             host, port = ls.endpoint.partner or ("?", 0)
-            self._event(f"{text} from {host}:{port}, not its peer {ls.endpoint.remote[0]}:{ls.endpoint.remote[1]}",
-                        "WARN")
-        return False
-
-    def _refuse_read_only(self, ls: LinkState, what: str) -> bool:
-        """`_claimed` on a read-only ground-station link: False, counted, said as a refusal is."""
-        self.stats.read_only_refused += 1
-        now = time.monotonic()
-        if now - ls.refusal_text_t.get("read-only", -math.inf) >= REFUSAL_TEXT_PERIOD_S:
-            ls.refusal_text_t["read-only"] = now
-            text = f"Refused: {ls.name} link read-only ({what})"
-            self._send(ls, self._texts(text, M.MAV_SEVERITY_WARNING))
-            host, port = ls.endpoint.partner or ("?", 0)
-            self._event(f"{text} from {host}:{port}", "WARN")
+            self._event(f"{text} from {host}:{port}{peer}", "WARN")
         return False
 
     def _ack(self, ls: LinkState, msg, command: int, result: int) -> None:
