@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import stat
+import tempfile
 from pathlib import Path
 
 _KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
@@ -128,13 +129,13 @@ def write_replacing(path: str | os.PathLike, content: str | bytes, what: str = "
     """Write `content` to `path` completely or not at all: a temporary file beside it, then a rename that replaces
     only what `check_output` allows (checked again just before it). OutputFileError for a refused path, OSError
     (one line with the path) for a failed write; the temporary file never stays behind."""
-    import tempfile
     path = check_output(path, what)
+    named = f"{what + ' ' if what else ''}{path}"
     data = content.encode() if isinstance(content, str) else content
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     except OSError as exc:
-        raise OSError(exc.errno, f"{what + ' ' if what else ''}{path}: cannot write: {exc.strerror}") from None
+        raise OSError(exc.errno, f"{named}: cannot write: {exc.strerror or exc}") from None
     try:
         try:
             with os.fdopen(fd, "wb") as f:
@@ -143,7 +144,7 @@ def write_replacing(path: str | os.PathLike, content: str | bytes, what: str = "
                 if fsync:
                     os.fsync(f.fileno())
         except OSError as exc:           # a full disk, a quota: the path named, once
-            raise OSError(exc.errno, f"{what + ' ' if what else ''}{path}: cannot write: {exc.strerror}") from None
+            raise OSError(exc.errno, f"{named}: cannot write: {exc.strerror or exc}") from None
         replace_checked(tmp, path, what)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -157,4 +158,4 @@ def replace_checked(tmp: str | os.PathLike, path: str | os.PathLike, what: str =
     try:
         os.replace(tmp, path)
     except OSError as exc:
-        raise OSError(exc.errno, f"{what + ' ' if what else ''}{path}: cannot write: {exc.strerror}") from None
+        raise OSError(exc.errno, f"{what + ' ' if what else ''}{path}: cannot write: {exc.strerror or exc}") from None
