@@ -67,11 +67,12 @@ class TlsFiles:
 def cluster_address(text: str, what: str = "--cluster") -> tuple[str, str, int]:
     """'tcp://HOST:PORT' or 'tls://HOST:PORT' -> (scheme, host, port); EngineError (one line) otherwise."""
     m = _ADDRESS.match(text.strip()) if isinstance(text, str) and len(text) <= 300 else None
+    said = what if isinstance(text, str) and text in what else f"{what} {str(text)[:80]!r}"
     if m is None:
-        raise EngineError(f"{what} {str(text)[:80]!r}: expected tcp://HOST:PORT or tls://HOST:PORT")
+        raise EngineError(f"{said}: expected tcp://HOST:PORT or tls://HOST:PORT")
     port = int(m.group(3))
     if not 1 <= port <= 65535:
-        raise EngineError(f"{what} {text}: port {port} is out of range 1-65535")
+        raise EngineError(f"{said}: port {port} is out of range 1-65535")
     return m.group(1), m.group(2).strip("[]"), port
 
 

@@ -136,3 +136,18 @@ def test_a_good_scheduler_file_gives_its_address(tmp_path):
     path = tmp_path / "s.json"
     path.write_text(json.dumps({"type": "Scheduler", "address": "tls://10.0.0.5:8786", "workers": {}}))
     assert read_scheduler_file(path) == "tls://10.0.0.5:8786"
+
+
+@pytest.mark.parametrize("args, line", [
+    (["compare", "--vehicles", "1000000000"], "--vehicles 1000000000: at most 10,000 vehicles per cell"),
+    (["sweep", "--seeds", "1000000000"], "--seeds 1000000000: at most 10,000 seeds per cell"),
+    (["tune", "se3", "--jobs", "100000"], "--jobs 100000: at most"),
+    (["tune", "se3", "--budget", "100000"], "--budget 100000: at most 10,000 trials"),
+    (["sweep", "--cluster", "http://x:1"], "--cluster http://x:1: expected tcp://HOST:PORT or tls://HOST:PORT"),
+    (["sweep", "--tls-cert", "c.pem"], "--tls-ca-file and --tls-cert go together"),
+])
+def test_batch_sizes_and_addresses_are_refused_in_one_line_before_anything_runs(tmp_path, args, line):
+    res = subprocess.run([sys.executable, "-m", "scenarios.cli", *args, "--out", str(tmp_path / "out")], cwd=REPO,
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and res.stderr.count("\n") == 1 and "Traceback" not in res.stderr, res.stderr
+    assert res.stderr.startswith("scenarios: error: ") and line in res.stderr, res.stderr
