@@ -9,8 +9,8 @@ from mavlink_bridge.codec import mavlink as M
 from mavlink_bridge.connection import MavConnection
 from mavlink_bridge.link import FrameRejected, Link
 from mavlink_bridge.transport import Partner
-from mavlink_bridge.signing import (REPLAY_WINDOW, Signer, SigningKeyError, SigningStreams, load_key, now_timestamp,
-                                    write_key)
+from mavlink_bridge.signing import (FRESHNESS_REALTIME_S, REPLAY_WINDOW, Signer, SigningKeyError, SigningStreams,
+                                    load_key, now_timestamp, write_key)
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
@@ -135,6 +135,27 @@ def test_the_window_follows_the_wall_clock_not_a_counter():
     frame = tx.encode(mm.heartbeat())
     now[0] += 145 * 100_000                                 # 145 s later, nothing sent in between
     assert rx.receive_datagram(frame) == [FrameRejected("stale", 0, 1, 1)]
+
+
+def test_a_frame_held_back_longer_than_the_freshness_window_is_late_and_moves_nothing():
+    """Issue 28: a relay kept valid signatures and held setpoints back 0.4 s. Rule 5: older than the receiver's
+    freshness window on its wall clock is `late`; a late frame does not move its stream, so the next fresh one is
+    taken."""
+    now = [now_timestamp()]
+    rx = Link(245, 190, signer=Signer(KEY, clock=lambda: now[0], freshness_s=FRESHNESS_REALTIME_S))
+    tx = Link(1, 1, signer=Signer(KEY, clock=lambda: now[0]))
+    held = tx.encode(mm.heartbeat())
+    now[0] += int(0.04 * 100_000)                                           # 40 ms under way: taken
+    assert len(rx.receive_datagram(tx.encode(mm.heartbeat()))) == 1
+    assert rx.receive_datagram(held) == [FrameRejected("replayed", 0, 1, 1)]     # older than the one just taken
+    late = tx.encode(mm.heartbeat())
+    now[0] += int(0.4 * 100_000)                                            # held back 0.4 s
+    assert rx.receive_datagram(late) == [FrameRejected("late", 0, 1, 1)] and rx.stats.late == 1
+    after = rx.receive_datagram(tx.encode(mm.heartbeat()))                  # the fresh one after it (the late
+    assert [m.get_type() for m in after if hasattr(m, "get_type")] == ["HEARTBEAT"]   # one counts as lost)
+    with pytest.raises(ValueError, match="freshness_s"):
+        Signer(KEY, freshness_s=0.0)
+    assert Signer(KEY).freshness_s is None                                   # lockstep: no wall-clock window
 
 
 def test_outgoing_timestamps_follow_the_wall_clock_and_never_repeat():

@@ -117,6 +117,36 @@ def test_first_policy_latches_any_host_at_once():
     run(main())
 
 
+def test_a_pinned_endpoint_hears_its_peer_only_from_the_first_datagram_on():
+    """Issue 28: PINNED connects the socket to the configured remote when it opens; a process that speaks first
+    from another port gets nothing in and nothing back (real sockets on loopback)."""
+    async def main():
+        peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        peer.bind(("127.0.0.1", 0))
+        peer.settimeout(1.0)
+        stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        stranger.bind(("127.0.0.1", 0))
+        stranger.settimeout(0.2)
+        try:
+            async with await UdpEndpoint.open("udpin:127.0.0.1:0", remote=("localhost", peer.getsockname()[1]),
+                                              partner=Partner.PINNED) as ep:
+                assert ep.partner == peer.getsockname() and ep.connected
+                assert ep.describe() == (f"udp 127.0.0.1:{ep.local_address[1]} <-> "
+                                         f"127.0.0.1:{peer.getsockname()[1]} (pinned)")
+                stranger.sendto(b"first!", ep.local_address)
+                peer.sendto(b"peer", ep.local_address)
+                assert await asyncio.wait_for(ep.recv(), 2.0) == b"peer" and ep.recv_nowait() is None
+                assert ep.send(b"reply") and peer.recv(100) == b"reply"
+                with pytest.raises((TimeoutError, socket.timeout)):
+                    stranger.recv(100)
+        finally:
+            peer.close()
+            stranger.close()
+        with pytest.raises(EndpointError, match="pinned partner needs a remote"):
+            await UdpEndpoint.open("udpin:127.0.0.1:0", partner=Partner.PINNED)
+    run(main())
+
+
 @pytest.mark.parametrize("signed", [False, True])
 def test_an_app_endpoint_latches_only_a_whole_mavlink_frame_not_junk_sent_first(signed):
     """The app's end (FIRST, latch_on_frame): a local process that sends junk, a corrupted frame or (with signing)
