@@ -327,7 +327,7 @@ def test_an_unsigned_app_against_a_signed_plant_says_signing(tmp_path):
     key = tmp_path / "key.hex"
     write_key(key, bytes(range(32)))
     with PlantProcess(tmp_path, "--lockstep", "--signing-key", str(key)) as plant:
-        rc, out, err = finish(offboard("--udp", str(plant.remote_port), "--lockstep", "--trajectory", "hover:z=1",
+        rc, out, err = finish(offboard(*plant.app_link(), "--lockstep", "--trajectory", "hover:z=1",
                                        "--duration", "1"))
         _, stats, _ = plant.stop()
     assert rc != EXIT_OK and stats["links"]["offboard"]["link"]["unsigned_refused"] > 0
