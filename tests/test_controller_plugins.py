@@ -47,7 +47,7 @@ def run(*args: str, env: dict | None = None, cwd: Path = REPO) -> subprocess.Com
 
 
 def fly(plant: PlantProcess, *args: str, env: dict | None = None) -> subprocess.CompletedProcess:
-    return run("--udp", str(plant.remote_port), "--lockstep", "--duration", "4", *args, env=env)
+    return run(*plant.app_link(), "--lockstep", "--duration", "4", *args, env=env)
 
 
 @pytest.fixture
@@ -182,7 +182,7 @@ def test_an_object_without_the_optional_methods_is_adapted():
 def test_worked_example_and_entry_point_fly_over_mavlink_to_flight_complete(tmp_path, fast_land, installed):
     with PlantProcess(tmp_path, "--lockstep", "--config", fast_land) as p1, \
             PlantProcess(tmp_path, "--lockstep", "--config", fast_land) as p2:
-        apps = [subprocess.Popen([sys.executable, "-m", "offboard.cli", "--udp", str(p.remote_port), "--lockstep",
+        apps = [subprocess.Popen([sys.executable, "-m", "offboard.cli", *p.app_link(), "--lockstep",
                                   "--duration", "6", "--controller", spec], cwd=REPO, stdout=subprocess.PIPE,
                                  stderr=subprocess.PIPE, text=True, env={**os.environ, **env})
                 for p, spec, env in ((p1, EXAMPLE + ":make_pd", {"PYTHONPATH": str(REPO)}), (p2, "pdx", installed))]
@@ -199,7 +199,7 @@ def test_wrapped_shipped_law_flies_over_mavlink_to_the_same_tracking_line(tmp_pa
     spec = plugin(tmp_path, WRAP_SE3) + ":make"
     with PlantProcess(tmp_path, "--lockstep", "--config", fast_land) as p1, \
             PlantProcess(tmp_path, "--lockstep", "--config", fast_land) as p2:
-        apps = [subprocess.Popen([sys.executable, "-m", "offboard.cli", "--udp", str(p.remote_port), "--lockstep",
+        apps = [subprocess.Popen([sys.executable, "-m", "offboard.cli", *p.app_link(), "--lockstep",
                                   "--duration", "4", "--controller", name], cwd=REPO, stdout=subprocess.PIPE,
                                  stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
                 for p, name in ((p1, spec), (p2, "se3"))]
