@@ -328,7 +328,7 @@ def test_dask_workers_that_cannot_import_the_plugin_say_so_in_one_line(tmp_path,
         monkeypatch.syspath_prepend(str(tmp_path))
         make_controller("only_here_plug:make_pd", load_vehicle("os4"))      # resolves here
         engine.check_controllers(["se3", EXAMPLE + ":make_pd"])        # a file path resolves on the worker too
-        with pytest.raises(EngineError, match=r"^worker tcp://\S+: controller 'only_here_plug:make_pd': module "
+        with pytest.raises(EngineError, match=r"^worker tls://\S+: controller 'only_here_plug:make_pd': module "
                                               r"only_here_plug does not import: ModuleNotFoundError"):
             engine.check_controllers(["only_here_plug:make_pd"])
 
