@@ -47,6 +47,7 @@ import numpy as np
 
 from offboard.controllers.registry import TuningParam
 from scenarios import mrise_space
+from scenarios.files import write_atomic
 from scenarios.mrise_space import unit_of, value_of
 
 TRAIN_SEEDS = tuple(range(1001, 1009))    # 8 training vehicles at +-10 %, disjoint from evaluation seeds
@@ -587,7 +588,7 @@ def write_tuned(result: TuneResult, path: Path, gains: str | None = None) -> Pat
     from offboard.controllers.registry import make_controller
     from sitl_plant.vehicle.params import load_vehicle
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(gain_file_text(result, gains))
+    write_atomic(path, gain_file_text(result, gains), "--out")   # a regular file only (issue 28)
     make_controller(result.controller, load_vehicle("os4"), path)
     return path
 
