@@ -8,10 +8,10 @@ imported, no traceback, no partial .rrd; bounded memory (the child's peak RSS, f
 from __future__ import annotations
 
 import os
-import resource
 import struct
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -27,13 +27,18 @@ PEAK_RSS_LIMIT_MB = 600          # the interpreter with rerun, numpy and pyulog 
 
 
 def _import(ulg: Path, out: Path) -> tuple[int, str, str, float]:
-    """offboard import-ulog ulg -o out in a child: (exit status, stdout, stderr, the child's peak RSS [MB])."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    proc = subprocess.run([sys.executable, "-m", "offboard.cli", "import-ulog", str(ulg), "-o", str(out)],
-                          capture_output=True, text=True, timeout=600, cwd=REPO,
-                          env=dict(os.environ, PYTHONPATH=str(REPO)))
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    return proc.returncode, proc.stdout, proc.stderr, max(peak, before) / 1024
+    """offboard import-ulog ulg -o out in a child: (exit status, stdout, stderr, that child's peak RSS [MB]).
+
+    The peak is the child's own (os.wait4's rusage of that pid), not RUSAGE_CHILDREN's maximum over every child
+    this test process ever waited for (in the full suite that is some earlier flight's)."""
+    with tempfile.TemporaryFile("w+") as so, tempfile.TemporaryFile("w+") as se:
+        proc = subprocess.Popen([sys.executable, "-m", "offboard.cli", "import-ulog", str(ulg), "-o", str(out)],
+                                stdout=so, stderr=se, text=True, cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)))
+        _, status, usage = os.wait4(proc.pid, 0)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        so.seek(0)
+        se.seek(0)
+        return proc.returncode, so.read(), se.read(), usage.ru_maxrss / 1024
 
 
 def _refused(rc: int, out: str, err: str, rrd: Path, *words: str) -> None:
