@@ -23,7 +23,7 @@ from mavlink_bridge.signing import SigningKeyError
 from sitl_plant.config import FAILSAFE_ACTIONS, ConfigError, PlantConfig, check, load_config
 from sitl_plant.model import IDX_P, IDX_Q, IDX_U, IDX_V, Plant, hover_state
 from sitl_plant.params_protocol import INT32, PARAM_SPECS, ParamError
-from sitl_plant.server import run_process
+from sitl_plant.process import run_process
 from sitl_plant.vehicle.params import ParamsError, VehicleParams
 from sitl_plant.vehicle.recording_plan import RecordingError, RecordingPlan, writable_file
 from sitl_plant.vehicle.rotations import euler_from_quat

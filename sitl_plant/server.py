@@ -34,22 +34,17 @@ rule) and the links stay up.
 from __future__ import annotations
 
 import asyncio
-import errno
 import functools
-import json
 import math
 import os
-import selectors
-import signal
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 
 from mavlink_bridge import messages, px4
 from mavlink_bridge.codec import mavlink
-from mavlink_bridge.files import OutputFileError, write_replacing
 from mavlink_bridge.link import Link, LinkEvent
 from mavlink_bridge.signing import FRESHNESS_REALTIME_S, Signer, SigningStreams, load_key
-from mavlink_bridge.transport import Partner, UdpEndpoint
+from mavlink_bridge.transport import Partner
 from sitl_plant import commander, setpoints, telemetry, warm_up
 from sitl_plant.command_intake import NavigatorCommand, command_int_params, commander_event, mavlink_command
 from sitl_plant.config import PlantConfig
@@ -57,6 +52,7 @@ from sitl_plant.core import PlantHook, VehicleCore
 from sitl_plant.faults import FaultInjector
 from sitl_plant.ftp import ftp_reply
 from sitl_plant.impairments import Impairer
+from sitl_plant.links import DispatchingEndpoint, LinkState, ServerStats
 from sitl_plant.missions import MissionStore
 from sitl_plant.model import IDX_P, IDX_Q, IDX_V, IDX_W
 from sitl_plant.sensors import Sensors
@@ -76,70 +72,6 @@ PARAM_LIST_BURST = 5
 PARAM_LIST_PERIOD_S = 0.01
 _SEVERITY_LEVEL = {0: "CRITICAL", 1: "CRITICAL", 2: "CRITICAL", 3: "ERROR", 4: "WARN", 5: "INFO", 6: "INFO",
                    7: "DEBUG"}
-
-
-@dataclass
-class ServerStats:
-    setpoints_accepted: int = 0
-    setpoints_refused: int = 0        # invalid values (STATUSTEXT sent, rate-limited)
-    wrong_target: int = 0             # commands / setpoints / param requests for another system or component
-    own_ids_ignored: int = 0          # from sysid/compid 1/1 ("ignoring CMD with same SYS/COMP")
-    commands: int = 0
-    commands_unsupported: int = 0
-    late_setpoints: int = 0           # lockstep: echo older than the last ODOMETRY sent
-    lockstep_steps: int = 0
-    realtime_fallbacks: int = 0       # lockstep -> real time after the timeout
-    realtime_overruns: int = 0        # real-time ticks dropped after a lag over MAX_REALTIME_LAG_S
-    handler_errors: int = 0           # decoded messages whose values could not be used (counted, dropped)
-    unclaimed_refused: int = 0        # flight-critical input on a link its configured peer has not claimed
-    read_only_refused: int = 0        # flight-critical input on a read-only ground-station link (gcs_read_only)
-    stale_setpoints: int = 0          # signed lockstep: a setpoint echoing telemetry older than the window (refused)
-
-
-@dataclass
-class LinkState:
-    name: str                         # "offboard" | "gcs"
-    link: Link
-    endpoint: UdpEndpoint
-    streams: telemetry.StreamScheduler
-    impair_in: Impairer | None = None
-    impair_out: Impairer | None = None
-    refusal_text_t: dict[str, float] = field(default_factory=dict)
-    open_input: bool = True           # flight-critical input from whoever latched it (the offboard link)
-    read_only: bool = False           # no flight-critical input from anyone (gcs_read_only)
-    announced: tuple | None = None    # the partner last said on stderr (`_watch_partner`)
-    param_list_next: int | None = None   # index of the next PARAM_VALUE of a list under way, None: none
-
-
-class _DispatchingEndpoint(UdpEndpoint):
-    """The bridge's endpoint (partner latching, statistics, queue) handing every accepted datagram to the server
-    straight from the protocol callback: in lockstep that saves a future, a task switch and an event-loop
-    iteration per setpoint, a quarter of the plant's share of a round trip (bench/bench_lockstep.py)."""
-
-    on_datagram = None                 # the server's handler, set after open()
-    peer_reclaims = False              # the configured remote takes the link back from a stranger (GCS link)
-
-    def _accept_new_partner(self, source: tuple, data: bytes) -> bool:
-        if self.peer_reclaims and source == self.remote:     # docs/security.md, "Plant links"
-            self.partner = source
-            self._connect(source)
-            return True
-        return super()._accept_new_partner(source, data)
-
-    def _connect(self, partner: tuple) -> None:
-        # A stranger's latch leaves the socket unconnected: the configured peer must still get through to reclaim.
-        if not self.peer_reclaims or partner == self.remote:
-            super()._connect(partner)
-
-    def datagram_received(self, data: bytes, addr: tuple) -> None:
-        super().datagram_received(data, addr)
-        handler = self.on_datagram
-        if handler is not None:
-            while (queued := self.recv_nowait()) is not None:
-                handler(queued)
-
-
-
 
 
 class PlantServer:
@@ -197,7 +129,7 @@ class PlantServer:
         try:
             for i, (name, port, remote_port, rates) in enumerate(plan):
                 pinned = name == "offboard" and not m.offboard_latch_first
-                endpoint = await _DispatchingEndpoint.open(f"udpin:{m.bind_host}:{port}",
+                endpoint = await DispatchingEndpoint.open(f"udpin:{m.bind_host}:{port}",
                                                            remote=(m.remote_host, remote_port),
                                                            partner=Partner.PINNED if pinned else Partner.PX4)
                 # Real time: a signed frame older than the freshness window is refused (a relay holding frames
@@ -763,53 +695,3 @@ _HANDLERS = {
         M.MAVLINK_MSG_ID_MISSION_COUNT, M.MAVLINK_MSG_ID_MISSION_ITEM_INT, M.MAVLINK_MSG_ID_MISSION_ITEM,
         M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL, M.MAVLINK_MSG_ID_MISSION_ACK)},
 }
-
-
-def run_process(config: PlantConfig, *, hooks: tuple[PlantHook, ...] = (), banner=None,
-                stats_path: str | None = None, exit_when_orphaned_s: float | None = None) -> str | None:
-    """`run` on an event loop whose selector is select(): its timeout has microsecond resolution where epoll
-    rounds up to whole milliseconds, which would put up to 1 ms of jitter on every real-time tick (with two or
-    three sockets select() costs nothing)."""
-    with asyncio.Runner(loop_factory=lambda: asyncio.SelectorEventLoop(selectors.SelectSelector())) as runner:
-        return runner.run(run(config, hooks=hooks, banner=banner, stats_path=stats_path,
-                              exit_when_orphaned_s=exit_when_orphaned_s))
-
-
-async def run(config: PlantConfig, *, hooks: tuple[PlantHook, ...] = (), banner=None,
-              stats_path: str | None = None, exit_when_orphaned_s: float | None = None) -> str | None:
-    """The whole process: open, banner, serve until SIGINT/SIGTERM/SIGHUP (or orphaned), close, write the
-    statistics file. The orphan watch's reason when it ended it, else None."""
-    if config.rt_priority is not None:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(config.rt_priority))
-        except PermissionError:
-            raise PermissionError(f"--rt-priority {config.rt_priority}: SCHED_FIFO not permitted "
-                                  f"(needs CAP_SYS_NICE or an rtprio limit)") from None
-    server = PlantServer(config, hooks)
-    await server.open()
-    if config.cpu is not None:     # after the warm-up: a cold cache compiles on every CPU (docs/performance.md)
-        os.sched_setaffinity(0, {config.cpu})
-    stop = asyncio.Event()
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        loop.add_signal_handler(sig, stop.set)
-    if banner is not None:
-        server.say = banner
-        banner(server.banner())
-    try:
-        await server.serve(stop, exit_when_orphaned_s)
-    finally:
-        server.close()
-        if stats_path:
-            write_stats(stats_path, server.stats_dict())
-    return server.orphaned
-
-
-def write_stats(path: str, stats: dict) -> None:
-    """The --stats file, written next to its place and renamed over it, so that a reader never sees half of it
-    and an existing file is replaced only by a complete one, and only a regular file (mavlink_bridge.files: a
-    device node or a symbolic link put there since the start is refused); OSError names the path."""
-    try:
-        write_replacing(path, json.dumps(stats, indent=1), "--stats", fsync=False)
-    except OutputFileError as exc:
-        raise OSError(errno.EEXIST, str(exc)) from None
