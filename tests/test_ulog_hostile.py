@@ -11,7 +11,6 @@ import os
 import struct
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 import pytest
@@ -26,19 +25,25 @@ HEADER = b"ULog\x01\x12\x35\x01" + struct.pack("<Q", 0)
 PEAK_RSS_LIMIT_MB = 600          # the interpreter with rerun, numpy and pyulog imported is about 250 MB
 
 
-def _import(ulg: Path, out: Path) -> tuple[int, str, str, float]:
-    """offboard import-ulog ulg -o out in a child: (exit status, stdout, stderr, that child's peak RSS [MB]).
+# The child's peak RSS is measured by a small intermediate process: Linux carries a forked process's high-water
+# RSS across exec, so a child forked from the test process (hundreds of MB deep into the suite: 773 MB was read
+# in CI) would report the test process's size, not its own.
+_MEASURED = ("import os, subprocess, sys\n"
+             "child = subprocess.Popen(sys.argv[1:])\n"
+             "_, status, usage = os.wait4(child.pid, 0)\n"
+             "sys.stderr.write(f'peak-rss-kb {usage.ru_maxrss}\\n')\n"
+             "sys.exit(os.waitstatus_to_exitcode(status))\n")
 
-    The peak is the child's own (os.wait4's rusage of that pid), not RUSAGE_CHILDREN's maximum over every child
-    this test process ever waited for (in the full suite that is some earlier flight's)."""
-    with tempfile.TemporaryFile("w+") as so, tempfile.TemporaryFile("w+") as se:
-        proc = subprocess.Popen([sys.executable, "-m", "offboard.cli", "import-ulog", str(ulg), "-o", str(out)],
-                                stdout=so, stderr=se, text=True, cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)))
-        _, status, usage = os.wait4(proc.pid, 0)
-        proc.returncode = os.waitstatus_to_exitcode(status)
-        so.seek(0)
-        se.seek(0)
-        return proc.returncode, so.read(), se.read(), usage.ru_maxrss / 1024
+
+def _import(ulg: Path, out: Path) -> tuple[int, str, str, float]:
+    """offboard import-ulog ulg -o out in a child: (exit status, stdout, stderr, that child's peak RSS [MB])."""
+    proc = subprocess.run([sys.executable, "-c", _MEASURED, sys.executable, "-m", "offboard.cli", "import-ulog",
+                           str(ulg), "-o", str(out)], capture_output=True, text=True, timeout=600, cwd=REPO,
+                          env=dict(os.environ, PYTHONPATH=str(REPO)))
+    err, _, marker = proc.stderr.rstrip("\n").rpartition("\n")
+    if not marker.startswith("peak-rss-kb "):             # the child wrote nothing: the marker is all there is
+        err, marker = "", proc.stderr.strip()
+    return proc.returncode, proc.stdout, err + "\n" if err else "", int(marker.split()[1]) / 1024
 
 
 def _refused(rc: int, out: str, err: str, rrd: Path, *words: str) -> None:
