@@ -25,6 +25,7 @@ BOX = {"k1": (1.0, 12.0), "k2": (0.5, 10.0), "alpha1": (0.0, 20.0), "alpha_f": (
 LOG = frozenset({"k1", "k2", "kappa1", "k3", "k4", "kappa2"})
 FRACTIONS = ("lambda1_frac", "lambda2_frac")   # lambda(0) / cap, in [0, 1]
 ORDER = (*BOX, *FRACTIONS)
+ATTITUDE = frozenset({"k3", "k4", "alpha2", "alpha_tau", "kappa2"})   # the attitude loop's gains
 CONDITION2_LEVEL = 0.1    # Condition 2 (gaincon3) is required at +-10 %; where it fails at 20-30 % is reported
 CHECK_LEVEL = 0.3         # the lag range checked: the largest uncertainty the comparison flies
 
@@ -143,13 +144,23 @@ def margin(values: dict, base, nominal, sensors) -> float:
 
 
 def repair(point: dict, space, base, nominal, sensors, *, step: float = 0.1, min_step: float = 0.0125,
-           max_evals: int = 2000) -> tuple[dict, float, int]:
+           max_evals: int = 2000, first: frozenset = frozenset()) -> tuple[dict, float, int]:
     """A start that fails the gate moved into it: a compass search on `margin` over the BOX coordinates of
-    `space` (scenarios.tune.Param, unit coordinates), no flight, until the margin is below -REPAIR_MARGIN.
-    Returns (point, margin, evaluations)."""
+    `space` (scenarios.tune.Param, unit coordinates), no flight, until the margin is below -REPAIR_MARGIN; with
+    `first`, over those coordinates alone first (the attitude gains: what the lag range destabilises), and over all
+    of them only if that is not enough, so that a start's position gains are not given up for the attitude loop's
+    sake. Returns (point, margin, evaluations)."""
+    if first:
+        part, m, evals = repair(point, [p for p in space if p.name in first], base, nominal, sensors, step=step,
+                                min_step=min_step, max_evals=max_evals)
+        if m <= -REPAIR_MARGIN:
+            return part, m, evals
+        point = part
+    else:
+        evals = 0
     params = [p for p in space if p.name in BOX]
     best, m = dict(point), margin(point, base, nominal, sensors)
-    evals = 1
+    evals += 1
     while m > -REPAIR_MARGIN and step >= min_step and evals < max_evals:
         moved = False
         for p in params:

@@ -18,8 +18,11 @@ Procedure (PROCEDURE; the same for every controller, written into the gain file'
 2. the start (the controller's shipped gains) is flown first (trial 0, whatever the gate says: the reference);
    then its 2 d coordinate neighbours (each coordinate moved by NEIGHBOUR_STEP of its range, log scale where the
    range is), then optuna's TPE sampler (seeded, multivariate) up to TPE_SHARE of the budget;
-3. a second stage, a compass search from the best point so far: every coordinate +-step (starting at
-   COMPASS_STEP of its range), moving to the best improvement, halving the step when none improves;
+3. a second stage, an opportunistic compass (pattern) search from the best point so far: its coordinate
+   neighbours at +-step (starting at COMPASS_STEP of its range) flown a batch at a time, moving as soon as a batch
+   improves on the best and repeating a move that improved at twice the step while it keeps improving (`_poll`),
+   halving the step when a whole poll does not improve (the polls that wait for all 2 d neighbours before moving
+   ran out of budget at their first step on the 14-dimensional space: issue 25);
 4. every point passes the controller's gate before it is flown (MRISE variants: Condition 2 at +-10 % and the full
    loop over the motor-lag range of +-30 % at the protocol's delay, scenarios.mrise_space; SE(3)+I its Routh
    bounds; PX4 its parameter ranges). A point that fails is told INFEASIBLE_M and not flown: it costs no budget
@@ -63,14 +66,16 @@ DISTURBANCE_N, DISTURBANCE_T0_S = 0.5, 10.0
 DIVERGED_M = 1.0                          # a diverged flight's RMS in the objective [m]
 SATURATION_M_PER_S = 0.01                 # objective per second saturated [m/s]
 INFEASIBLE_M = 2.0                        # objective told for gains that fail the controller's gate (not flown)
-BUDGET_BASE, BUDGET_PER_DIM = 20, 11      # flown trials: BUDGET_BASE + BUDGET_PER_DIM x dimension
+BUDGET_BASE, BUDGET_PER_DIM = 20, 16      # flown trials: BUDGET_BASE + BUDGET_PER_DIM x dimension
 NEIGHBOUR_STEP = 0.15                     # the start's coordinate neighbours, a fraction of each coordinate's range
-TPE_SHARE = 0.6                           # of the budget flown by the seeded TPE stage; the rest: compass search
+TPE_SHARE = 0.45                          # of the budget flown by the seeded TPE stage; the rest: compass search
 COMPASS_STEP, COMPASS_MIN_STEP = 0.1, 0.01
 MAX_ASKS_PER_TRIAL = 40                   # points that fail the gate, at most, per flown trial
 PROCEDURE = (f"start, its 2d coordinate neighbours (+-{NEIGHBOUR_STEP:g} of each range), TPE(multivariate) to "
-             f"{TPE_SHARE:g} of the budget, then compass search from the best (step {COMPASS_STEP:g} of each range, "
-             f"halved when no move improves, down to {COMPASS_MIN_STEP:g}); budget {BUDGET_BASE} + {BUDGET_PER_DIM} "
+             f"{TPE_SHARE:g} of the budget, then an opportunistic compass search from the best (a batch of neighbours "
+             f"at a time, moving on the first improving batch, an improving move repeated at twice the step; step "
+             f"{COMPASS_STEP:g} of each range, halved when a poll does not improve, down to {COMPASS_MIN_STEP:g}); "
+             f"budget {BUDGET_BASE} + {BUDGET_PER_DIM} "
              "d flown trials; points failing the gate not flown")
 
 
@@ -438,6 +443,56 @@ class _Study:
         return self.results[i]["objective"] if i is not None else math.nan
 
 
+def _poll(st: "_Study", space: Sequence[Param], step: float, budget: int) -> tuple[int, int]:
+    """One poll of the local stage around the best point: its 2 d coordinate neighbours at `step`, flown a batch at
+    a time; after a batch that improves on the best, the centre moves there and, while the same move keeps
+    improving, it is repeated at twice the step (an expanding pattern move), then the poll starts again from the
+    new centre. Returns (moves made, trials flown)."""
+    moves, flown = 0, 0
+    centre_i = st.best_index()
+    tried: set[tuple] = set()
+    while len(st.results) < budget:
+        centre, value = st.points[centre_i], st.results[centre_i]["objective"]
+        cand = [c for c in neighbours(space, centre, step) if _key(c) not in tried]
+        if not cand:
+            return moves, flown
+        improved = None
+        while cand and len(st.results) < budget and improved is None:
+            chunk, cand = cand[:st.batch], cand[st.batch:]
+            tried.update(_key(c) for c in chunk)
+            before = len(st.results)
+            st.run(min(len(chunk), budget - before), fixed=chunk, ask_limit=0)
+            flown += len(st.results) - before
+            new = st.best_index()
+            if new is not None and new >= before and st.results[new]["objective"] < value:
+                improved = new
+        if improved is None:
+            return moves, flown
+        moves += 1
+        # the pattern move: the same displacement again, doubled while it improves
+        direction = {p.name: unit_of(p, st.points[improved][p.name]) - unit_of(p, centre[p.name]) for p in space}
+        centre_i, scale = improved, 2.0
+        while len(st.results) < budget:
+            base = st.points[centre_i]
+            ahead = {p.name: value_of(p, unit_of(p, base[p.name]) + scale * direction[p.name]) for p in space}
+            if _key(ahead) in tried or ahead == base:
+                break
+            tried.add(_key(ahead))
+            before = len(st.results)
+            st.run(1, fixed=[ahead], ask_limit=0)
+            flown += len(st.results) - before
+            new = st.best_index()
+            if new is None or new < before or st.results[new]["objective"] >= st.results[centre_i]["objective"]:
+                break
+            centre_i, moves, scale = new, moves + 1, scale * 2.0
+        tried.clear()
+    return moves, flown
+
+
+def _key(point: dict) -> tuple:
+    return tuple(sorted(point.items()))
+
+
 def tune(controller: str, *, budget: int | None = None, batch: int = 8, seed: int = 0, protocol: str = "realistic",
          gains: str | None = None, start: dict | None = None, seeds: tuple[int, ...] = TRAIN_SEEDS,
          wide: bool = True, flights: dict | None = None, evaluate_many: Callable = evaluate_many,
@@ -473,7 +528,8 @@ def tune(controller: str, *, budget: int | None = None, batch: int = 8, seed: in
         from offboard.sim.protocol import get_protocol
         from sitl_plant.vehicle.params import load_vehicle
         centre, m, evals = mrise_space.repair(start_pt, space, load_gains(controller if gains is None else gains),
-                                              load_vehicle("os4"), get_protocol(protocol).sensors)
+                                              load_vehicle("os4"), get_protocol(protocol).sensors,
+                                              first=mrise_space.ATTITUDE)
         changed = {k: round(v, 4) for k, v in centre.items() if v != start_pt[k]}
         repaired = f"margin {m:+.2f} 1/s after {evals} linearisations, moved {changed}"
         if log:
@@ -482,23 +538,18 @@ def tune(controller: str, *, budget: int | None = None, batch: int = 8, seed: in
     # 2. the centre's coordinate neighbours, then TPE
     n_tpe = max(0, int(round(TPE_SHARE * budget)) - len(st.results))
     st.run(min(n_tpe, budget - len(st.results)), fixed=neighbours(space, centre, NEIGHBOUR_STEP))
-    # 3. compass search from the best
+    # 3. the local stage: an opportunistic compass search from the best (module docstring, step 3)
     step, moves = COMPASS_STEP, 0
     while len(st.results) < budget and step >= COMPASS_MIN_STEP:
         i = st.best_index()
         if i is None:
             st.run(budget - len(st.results))
             break
-        centre, value = st.points[i], st.results[i]["objective"]
-        cand = neighbours(space, centre, step)
-        before = len(st.results)
-        st.run(min(len(cand), budget - len(st.results)), fixed=cand, ask_limit=0)
-        new = st.best_index()
-        if new is not None and st.results[new]["objective"] < value and new >= before:
-            moves += 1
-        else:
+        moved, flown = _poll(st, space, step, budget)
+        moves += moved
+        if not moved:
             step /= 2.0
-        if len(st.results) == before:     # every neighbour refused by the gate
+        if not flown:                     # every neighbour refused by the gate
             step /= 2.0
     best_i = st.best_index()
     if best_i is None:

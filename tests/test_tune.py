@@ -23,12 +23,12 @@ def _tiny(controller="se3", seed=0, budget=6):
                 seeds=(1001,), wide=False, flights=TINY)
 
 
-@pytest.mark.parametrize("controller", ["se3", "mrise"])
-def test_tuner_improves_a_deliberately_bad_start_and_same_seed_gives_same_gains(controller):
-    a = _tiny(controller)
+@pytest.mark.parametrize("controller, budget", [("se3", 6), ("mrise", 10)])
+def test_tuner_improves_a_deliberately_bad_start_and_same_seed_gives_same_gains(controller, budget):
+    a = _tiny(controller, budget=budget)
     assert a.history[0] == pytest.approx(a.start["objective"])   # trial 0 is the bad start
     assert a.best["objective"] < 0.5 * a.start["objective"], (a.start["objective"], a.best["objective"])
-    b = _tiny(controller)
+    b = _tiny(controller, budget=budget)
     assert a.best_overrides == b.best_overrides and a.history == b.history
     assert a.provenance["seed"] == 0 and a.provenance["library"].startswith("optuna ")
 
