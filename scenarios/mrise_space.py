@@ -58,7 +58,7 @@ def floor_cap(cap: float) -> float:
     if not math.isfinite(cap) or cap <= 0:
         return cap
     scale = 10.0 ** (math.floor(math.log10(cap)) - 2)
-    return math.floor(cap / scale) * scale
+    return float(f"{math.floor(cap / scale) * scale:.3g}")    # 0.351, not 0.35100000000000003 in the file
 
 
 def caps(gains, nominal, sensors) -> tuple[float, float]:

@@ -79,6 +79,7 @@ def test_simulate_protocol_flies_the_comparisons_flight_and_says_the_full_loop_c
     assert r.returncode == 0, r.stderr
     assert "protocol realistic: PX4 SITL IMU noise" in r.stdout
     assert "warning: gain check full_loop:" in r.stderr and "UNSTABLE" in r.stderr and "10.8-37.1 ms" in r.stderr
+    assert (r.stdout + r.stderr).count("gain check full_loop:") == 1     # said once, as the warning
     rms = float(next(line for line in r.stdout.splitlines() if "pos_rms_m" in line).split()[-1])
     nominal = load_vehicle("os4")
     proto = get_protocol("realistic")

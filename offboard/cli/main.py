@@ -71,11 +71,11 @@ def _overrides(items: Sequence[str]) -> dict[str, object]:
     return out
 
 
-def _say_gain_checks(gains, nominal, uncertainty: float, sensors, control_dt: float) -> str:
+def _say_gain_checks(gains, nominal, uncertainty: float, sensors, control_dt: float) -> str | None:
     """The gain checks of an MRISE gain set for this flight: Condition 2 and the per-loop checks
     (offboard.controllers.gain_checks) and the full loop linearised over the motor-lag range of the vehicles
     flown at this sensor model's delay (offboard.analysis.loop_stability), each violated one a warning on stderr
-    now; returns the full-loop line, which the run's summary prints whatever it says."""
+    now; returns the full-loop line for the run's summary when it passed (a failed one is the warning, said once)."""
     from offboard.analysis.loop_stability import check_loop
     from offboard.controllers.gain_checks import check_gains, violations
     level = uncertainty or 0.0
@@ -87,6 +87,7 @@ def _say_gain_checks(gains, nominal, uncertainty: float, sensors, control_dt: fl
     result = check_loop(gains, nominal, level=level, sensors=sensors, control_dt=control_dt)
     if not result.ok:
         print(f"warning: gain check full_loop: {result.message()}", file=sys.stderr)
+        return None
     return f"gain check full_loop: {result.message()}"
 
 

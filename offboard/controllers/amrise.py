@@ -409,9 +409,6 @@ class AdaptiveMrise(Controller):
         with a known sensor filter and control period call `check_gains` with them."""
         return check_gains(self.gains, self.nominal)
 
-    def gain_values(self) -> dict[str, object]:
-        return dataclasses.asdict(self.gains)
-
     def signals(self) -> dict[str, np.ndarray]:
         src = {"out": self._out.copy(), "state": self.state.copy()}   # two copies; the entries are views into them
         out = {}

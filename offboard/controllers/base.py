@@ -8,6 +8,7 @@ A controller only ever sees the *nominal* vehicle parameters it was built with, 
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
@@ -115,7 +116,11 @@ class Controller(Protocol):
 
     def gain_values(self) -> dict[str, object]:
         """The gains it flies, by field name (numbers, flags, lists), for a run's record: what was flown, not only
-        the file it came from. Default: none known."""
+        the file it came from. Default: the fields of its `gains` if that is a dataclass (every shipped
+        controller's), else none known."""
+        gains = getattr(self, "gains", None)
+        if dataclasses.is_dataclass(gains) and not isinstance(gains, type):
+            return dataclasses.asdict(gains)
         return {}
 
     def signal_layout(self) -> tuple[int, dict[str, tuple[int, int, bool]]] | None:

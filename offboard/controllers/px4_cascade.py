@@ -172,9 +172,6 @@ class Px4Cascade(Controller):
             raise ValueError(f"px4: ground hold for {held.shape[0]} vehicles, controller has {self.n} (reset first)")
         self.held = held
 
-    def gain_values(self) -> dict[str, object]:
-        return dataclasses.asdict(self.gains)
-
     def signals(self) -> dict[str, np.ndarray]:
         o, s = self.out, self.state
         return {"vel_int": s[:, S_VEL_INT:S_VEL_INT + 3].copy(),       # [m/s^2] velocity integrator

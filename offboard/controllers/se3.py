@@ -52,7 +52,6 @@ zero while the vehicle rests on the ground (`set_ground_hold`). With k_i = k_I =
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -334,9 +333,6 @@ class Se3(Controller):
     def signal_row(self, row: np.ndarray) -> None:
         row[:O_DIM] = self.out[0]
         row[O_DIM:] = self.integral[0]
-
-    def gain_values(self) -> dict[str, object]:
-        return dataclasses.asdict(self.gains)
 
     def signals(self) -> dict[str, np.ndarray]:
         o = self.out

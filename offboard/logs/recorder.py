@@ -65,7 +65,8 @@ def command_sends(rec: rr.RecordingStream, index: list, v: np.ndarray) -> list[S
     return scalar_sends(rec, COMMAND_CHANNELS, _CMD_SLICES, index, v)
 
 
-def _run(sends: list[Send]) -> None:
+def run_sends(sends: list[Send]) -> None:
+    """Log each prepared send, in order (the recorder's and `offboard.sim.record`'s batches)."""
     for send in sends:
         send()
 
@@ -119,7 +120,7 @@ class RecordingSummary:
                 f"{self.plant_part})")
 
 
-def _spawn_viewer(port: int) -> str:
+def spawn_viewer(port: int) -> str:
     """Start a native viewer listening on `port`; its gRPC URL, for this process and the plant's `--connect`."""
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise RecordingError("--spawn: no display (DISPLAY / WAYLAND_DISPLAY unset); use --log FILE.rrd")
@@ -159,7 +160,7 @@ class FlightRecorder:
                  rate_hz: float | None = None, viewer_port: int = 9876) -> None:
         plan = RecordingPlan.make(log_path, recording_id=recording_id, rate_hz=rate_hz)
         if spawn:
-            plan = dataclasses.replace(plan, connect_url=_spawn_viewer(viewer_port))
+            plan = dataclasses.replace(plan, connect_url=spawn_viewer(viewer_port))
         self.plan = plan
         self.recording_id, self.log_path, self.connect_url = plan.recording_id, plan.log_path, plan.connect_url
         self._decimator = Decimator(rate_hz)

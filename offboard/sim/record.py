@@ -13,8 +13,8 @@ import numpy as np
 
 from offboard.controllers.base import Trajectory
 from offboard.logs.blueprint import default_blueprint
-from offboard.logs.recorder import (REF_WIDTH, _run, _spawn_viewer, command_sends, log_desired_path, log_desired_styles,
-                                    log_marker, reference_sends, sample_path)
+from offboard.logs.recorder import (REF_WIDTH, command_sends, log_desired_path, log_desired_styles, log_marker,
+                                    reference_sends, run_sends, sample_path, spawn_viewer)
 from sitl_plant.vehicle.params import VehicleParams
 from sitl_plant.vehicle.recording import (COMMAND_CHANNELS, LANDING, PLANT_WIDTH, REFERENCE_CHANNELS, TAKEOFF,
                                           RecordingError, controller_channels, layout, log_plant_statics,
@@ -70,7 +70,7 @@ def log_sim_result(result: SimResult, trajectory: Trajectory, true_params: Vehic
     if len(result.t) == 0:
         raise RecordingError("--log: the run kept no time series (simulate(record_every=0))")
     recording_id = uuid.uuid4().hex
-    url = _spawn_viewer(viewer_port) if spawn else None
+    url = spawn_viewer(viewer_port) if spawn else None
     rec = open_stream(recording_id, log_path, url, default_blueprint())
     log_plant_statics(rec, true_params, nominal)
     log_desired_styles(rec)
@@ -78,14 +78,14 @@ def log_sim_result(result: SimResult, trajectory: Trajectory, true_params: Vehic
     log_desired_path(rec, sample_path(trajectory, float(result.t[-1])))
     index = time_columns(result.t)
     plant = _plant_block(result, vehicle, true_params, disturbance)
-    _run(plant_sends(rec, index, plant) + reference_sends(rec, index, _reference_block(trajectory, result.t))
+    run_sends(plant_sends(rec, index, plant) + reference_sends(rec, index, _reference_block(trajectory, result.t))
          + command_sends(rec, index, _command_block(result, vehicle)))
     if result.signals:
         channels = controller_channels({key: value[0] for key, value in result.signals.items()})
         log_series_names(rec, channels)
         block = np.column_stack([np.reshape(a[:, vehicle], (len(result.signals_t), -1))
                                  for a in result.signals.values()]).astype(float)
-        _run(scalar_sends(rec, channels, layout(channels), time_columns(result.signals_t), block))
+        run_sends(scalar_sends(rec, channels, layout(channels), time_columns(result.signals_t), block))
     log_marker(rec, TAKEOFF, float(result.t[0]), plant[0, 0:3], "take-off")
     log_marker(rec, LANDING, float(result.t[-1]), plant[-1, 0:3], "landing")
     rec.flush()
