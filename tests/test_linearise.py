@@ -103,3 +103,35 @@ def test_the_lag_range_check_and_the_caps():
     at = robust.with_overrides(lambda1_max=np.inf, lambda2_max=np.inf)
     assert np.max(worst_real(at.with_overrides(lambda1_0=cap1, lambda2_0=cap2), NOMINAL, lags, sensors)) < 0
     assert np.max(worst_real(at.with_overrides(lambda1_0=cap1, lambda2_0=cap2 + 0.05), NOMINAL, lags, sensors)) > 0
+
+
+def test_a_refusal_at_the_short_lag_end_is_a_buzz_in_flight():
+    """The gate's verdict is physical, not only a sign of an eigenvalue: the tuned attitude loop of issue 25's
+    regeneration with alpha2 raised from 33.6 to 45 tracks the helix as well in flight (position RMS unchanged),
+    which no objective of position error sees; the full loop says it is unstable at the shortest lag of +-30 %
+    (10.8 ms, linear part about +14 1/s), and a realistic hover of that vehicle shows it: body-rate RMS ten times
+    the accepted gains', the rotors oscillating by +-16 rad/s, the mixer saturating."""
+    from offboard.analysis.linearise import with_motor_lag
+    from offboard.analysis.loop_stability import check_loop
+    from offboard.sim.protocol import get_protocol
+    from offboard.trajectories.spec import from_spec
+    sensors = get_protocol("realistic").sensors
+    accepted = dict(k1=5.85212964778, k2=4.0055917224, alpha1=4.28533110832, alpha_f=0.22222222222222224,
+                    kappa1=2.60226802393, lambda1_0=0.107069, lambda1_max=0.937, k3=6.04989891042,
+                    k4=4.09708471383, alpha2=33.62, alpha_tau=0.423695005737, kappa2=23.4320975723,
+                    lambda2_0=0.0103506, lambda2_max=0.249)
+    short = with_motor_lag(NOMINAL, 0.0108)
+    runs = {}
+    for alpha2 in (33.62, 45.0):
+        gains = load_gains("amrise").with_overrides(**{**accepted, "alpha2": alpha2})
+        check = check_loop(gains, NOMINAL, level=0.3, sensors=sensors)
+        res = simulate(make_controller("amrise", NOMINAL, **{**accepted, "alpha2": alpha2}), from_spec("hover"),
+                       true_params=short, duration_s=6.0, sensors=sensors, seed=5, windows=((2.0, 6.0),),
+                       record_every=1, signals_every=0)
+        rotors = res.x[res.t > 2.0, 0, 13:17].std(axis=0)
+        runs[alpha2] = (check, next(iter(res.metrics.values()))["rate_rms_rad/s"][0], rotors.min(),
+                        res.metrics["run"]["saturated_s"][0])
+    (ok, rate_ok, rotor_ok, sat_ok), (bad, rate_bad, rotor_bad, sat_bad) = runs[33.62], runs[45.0]
+    assert ok.ok and not bad.ok and max(bad.linear) > 5.0
+    assert rate_bad > 5.0 * rate_ok and rotor_bad > 5.0 * rotor_ok > 0.0, runs
+    assert sat_ok == 0.0 < sat_bad
