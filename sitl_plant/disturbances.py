@@ -21,8 +21,8 @@ from functools import cached_property
 from typing import Sequence
 
 import numpy as np
-from numba import njit
 
+from sitl_plant.vehicle.jit_cache import njit
 from sitl_plant.vehicle.params import ParamsError
 
 

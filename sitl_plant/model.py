@@ -19,9 +19,9 @@ import math
 from typing import NamedTuple, Sequence
 
 import numpy as np
-from numba import njit
 
 from sitl_plant.disturbances import Disturbance, evaluate_packed, pack_terms
+from sitl_plant.vehicle.jit_cache import njit
 from sitl_plant.vehicle.params import VehicleParams
 from sitl_plant.vehicle.rotations import yaw_from_quat_one
 

@@ -22,8 +22,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from sitl_plant.vehicle.jit_cache import njit
 from sitl_plant.vehicle.mixer import Mixer, mix_one, realised_one
 from sitl_plant.vehicle.params import VehicleParams
 from sitl_plant.vehicle.px4_control import (AttitudeGains, PositionGains, RateGains, attitude_step, axis_saturation,

@@ -16,8 +16,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
+from sitl_plant.vehicle.jit_cache import njit
 from sitl_plant.vehicle.rotations import quat_to_rotmat
 
 Vec3 = tuple[float, float, float]

@@ -31,13 +31,13 @@ import functools
 import math
 
 import numpy as np
-from numba import njit
 
 from offboard.controllers.base import Command, Controller, Estimate, LoopKernel, Reference
 from offboard.controllers.filters import second_order_step
 from offboard.controllers.gain_checks import Finding, check_gains
 from offboard.controllers.gains import AmriseGains
 from offboard.controllers.rate_path import rate_lag_coefficients
+from sitl_plant.vehicle.jit_cache import njit
 from sitl_plant.vehicle.mixer import Mixer, mix_one, speed_from_s
 from sitl_plant.vehicle.params import VehicleParams
 from sitl_plant.vehicle.px4_control import RateGains

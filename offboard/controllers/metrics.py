@@ -14,9 +14,9 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from numba import njit
 
 from offboard.controllers.base import Command, Reference
+from sitl_plant.vehicle.jit_cache import njit
 
 DIVERGENCE_M = 10.0   # position error that counts as divergence [m]
 

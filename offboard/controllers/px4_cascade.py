@@ -21,11 +21,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from numba import njit
 
 from offboard.controllers.base import Command, Controller, Estimate, Reference
 from offboard.controllers.gain_io import check_sections, numbers_from_table, read_gain_file
 from offboard.controllers.gains import GainsError
+from sitl_plant.vehicle.jit_cache import njit
 from sitl_plant.vehicle.mixer import Mixer, mix_one, realised_one
 from sitl_plant.vehicle.params import VehicleParams
 from sitl_plant.vehicle.px4_control import (AttitudeGains, PositionGains, Px4ControlError, RateGains, attitude_step,

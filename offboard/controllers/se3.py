@@ -58,11 +58,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from numba import njit
 
 from offboard.controllers.base import Command, Controller, Estimate, LoopKernel, Reference
 from offboard.controllers.gain_io import check_sections, numbers_from_table, read_gain_file
 from offboard.controllers.gains import GainsError
+from sitl_plant.vehicle.jit_cache import njit
 from sitl_plant.vehicle.mixer import Mixer, mix_one, speed_from_s
 from sitl_plant.vehicle.params import VehicleParams
 from sitl_plant.vehicle.rotations import quat_from_rotmat, quat_to_rotmat

@@ -19,13 +19,13 @@ from __future__ import annotations
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
-from numba import njit
 
 from offboard.controllers.amrise import amrise_kernel
 from offboard.controllers.metrics import _observe
 from offboard.controllers.se3 import _se3_kernel
 from offboard.sim.sensors import _measure_kernel
 from sitl_plant.model import C_GROUND, O_FORCE, O_XDOT, OUTPUT_DIM, outputs_kernel, step_kernel
+from sitl_plant.vehicle.jit_cache import njit
 
 # Reference table columns, one row per control step of a chunk.
 R_P, R_V, R_A, R_J, R_S, R_YAW, R_YAW_RATE, R_YAW_ACC = 0, 3, 6, 9, 12, 15, 16, 17

@@ -21,11 +21,11 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
 from offboard.controllers.base import Estimate
 from offboard.controllers.filters import dirty_derivative_step
 from sitl_plant.model import IDX_W, Plant
+from sitl_plant.vehicle.jit_cache import njit
 
 OMEGA_DOT_SOURCES = ("filtered", "exact")
 

@@ -9,9 +9,10 @@ numba starts a real compilation (its "numba:compile" event; a load from the cach
     compiling the plant's kernels (first run only) 0/31 ...
 
 then a line as kernels finish, and the time at the end. The count is of the kernels of the modules the warm-up
-hands it (module objects, so readers and tools see the imports) that have no cache entry for their current source (numba's own index file: present, of this numba version
-and of the source file's stamp). With a warm cache it prints nothing. No thread, no I/O but the writes to the
-given stream.
+hands it (module objects, so readers and tools see the imports) that have no cache entry for their current source
+(numba's own index file: present, of this numba version and of the source's stamp, which for our kernels covers
+every kernel file of the project, `jit_cache`: after an edit of a callee's file its callers count as cold too).
+With a warm cache it prints nothing. No thread, no I/O but the writes to the given stream.
 
 After a warm-up, `compiling` notes which of those kernels the process really compiled or loaded (a small JSON file
 beside numba's cache of the first module): `warm(what, modules)` then tells a parent that does not run the
@@ -57,8 +58,8 @@ def module_of(obj: object) -> ModuleType:
 
 def is_cached(kernel: CPUDispatcher) -> bool:
     """True when numba's cache holds at least one compiled specialisation of `kernel` for its current source (its
-    index file exists, has this numba's version and the source file's stamp), or it is compiled in this process
-    already."""
+    index file exists, has this numba's version and the source's stamp: the locator's, so for our kernels the
+    project stamp of `jit_cache` too), or it is compiled in this process already."""
     if kernel.overloads:
         return True
     cache = getattr(kernel, "_cache", None)

@@ -54,8 +54,8 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from numba import njit
 
+from sitl_plant.vehicle.jit_cache import njit
 from sitl_plant.vehicle.params import VehicleParams
 
 # Relative slack when testing a value against its bounds, so that rounding of an exactly feasible command (e.g. a

@@ -49,8 +49,8 @@ import math
 from dataclasses import dataclass, fields
 
 import numpy as np
-from numba import njit
 
+from sitl_plant.vehicle.jit_cache import njit
 from sitl_plant.vehicle.params import VehicleParams
 from sitl_plant.vehicle.rotations import (quat_conjugate, quat_from_rotmat, quat_multiply, quat_to_rotmat,
                                          yaw_from_quat)

@@ -35,11 +35,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from mavlink_bridge import frames, mavlink
 from offboard.controllers.base import Estimate
 from offboard.controllers.filters import DirtyDerivative
+from sitl_plant.vehicle.jit_cache import njit
 
 DEFAULT_OMEGA_DOT_TAU_S = 0.005     # dirty-derivative time constant: control-law.md section 3 (c), 5-10 ms
 _VELOCITY_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD)
