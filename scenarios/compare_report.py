@@ -320,9 +320,10 @@ def figure(comp, path: Path) -> None:
             finite = np.isfinite(med)
             lo = np.where(np.isfinite(lo), lo, med)
             hi_f = np.where(np.isfinite(hi), hi, np.nan)
-            # one colour per row: the 10 default colours up to 10 rows, tab20 beyond (the marker tells a tuned row
-            # from its untuned twin as well as the line style)
-            colour = f"C{k}" if len(main) <= 10 else plt.get_cmap("tab20")(k % 20)
+            # one colour per row: the 10 default colours up to 10 rows; beyond, tab20's ten dark hues first, then
+            # their light twins (so that no two of the first ten rows share a hue); circles and solid lines mark
+            # the tuned rows, squares and dashes the untuned ones
+            colour = f"C{k}" if len(main) <= 10 else plt.get_cmap("tab20")((2 * k) % 20 + (k // 10) % 2)
             tuned = key.endswith("_tuned") or "_tuned_" in key
             ax.plot(xs[finite], med[finite], ("o-" if tuned else "s--"), ms=3, color=colour, label=merged[key])
             for xi, m, l, h in zip(xs[finite], med[finite], lo[finite], hi_f[finite]):
