@@ -2,8 +2,9 @@
 
 Rows (ROWS): every controller with its tuned gain file (`offboard/controllers/gains/tuned/*.toml`, from
 `scenarios tune`) and with its untuned defaults, each labelled; then the adaptation isolation (ISOLATION): adaptive
-MRISE against frozen MRISE at the same gains over a small grid of lambda1(0) with alpha_F on and off (the "best
-fixed lambda" is the tuned MRISE row).
+MRISE against frozen MRISE at the same gains over a small grid of lambda1(0) with alpha_F on and off. The tuned
+MRISE row is the frozen law tuned on its own ("lambda frozen", not "best fixed lambda": the tuned adaptive row's
+gains frozen at its caps have been the better fixed-gain MRISE, issue 25).
 
 Beside each adaptive row with finite caps, the same gains frozen at lambda = its caps (`frozen_at_cap`: what the
 adaptation adds apart from the projection; issue 25 item 5). Rows are a registry (`register_row`): a new controller
@@ -80,7 +81,7 @@ def register_row(row: Row, *, before: str | None = None, extra: bool = False) ->
 
 
 for _row in (Row("amrise_tuned", "adaptive MRISE, tuned", "amrise", _tuned("amrise"), tuned=True),
-             Row("mrise_tuned", "MRISE (best fixed lambda), tuned", "mrise", _tuned("mrise"), tuned=True),
+             Row("mrise_tuned", "MRISE (lambda frozen), tuned", "mrise", _tuned("mrise"), tuned=True),
              Row("px4_tuned", "PX4 cascade, tuned", "px4", _tuned("px4"), tuned=True),
              Row("se3_tuned", "SE(3), tuned", "se3", _tuned("se3"), tuned=True),
              Row("se3i_tuned", "SE(3)+I, tuned", "se3i", _tuned("se3i"), tuned=True),

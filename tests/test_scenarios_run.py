@@ -21,6 +21,7 @@ description = "a short hover for the tests"
 seed = 3
 trajectory = "hover:z=1"
 duration_s = {duration}
+clock = "{clock}"
 
 [criteria]
 land_and_disarm = true
@@ -34,9 +35,9 @@ max = {bound}
 """
 
 
-def _scenario(tmp_path: Path, name: str, duration: float = 2.0, bound: float = 0.05) -> Path:
+def _scenario(tmp_path: Path, name: str, duration: float = 2.0, bound: float = 0.05, clock: str = "lockstep") -> Path:
     path = tmp_path / f"{name}.toml"
-    path.write_text(HOVER.format(name=name, duration=duration, bound=bound))
+    path.write_text(HOVER.format(name=name, duration=duration, bound=bound, clock=clock))
     return path
 
 
@@ -90,7 +91,9 @@ def test_short_scenarios_end_to_end(tmp_path):
 
 @pytest.mark.timing
 def test_interrupt_stops_children_and_keeps_finished_results(tmp_path):
-    short, long = _scenario(tmp_path, "first"), _scenario(tmp_path, "second", duration=300.0)
+    # the second flies in real time: 300 s of it cannot end before the first's line, however fast lockstep runs
+    # (a 300 s lockstep flight once ended in the moment between that line and the interrupt: exit 0, not 130)
+    short, long = _scenario(tmp_path, "first"), _scenario(tmp_path, "second", duration=300.0, clock="realtime")
     out = tmp_path / "runs"
     proc = subprocess.Popen(_cli("run", str(short), str(long), "--out", str(out), "--no-record", "--jobs", "2"),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
