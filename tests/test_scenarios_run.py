@@ -91,12 +91,14 @@ def test_short_scenarios_end_to_end(tmp_path):
 
 @pytest.mark.timing
 def test_interrupt_stops_children_and_keeps_finished_results(tmp_path):
-    # the second flies in real time: 300 s of it cannot end before the first's line, however fast lockstep runs
-    # (a 300 s lockstep flight once ended in the moment between that line and the interrupt: exit 0, not 130)
-    short, long = _scenario(tmp_path, "first"), _scenario(tmp_path, "second", duration=300.0, clock="realtime")
+    short, long = _scenario(tmp_path, "first"), _scenario(tmp_path, "second", duration=300.0)
     out = tmp_path / "runs"
+    # Ctrl-C as a terminal delivers it: SIGINT's default disposition in the child, whatever this process inherited
+    # (a job started in the background of a non-interactive shell, or under nohup, ignores SIGINT, and so would
+    # the CLI: it then finished the run and exited 0, or waited out a real-time flight)
     proc = subprocess.Popen(_cli("run", str(short), str(long), "--out", str(out), "--no-record", "--jobs", "2"),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         for line in proc.stdout:                     # wait for the first scenario's progress line
             if "[1/2] first:" in line:
