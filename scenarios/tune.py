@@ -75,8 +75,7 @@ PROCEDURE = (f"start, its 2d coordinate neighbours (+-{NEIGHBOUR_STEP:g} of each
              f"{TPE_SHARE:g} of the budget, then an opportunistic compass search from the best (a batch of neighbours "
              f"at a time, moving on the first improving batch, an improving move repeated at twice the step; step "
              f"{COMPASS_STEP:g} of each range, halved when a poll does not improve, down to {COMPASS_MIN_STEP:g}); "
-             f"budget {BUDGET_BASE} + {BUDGET_PER_DIM} "
-             "d flown trials; points failing the gate not flown")
+             f"budget {BUDGET_BASE} + {BUDGET_PER_DIM} d flown trials; points failing the gate not flown")
 
 
 class TuneError(ValueError):
@@ -443,6 +442,16 @@ class _Study:
         return self.results[i]["objective"] if i is not None else math.nan
 
 
+def _fly(st: "_Study", points: list[dict], budget: int, than: float) -> tuple[int, int | None]:
+    """Fly `points` (those the gate passes, within the budget): (trials flown, the index of the best of them if
+    it beats `than`, else None)."""
+    before = len(st.results)
+    st.run(min(len(points), budget - before), fixed=points, ask_limit=0)
+    best = st.best_index()
+    better = best if best is not None and best >= before and st.results[best]["objective"] < than else None
+    return len(st.results) - before, better
+
+
 def _poll(st: "_Study", space: Sequence[Param], step: float, budget: int) -> tuple[int, int]:
     """One poll of the local stage around the best point: its 2 d coordinate neighbours at `step`, flown a batch at
     a time; after a batch that improves on the best, the centre moves there and, while the same move keeps
@@ -460,12 +469,8 @@ def _poll(st: "_Study", space: Sequence[Param], step: float, budget: int) -> tup
         while cand and len(st.results) < budget and improved is None:
             chunk, cand = cand[:st.batch], cand[st.batch:]
             tried.update(_key(c) for c in chunk)
-            before = len(st.results)
-            st.run(min(len(chunk), budget - before), fixed=chunk, ask_limit=0)
-            flown += len(st.results) - before
-            new = st.best_index()
-            if new is not None and new >= before and st.results[new]["objective"] < value:
-                improved = new
+            n, improved = _fly(st, chunk, budget, value)
+            flown += n
         if improved is None:
             return moves, flown
         moves += 1
@@ -478,13 +483,11 @@ def _poll(st: "_Study", space: Sequence[Param], step: float, budget: int) -> tup
             if _key(ahead) in tried or ahead == base:
                 break
             tried.add(_key(ahead))
-            before = len(st.results)
-            st.run(1, fixed=[ahead], ask_limit=0)
-            flown += len(st.results) - before
-            new = st.best_index()
-            if new is None or new < before or st.results[new]["objective"] >= st.results[centre_i]["objective"]:
+            n, better = _fly(st, [ahead], budget, st.results[centre_i]["objective"])
+            flown += n
+            if better is None:
                 break
-            centre_i, moves, scale = new, moves + 1, scale * 2.0
+            centre_i, moves, scale = better, moves + 1, scale * 2.0
         tried.clear()
     return moves, flown
 
