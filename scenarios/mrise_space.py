@@ -16,16 +16,20 @@ caps), so the tuner asks again instead of flying a point that fails it (scenario
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
+
+from offboard.controllers.gains import AmriseGains
 
 BOX = {"k1": (1.0, 12.0), "k2": (0.5, 10.0), "alpha1": (0.0, 20.0), "alpha_f": (0.0, 1.0), "kappa1": (0.2, 20.0),
        "k3": (1.0, 30.0), "k4": (1.0, 30.0), "alpha2": (0.0, 100.0), "alpha_tau": (0.0, 1.0), "kappa2": (1.0, 60.0)}
 LOG = frozenset({"k1", "k2", "kappa1", "k3", "k4", "kappa2"})
 FRACTIONS = ("lambda1_frac", "lambda2_frac")   # lambda(0) / cap, in [0, 1]
 ORDER = (*BOX, *FRACTIONS)
-ATTITUDE = frozenset({"k3", "k4", "alpha2", "alpha_tau", "kappa2"})   # the attitude loop's gains
+# the attitude loop's gains of the box (k3, k4, alpha2, alpha_tau, kappa2): the gain file's [attitude] table
+ATTITUDE = frozenset(f.name for f in dataclasses.fields(AmriseGains) if f.metadata["section"] == "attitude") & set(BOX)
 CONDITION2_LEVEL = 0.1    # Condition 2 (gaincon3) is required at +-10 %; where it fails at 20-30 % is reported
 CHECK_LEVEL = 0.3         # the lag range checked: the largest uncertainty the comparison flies
 
