@@ -21,7 +21,6 @@ description = "a short hover for the tests"
 seed = 3
 trajectory = "hover:z=1"
 duration_s = {duration}
-clock = "{clock}"
 
 [criteria]
 land_and_disarm = true
@@ -35,9 +34,9 @@ max = {bound}
 """
 
 
-def _scenario(tmp_path: Path, name: str, duration: float = 2.0, bound: float = 0.05, clock: str = "lockstep") -> Path:
+def _scenario(tmp_path: Path, name: str, duration: float = 2.0, bound: float = 0.05) -> Path:
     path = tmp_path / f"{name}.toml"
-    path.write_text(HOVER.format(name=name, duration=duration, bound=bound, clock=clock))
+    path.write_text(HOVER.format(name=name, duration=duration, bound=bound))
     return path
 
 
@@ -93,12 +92,17 @@ def test_short_scenarios_end_to_end(tmp_path):
 def test_interrupt_stops_children_and_keeps_finished_results(tmp_path):
     short, long = _scenario(tmp_path, "first"), _scenario(tmp_path, "second", duration=300.0)
     out = tmp_path / "runs"
-    # Ctrl-C as a terminal delivers it: SIGINT's default disposition in the child, whatever this process inherited
-    # (a job started in the background of a non-interactive shell, or under nohup, ignores SIGINT, and so would
-    # the CLI: it then finished the run and exited 0, or waited out a real-time flight)
-    proc = subprocess.Popen(_cli("run", str(short), str(long), "--out", str(out), "--no-record", "--jobs", "2"),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    # Ctrl-C as a terminal delivers it: SIGINT not ignored in the child, whatever this process inherited (a job
+    # started in the background of a non-interactive shell, or under nohup, ignores SIGINT, an exec keeps that,
+    # and the CLI then finished the run and exited 0). A handler, unlike SIG_IGN, is not inherited through exec.
+    inherited = signal.getsignal(signal.SIGINT)
+    if inherited == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        proc = subprocess.Popen(_cli("run", str(short), str(long), "--out", str(out), "--no-record", "--jobs", "2"),
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    finally:
+        signal.signal(signal.SIGINT, inherited)
     try:
         for line in proc.stdout:                     # wait for the first scenario's progress line
             if "[1/2] first:" in line:
