@@ -12,7 +12,7 @@ from offboard.controllers.registry import make_controller
 from offboard.sim.simulate import simulate
 from offboard.trajectories.analytic import Helix
 from sitl_plant.vehicle.params import load_vehicle
-from sitl_plant.vehicle.rotations import quat_from_euler, quat_to_rotmat
+from sitl_plant.vehicle.rotations import euler_zyx, quat_from_euler, quat_to_rotmat
 
 NOMINAL = load_vehicle("os4")
 G = NOMINAL.gravity_m_s2
@@ -101,12 +101,12 @@ def test_kinematics_variants_agree_level_and_differ_when_tilted_and_turning():
 
 
 def test_back_calculation_stops_tau_omega_windup_while_saturated():
-    """A 57 deg roll error at hover saturates the mixer. Without back-calculation tau_Omega grows without bound;
-    with it, tau_Omega settles where the law's rate balances the pull towards the realised ~100 rad/s^2."""
+    """A 57 deg roll error at hover saturates the mixer. Without back-calculation (or the authority clamp)
+    tau_Omega grows without bound; with it, tau_Omega settles where the law's rate balances the pull towards the realised ~100 rad/s^2."""
     ref, est = _hover_ref(), _estimate(q=quat_from_euler(1.0, 0.0, 0.0))
     roll = {}
     for rate in (0.0, 50.0):
-        c = AdaptiveMrise(NOMINAL, load_gains("mrise").with_overrides(back_calc_rate_1_s=rate))
+        c = AdaptiveMrise(NOMINAL, load_gains("mrise").with_overrides(back_calc_rate_1_s=rate, authority_clamp=False))
         for k in range(201):
             cmd = c.update(k * 2e-3, est, ref)
             if k in (100, 200):
@@ -177,3 +177,68 @@ def test_same_controller_object_gives_identical_single_and_batch_runs():
         np.testing.assert_array_equal(batch.u_cmd_rad_s[:, i], single.u_cmd_rad_s[:, 0])
         for name in ("F_V", "tau_Omega", "lambda_hat_1", "lambda_hat_2", "eta2"):
             np.testing.assert_array_equal(batch.signals[name][:, i], single.signals[name][:, 0])
+
+
+@pytest.mark.parametrize("heading", ["measured", "desired"])
+def test_a_yaw_error_turns_the_thrust_axis_only_with_the_papers_desired_heading(heading):
+    """The vehicle is yawed 90 deg from psi_d = 0 and 1 m west of its setpoint, so F_V points east. Solved at the
+    measured yaw, the commanded attitude tilts the thrust axis east; solved at psi_d (the paper) it tilts it
+    north, a quarter turn off. q_sp keeps psi_d as its yaw and F_V's direction as its thrust axis either way."""
+    c = AdaptiveMrise(NOMINAL, load_gains("mrise").with_overrides(tilt_heading=heading))
+    est = _estimate(q=quat_from_euler(0.0, 0.0, math.pi / 2), p=(-1.0, 0.0, 1.0))
+    for k in range(50):
+        cmd = c.update(k * 2e-3, est, _hover_ref())
+    s = c.signals()
+    fv = s["F_V"][0] / np.linalg.norm(s["F_V"][0])
+    assert fv[0] > 0.05 and abs(fv[1]) < 1e-6                   # east, up
+    psi = math.pi / 2
+    axis = quat_to_rotmat(quat_from_euler(s["phi_d_raw"][0], s["theta_d_raw"][0], psi)) @ [0.0, 0.0, 1.0]
+    if heading == "measured":
+        assert np.allclose(axis, fv, atol=1e-9)
+    else:
+        assert axis[1] == pytest.approx(fv[0], abs=1e-9) and abs(axis[0]) < 1e-9   # east turned a quarter: north
+    q_sp = cmd.q_sp_enu_flu[0]
+    filtered = quat_to_rotmat(quat_from_euler(s["phi_d"][0], s["theta_d"][0], psi if heading == "measured" else 0.0))
+    assert np.allclose(quat_to_rotmat(q_sp) @ [0.0, 0.0, 1.0], filtered @ [0.0, 0.0, 1.0], atol=1e-9)
+    assert abs(euler_zyx(q_sp)[2]) < 1e-9
+
+
+def test_the_authority_clamp_bounds_tau_omega_at_the_nominal_mixers_reach():
+    """A held 1 rad yaw error: the yaw channel of tau_Omega integrates past what the mixer can realise
+    (0.5 torque scale / I_z, about 9 rad/s^2 on os4) unless clamped; with the clamp it stops there."""
+    from sitl_plant.vehicle.mixer import Mixer
+    reach = 0.5 * Mixer([NOMINAL]).torque_scale_nm[0] / np.asarray(NOMINAL.inertia_kg_m2)
+    est = _estimate(q=quat_from_euler(0.0, 0.0, 1.0))
+    yaw = {}
+    for clamp in (False, True):
+        c = AdaptiveMrise(NOMINAL, load_gains("mrise").with_overrides(authority_clamp=clamp, back_calc_rate_1_s=0.0))
+        for k in range(200):
+            c.update(k * 2e-3, est, _hover_ref())
+        yaw[clamp] = abs(c.signals()["tau_Omega"][0, 2])
+    assert 5.0 < reach[2] < 15.0 and reach[0] > 5 * reach[2]
+    assert yaw[False] > 2 * reach[2]
+    assert yaw[True] == pytest.approx(reach[2], rel=1e-9)
+
+
+def test_on_a_thrust_limited_vehicle_the_heading_and_clamp_turn_a_flyaway_into_tracking():
+    """Draw 300004 at +-30 % hovers at 94 % of its top motor speed (thrust / weight 1.13): yaw authority is nil
+    while it climbs the helix at full thrust, its yaw error grows past 90 deg, and with phi_d, theta_d solved at psi_d the thrust
+    axis turns away from F_V and it flies away (issue 25). Solved at the measured yaw, with tau_Omega clamped at
+    the mixer's reach, the same gains track it within a few cm."""
+    from offboard.sim.inputs import disturbance_from_spec, true_vehicles
+    from offboard.sim.protocol import get_protocol
+    from offboard.trajectories.segments import WithTakeoff
+    from offboard.trajectories.spec import from_spec
+    protocol, trajectory = get_protocol("realistic"), WithTakeoff(from_spec("helix:z=2"))
+    offset = trajectory.takeoff_duration_s
+    true = true_vehicles(NOMINAL, 0.3, 1, 300004)
+    rms = {}
+    for fixed in (False, True):
+        gains = load_gains("mrise").with_overrides(tilt_heading="measured" if fixed else "desired",
+                                                    authority_clamp=fixed)
+        r = simulate(Mrise(NOMINAL, gains), trajectory, true_params=true, duration_s=offset + 30.0,
+                     disturbance=disturbance_from_spec("paper:0.5:15", protocol, offset), sensors=protocol.sensors,
+                     start="ground", seed=300004, windows=((offset + 5.0, offset + 30.0),))
+        rms[fixed] = (bool(r.diverged[0]), float(next(iter(r.metrics.values()))["pos_rms_m"][0]))
+    assert rms[False][0]
+    assert not rms[True][0] and rms[True][1] < 0.10

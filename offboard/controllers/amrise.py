@@ -6,7 +6,9 @@ The law as read in control-law.md section 3 (typos fixed; every choice is in doc
              dF_V/dt = -alpha_F ||F_V|| s(eta1) - (alpha1 + 1) eta1 - lambda_hat_1 o s(eta1)           eq. (FV)
              dlambda_hat_1i/dt = beta1 eta1i s(eta1i)                          eq. (lamda1hatdot), typo 9
   thrust     T = m ||F_V||, phi_d, theta_d from the 3-vector F_V and psi_d (typo 11), tilt-limited, F_z > 0;
-             a second-order command filter gives phi_d, theta_d and their first two derivatives
+             a second-order command filter gives phi_d, theta_d and their first two derivatives. With
+             tilt_heading = "measured", phi_d, theta_d are solved at the measured yaw psi instead, so that
+             R(phi_d, theta_d, psi) e3 is along F_V whatever the yaw error (control-law-choices.md section 5)
   attitude   xi3 = omega - omega_d (psi wrapped), xi4 = xi3_dot + k3 xi3,
              eta2 = (omega_ddot - omega_d_ddot) + (k3 + k4)(omega_dot - omega_d_dot) + k3 k4 xi3
              dtau_Omega/dt = -alpha_tau ||tau_Omega|| s(eta2) - (alpha2 + 1) eta2 - lambda_hat_2 o s(eta2)  eq. (tauomega)
@@ -55,7 +57,9 @@ G_TORQUE_APPLIED = 43                               # 1: the vehicle realises ou
 G_L1MIN, G_L2MIN = 44, 45                           # projection floors of lambda_hat_1, lambda_hat_2
 G_LAG_A, G_LAG_B = 46, 49                           # 46:49, 49:52 the vehicle's rate-loop lag a / t + b [s] (rate_path)
 G_DZ1, G_DZ2 = 52, 53                               # adaptation dead-zones on |eta1|, |eta2| (0: off, the paper)
-G_DIM = 54
+G_MEASURED_HEADING = 54                             # 1: phi_d, theta_d solved at the measured psi, 0: at psi_d
+G_AUTH = 55                                         # 55:58 |tau_Omega_k| bounds [rad/s^2]; inf: no clamp
+G_DIM = 58
 
 # --- state columns (per vehicle) --------------------------------------------------------------------------------
 S_FV, S_TAU, S_LAM1, S_LAM2 = 0, 3, 6, 9   # F_V [m/s^2], tau_Omega [rad/s^2], lambda_hat_1, lambda_hat_2
@@ -102,6 +106,21 @@ def thrust_attitude(fx: float, fy: float, fz: float, yaw: float, tan_tilt: float
     phi = math.asin(min(1.0, max(-1.0, (fx * sy - fy * cy) / fn)))
     theta = math.atan2(fx * cy + fy * sy, fz)
     return fx, fy, fz, fn, phi, theta, limited
+
+
+@njit(cache=True)
+def _attitude_setpoint(phi_d, theta_d, heading, yaw_d):
+    """q_sp (w, x, y, z): the attitude whose thrust axis is R(phi_d, theta_d, heading) e3 and whose yaw is psi_d
+    (heading = psi_d: the Euler setpoint itself)."""
+    if heading == yaw_d:
+        return quat_from_euler_wxyz(phi_d, theta_d, yaw_d)
+    ch, sh, cph, sph = math.cos(heading), math.sin(heading), math.cos(phi_d), math.sin(phi_d)
+    bx = ch * math.sin(theta_d) * cph + sh * sph          # R_z(heading) R_y(theta_d) R_x(phi_d) e3
+    by = sh * math.sin(theta_d) * cph - ch * sph
+    bz = math.cos(theta_d) * cph
+    cy, sy = math.cos(yaw_d), math.sin(yaw_d)
+    return quat_from_euler_wxyz(math.asin(min(1.0, max(-1.0, bx * sy - by * cy))),
+                                math.atan2(bx * cy + by * sy, bz), yaw_d)
 
 
 @njit(cache=True)
@@ -233,7 +252,9 @@ def _step_one(st, o, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q
     if held:
         _ground_hold(st, g, ad, v)
     # --- thrust and desired attitude, command filter
-    fx, fy, fz, fn, phi_raw, theta_raw, limited = thrust_attitude(st[S_FV], st[S_FV + 1], st[S_FV + 2], yaw_d,
+    phi, theta, psi = euler_from_quat_rpy(q)
+    heading = psi if g[G_MEASURED_HEADING] != 0.0 else yaw_d
+    fx, fy, fz, fn, phi_raw, theta_raw, limited = thrust_attitude(st[S_FV], st[S_FV + 1], st[S_FV + 2], heading,
                                                                   g[G_TANTILT], g[G_FZMIN])
     thrust = g[G_MASS] * fn
     if held:                                   # the command filter at rest on the raw angles until lift-off
@@ -242,7 +263,6 @@ def _step_one(st, o, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q
     th, thd, thdd = second_order_step(st[S_CF + 2], st[S_CF + 3], theta_raw, dt_att, g[G_WN], g[G_ZETA])
     st[S_CF], st[S_CF + 1], st[S_CF + 2], st[S_CF + 3] = ph, phd, th, thd
     # --- attitude loop, eqs. (xi3), (xi4), (eta2), (tauomega), (lamda2hatdot)
-    phi, theta, psi = euler_from_quat_rpy(q)
     sp, cp, sth, cth = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
     rates = tmp[3:9]
     _euler_rates(sp, cp, sth, cth, w, wdot, consistent, rates)
@@ -256,6 +276,8 @@ def _step_one(st, o, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q
     _rise_update(st, S_TAU, S_LAM2, eta, tau_norm, g, G_A2, g[G_L2MIN], g[G_DZ2], dt_att, adapt, S_AWT,
                  min(g[G_AW] * dt_att, 1.0), o,
                  O_ETA2)
+    for k in range(3):                         # the authority clamp (inf when off)
+        st[S_TAU + k] = min(max(st[S_TAU + k], -g[G_AUTH + k]), g[G_AUTH + k])
     # --- body torque I W^-1 tau_Omega, rate setpoint W^-1 (omega_d_dot - k3 xi3) (+ its lead on the rate path),
     # attitude setpoint
     body = tmp[9:12]
@@ -267,7 +289,7 @@ def _step_one(st, o, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q
     _w_inv(sp, cp, sth, cth, tmp[12:15], consistent, body)
     if g[G_TORQUE_APPLIED] == 0.0:
         _rate_lead(sp, cp, sth, cth, rates[0], rates[1], tmp[12:15], tmp[15:18], consistent, g, thrust, body)
-    q_sp = quat_from_euler_wxyz(ph, th, yaw_d)
+    q_sp = _attitude_setpoint(ph, th, heading, yaw_d)
     for k in range(4):                         # element by element: a slice copy compiles numba's shape-error text
         o[O_QSP + k] = q_sp[k]
     for k in range(3):
@@ -308,6 +330,10 @@ def pack_gains(gains: AmriseGains, nominal: VehicleParams, mixer: Mixer) -> np.n
     g[G_TORQUE_APPLIED] = 1.0
     g[G_L1MIN], g[G_L2MIN] = gains.lambda1_min, gains.lambda2_min
     g[G_DZ1], g[G_DZ2] = gains.deadzone1, gains.deadzone2
+    g[G_MEASURED_HEADING] = float(gains.tilt_heading == "measured")
+    # half the mixer's torque range (|r|, |p|, |y| <= 1/2 at half thrust) over the nominal inertia
+    g[G_AUTH:G_AUTH + 3] = (0.5 * mixer.torque_scale_nm[0] / np.asarray(nominal.inertia_kg_m2)
+                            if gains.authority_clamp else math.inf)
     g[G_LAG_A:G_LAG_A + 3], g[G_LAG_B:G_LAG_B + 3] = rate_lag_coefficients(nominal)
     return g
 

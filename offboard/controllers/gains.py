@@ -26,6 +26,10 @@ class GainsError(ValueError):
 
 
 KINEMATICS = ("consistent", "paper")
+# The yaw phi_d, theta_d are solved at (docs/control-law-choices.md section 5): "measured" psi, so that a yaw
+# error never turns the thrust vector away from F_V; "desired" psi_d, the paper (eq. for phi_d, theta_d, typo 11).
+TILT_HEADINGS = ("measured", "desired")
+_CHOICES = {"kinematics": KINEMATICS, "tilt_heading": TILT_HEADINGS}
 
 
 def _g(section: str, kind: str = "float", *, lo: float = 0.0, strict: bool = False, hi: float = math.inf,
@@ -41,6 +45,7 @@ class AmriseGains:
 
     kinematics: str = _g("", "choice")            # "consistent": omega_dot = W Omega; "paper": omega_dot = Omega
     adapt: bool = _g("", "bool")                  # lambda-hat adaptation on (adaptive MRISE) / off (MRISE)
+    tilt_heading: str = _g("", "choice", default="desired")   # TILT_HEADINGS; default the paper's psi_d
     # [position] eqs. (xi2), (eta1), (FV), (lamda1hatdot)
     k1: float = _g("position", strict=True)       # [1/s]
     k2: float = _g("position", strict=True)       # [1/s]
@@ -73,6 +78,9 @@ class AmriseGains:
     thrust_acc_min_m_s2: float = _g("limits", strict=True)     # floor on F_V,z (keeps F_z > 0)
     # [antiwindup] back-calculation of F_V and tau_Omega towards what the mixer realised [1/s]; 0 = off
     back_calc_rate_1_s: float = _g("antiwindup")
+    # tau_Omega clamped per axis to the nominal mixer's angular-acceleration authority (at half thrust); it binds
+    # on yaw, whose authority is a tenth of roll's and nil while the thrust saturates. Off: the paper
+    authority_clamp: bool = _g("antiwindup", "bool", default=False)
 
     def with_overrides(self, source: str = "<override>", **overrides: object) -> "AmriseGains":
         """A copy with some fields replaced, each validated like a file entry."""
@@ -116,8 +124,8 @@ def _value(source: str, name: str, f: dataclasses.Field, raw: object):
             raise GainsError(f"{source}: {key}: expected true or false, got {raw!r}")
         return raw
     if kind == "choice":
-        if raw not in KINEMATICS:
-            raise GainsError(f"{source}: {key}: expected one of {', '.join(map(repr, KINEMATICS))}, got {raw!r}")
+        if raw not in _CHOICES[name]:
+            raise GainsError(f"{source}: {key}: expected one of {', '.join(map(repr, _CHOICES[name]))}, got {raw!r}")
         return raw
     if kind == "vec3":
         if isinstance(raw, (list, tuple)):
