@@ -93,3 +93,52 @@ def test_simulate_protocol_flies_the_comparisons_flight_and_says_the_full_loop_c
     assert math.isclose(rms, want, rel_tol=1e-3), (rms, want)
     bad = offboard("simulate", "--protocol", "realistic", "--start", "ground")
     assert bad.returncode == 2 and bad.stderr.strip().endswith("give one or the other")
+
+
+# The ninth session's tuned MRISE gains: the per-loop position check at the nominal lag finds no stable alpha1,
+# the full loop linearised over the +-30 % lag range is stable.
+_PER_LOOP_FAILS_FULL_LOOP_PASSES = """
+kinematics = "consistent"
+adapt = false
+[position]
+k1 = 5.42541413636
+k2 = 4.14030790486
+alpha1 = 4.39309960556
+alpha_f = 0.246110223399
+kappa1 = 2.25315977832
+beta1 = 0.1
+lambda1_0 = 0.182196
+lambda1_max = 1.12
+[attitude]
+k3 = 3.57055778123
+k4 = 7.60613881662
+alpha2 = 32.356999734
+alpha_tau = 0.614820075905
+kappa2 = 30.0334884895
+beta2 = 0.1
+lambda2_0 = 0.0
+lambda2_max = 0.224
+[command_filter]
+omega_n_rad_s = 40.0
+zeta = 1.0
+[limits]
+tilt_max_deg = 45.0
+thrust_acc_min_m_s2 = 1.0
+[antiwindup]
+back_calc_rate_1_s = 50.0
+"""
+
+
+def test_simulate_gives_a_per_loop_check_the_full_loop_overrules_as_a_note_not_a_warning(tmp_path):
+    gains = tmp_path / "g.toml"
+    gains.write_text(_PER_LOOP_FAILS_FULL_LOOP_PASSES)
+    r = offboard("simulate", "--controller", "mrise", "--gains", str(gains), "--protocol", "realistic",
+                 "--uncertainty", "0.3", "--trajectory", "hover", "--duration", "8")
+    assert r.returncode == 0, r.stderr
+    assert "warning: gain check position_lag" not in r.stderr
+    assert "note: gain check position_lag: per loop, at the nominal lag" in r.stderr
+    assert "gain check full_loop:" in r.stdout and ": stable;" in r.stdout
+    bad = offboard("simulate", "--controller", "mrise", "--gains", str(gains), "--protocol", "realistic",
+                   "--uncertainty", "0.3", "--trajectory", "hover", "--duration", "8", "--set", "k3=10")
+    assert "warning: gain check full_loop:" in bad.stderr
+    assert "note: gain check" not in bad.stderr

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from offboard.controllers.registry import CONTROLLERS, make_controller
+from offboard.flight.core.flight_types import EXIT_DIVERGED
 from offboard.sim.sensors import SensorConfig
 from offboard.sim.simulate import SimulationError, simulate
 from offboard.trajectories.analytic import Helix, Hover
@@ -157,8 +158,9 @@ def test_cli_simulate_prints_gain_warnings_and_the_metrics_table():
     proc = subprocess.run([sys.executable, "-m", "offboard.cli", "simulate", "--controller", "amrise", "--gains",
                            "amrise_paper", "--duration", "4"], cwd=REPO, capture_output=True, text=True,
                           timeout=120)
-    assert proc.returncode == 0, proc.stderr
+    assert proc.returncode == EXIT_DIVERGED, proc.stderr
     assert "warning: gain check attitude_linear" in proc.stderr and "6.21" in proc.stderr
+    assert proc.stderr.splitlines()[-1] == "offboard: 1 of 1 vehicle diverged"
     assert "pos_rms_m" in proc.stdout and "DIVERGED at t = 1.38" in proc.stdout
     proc = subprocess.run([sys.executable, "-m", "offboard.cli", "simulate", "--duration", "6", "--uncertainty",
                            "0.1", "--seed", "1", "--disturbance", "paper", "--n", "2"], cwd=REPO,

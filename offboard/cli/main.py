@@ -8,7 +8,8 @@
     offboard import-ulog LOG.ulg [-o LOG.rrd]      a PX4 log as a recording in the default layout (docs/ulog.md)
     offboard export-ulog FLIGHT.rrd [-o F.ulg]     a flight's recording as a PX4 ULog (what --ulog writes)
 
-Flight exit codes are `offboard.flight.app.EXIT_*` (docs/offboard-app.md).
+Flight exit codes are `offboard.flight.app.EXIT_*` (docs/offboard-app.md); `simulate` exits 0 when every vehicle
+flew and EXIT_DIVERGED (6) when one diverged, after its table and recording.
 
 Every user error (bad file, field or value) ends as one line `offboard: error: ...` on stderr and exit status 2.
 """
@@ -71,6 +72,11 @@ def _overrides(items: Sequence[str]) -> dict[str, object]:
     return out
 
 
+# Per-loop checks at the nominal lag that the full-loop linearisation (over the lag range, both loops coupled)
+# replaces: when it passes, their violation is a note, not a warning that contradicts the verdict.
+SUPERSEDED_BY_FULL_LOOP = ("position_lag", "attitude_lag")
+
+
 def _say_gain_checks(gains, nominal, uncertainty: float, sensors, control_dt: float) -> str | None:
     """The gain checks of an MRISE gain set for this flight: Condition 2 and the per-loop checks
     (offboard.controllers.gain_checks) and the full loop linearised over the motor-lag range of the vehicles
@@ -82,9 +88,17 @@ def _say_gain_checks(gains, nominal, uncertainty: float, sensors, control_dt: fl
     findings = check_gains(gains, nominal, uncertainty=uncertainty or 0.1,
                            omega_dot_tau_s=sensors.omega_dot_tau_s if sensors.omega_dot == "filtered" else 0.0,
                            delay_s=control_dt * (sensors.delay_steps + 0.5))
-    for finding in violations(findings):
-        print(f"warning: gain check {finding.name}: {finding.message}", file=sys.stderr)
     result = check_loop(gains, nominal, level=level, sensors=sensors, control_dt=control_dt)
+    superseded = []
+    for finding in violations(findings):
+        if result.ok and finding.name in SUPERSEDED_BY_FULL_LOOP:
+            superseded.append(finding.name)
+        else:
+            print(f"warning: gain check {finding.name}: {finding.message}", file=sys.stderr)
+    if superseded:                            # the full loop is the verdict; say once what it overrules
+        print(f"note: gain check {', '.join(superseded)}: per loop, at the nominal lag, the other loop left out; "
+              f"overruled by the full loop, stable over the lag range (docs/control-law-choices.md section 6)",
+              file=sys.stderr)
     if not result.ok:
         print(f"warning: gain check full_loop: {result.message()}", file=sys.stderr)
         return None
@@ -166,6 +180,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         recording_id = log_sim_result(result, trajectory, true[0] if isinstance(true, list) else true,
                                       log_path=args.log, spawn=args.spawn, disturbance=disturbance, nominal=nominal)
         print(f"recording {recording_id}: {args.log or 'live viewer only'} (vehicle 0)")
+    lost = int(result.diverged.sum())
+    if lost:                                  # the table says which and when; the exit status says it failed
+        print(f"offboard: {lost} of {args.n} vehicle{'s' * (args.n > 1)} diverged", file=sys.stderr)
+        return EXIT_DIVERGED
     return 0
 
 
