@@ -4,9 +4,10 @@
     .venv/bin/python bench/bench_compare.py --install      # the regeneration: tuned files and docs written
     .venv/bin/python bench/bench_compare.py --quick        # one trial per controller and a one-cell comparison
 
-Tuning: `scenarios tune CONTROLLER --batch 8 --seed 0 --jobs J` per controller (the documented command of
-docs/paper-comparison.md; the budget is the tuner's own, growing with the search dimension, unless --budget), one
-after the other on a local Dask cluster of J workers. Without --install each writes into a temporary folder (the
+Tuning: `scenarios tune CONTROLLER --batch 8 --seed 0 --jobs J --also-try TUNED` per controller (the documented
+command of docs/paper-comparison.md; the budget is the tuner's own, growing with the search dimension, unless
+--budget; TUNED the shipped tuned file, flown after the start so that a regeneration never ends worse than it
+under the current law and objective), one after the other on a local Dask cluster of J workers. Without --install each writes into a temporary folder (the
 shipped tuned files are not touched) and the comparison (`scenarios compare --jobs J`, every row, no --docs) runs
 on the shipped tuned files; with --install the tuned files go to offboard/controllers/gains/tuned/ and the comparison
 runs on
@@ -78,9 +79,11 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for c in controllers:
             out = tuned_dir / f"{c}.toml" if args.install else Path(tmp) / f"{c}.toml"
+            shown = tuned_dir / f"{c}.toml"     # the shipped tuned file: flown after the start (--also-try)
             total += _timed(f"tune {c} (budget {budget or 'default'}, batch 8, jobs {args.jobs})",
                             ["tune", c, *(["--budget", str(budget)] if budget else []), "--batch", "8", "--seed", "0",
-                             "--jobs", str(args.jobs), "--no-dashboard", "--out", str(out)], tail=2)
+                             "--jobs", str(args.jobs), "--no-dashboard", "--out", str(out),
+                             *(["--also-try", str(shown)] if shown.exists() and not args.quick else [])], tail=2)
         if not args.no_compare:
             total += _timed(f"compare (jobs {args.jobs}{', quick grid' if args.quick else ''}"
                             f"{', --docs' if args.install else ''})",

@@ -220,9 +220,17 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     """`scenarios tune`: the study in this process, its trials' flights on the engine (docs/scaling.md)."""
+    from offboard.sim.protocol import ProtocolError, get_protocol
     from scenarios import sweep, tune
-    if args.controller not in tune.SPACES:        # here first, before a cluster is started for it
-        sys.stderr.write(f"scenarios: error: {tune.untunable(args.controller)}\n")
+    try:                                          # here first, before a cluster is started and warmed for it
+        if args.controller not in tune.SPACES:
+            raise tune.untunable(args.controller)
+        get_protocol(args.protocol)
+        for path in args.also_try:
+            if not Path(path).is_file():
+                raise tune.TuneError(f"--also-try: {path}: no such file")
+    except (tune.TuneError, ProtocolError) as exc:
+        sys.stderr.write(f"scenarios: error: {exc}\n")
         return EXIT_USAGE
     with _engine(args) as engine:
         engine.check_controllers([args.controller])

@@ -17,7 +17,10 @@ Procedure (PROCEDURE; the same for every controller, written into the gain file'
    BUDGET_PER_DIM d unless given;
 2. the start (the controller's shipped gains) is flown first (trial 0, whatever the gate says: the reference);
    then its 2 d coordinate neighbours (each coordinate moved by NEIGHBOUR_STEP of its range, log scale where the
-   range is), then optuna's TPE sampler (seeded, multivariate) up to TPE_SHARE of the budget;
+   range is), then optuna's TPE sampler (seeded, multivariate) up to TPE_SHARE of the budget. Points given with
+   `also_try` (gain files; `scenarios tune --also-try FILE`, e.g. the previous tuned file, as
+   `bench/bench_compare.py --install` does) are flown right after the start: a regeneration then never ends
+   worse than a point it was shown, under the current law and objective;
 3. a second stage, an opportunistic compass (pattern) search from the best point so far: its coordinate
    neighbours at +-step (starting at COMPASS_STEP of its range) flown a batch at a time, moving as soon as a batch
    improves on the best and repeating a move that improved at twice the step while it keeps improving (`_poll`),
@@ -75,7 +78,8 @@ PROCEDURE = (f"start, its 2d coordinate neighbours (+-{NEIGHBOUR_STEP:g} of each
              f"{TPE_SHARE:g} of the budget, then an opportunistic compass search from the best (a batch of neighbours "
              f"at a time, moving on the first improving batch, an improving move repeated at twice the step; step "
              f"{COMPASS_STEP:g} of each range, halved when a poll does not improve, down to {COMPASS_MIN_STEP:g}); "
-             f"budget {BUDGET_BASE} + {BUDGET_PER_DIM} d flown trials; points failing the gate not flown")
+             f"budget {BUDGET_BASE} + {BUDGET_PER_DIM} d flown trials; points failing the gate not flown; any --also-try "
+             f"points flown after the start")
 
 
 class TuneError(ValueError):
@@ -499,10 +503,11 @@ def _key(point: dict) -> tuple:
 def tune(controller: str, *, budget: int | None = None, batch: int = 8, seed: int = 0, protocol: str = "realistic",
          gains: str | None = None, start: dict | None = None, seeds: tuple[int, ...] = TRAIN_SEEDS,
          wide: bool = True, flights: dict | None = None, evaluate_many: Callable = evaluate_many,
-         log: Callable[[str], None] | None = None) -> TuneResult:
+         log: Callable[[str], None] | None = None, also_try: tuple[str, ...] = ()) -> TuneResult:
     """Tune `controller` with `budget` flown trials (default budget_for(dimension); module docstring); `start`
     overrides the starting point, `seeds` / `wide` the training vehicles, `flights` the Task fields trajectories /
-    duration_s / window_s (small budgets in tests)."""
+    duration_s / window_s (small budgets in tests); `also_try` gain files whose searched values are flown right
+    after the start (each once, if it passes the gate; the fields outside the space stay `gains`')."""
     import optuna
     if controller not in SPACES:
         raise untunable(controller)
@@ -538,6 +543,19 @@ def tune(controller: str, *, budget: int | None = None, batch: int = 8, seed: in
         if log:
             log(f"{controller}: the start fails the gate; repaired ({repaired})")
         st.run(1, fixed=[centre], ask_limit=0)
+    # 1c. the points we were shown (also_try), flown as fixed trials
+    tried = []
+    for path in also_try:
+        before = len(st.results)
+        if before >= budget:
+            tried.append(f"{path}: not flown, the budget was spent")
+            continue
+        st.run(1, fixed=[start_point(controller, path, None, protocol)], ask_limit=0)
+        res = st.results[-1] if len(st.results) > before else None
+        tried.append(f"{path}: " + ("refused by the gate" if res is None else
+                                    f"{res['objective'] * 100:.3f} cm ({res['objective_10pct'] * 100:.3f} on +-10 %)"))
+        if log:
+            log(f"{controller}: also tried {tried[-1]}")
     # 2. the centre's coordinate neighbours, then TPE
     n_tpe = max(0, int(round(TPE_SHARE * budget)) - len(st.results))
     st.run(min(n_tpe, budget - len(st.results)), fixed=neighbours(space, centre, NEIGHBOUR_STEP))
@@ -582,6 +600,7 @@ def tune(controller: str, *, budget: int | None = None, batch: int = 8, seed: in
             "trials_with_a_diverged_flight": sum(r["diverged"] > 0 for r in st.results),
             "compass_moves": moves, "compass_final_step": step,
             "start_passes_gate": start_feasible, **({"start_repaired": repaired} if repaired else {}),
+            **({"also_tried": "; ".join(tried)} if tried else {}),
             "start_objective_m": res0["objective"], "start_objective_10pct_m": res0["objective_10pct"],
             "final_objective_m": best["objective"], "final_objective_10pct_m": best["objective_10pct"],
             "wall_s": round(time.perf_counter() - st.t0, 1)}
@@ -660,6 +679,9 @@ def add_parser(sub, positive_int) -> None:
     t.add_argument("--gains", default=None, help="start from this gain file (default: the shipped one)")
     t.add_argument("--out", type=Path, default=None,
                    help="tuned gain file (default offboard/controllers/gains/tuned/CONTROLLER.toml)")
+    t.add_argument("--also-try", action="append", default=[], metavar="FILE",
+                   help="a gain file whose searched values are flown right after the start (repeatable; e.g. the "
+                        "previous tuned file, so that a regeneration never ends worse than it)")
     return t
 
 
@@ -680,7 +702,8 @@ def cmd_tune(args, evaluate_many: Callable = evaluate_many) -> int:
         except ImportError:
             raise TuneError("optuna is not installed: pip install 'mrise-offboard[tune]'") from None
         result = tune(args.controller, budget=args.budget, batch=args.batch, seed=args.seed, protocol=args.protocol,
-                      gains=args.gains, evaluate_many=evaluate_many, log=lambda line: print(line, flush=True))
+                      gains=args.gains, evaluate_many=evaluate_many, log=lambda line: print(line, flush=True),
+                      also_try=tuple(args.also_try))
         result.provenance.update(command="scenarios " + " ".join(sys.argv[1:]),
                                  date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()))
         write_tuned(result, out, args.gains)

@@ -1,5 +1,6 @@
 """`scenarios tune`: one tuner for every controller (scenarios/tune.py)."""
 import math
+from pathlib import Path
 
 import pytest
 
@@ -9,6 +10,7 @@ from scenarios.tune import (SPACES, Task, budget_for, evaluate, feasible_overrid
 from sitl_plant.vehicle.params import load_vehicle
 
 NOMINAL = load_vehicle("os4")
+GAINS = Path(__file__).resolve().parents[1] / "offboard" / "controllers" / "gains"
 TINY = dict(trajectories=("helix",), duration_s=6.0, window_s=(2.0, 6.0))
 BAD_SE3 = {"kx_per_kg": 4.0, "kv_per_kg": 1.4, "kr_per_inertia": 27.0, "komega_per_inertia": 7.8}
 # a sluggish MRISE position loop (the attitude loop as shipped: outside the full-loop gate, so repaired first)
@@ -126,3 +128,21 @@ def test_a_study_on_a_local_dask_cluster_gives_the_serial_gains():
         spread = tune("se3", budget=4, batch=3, seed=0, protocol="idealised", start=BAD_SE3, seeds=(1001,),
                       wide=False, flights=TINY, evaluate_many=on_engine(engine))
     assert spread.history == serial.history and spread.best_overrides == serial.best_overrides
+
+
+def test_a_point_we_were_shown_is_flown_after_the_start_and_the_result_is_never_worse(tmp_path):
+    """`also_try` (--also-try FILE): the shipped SE(3) gains, flown right after a deliberately bad start, are
+    trial 1; with a budget of 2 nothing else is flown, so the best is that point, and the provenance says so. A
+    shown point outside the gate (the paper's MRISE gains) is not flown, and the provenance says that too."""
+    shown = tmp_path / "shown.toml"
+    shown.write_text((GAINS / "se3.toml").read_text())
+    res = tune("se3", budget=2, batch=3, seed=0, protocol="idealised", start=BAD_SE3, seeds=(1001,), wide=False,
+               flights=TINY, also_try=(str(shown),))
+    assert len(res.history) == 2 and res.history[0] == pytest.approx(res.start["objective"])
+    assert res.history[1] < 0.5 * res.history[0]                   # the shown point is far better than the start
+    assert res.best["objective"] == pytest.approx(res.history[1])
+    assert res.provenance["also_tried"].startswith(f"{shown}: ") and " cm (" in res.provenance["also_tried"]
+    paper = str(GAINS / "amrise_paper.toml")
+    res = tune("mrise", budget=3, batch=3, seed=0, protocol="idealised", seeds=(1001,), wide=False, flights=TINY,
+               also_try=(paper,))
+    assert res.provenance["also_tried"] == f"{paper}: refused by the gate" and len(res.history) == 3
