@@ -109,8 +109,9 @@ def test_tuned_gain_file_carries_provenance_and_loads(tmp_path):
 def test_cli_tune_refuses_bad_input_with_one_line_and_exit_2():
     import subprocess
     import sys
-    for args, problem in ((["nope"], "controller: unknown 'nope'"), (["se3", "--protocol", "bogus"],
-                                                                     "protocol: unknown 'bogus'")):
+    for args, problem in ((["nope"], "controller: unknown 'nope'"),
+                          (["se3", "--protocol", "bogus"], "protocol: unknown 'bogus'"),
+                          (["se3", "--also-try", "nope.toml"], "--also-try: nope.toml: no such file")):
         proc = subprocess.run([sys.executable, "-m", "scenarios.cli", "tune", *args], capture_output=True,
                               text=True, timeout=120)
         assert proc.returncode == 2 and "Traceback" not in proc.stderr
