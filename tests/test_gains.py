@@ -41,6 +41,8 @@ def _write(tmp_path, text: str) -> Path:
     (("k4 = 9.0\n", ""), "attitude.k4: missing"),
     (("adapt = true", "adapt = 1"), "adapt: expected true or false"),
     (('kinematics = "consistent"', 'kinematics = "euler"'), "kinematics: expected one of"),
+    (('tilt_heading = "measured"', 'tilt_heading = "north"'), "tilt_heading: expected one of 'measured', 'desired'"),
+    (("authority_clamp = true", "authority_clamp = 1"), "antiwindup.authority_clamp: expected true or false"),
     (("lambda1_0 = 1.0", "lambda1_0 = [1.0, 2.0]"), "position.lambda1_0: expected a number or a list of 3"),
     (("lambda2_max = 2.03", "lambda2_max = 1.0"), "attitude.lambda2_max: must be >= lambda2_0"),
     (("lambda1_min = 0.0", "lambda1_min = 1.5"), "position.lambda1_min: must be <= lambda1_0"),
