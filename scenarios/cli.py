@@ -220,15 +220,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     """`scenarios tune`: the study in this process, its trials' flights on the engine (docs/scaling.md)."""
-    from offboard.sim.protocol import ProtocolError, get_protocol
+    from offboard.sim.protocol import ProtocolError
     from scenarios import sweep, tune
     try:                                          # here first, before a cluster is started and warmed for it
-        if args.controller not in tune.SPACES:
-            raise tune.untunable(args.controller)
-        get_protocol(args.protocol)
-        for path in args.also_try:
-            if not Path(path).is_file():
-                raise tune.TuneError(f"--also-try: {path}: no such file")
+        tune.check_args(args)
     except (tune.TuneError, ProtocolError) as exc:
         sys.stderr.write(f"scenarios: error: {exc}\n")
         return EXIT_USAGE

@@ -546,14 +546,12 @@ def tune(controller: str, *, budget: int | None = None, batch: int = 8, seed: in
     # 1c. the points we were shown (also_try), flown as fixed trials
     tried = []
     for path in also_try:
-        before = len(st.results)
-        if before >= budget:
-            tried.append(f"{path}: not flown, the budget was spent")
-            continue
-        st.run(1, fixed=[start_point(controller, path, None, protocol)], ask_limit=0)
-        res = st.results[-1] if len(st.results) > before else None
-        tried.append(f"{path}: " + ("refused by the gate" if res is None else
-                                    f"{res['objective'] * 100:.3f} cm ({res['objective_10pct'] * 100:.3f} on +-10 %)"))
+        spent = len(st.results) >= budget
+        flown, _ = _fly(st, [start_point(controller, path, None, protocol)], budget, math.inf)
+        res = st.results[-1]
+        tried.append(f"{path}: " + ("not flown, the budget was spent" if spent else "refused by the gate" if not flown
+                                    else f"{res['objective'] * 100:.3f} cm ({res['objective_10pct'] * 100:.3f} on "
+                                         f"+-10 %)"))
         if log:
             log(f"{controller}: also tried {tried[-1]}")
     # 2. the centre's coordinate neighbours, then TPE
@@ -685,22 +683,32 @@ def add_parser(sub, positive_int) -> None:
     return t
 
 
+def check_args(args) -> None:
+    """The command line's checks that need no flight (controller, protocol, --also-try files, optuna): TuneError or
+    ProtocolError, one line. scenarios.cli calls it before a cluster is started and warmed; cmd_tune again."""
+    from offboard.sim.protocol import get_protocol
+    if args.controller not in SPACES:
+        raise untunable(args.controller)
+    get_protocol(args.protocol)
+    for path in args.also_try:
+        if not Path(path).is_file():
+            raise TuneError(f"--also-try: {path}: no such file")
+    try:
+        import optuna  # noqa: F401
+    except ImportError:
+        raise TuneError("optuna is not installed: pip install 'mrise-offboard[tune]'") from None
+
+
 def cmd_tune(args, evaluate_many: Callable = evaluate_many) -> int:
     import sys
 
     from offboard.controllers.gains import GainsError
-    from offboard.sim.protocol import ProtocolError, get_protocol
+    from offboard.sim.protocol import ProtocolError
     stem = "".join(c if c.isalnum() or c in "._-" else "-" for c in args.controller)   # MODULE:NAME as a file name
     tuned = Path(__file__).resolve().parents[1] / "offboard" / "controllers" / "gains" / "tuned"
     out = args.out or tuned / f"{stem}.toml"
     try:
-        if args.controller not in SPACES:
-            raise untunable(args.controller)
-        get_protocol(args.protocol)
-        try:
-            import optuna  # noqa: F401
-        except ImportError:
-            raise TuneError("optuna is not installed: pip install 'mrise-offboard[tune]'") from None
+        check_args(args)
         result = tune(args.controller, budget=args.budget, batch=args.batch, seed=args.seed, protocol=args.protocol,
                       gains=args.gains, evaluate_many=evaluate_many, log=lambda line: print(line, flush=True),
                       also_try=tuple(args.also_try))
