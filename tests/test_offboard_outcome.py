@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import pytest
 
-from offboard.flight.core.outcome import GROUND_CONTACT_M, TOUCHDOWN_SPEED_MAX_M_S, OutcomeJudge
+from offboard.controllers.metrics import GROUND_CONTACT_M
+from offboard.flight.core.outcome import TOUCHDOWN_SPEED_MAX_M_S, OutcomeJudge
 from offboard.flight.core.sequencer import Phase
 
 DT = 0.004          # 250 Hz

@@ -19,6 +19,12 @@ from offboard.controllers.base import Command, Reference
 from sitl_plant.vehicle.jit_cache import njit
 
 DIVERGENCE_M = 10.0   # position error that counts as divergence [m]
+# Lift-off and ground contact, one rule for the app (its divergence guard and outcome judge) and simulate; here,
+# below both, because controllers import nothing of offboard.flight (docs/architecture.md, Import rules).
+LIFTOFF_M = 0.2       # [m] above the ground (the app's guard: the first checked position): lifted off
+# Height above the ground [m] at or below which the vehicle touches it: the plant's ground is exact (z = 0, no
+# position noise); 5 cm leaves room for an estimator's drift on the ground without reaching a hover.
+GROUND_CONTACT_M = 0.05
 
 
 class MetricsError(ValueError):

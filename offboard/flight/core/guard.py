@@ -32,9 +32,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from offboard.controllers.base import Estimate, Reference
+from offboard.controllers.metrics import LIFTOFF_M
 
 LAMBDA_SIGNALS = ("lambda_hat_1", "lambda_hat_2")
-LIFTOFF_M = 0.2             # [m] above the first checked position: lifted off, the position error counts
 LAMBDA_EVERY = 10            # steps between two lambda-hat checks: signals() builds 20 arrays (7-9 us per call)
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from offboard.flight.core.guard import LIFTOFF_M
+from offboard.controllers.metrics import GROUND_CONTACT_M, LIFTOFF_M
 from offboard.flight.core.sequencer import Phase
 
 # The fastest touchdown still called a landing [m/s]. PX4's Land mode descends at MPC_LAND_SPEED (0.7 m/s by
@@ -21,9 +21,6 @@ from offboard.flight.core.sequencer import Phase
 # (docs/offboard-app.md, "Honest outcomes"). 1.5 m/s is twice that: a landing gear takes it, a vehicle falling
 # out of the sky (3.1 m/s in paper_gains_as_published, 5.45-6.1 m/s in issue 17's ground strikes) does not.
 TOUCHDOWN_SPEED_MAX_M_S = 1.5
-# Height above the start [m] at or below which the vehicle touches the ground: the plant's ground is exact
-# (z = 0, no position noise); 5 cm leaves room for an estimator's drift on the ground without reaching a hover.
-GROUND_CONTACT_M = 0.05
 # A real vehicle's height estimate drifts by decimetres, so its touchdown may never come within GROUND_CONTACT_M of
 # the start: then the land detector's ON_GROUND is the touchdown, and its speed the descent of the last sample that
 # still moved down faster than this [m/s] (a vehicle at rest reads a few cm/s of noise).
