@@ -7,7 +7,7 @@ import pytest
 
 from mavlink_bridge.link import LinkStats
 from offboard.controllers.base import Command, Estimate
-from offboard.controllers.metrics import TrackingMetrics
+from offboard.controllers.metrics import GROUND_CONTACT_M, LIFTOFF_M, TrackingMetrics
 from offboard.controllers.registry import make_controller
 from offboard.flight.core.control_step import LoopStats
 from offboard.flight.core.summary import FlightSummary, TrackLog, finish_summary
@@ -65,6 +65,39 @@ def test_divergence_is_flagged_with_its_time_and_the_metrics_go_on():
         x[2] = z
         stopping.observe(k * DT, x[None, :], ref, cmd)
     assert stopping.window(0)["pos_max_m"][0] == 0.0 and stopping.diverged[0]
+
+
+def _fly_heights(heights, ref_z) -> TrackingMetrics:
+    """TrackingMetrics (simulate's: stopping at divergence) fed level vehicles at heights[k][i] [m] under a hover
+    reference at ref_z[k] [m], one step each."""
+    zero = np.zeros(len(heights[0]))
+    cmd = Command(thrust_n=zero, torque_flu_nm=np.zeros((len(zero), 3)), motor_speed_cmd_rad_s=np.zeros((len(zero), 4)),
+                  saturated=zero != 0, q_sp_enu_flu=np.tile([1.0, 0, 0, 0], (len(zero), 1)),
+                  rates_sp_flu=np.zeros((len(zero), 3)))
+    m = TrackingMetrics(len(zero), [(0.0, 1.0)], DT)
+    for k, (row, zr) in enumerate(zip(heights, ref_z)):
+        x = np.zeros((len(row), 17))
+        x[:, 6], x[:, 2] = 1.0, row
+        m.observe(k * DT, x, from_spec(f"hover:z={zr}").sample(0.0), cmd)
+    return m
+
+
+def test_ground_contact_is_the_first_step_on_the_ground_after_the_lift_off():
+    """The outcome judge's rule on the ENU height: lifted off above LIFTOFF_M, then at or below GROUND_CONTACT_M.
+    Vehicle 0 lands at step 3; 1 never lifts off; 2 diverges (12 m off) before it falls (not counted: its metrics
+    stopped); 3 touches the ground exactly at GROUND_CONTACT_M at step 2 and diverges after (counted)."""
+    heights = [(0.0, 0.0, 0.0, 0.0), (0.3, 0.1, 0.3, 0.3), (1.0, 0.15, 14.0, GROUND_CONTACT_M),
+               (0.04, 0.04, 0.0, 14.0), (0.5, 0.0, 0.0, 0.0)]
+    m = _fly_heights(heights, [2.0] * 5)
+    assert np.array_equal(m.t_ground_contact, [3 * DT, np.nan, np.nan, 2 * DT], equal_nan=True)
+    assert np.array_equal(m.max_height_m, [1.0, 0.15, 14.0, 14.0])         # up to the divergence, included
+    assert m.max_height_m[1] <= LIFTOFF_M and np.array_equal(m.diverged, [False, False, True, True])
+
+
+def test_a_reference_on_the_ground_makes_a_landing_not_a_contact():
+    # down to the ground with the reference at 0.1 m (below LIFTOFF_M): no contact; still there once it climbs: one
+    m = _fly_heights([(0.0,), (1.0,), (0.0,), (0.0,)], [2.0, 2.0, 0.1, 2.0])
+    assert m.t_ground_contact[0] == 3 * DT
 
 
 def test_bad_windows_are_refused():

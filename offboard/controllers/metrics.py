@@ -5,8 +5,14 @@ physics, so a flight against a real PX4 does not load them.
 
 Per window [a, b] s (one value per vehicle): RMS and max of the position, velocity, attitude (angle between the
 attitude and the controller's q_sp) and body-rate (Omega - rates_sp) errors; per run: time with the mixer
-saturated [s], control effort (integral of sum u_i^2 [rad^2/s], RMS thrust [N], RMS torque norm [N m]). A vehicle
-diverges at the first step with a NaN, a position error beyond `divergence_m` or a tilt beyond 90 deg.
+saturated [s], control effort (integral of sum u_i^2 [rad^2/s], RMS thrust [N], RMS torque norm [N m]), the
+highest height [m] and the time of the first ground contact after the lift-off [s] (below). A vehicle diverges at the
+first step with a NaN, a position error beyond `divergence_m` or a tilt beyond 90 deg.
+
+Ground contact, the outcome judge's rule (`offboard.flight.core.outcome`) on the ENU height z, for a ground where
+z = 0 (the plant's): lifted off once z > LIFTOFF_M; then a step with z <= GROUND_CONTACT_M while the reference is
+above LIFTOFF_M is a contact (a reference that comes down to the ground is a landing, not a strike). The app
+judges its own ground (where the vehicle started) with the judge; these two columns serve `offboard.sim.simulate`.
 """
 from __future__ import annotations
 
@@ -35,7 +41,8 @@ class MetricsError(ValueError):
 A_COUNT, A_POS, A_VEL, A_ATT, A_RATE = 0, 1, 3, 5, 7   # per window: samples, then (sum of squares, max) pairs
 A_DIM = 9
 R_COUNT, R_SAT, R_EFFORT, R_THRUST2, R_TORQUE2 = 0, 1, 2, 3, 4
-R_DIM = 5
+R_HEIGHT_MAX, R_T_CONTACT = 5, 6   # highest ENU z [m] (-inf before a step); first ground contact after lift-off [s]
+R_DIM = 7
 C_THRUST, C_TORQUE, C_UCMD, C_SAT, C_QSP, C_RSP = 0, 1, 4, 8, 9, 13   # recorded command columns
 C_DIM = 16
 
@@ -66,14 +73,21 @@ def _diverged(x, e_pos, bound):
 @njit(cache=True)
 def _observe(t, dt, x, pd, vd, yaw_d, thrust, torque, u_cmd, sat, q_sp, rates_sp, windows, acc, run, diverged,
              t_div, bound, stop, j, buf_t, buf_x, buf_ref, buf_cmd):
-    """Divergence check and streaming metrics of every vehicle at one control step (a diverged vehicle's metrics
-    stop if `stop`); record the step at row j (j >= 0). Returns the number of diverged vehicles."""
+    """Divergence check, ground contact and streaming metrics of every vehicle at one control step (a diverged
+    vehicle's metrics stop if `stop`; a contact at the step it diverges still counts); record the step at row j
+    (j >= 0). Returns the number of diverged vehicles."""
     e = np.empty(4)
     count = 0
     for i in range(x.shape[0]):
         if diverged[i] and stop:
             count += 1
             continue
+        r = run[i]
+        z = x[i, 2]
+        r[R_HEIGHT_MAX] = max(r[R_HEIGHT_MAX], z)      # a NaN z keeps the old value (max(a, nan) is a)
+        if (r[R_HEIGHT_MAX] > LIFTOFF_M and z <= GROUND_CONTACT_M and pd[2] > LIFTOFF_M
+                and math.isnan(r[R_T_CONTACT])):
+            r[R_T_CONTACT] = t
         _errors(x[i], pd, vd, q_sp[i], rates_sp[i], e)
         if not diverged[i] and _diverged(x[i], e[0], bound):
             diverged[i], t_div[i] = True, t
@@ -88,7 +102,6 @@ def _observe(t, dt, x, pd, vd, yaw_d, thrust, torque, u_cmd, sat, q_sp, rates_sp
                 for m in range(4):
                     a[1 + 2 * m] += e[m] * e[m]
                     a[2 + 2 * m] = max(a[2 + 2 * m], e[m])
-        r = run[i]
         r[R_COUNT] += 1.0
         r[R_SAT] += dt if sat[i] else 0.0
         r[R_THRUST2] += thrust[i] ** 2
@@ -126,7 +139,8 @@ class TrackingMetrics:
     u only enters the control effort). A vehicle diverges at the first step with a NaN, a position error beyond
     `divergence_m` or a tilt beyond 90 deg (`diverged`, `t_diverged`); with `stop_at_divergence` its metrics
     end there (in-process its state means nothing afterwards), else they go on (a real vehicle that tipped over
-    is still where the telemetry says).
+    is still where the telemetry says). `max_height_m` and `t_ground_contact` are the ground-contact columns (module
+    docstring).
     """
 
     def __init__(self, n: int, windows: Sequence[tuple[float, float]], control_dt: float,
@@ -139,6 +153,7 @@ class TrackingMetrics:
         self.acc = np.zeros((self.windows.shape[0], n, A_DIM))
         self.acc[:, :, A_POS + 1::2] = -np.inf
         self.run = np.zeros((n, R_DIM))
+        self.run[:, R_HEIGHT_MAX], self.run[:, R_T_CONTACT] = -np.inf, np.nan
         self.diverged, self.t_diverged = np.zeros(n, dtype=np.bool_), np.full(n, np.nan)
         self._no_series = (np.zeros(0), np.zeros((0, n, 17)), np.zeros((0, 7)), np.zeros((0, n, C_DIM)))
 
@@ -151,6 +166,16 @@ class TrackingMetrics:
                         cmd.motor_speed_cmd_rad_s, cmd.saturated, cmd.q_sp_enu_flu, cmd.rates_sp_flu, self.windows,
                         self.acc, self.run, self.diverged, self.t_diverged, self.bound, self.stop, row, t_, x_,
                         ref_, cmd_)
+
+    @property
+    def max_height_m(self) -> np.ndarray:
+        """(N,) the highest ENU z seen [m]: the height above a ground at z = 0 (-inf before the first step)."""
+        return self.run[:, R_HEIGHT_MAX].copy()
+
+    @property
+    def t_ground_contact(self) -> np.ndarray:
+        """(N,) time of the first ground contact after the lift-off [s], NaN where none (module docstring)."""
+        return self.run[:, R_T_CONTACT].copy()
 
     @staticmethod
     def label(a: float, b: float) -> str:

@@ -197,6 +197,7 @@ class _Lane:
         self.controller = (KINDS[lk.kind], np.array(lk.columns, dtype=np.int64), lk.state[part], lk.out[part],
                            lk.params)
         self.held = lk.held[part]
+        # run[part] is a view (rows of vehicles): every per-run column, the ground contact's too, is written in place
         self.metric_arrays = (metrics.windows, self.acc, metrics.run[part], metrics.diverged[part],
                               metrics.t_diverged[part], metrics.bound, metrics.stop)
         self.pk, self.head, self.rows, self.t_prev, self.k_last, self.done = pk, 0, 0, 0.0, 0, False
