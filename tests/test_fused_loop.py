@@ -93,8 +93,9 @@ def _metrics_equal(a, b) -> None:
     for w in a.metrics:
         for k in a.metrics[w]:
             assert np.array_equal(a.metrics[w][k], b.metrics[w][k], equal_nan=True), (w, k)
-    assert np.array_equal(a.diverged, b.diverged)
-    assert np.array_equal(a.t_diverged, b.t_diverged, equal_nan=True)
+    for name in ("diverged", "t_diverged", "max_height_m", "never_lifted", "t_ground_contact", "grounded"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype and np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), name
 
 
 def test_a_batch_on_two_threads_has_the_python_loops_metrics_to_the_bit():
@@ -111,6 +112,27 @@ def test_a_batch_on_two_threads_has_the_python_loops_metrics_to_the_bit():
     assert runs[0].diverged[0:4].all() and not runs[0].diverged[4:].any()
     for threaded in runs[1:]:
         _metrics_equal(threaded, runs[0])
+
+
+def test_ground_contact_and_a_vehicle_that_never_lifts_off_are_the_python_loops_to_the_bit():
+    """From the ground, one vehicle too weak to lift its weight (true K_T -60 %), one whose motors drop to 30 % at
+    3 s (it comes down and strikes the ground), two that fly: the fused loop with its time series, and a batch on
+    two threads (two lanes, each with a grounded vehicle), give the Python loop's outcome to the bit."""
+    weak = NOMINAL.scaled(thrust_coeff=-0.6)
+    params = [weak, NOMINAL, NOMINAL, NOMINAL]
+    faults = np.ones((4, 4))
+    faults[1] = 0.3
+    kw = {"trajectory": from_spec("hover:z=2"), "true_params": params, "duration_s": 4.5, "start": "ground",
+          "motor_effectiveness": faults, "motor_fault_t0_s": 3.0}
+    r = _assert_same("amrise", **kw)
+    assert np.array_equal(r.never_lifted, [True, False, False, False])
+    assert np.array_equal(r.grounded, [True, True, False, False]) and not r.diverged.any()
+    assert 3.0 < r.t_ground_contact[1] < 4.5 and np.isnan(r.t_ground_contact[[0, 2, 3]]).all()
+    batch = [simulate(make_controller("amrise", NOMINAL), fused=fused, threads=threads, record_every=0, signals_every=0,
+                      **{**kw, "true_params": [weak, NOMINAL] * 2, "motor_effectiveness": faults[[0, 1, 0, 1]]})
+             for fused, threads in ((False, 1), (True, 2))]
+    assert np.array_equal(batch[0].grounded, [True, True, True, True])       # the first pair again in each lane
+    _metrics_equal(batch[1], batch[0])
 
 
 def test_threads_are_refused_with_one_line_and_ignored_for_time_series():

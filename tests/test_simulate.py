@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from offboard.controllers.metrics import GROUND_CONTACT_M
 from offboard.controllers.registry import CONTROLLERS, make_controller
 from offboard.flight.core.flight_types import EXIT_DIVERGED
 from offboard.sim.sensors import SensorConfig
@@ -87,6 +88,37 @@ def test_ground_start_takes_off_and_tracks():
                windows=((10.0, 35.0),))
     assert res.x[0, 0, 2] == 0.0 and np.all(res.x[0, 0, 13:17] == 0.0)   # at rest, motors stopped
     assert not res.diverged[0] and res.metrics["10-35 s"]["pos_rms_m"][0] < HELIX_RMS_BOUND_M
+    assert not res.never_lifted[0] and np.isnan(res.t_ground_contact[0]) and not res.grounded[0]
+    assert res.max_height_m[0] == pytest.approx(res.p[:, 0, 2].max())
+    assert "NEVER LIFTED" not in res.table() and "STRUCK" not in res.table()
+
+
+def test_a_vehicle_that_cannot_lift_its_weight_never_lifts_off_and_says_so():
+    """True K_T -60 % (T/W 0.71): the motors saturate and it sits on the ground, never diverging (2 m off its
+    reference); every vehicle of a batch of 12 is grounded, the table names 10 of them and counts the rest."""
+    weak = NOMINAL.scaled(thrust_coeff=-0.6)
+    res = _run("amrise", true_params=[weak] * 12, trajectory=Hover((0.0, 0.0, 2.0)), start="ground",
+               duration_s=4.0, windows=((2.0, 4.0),), record_every=0, signals_every=0)
+    assert res.never_lifted.all() and res.grounded.all() and not res.diverged.any()
+    assert np.isnan(res.t_ground_contact).all() and np.all(res.max_height_m == 0.0)
+    lines = res.table().splitlines()
+    assert lines[-11:] == [f"vehicle {i} NEVER LIFTED OFF (highest 0.00 m)" for i in range(10)] + \
+        ["... 12 of 12 vehicles never lifted off or struck the ground"]
+
+
+def test_a_vehicle_that_loses_its_thrust_in_the_air_strikes_the_ground():
+    """Every motor at 30 % from 5 s (T/W 0.53) in a 2 m hover: the vehicle comes down level (no divergence) and
+    hits the ground at 5.88 s (measured). Started on the trajectory there is no ground in the plant: not grounded."""
+    fault = {"trajectory": Hover((0.0, 0.0, 2.0)), "duration_s": 8.0, "windows": ((4.0, 8.0),),
+             "motor_effectiveness": [0.3] * 4, "motor_fault_t0_s": 5.0}
+    res = _run("amrise", start="ground", **fault)
+    assert not res.diverged[0] and not res.never_lifted[0] and res.grounded[0]
+    assert 5.0 < res.t_ground_contact[0] < 6.5 and res.max_height_m[0] > 1.9
+    k = np.searchsorted(res.t, res.t_ground_contact[0])
+    assert res.p[k, 0, 2] <= GROUND_CONTACT_M < res.p[k - 1, 0, 2]          # the first step on the ground
+    assert res.table().splitlines()[-1] == f"vehicle 0 STRUCK THE GROUND at t = {res.t_ground_contact[0]:.3f} s"
+    air = _run("amrise", **fault)
+    assert air.p[-1, 0, 2] < 0.0 and not air.grounded[0] and np.isnan(air.t_ground_contact[0])
 
 
 @pytest.mark.parametrize("name, hover_bound_m, helix_bound_m", [("amrise", 1e-3, HELIX_RMS_BOUND_M),
@@ -101,11 +133,11 @@ def test_a_vehicle_with_less_thrust_than_nominal_lifts_off_and_tracks(name, hove
     res = _run(name, true_params=weak, trajectory=Hover((0.0, 0.0, 2.0)), start="ground", duration_s=12.0,
                windows=((8.0, 12.0),))
     z = res.x[:, 0, 2]
-    assert not res.diverged[0] and res.t[np.argmax(z > 0.05)] < 2.0
+    assert not res.diverged[0] and not res.grounded[0] and res.t[np.argmax(z > 0.05)] < 2.0
     assert res.metrics["8-12 s"]["pos_rms_m"][0] < hover_bound_m and res.metrics["run"]["saturated_s"][0] == 0.0
     res = _run(name, true_params=weak, trajectory=Helix(centre_enu=(0.0, 0.0, 2.0)), start="ground",
                duration_s=35.0, windows=((10.0, 35.0),))
-    assert not res.diverged[0] and res.metrics["10-35 s"]["pos_rms_m"][0] < helix_bound_m
+    assert not res.diverged[0] and not res.grounded[0] and res.metrics["10-35 s"]["pos_rms_m"][0] < helix_bound_m
 
 
 def test_uncertain_batch_does_not_diverge():

@@ -4,7 +4,9 @@
 trajectory: every control period it samples the sensors, runs one controller update, and holds the motor command
 (zero-order hold) for control_dt / physics_dt plant steps. A vehicle that diverges (NaN, position error beyond
 `divergence_m`, attitude beyond 90 deg) is flagged with its time; the run stops early, without raising, once all
-have diverged.
+have diverged. From the ground (start "ground"), a vehicle that never lifted off (never above LIFTOFF_M) or that came
+back to the ground (GROUND_CONTACT_M) while its reference was in the air is `grounded`, the MAVLink app's outcome
+rule (`offboard.controllers.metrics`, ground contact).
 
 Metrics per window [a, b] s (rows of `SimResult.metrics`, one value per vehicle): RMS and max of the position,
 velocity, attitude (angle between the attitude and the controller's q_sp) and body-rate (Omega - rates_sp) errors;
@@ -25,8 +27,8 @@ from offboard.controllers import amrise, filters, se3
 from offboard.controllers.amrise import thrust_attitude
 from offboard.controllers.base import Controller, Reference, Trajectory
 from offboard.controllers.metrics import (C_DIM, C_QSP, C_RSP, C_SAT,  # a simulation argument is wrong (one line)
-                                          C_THRUST, C_TORQUE, C_UCMD, DIVERGENCE_M, MetricsError as SimulationError,
-                                          TrackingMetrics)
+                                          C_THRUST, C_TORQUE, C_UCMD, DIVERGENCE_M, LIFTOFF_M,
+                                          MetricsError as SimulationError, TrackingMetrics)
 from offboard.sim import fused_loop, sensors
 from offboard.sim.sensors import SensorConfig, Sensors
 from offboard.trajectories.segments import WithTakeoff
@@ -69,6 +71,11 @@ class SimResult:
     t_diverged: np.ndarray     # (N,) [s], nan if not diverged
     control_dt: float
     metrics: dict[str, dict[str, np.ndarray]]   # window label (and "run") -> metric name -> (N,)
+    max_height_m: np.ndarray   # (N,) highest ENU z [m] (the plant's ground is z = 0), up to a divergence (included)
+    # From the ground only (an on_trajectory start has no ground in the plant: all False / NaN):
+    never_lifted: np.ndarray       # (N,) bool: never above LIFTOFF_M
+    t_ground_contact: np.ndarray   # (N,) [s] first ground contact after the lift-off, reference in the air; NaN: none
+    grounded: np.ndarray           # (N,) bool: never_lifted or a ground contact
 
     @property
     def p(self) -> np.ndarray:
@@ -102,7 +109,25 @@ class SimResult:
             lines.append(f"vehicle {i} DIVERGED at t = {self.t_diverged[i]:.3f} s")
         if self.diverged.sum() > 10:
             lines.append(f"... {self.diverged.sum()} of {n} vehicles diverged")
+        for i in np.flatnonzero(self.grounded)[:10]:
+            if self.never_lifted[i]:
+                lines.append(f"vehicle {i} NEVER LIFTED OFF (highest {max(self.max_height_m[i], 0.0):.2f} m)")
+            else:
+                lines.append(f"vehicle {i} STRUCK THE GROUND at t = {self.t_ground_contact[i]:.3f} s")
+        if self.grounded.sum() > 10:
+            lines.append(f"... {self.grounded.sum()} of {n} vehicles never lifted off or struck the ground")
         return "\n".join(lines)
+
+
+def _ground_outcome(metrics: TrackingMetrics, ground: bool) -> dict[str, np.ndarray]:
+    """SimResult's max_height_m, never_lifted, t_ground_contact and grounded from the run's metrics; `ground`: the
+    run started on the ground."""
+    height, contact = metrics.max_height_m, metrics.t_ground_contact
+    never = height <= LIFTOFF_M if ground else np.zeros(height.shape, dtype=np.bool_)
+    if not ground:
+        contact = np.full(height.shape, np.nan)
+    return {"max_height_m": height, "never_lifted": never, "t_ground_contact": contact,
+            "grounded": never | np.isfinite(contact)}
 
 
 def initial_state(params: list[VehicleParams], ref: Reference, start: str) -> np.ndarray:
@@ -167,7 +192,7 @@ def simulate(controller: Controller, trajectory: Trajectory, *, true_params: Veh
     if fused and fused_loop.supports(controller):
         fused_loop.run(controller, trajectory, plant, sens, metrics, series, steps, control_dt, n_sub,
                        start == "ground", signals_every, ref, threads)
-        return series.result(metrics)
+        return series.result(metrics, start == "ground")
     # The ground hold (a no-op for laws without integrators) from the plant's contact state, as the MAVLink app
     # feeds it from the landed state.
     hold = controller.set_ground_hold if start == "ground" else None
@@ -185,7 +210,7 @@ def simulate(controller: Controller, trajectory: Trajectory, *, true_params: Veh
             series.record_signals(t, controller.signals())
         if k < steps:
             plant.step(cmd.motor_speed_cmd_rad_s, n_sub)
-    return series.result(metrics)
+    return series.result(metrics, start == "ground")
 
 
 def _check_args(duration_s, physics_dt, control_dt, start, record_every, signals_every, plist, threads) -> int:
@@ -257,7 +282,7 @@ class _Series:
             out[name] = x != 0.0 if flag else x
         return out
 
-    def result(self, metrics: TrackingMetrics) -> SimResult:
+    def result(self, metrics: TrackingMetrics, ground: bool) -> SimResult:
         k, c = self.rows, self.cmd[:self.rows]
         return SimResult(t=self.t[:k], x=self.x[:k], p_d=self.ref[:k, 0:3], v_d=self.ref[:k, 3:6],
                          yaw_d=self.ref[:k, 6], thrust_n=c[:, :, C_THRUST], torque_flu_nm=c[:, :, C_TORQUE:C_TORQUE + 3],
@@ -265,4 +290,4 @@ class _Series:
                          q_sp=c[:, :, C_QSP:C_QSP + 4], rates_sp=c[:, :, C_RSP:C_RSP + 3],
                          signals_t=np.array(self.sig_t), signals=self._signals(),
                          diverged=metrics.diverged, t_diverged=metrics.t_diverged, control_dt=metrics.dt,
-                         metrics=metrics.results())
+                         metrics=metrics.results(), **_ground_outcome(metrics, ground))
