@@ -8,7 +8,7 @@ import pytest
 
 from offboard.controllers.metrics import GROUND_CONTACT_M
 from offboard.controllers.registry import CONTROLLERS, make_controller
-from offboard.flight.core.flight_types import EXIT_DIVERGED
+from offboard.flight.core.flight_types import EXIT_DIVERGED, EXIT_GROUND
 from offboard.sim.sensors import SensorConfig
 from offboard.sim.simulate import SimulationError, simulate
 from offboard.trajectories.analytic import Helix, Hover
@@ -198,3 +198,21 @@ def test_cli_simulate_prints_gain_warnings_and_the_metrics_table():
                            "0.1", "--seed", "1", "--disturbance", "paper", "--n", "2"], cwd=REPO,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and proc.stderr == "" and "vehicle 1" in proc.stdout
+
+
+def test_cli_simulate_exits_7_when_a_vehicle_never_lifts_off_from_the_ground():
+    """At +-50 % uncertainty, seed 0's first vehicle has a thrust-to-weight ratio of 0.84 (the second 2.23): from
+    the ground it never lifts off, and simulate exits EXIT_GROUND after its table; the same start with the nominal
+    vehicle exits 0."""
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "offboard.cli", "simulate", "--trajectory", "hover", "--start",
+                               "ground", "--duration", "6", *args], cwd=REPO, capture_output=True, text=True,
+                              timeout=120, check=False)
+    for n, line in (("2", "offboard: 1 of 2 vehicles never lifted off or struck the ground"),
+                    ("1", "offboard: 1 of 1 vehicle never lifted off or struck the ground")):
+        proc = cli("--uncertainty", "0.5", "--seed", "0", "--n", n)
+        assert proc.returncode == EXIT_GROUND, proc.stderr
+        assert proc.stderr.splitlines()[-1] == line
+        assert "vehicle 0 NEVER LIFTED OFF (highest 0.00 m)" in proc.stdout and "vehicle 1 NEVER" not in proc.stdout
+    proc = cli()
+    assert proc.returncode == 0 and proc.stderr == "" and "NEVER LIFTED" not in proc.stdout, proc.stderr

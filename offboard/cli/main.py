@@ -9,7 +9,8 @@
     offboard export-ulog FLIGHT.rrd [-o F.ulg]     a flight's recording as a PX4 ULog (what --ulog writes)
 
 Flight exit codes are `offboard.flight.app.EXIT_*` (docs/offboard-app.md); `simulate` exits 0 when every vehicle
-flew and EXIT_DIVERGED (6) when one diverged, after its table and recording.
+flew, EXIT_DIVERGED (6) when one diverged, else EXIT_GROUND (7) when one started on the ground and never lifted off
+or struck it, after its table and recording.
 
 Every user error (bad file, field or value) ends as one line `offboard: error: ...` on stderr and exit status 2.
 """
@@ -28,7 +29,7 @@ from offboard.controllers.gains import GainsError
 from offboard.controllers.metrics import MetricsError
 from mavlink_bridge.files import OutputFileError
 from offboard.controllers.registry import CONTROLLER_HELP, UnknownControllerError, controller_info, make_controller
-from offboard.flight.core.flight_types import EXIT_DIVERGED, EXIT_INTERRUPTED
+from offboard.flight.core.flight_types import EXIT_DIVERGED, EXIT_GROUND, EXIT_INTERRUPTED
 from offboard.logs.ulog.reading import UlogError
 from offboard.trajectories.common import TrajectoryError
 from offboard.trajectories.segments import WithTakeoff
@@ -180,10 +181,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         recording_id = log_sim_result(result, trajectory, true[0] if isinstance(true, list) else true,
                                       log_path=args.log, spawn=args.spawn, disturbance=disturbance, nominal=nominal)
         print(f"recording {recording_id}: {args.log or 'live viewer only'} (vehicle 0)")
-    lost = int(result.diverged.sum())
+    lost, grounded = int(result.diverged.sum()), int(result.grounded.sum())
+    vehicles = f"{args.n} vehicle{'s' * (args.n > 1)}"
     if lost:                                  # the table says which and when; the exit status says it failed
-        print(f"offboard: {lost} of {args.n} vehicle{'s' * (args.n > 1)} diverged", file=sys.stderr)
+        print(f"offboard: {lost} of {vehicles} diverged", file=sys.stderr)
         return EXIT_DIVERGED
+    if grounded:                              # the app's outcome rule (offboard.flight.core.outcome)
+        print(f"offboard: {grounded} of {vehicles} never lifted off or struck the ground", file=sys.stderr)
+        return EXIT_GROUND
     return 0
 
 
