@@ -19,9 +19,11 @@ helix lifted 2 m, started on the ground under the protocol (`offboard.sim.protoc
 noise and bias walk, one control period of delay, take-off), DURATION_S of trajectory time after the take-off,
 position RMS over WINDOW_S (trajectory time).
 
-Statistics (scenarios.stats) count every flight. A flight FAILED if it diverged or its position RMS exceeds
-FAILURE_M (10 cm). Per cell: failures k / n with a Wilson 95 % interval; the median position RMS over all flights
-(failures as +inf) with its order-statistic 95 % interval; the mean with its t-interval only where no flight failed.
+Statistics (scenarios.stats) count every flight. A flight FAILED if it diverged, never lifted off or struck the
+ground (`grounded`: the MAVLink app's outcome rule, `offboard.sim.simulate.SimResult.grounded`), or its position RMS
+exceeds FAILURE_M (10 cm). Per cell: failures k / n with a Wilson 95 % interval; the median position RMS over all
+flights (failures as +inf) with its order-statistic 95 % interval; the mean with its t-interval only where no flight
+failed.
 Per pair of rows (PAIRS) and (level, setting), on the same vehicles and the same sensor-noise streams (a chunk's
 noise seed depends only on the chunk's index, and every row is cut into the same chunks): the exact McNemar test
 on the failures and the exact Wilcoxon signed-rank test on the RMS (failures +inf), over every pair.
@@ -40,7 +42,7 @@ LEVELS = (0.0, 0.1, 0.2, 0.3)
 SETTINGS = ("off", "step", "ramp")
 VEHICLES = 30
 EVAL_SEED0 = 1                       # vehicle i of a level: seed round(1000 level) * 1000 + EVAL_SEED0 + i
-FAILURE_M = 0.10                     # a flight with position RMS above this (or diverged) failed [m]
+FAILURE_M = 0.10                     # a flight with position RMS above this (or diverged, or grounded) failed [m]
 TRAJECTORY = "helix:z=2"
 DURATION_S = 30.0                    # trajectory time after the take-off [s]
 WINDOW_S = (5.0, 30.0)               # RMS window, trajectory time [s]
@@ -234,7 +236,8 @@ def run_chunk(chunk: Chunk) -> list[dict]:
     out = []
     for i, (lv, s, sd) in enumerate(chunk.cases):
         f = {"row": row.key, "level": lv, "setting": s, "seed": sd, "diverged": bool(res.diverged[i]),
-             "t_diverged_s": float(res.t_diverged[i]) - off, "pos_rms_m": float(pos[i]),
+             "t_diverged_s": float(res.t_diverged[i]) - off, "grounded": bool(res.grounded[i]),
+             "pos_rms_m": float(pos[i]),
              "saturated_s": float(res.metrics["run"]["saturated_s"][i]),
              "lambda1_end": math.nan, "lambda2_end": math.nan, "lambda1_at_cap": math.nan,
              "lambda2_at_cap": math.nan}
@@ -270,8 +273,9 @@ def run_flights(grid: Grid, engine, progress=None) -> list[dict]:
 
 # --- statistics -----------------------------------------------------------------------------------------------
 def failed(f: dict) -> bool:
-    """Diverged, not finite, or position RMS above FAILURE_M."""
-    return bool(f["diverged"]) or not math.isfinite(f["pos_rms_m"]) or f["pos_rms_m"] > FAILURE_M
+    """Diverged, grounded (never lifted off or struck the ground), not finite, or position RMS above FAILURE_M."""
+    return (bool(f["diverged"]) or bool(f["grounded"]) or not math.isfinite(f["pos_rms_m"])
+            or f["pos_rms_m"] > FAILURE_M)
 
 
 def _rms_or_inf(f: dict) -> float:

@@ -29,9 +29,9 @@ def _pct(x: float) -> str:
 
 
 def cell_text(c: dict) -> str:
-    """`median [low, high] cm`, then the failures `k/n failed [Wilson interval]` (a failure: diverged or RMS above
-    FAILURE_M, counted as +inf in the median); "all n failed" when every flight did. Every bound printed is a
-    measured RMS or a proportion in [0, 1]: none is negative."""
+    """`median [low, high] cm`, then the failures `k/n failed [Wilson interval]` (a failure: diverged, grounded or
+    RMS above FAILURE_M, counted as +inf in the median); "all n failed" when every flight did. Every bound printed is
+    a measured RMS or a proportion in [0, 1]: none is negative."""
     n, k = c["n"], c["failures"]
     if n and k == n:
         return f"all {n} failed"
@@ -207,7 +207,9 @@ def findings(comp) -> list[str]:
         if n:
             tot = sum(c["n"] for c in comp.cells if c["row"] == r.key)
             d = sum(c["diverged"] for c in comp.cells if c["row"] == r.key)
-            out.append(f"{lab[r.key]}: {n} of {tot} flights failed ({d} diverged, {n - d} above "
+            g = sum(f["grounded"] and not f["diverged"] for f in comp.flights if f["row"] == r.key)
+            ground = f"{g} never lifted off or struck the ground, " if g else ""
+            out.append(f"{lab[r.key]}: {n} of {tot} flights failed ({d} diverged, {ground}{n - d - g} above "
                        f"{100 * FAILURE_M:g} cm RMS).")
     out += adaptation_lines(comp) + condition2_lines(comp)
     return [f"- {s}" for s in out]
@@ -250,7 +252,8 @@ def markdown_body(comp, heading: str = "##") -> list[str]:
              f"Protocol **{g.protocol}** ({get_protocol(g.protocol).description}); trajectory `{TRAJECTORY}` "
              f"for {g.duration_s:g} s after the take-off; {g.vehicles} evaluation vehicles per cell, independent "
              f"draws at each level (seeds {_vehicles_text(g)}; the same vehicles in every row and disturbance "
-             f"setting of a level). A flight **failed** if it diverged or its position RMS over "
+             f"setting of a level). A flight **failed** if it diverged, never lifted off or struck the ground, "
+             f"or its position RMS over "
              f"{g.window_s[0]:g}-{g.window_s[1]:g} s exceeds {100 * FAILURE_M:g} cm. Each cell: the median position "
              "RMS over all its flights (failures counted as +inf) with its order-statistic 95 % interval [cm], "
              "then the failures k/n with their Wilson 95 % interval. Means only where no flight failed (below).",

@@ -10,7 +10,9 @@ import itertools
 
 import numpy as np
 
-from scenarios.compare import FAILURE_M, PAIRS, Grid, chunks, register_row, select_rows, vehicle_seed
+from scenarios.compare import (FAILURE_M, PAIRS, Chunk, Comparison, Grid, cells, chunks, failed, register_row,
+                               run_chunk, select_rows, vehicle_seed)
+from scenarios.compare_report import findings
 from scenarios.stats import mcnemar, mean_ci, median_ci, paired_t, t_cdf, t_quantile, wilcoxon, wilson
 
 
@@ -105,6 +107,23 @@ def test_adaptive_rows_get_a_frozen_at_cap_row_and_the_registry_takes_new_rows()
             register_row(Row("test_extra", "again", "se3"))
     finally:
         ROWS.remove(row)
+
+
+def test_a_flight_that_never_lifts_off_is_grounded_and_failed_whatever_its_rms():
+    """Vehicle 500049 at +-50 % (true thrust-to-weight 0.66) never leaves the ground under the realistic protocol:
+    its record says grounded and it failed; 500008 (1.60) flies. A grounded flight fails even with an RMS under
+    FAILURE_M (a strike in the take-off, recovered from, leaves the window's RMS small); compare.md counts it apart."""
+    grid = Grid(select_rows(("amrise",)), levels=(0.5,), settings=("off",), vehicles=2, duration_s=4.0,
+                window_s=(1.0, 4.0))
+    weak, fine = run_chunk(Chunk(grid, grid.rows[0], ((0.5, "off", 500049), (0.5, "off", 500008)), noise_seed=1))
+    assert weak["grounded"] is True and not weak["diverged"] and failed(weak)
+    assert fine["grounded"] is False and fine["pos_rms_m"] < FAILURE_M and not failed(fine)
+    assert failed({**fine, "grounded": True})
+    cell = cells(grid, [weak, fine])[0]
+    assert cell["failures"] == 1 and cell["diverged"] == 0
+    said = findings(Comparison(grid, [weak, fine], [cell], [], 0.0))           # compare.md's "what the numbers say"
+    assert any("1 of 2 flights failed (0 diverged, 1 never lifted off or struck the ground, 0 above 10 cm RMS)" in line
+               for line in said)
 
 
 def _run(*args, timeout=600):
