@@ -252,8 +252,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
         print(f"scenarios: {line}", flush=True)
     diverged = sum(c["diverged"] for c in result.cells)
     failures = sum(c["failures"] for c in result.cells)
+    grounded = sum(f["grounded"] and not f["diverged"] for f in result.flights)
     print(f"scenarios: compare done in {result.wall_s:.1f} s; {failures} of {len(result.flights)} flights failed "
-          f"({diverged} diverged, {failures - diverged} above 10 cm RMS; counted in the tables)", flush=True)
+          f"({diverged} diverged, {grounded} never lifted off or struck the ground, "
+          f"{failures - diverged - grounded} above 10 cm RMS; counted in the tables)", flush=True)
     return EXIT_OK
 
 

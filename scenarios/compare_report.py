@@ -286,8 +286,8 @@ def readme_table(comp) -> list[str]:
     g = comp.grid
     s = "step" if "step" in g.settings else g.settings[0]
     main = [r.key for r in g.rows if not r.key.startswith("iso_")]
-    out = [f"Median position RMS [cm] with its 95 % order-statistic interval, and the failed flights (diverged or "
-           f"above {100 * FAILURE_M:g} cm RMS) with their Wilson 95 % interval; {SETTING_TEXT[s]}, protocol "
+    out = [f"Median position RMS [cm] with its 95 % order-statistic interval, and the failed flights (diverged, "
+           f"grounded or above {100 * FAILURE_M:g} cm RMS) with their Wilson 95 % interval; {SETTING_TEXT[s]}, protocol "
            f"**{g.protocol}**, {g.vehicles} independent vehicles per cell (`{comp.command}`; every cell, setting, "
            "the means and the paired tests in [docs/paper-comparison.md](docs/paper-comparison.md)):", "",
            *cell_table(comp, main, s), ""]
@@ -355,7 +355,7 @@ def figure(comp, path: Path) -> None:
     fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=7, frameon=False)
     fig.suptitle(f"Median position RMS {g.window_s[0]:g}-{g.window_s[1]:g} s with 95 % order-statistic intervals "
                  f"(an arrow: the upper bound is a failure), {g.vehicles} vehicles per point, protocol {g.protocol}\n"
-                 "x and k/n at the top: failed flights (diverged or > 10 cm RMS, the dotted line); solid: tuned, "
+                 "x and k/n at the top: failed flights (diverged, grounded or > 10 cm RMS, the dotted line); solid: tuned, "
                  "dashed: untuned",
                  fontsize=8)
     legend_share = min(0.45, 0.03 * (len(main) + 1) / 2 + 0.06)
