@@ -183,10 +183,8 @@ def test_same_controller_object_gives_identical_single_and_batch_runs():
 def test_a_yaw_error_turns_the_thrust_axis_only_with_the_papers_desired_heading(heading):
     """The vehicle is yawed 90 deg from psi_d = 0 and 1 m west of its setpoint, so F_V points east. Solved at the
     measured yaw, the commanded attitude tilts the thrust axis east; solved at psi_d (the paper) it tilts it
-    north, a quarter turn off. q_sp keeps psi_d as its yaw and F_V's direction as its thrust axis either way.
-    Without back-calculation: the 90 deg yaw error saturates the mixer's yaw, its margin lowers the thrust, and the
-    back-calculation would pull F_V into the tilt limit within the 0.1 s; the geometry is what is tested here."""
-    c = AdaptiveMrise(NOMINAL, load_gains("mrise").with_overrides(tilt_heading=heading, back_calc_rate_1_s=0.0))
+    north, a quarter turn off. q_sp keeps psi_d as its yaw and F_V's direction as its thrust axis either way."""
+    c = AdaptiveMrise(NOMINAL, load_gains("mrise").with_overrides(tilt_heading=heading))
     est = _estimate(q=quat_from_euler(0.0, 0.0, math.pi / 2), p=(-1.0, 0.0, 1.0))
     for k in range(50):
         cmd = c.update(k * 2e-3, est, _hover_ref())
@@ -222,25 +220,25 @@ def test_the_authority_clamp_bounds_tau_omega_at_the_nominal_mixers_reach():
     assert yaw[True] == pytest.approx(reach[2], rel=1e-9)
 
 
-def test_on_a_thrust_limited_vehicle_the_mixers_yaw_margin_keeps_the_yaw_and_no_flyaway():
-    """Draw 300004 at +-30 % hovers at 94 % of its top motor speed (thrust / weight 1.13) and climbs the helix at
-    full thrust. With a mixer that gives yaw nothing at full thrust its yaw error grew past 90 deg and, phi_d,
-    theta_d solved at psi_d, the thrust axis turned away from F_V and it flew away (issue 25). PX4's yaw margin
-    (`sitl_plant.vehicle.mixer.YAW_MARGIN`) keeps yaw authority, paid for in thrust: the paper's heading without the
-    authority clamp then keeps the yaw within a few degrees and stays in the air (the height lags: the helix and
-    the disturbance need up to 99 % of this vehicle's thrust)."""
+def test_on_a_thrust_limited_vehicle_the_heading_and_clamp_turn_a_flyaway_into_tracking():
+    """Draw 300004 at +-30 % hovers at 94 % of its top motor speed (thrust / weight 1.13): yaw authority is nil
+    while it climbs the helix at full thrust, its yaw error grows past 90 deg, and with phi_d, theta_d solved at psi_d the thrust
+    axis turns away from F_V and it flies away (issue 25). Solved at the measured yaw, with tau_Omega clamped at
+    the mixer's reach, the same gains track it within a few cm."""
     from offboard.sim.inputs import disturbance_from_spec, true_vehicles
     from offboard.sim.protocol import get_protocol
     from offboard.trajectories.segments import WithTakeoff
     from offboard.trajectories.spec import from_spec
     protocol, trajectory = get_protocol("realistic"), WithTakeoff(from_spec("helix:z=2"))
     offset = trajectory.takeoff_duration_s
-    gains = load_gains("mrise").with_overrides(tilt_heading="desired", authority_clamp=False)
-    r = simulate(Mrise(NOMINAL, gains), trajectory, true_params=true_vehicles(NOMINAL, 0.3, 1, 300004),
-                 duration_s=offset + 30.0, disturbance=disturbance_from_spec("paper:0.5:15", protocol, offset),
-                 sensors=protocol.sensors, start="ground", seed=300004, windows=((offset + 5.0, offset + 30.0),))
-    k0 = np.searchsorted(r.t, offset + 5.0)
-    yaw_error = np.angle(np.exp(1j * (r.euler[k0:, 0, 2] - r.yaw_d[k0:])))
-    assert not r.diverged[0]
-    assert np.degrees(np.abs(yaw_error).max()) < 10.0
-    assert r.saturated[k0:, 0].mean() > 0.3          # it did fly at the mixer's limits
+    true = true_vehicles(NOMINAL, 0.3, 1, 300004)
+    rms = {}
+    for fixed in (False, True):
+        gains = load_gains("mrise").with_overrides(tilt_heading="measured" if fixed else "desired",
+                                                    authority_clamp=fixed)
+        r = simulate(Mrise(NOMINAL, gains), trajectory, true_params=true, duration_s=offset + 30.0,
+                     disturbance=disturbance_from_spec("paper:0.5:15", protocol, offset), sensors=protocol.sensors,
+                     start="ground", seed=300004, windows=((offset + 5.0, offset + 30.0),))
+        rms[fixed] = (bool(r.diverged[0]), float(next(iter(r.metrics.values()))["pos_rms_m"][0]))
+    assert rms[False][0]
+    assert not rms[True][0] and rms[True][1] < 0.10

@@ -55,7 +55,7 @@ def test_papers_gains_are_stable_only_while_the_tanh_terms_act_linearly():
     assert abs(small.slowest.imag) > 40                  # ... a barely damped attitude pair (zeta ~ 0.03)
     for alpha2 in (5.0, 6.0):                            # 6 passes the per-loop Routh test (6 + 1 > 6.21)
         sat = linearise(HoverLoop(paper.with_overrides(alpha2=alpha2, **SATURATED), NOMINAL))[0]
-        assert sat.slowest.real > 1.0 / 1.67, alpha2     # e-folds well within the 1.67 s it takes to diverge
+        assert sat.slowest.real > 1.0 / 1.38, alpha2     # e-folds well within the 1.38 s it takes to diverge
     ours = load_gains("amrise")
     assert linearise(HoverLoop(ours.with_overrides(**SATURATED), NOMINAL))[0].slowest.real < 0
 

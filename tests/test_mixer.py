@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sitl_plant.vehicle.mixer import YAW_MARGIN, Mixer, MixerError
+from sitl_plant.vehicle.mixer import Mixer, MixerError
 from sitl_plant.vehicle.params import load_vehicle
 from sitl_plant.vehicle.px4_control import hover_thrust_normalised
 
@@ -58,41 +58,19 @@ def test_feasible_wrench_is_realised_exactly(thrust_w, roll_nm, pitch_nm, yaw_nm
     assert np.all((u >= 0.0) & (u <= OS4.motor_speed_max_rad_s))
 
 
-def test_yaw_is_desaturated_first_keeping_roll_and_pitch_and_paying_at_most_the_margin_in_thrust():
+def test_yaw_is_desaturated_first_keeping_thrust_roll_and_pitch():
     mixer = Mixer(OS4)
     thrust, torque = np.array([1.2 * OS4.weight_n]), np.array([[0.2, -0.15, 0.3]])  # yaw far beyond authority
     u, sat = mixer.motor_speeds(thrust, torque)
     thrust2, torque2 = mixer.wrench(u)
     assert sat[0]
+    assert thrust2[0] == pytest.approx(thrust[0], rel=1e-12)
     np.testing.assert_allclose(torque2[0, :2], torque[0, :2], rtol=1e-12)
     assert 0.0 < torque2[0, 2] < torque[0, 2]
-    s_min = (OS4.motor_speed_min_rad_s / OS4.motor_speed_max_rad_s) ** 2
-    assert thrust[0] - YAW_MARGIN * (1.0 - s_min) * OS4.max_thrust_n <= thrust2[0] <= thrust[0] * (1 + 1e-12)
-    assert np.isclose(u.max(), OS4.motor_speed_max_rad_s) or np.isclose(u.min(), OS4.motor_speed_min_rad_s)
+    assert np.isclose(u.max(), OS4.motor_speed_max_rad_s) or np.isclose(u.min(), 0.0)  # yaw used to the limit
 
 
-def test_at_full_thrust_yaw_keeps_authority_by_lowering_thrust_within_px4s_margin():
-    # PX4's mix_yaw: yaw may take the highest output MINIMUM_YAW_MARGIN (15 % of the range) above the top, and
-    # thrust is then lowered by what is above. Without it a vehicle climbing at full thrust has no yaw at all.
-    mixer = Mixer(OS4)
-    s_min = (OS4.motor_speed_min_rad_s / OS4.motor_speed_max_rad_s) ** 2
-    yaw_full = mixer.torque_scale_nm[0, 2]                      # y = 1: far beyond what fits
-    for yaw_nm in (0.02 * yaw_full, yaw_full):
-        u, sat = mixer.motor_speeds(np.array([OS4.max_thrust_n]), np.array([[0.0, 0.0, yaw_nm]]))
-        thrust2, torque2 = mixer.wrench(u)
-        assert sat[0]
-        np.testing.assert_allclose(torque2[0, :2], 0.0, atol=1e-12)
-        y_realised = torque2[0, 2] / mixer.torque_scale_nm[0, 2]
-        assert y_realised == pytest.approx(min(yaw_nm / yaw_full, YAW_MARGIN * (1.0 - s_min)), rel=1e-9)
-        assert thrust2[0] == pytest.approx(OS4.max_thrust_n * (1.0 - y_realised), rel=1e-9)
-    # A roll demand that already saturates the top motor still leaves yaw its margin (it is not dropped).
-    u, _ = mixer.motor_speeds(np.array([0.95 * OS4.max_thrust_n]), np.array([[0.3, 0.0, 0.01]]))
-    thrust2, torque2 = mixer.wrench(u)
-    assert torque2[0, 0] == pytest.approx(0.3, rel=1e-9)
-    assert torque2[0, 2] == pytest.approx(0.01, rel=1e-9)
-
-
-def test_roll_beyond_authority_keeps_thrust_and_roll_sign_and_leaves_no_room_for_yaw():
+def test_roll_beyond_authority_keeps_thrust_and_roll_sign_drops_yaw():
     mixer = Mixer(OS4)
     # Roll alone spans more than the motor range, so thrust may stay only up to the middle of the band (s = 1/2).
     thrust, torque = np.array([0.45 * OS4.max_thrust_n]), np.array([[3.0, 0.0, 0.05]])
@@ -195,10 +173,7 @@ def test_output_space_desaturation_keeps_roll_and_lowers_thrust():
     out = u / params.motor_speed_max_rad_s
     assert sat.all()
     assert out[0].max() == pytest.approx(1.0) and 0.5 * (out[0, 3] - out[0, 1]) == pytest.approx(0.2)
-    # Roll took the thrust from 0.9 to 0.8; yaw 0.3 then fits under PX4's margin (1 + 0.15 (1 - 0.2) = 1.12 at the
-    # top, 0.2 at the bottom) and costs another 0.1 of thrust: outputs (1, 0.2, 1, 0.6), as PX4's mix_yaw gives.
-    np.testing.assert_allclose(out[0], [1.0, 0.2, 1.0, 0.6], atol=1e-12)
-    assert 0.25 * (out[0, 0] - out[0, 1] + out[0, 2] - out[0, 3]) == pytest.approx(0.3)
+    assert out[0].mean() < 0.9 and abs(0.25 * (out[0, 0] - out[0, 1] + out[0, 2] - out[0, 3])) < 1e-12
     np.testing.assert_allclose(out[1], 0.2)                                   # zero thrust: clipped to u_min
 
 

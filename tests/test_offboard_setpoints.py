@@ -54,7 +54,7 @@ def test_actuator_controls_use_px4_frd_signs():
 def test_actuator_controls_are_desaturated_into_the_message_ranges():
     enc = SetpointEncoder(SetpointMode.ACTUATOR, NOMINAL)
     controls = enc.actuator_controls(command(thrust=1e3, torque=(50.0, -50.0, 5.0)))
-    # The nominal mixer's desaturation: thrust to the middle of the band, full roll and pitch, no room left for yaw.
+    # The nominal mixer's desaturation: yaw dropped, thrust to the middle of the band, full roll and pitch.
     assert controls == pytest.approx([0.5, 0.5, 0.0, 0.5, 0.0, 0.0, 0.0, 0.0], abs=1e-12)
     assert isinstance(plant_setpoints.actuator_target(on_the_wire(enc.command(command(thrust=-1.0), 1))),
                       plant_setpoints.Setpoint)

@@ -76,7 +76,7 @@ def test_adaptive_mrise_recovers_from_the_disturbance_and_lambda_hat_grows():
 @pytest.mark.parametrize("kinematics", ["consistent", "paper"])
 def test_the_papers_published_gains_diverge_on_the_default_plant(kinematics):
     """The documented outcome (docs/control-law-choices.md): alpha2 = 5 violates the linearised attitude condition
-    with 20 ms motor lag; the run diverges within 2 s (measured 1.67 s consistent, 1.54 s paper) and stops."""
+    with 20 ms motor lag; the run diverges within 2 s (measured 1.38 s consistent, 1.55 s paper) and stops."""
     c = make_controller("amrise", NOMINAL, "amrise_paper", kinematics=kinematics)
     res = simulate(c, Helix(), true_params=NOMINAL, duration_s=30.0)
     assert res.diverged[0] and 0.5 < res.t_diverged[0] < 2.0
@@ -193,7 +193,7 @@ def test_cli_simulate_prints_gain_warnings_and_the_metrics_table():
     assert proc.returncode == EXIT_DIVERGED, proc.stderr
     assert "warning: gain check attitude_linear" in proc.stderr and "6.21" in proc.stderr
     assert proc.stderr.splitlines()[-1] == "offboard: 1 of 1 vehicle diverged"
-    assert "pos_rms_m" in proc.stdout and "DIVERGED at t = 1.67" in proc.stdout
+    assert "pos_rms_m" in proc.stdout and "DIVERGED at t = 1.38" in proc.stdout
     proc = subprocess.run([sys.executable, "-m", "offboard.cli", "simulate", "--duration", "6", "--uncertainty",
                            "0.1", "--seed", "1", "--disturbance", "paper", "--n", "2"], cwd=REPO,
                           capture_output=True, text=True, timeout=120)

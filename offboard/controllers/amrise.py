@@ -195,7 +195,7 @@ def _rate_lead(sp, cp, st, ct, phid, thd, x, xd, consistent, g, thrust, out):
 
 @njit(cache=True)
 def _mix(st, o, g, thrust, fvec, fn, limited, sp, cp, stt, ct, consistent, s_arr):
-    """Nominal mixer (PX4's desaturation, `mix_one`) and the back-calculation errors for the next step. On the rate path
+    """Nominal mixer (yaw-first desaturation) and the back-calculation errors for the next step. On the rate path
     (torque not applied) only the thrust is allocated: the vehicle's own rate loop decides the torque, so thrust
     lowered here to make room for our torque would pull F_V down for a shortfall that never happens."""
     w = g[G_TORQUE_APPLIED]      # 1 or 0

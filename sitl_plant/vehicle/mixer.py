@@ -1,4 +1,4 @@
-"""Control allocation: the paper's torque matrix, its exact inverse, PX4's desaturation (yaw last, with its margin), PX4 normalisation.
+"""Control allocation: the paper's torque matrix, its exact inverse, yaw-first desaturation, PX4 normalisation.
 
 Physical allocation (paper, "+" frame, control-law.md section 3 "Mixer"): the rows of M map u_i^2 to
 (T, tau_phi, tau_theta, tau_psi) [N, N m, body FLU]:
@@ -29,25 +29,20 @@ desaturated into [lo, 1] (below); `realised_one` is its exact linear inverse.
   physical path, out_i = u_i / u_max, controls = `realised_one(out)`; `denormalise(controls)` = the wrench of
   u_max mix(controls). With nominal = true the two paths give the same motor speeds.
 
-Desaturation, in PX4 v1.13's airmode-off order (`MultirotorMixer::mix_airmode_disabled`, then `mix_yaw`; each
-step only if the previous one left a value outside its range):
-1. thrust, downwards only, with roll and pitch and without yaw: lower t as far as needed for the highest value to
-   fit, but no lower than the level at which the lowest would leave its range (if roll/pitch span more than the
-   range, t goes to the middle of the band). Thrust is never raised: "never allow to increase the thrust to
-   unsaturate a motor". A tilted vehicle that keeps its attitude authority can recover the lost thrust, one that
-   loses it cannot steer its thrust vector at all;
-2. roll and pitch: scale (r, p) by one common factor k_rp in [0, 1] (PX4 shifts roll, then pitch; one factor keeps
+Desaturation priority (each step only if the previous one left a value outside [lo, 1]):
+1. yaw: scale y by the largest k_y in [0, 1] that fits (K_D/(l K_T) ~ 0.1 on set A: yaw has the least authority and
+   the least importance for tracking, control-law.md section 3);
+2. thrust, downwards only: lower t as far as needed for the highest value to fit, but no lower than the level at
+   which the lowest would leave its range (if roll/pitch span more than the range, t goes to the middle of the
+   band). Thrust is never raised. This is PX4 v1.13's airmode-off mixer (`MultirotorMixer::mix_airmode_disabled`:
+   "never allow to increase the thrust to unsaturate a motor", thrust reduce-only, then roll/pitch): a tilted
+   vehicle that keeps its attitude authority can recover the lost thrust, one that loses it cannot steer its thrust
+   vector at all;
+3. roll and pitch: scale (r, p) by one common factor k_rp in [0, 1] (PX4 scales roll then pitch; one factor keeps
    the torque direction, so the attitude error is corrected along the same axis);
-3. yaw, added last: scale y by the largest k_y in [0, 1] that keeps every value in [lo, 1 + YAW_MARGIN (1 - lo)],
-   then lower the thrust by whatever is left above 1 (PX4's MINIMUM_YAW_MARGIN, "allow some yaw response at
-   maximum thrust"): yaw has the least authority and the least importance for tracking (K_D/(l K_T) ~ 0.1 on
-   set A, control-law.md section 3), but at full thrust it still gets up to 15 % of the range, paid in thrust,
-   as on PX4. Without the margin a vehicle climbing at full thrust, or whose roll/pitch already saturate, has no
-   yaw authority at all and its yaw drifts freely (docs/control-law-choices.md section 7);
 4. clip each value into [lo, 1]. Every path ends with this clip: the earlier steps are exact only up to rounding
-   (a fitted yaw can leave s_i = -3e-17, and sqrt of it is NaN); a thrust beyond the range itself, or step 3's
-   thrust reduction on a command whose roll/pitch span most of the range, moves a value by more than rounding here
-   (PX4 clips there too).
+   (a fitted yaw can leave s_i = -3e-17, and sqrt of it is NaN), and only a thrust beyond the range itself moves a
+   value by more than rounding here.
 As in PX4 v1.13's `MultirotorMixer::mix`, the normalised inputs are first constrained (roll, pitch, yaw to [-1, 1],
 thrust to [0, 1]); physically feasible commands never reach those bounds (|r|, |p|, |y| <= 1/2).
 
@@ -67,10 +62,6 @@ from sitl_plant.vehicle.params import VehicleParams
 # motor at exactly u_max) does not count as saturation.
 _FEASIBLE_TOL = 1e-12
 
-# PX4's MINIMUM_YAW_MARGIN (ControlAllocationSequentialDesaturation, MultirotorMixer::mix_yaw's 1.15): yaw may push
-# the highest value this share of the range [lo, 1] above 1, and the thrust is then lowered to bring it back.
-YAW_MARGIN = 0.15
-
 # Coefficients of (r, p, y) in v_i = t + R_i r + P_i p + Y_i y, i = rotor 1..4 (module docstring).
 _ROLL_COEF = (0.0, -1.0, 0.0, 1.0)
 _PITCH_COEF = (1.0, 0.0, -1.0, 0.0)
@@ -82,13 +73,13 @@ class MixerError(ValueError):
 
 
 @njit(cache=True)
-def _fit_scale(base, coef, lo: float, hi: float) -> float:
-    """Largest k in [0, 1] with base_i + k coef_i in [lo, hi] for all i, given base_i already in range."""
+def _fit_scale(base, coef, lo: float) -> float:
+    """Largest k in [0, 1] with base_i + k coef_i in [lo, 1] for all i, given base_i already in range."""
     k = 1.0
     for i in range(4):
         c = coef[i]
         if c > 0.0:
-            room = hi - base[i]
+            room = 1.0 - base[i]
         elif c < 0.0:
             room = base[i] - lo
         else:
@@ -158,29 +149,26 @@ def mix_one(roll: float, pitch: float, yaw: float, thrust: float, lo: float, v_o
     sat = True
     for i in range(4):
         v_out[i] = t + d[i]
-    if not _in_range(v_out, lo):
-        # Step 1: without yaw, lower thrust (never raise it) to make room at the top.
-        t_top = 1.0 - _max4(d)       # highest thrust with the highest value in range
-        t_bottom = lo - _min4(d)     # lowest thrust with the lowest value in range
-        if t_top >= t_bottom:
-            t = min(t, t_top)
-        else:
-            t = min(t, 0.5 * (t_top + t_bottom))
-        # Step 2: scale roll and pitch together around the kept thrust.
-        b = min(max(t, lo), 1.0)
-        k_rp = _fit_scale((b, b, b, b), d, lo, 1.0)
+    if _in_range(v_out, lo):
+        # Step 1: only yaw is infeasible; keep thrust, roll and pitch exactly.
+        k_y = _fit_scale(v_out, yc, lo)
         for i in range(4):
-            v_out[i] = t + k_rp * d[i]
-        _clip_into(v_out, lo)        # only a thrust beyond the range itself moves a value here
-    # Step 3: yaw within [lo, 1 + margin], then thrust lowered by what is above 1.
-    k_y = _fit_scale(v_out, yc, lo, 1.0 + YAW_MARGIN * (1.0 - lo))
+            v_out[i] += k_y * yc[i]
+        _clip_into(v_out, lo)
+        return sat
+    # Step 2: yaw is dropped; lower thrust (never raise it) to make room at the top.
+    t_top = 1.0 - _max4(d)       # highest thrust with the highest value in range
+    t_bottom = lo - _min4(d)     # lowest thrust with the lowest value in range
+    if t_top >= t_bottom:
+        t = min(t, t_top)
+    else:
+        t = min(t, 0.5 * (t_top + t_bottom))
+    # Step 3: scale roll and pitch together around the kept thrust.
+    b = min(max(t, lo), 1.0)
+    k_rp = _fit_scale((b, b, b, b), d, lo)
     for i in range(4):
-        v_out[i] += k_y * yc[i]
-    over = _max4(v_out) - 1.0
-    if over > 0.0:
-        for i in range(4):
-            v_out[i] -= over
-    _clip_into(v_out, lo)            # step 4
+        v_out[i] = t + k_rp * d[i]
+    _clip_into(v_out, lo)        # step 4: only a thrust beyond the range itself is still outside here
     return sat
 
 
@@ -318,7 +306,7 @@ class Mixer:
         return thrust, torque
 
     def motor_speeds(self, thrust_n: np.ndarray, torque_flu_nm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(T, tau) -> (u_cmd (N, 4) [rad/s], saturated (N,) bool): M^-1, desaturation (module docstring), clip."""
+        """(T, tau) -> (u_cmd (N, 4) [rad/s], saturated (N,) bool): M^-1, yaw-first desaturation, clip."""
         thrust, torque = self._wrench_args(thrust_n, torque_flu_nm)
         u, sat = np.empty((thrust.shape[0], 4)), np.empty(thrust.shape[0], dtype=np.bool_)
         _physical_batch(thrust, torque, self.thrust_scale_n, self.torque_scale_nm, self.s_min, self.u_max, u, sat)
