@@ -546,12 +546,14 @@ def tune(controller: str, *, budget: int | None = None, batch: int = 8, seed: in
     # 1c. the points we were shown (also_try), flown as fixed trials
     tried = []
     for path in also_try:
-        spent = len(st.results) >= budget
-        flown, _ = _fly(st, [start_point(controller, path, None, protocol)], budget, math.inf)
-        res = st.results[-1]
-        tried.append(f"{path}: " + ("not flown, the budget was spent" if spent else "refused by the gate" if not flown
-                                    else f"{res['objective'] * 100:.3f} cm ({res['objective_10pct'] * 100:.3f} on "
-                                         f"+-10 %)"))
+        if len(st.results) >= budget:
+            outcome = "not flown, the budget was spent"
+        elif not _fly(st, [start_point(controller, path, None, protocol)], budget, math.inf)[0]:
+            outcome = "refused by the gate"
+        else:
+            res = st.results[-1]
+            outcome = f"{res['objective'] * 100:.3f} cm ({res['objective_10pct'] * 100:.3f} on +-10 %)"
+        tried.append(f"{path}: {outcome}")
         if log:
             log(f"{controller}: also tried {tried[-1]}")
     # 2. the centre's coordinate neighbours, then TPE
