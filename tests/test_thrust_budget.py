@@ -51,3 +51,12 @@ def test_the_script_tabulates_the_thrust_limited_draws():
     bad = subprocess.run([sys.executable, "scripts/thrust_budget.py", "--seeds", "x"], cwd=REPO,
                          check=False, capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--seeds" in bad.stderr.splitlines()[-1]
+    for option in ("--disturbance", "--trajectory"):
+        bad = subprocess.run([sys.executable, "scripts/thrust_budget.py", option, "bogus"], cwd=REPO,
+                             check=False, capture_output=True, text=True, timeout=60)
+        assert bad.returncode == 2 and "bogus" in bad.stderr.splitlines()[-1] and "Traceback" not in bad.stderr
+    calm = subprocess.run([sys.executable, "scripts/thrust_budget.py", "--seeds", "300004", "--disturbance", "none"],
+                          cwd=REPO, check=False, capture_output=True, text=True, timeout=60)
+    assert calm.returncode == 0, calm.stderr
+    row = next(line for line in calm.stdout.splitlines() if line.startswith("| 300004"))
+    assert row.split("|")[3].strip() == row.split("|")[4].strip().removeprefix("up to ")   # no disturbance: equal
