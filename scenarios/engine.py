@@ -144,6 +144,29 @@ def _set_allowed_failures(n: int, dask_scheduler=None) -> int:
     return n
 
 
+class _OwnCloseHeartbeat(logging.Filter):
+    """Drops the one record a worker logs when closing itself races its own heartbeat: Worker.close stops the
+    heartbeat's periodic callback but not a heartbeat already connecting, then closes its connection pool, which
+    cancels that connect with CommClosedError("ConnectionPool closing.") and distributed logs it at ERROR as
+    "Failed to communicate with scheduler during heartbeat", with a traceback, into the user's terminal (a
+    clean-clone CI run met it once in three; distributed 2026.11). Only that cause is dropped: a scheduler that
+    cannot be reached fails otherwise (refused, timed out, closed stream) and is still logged."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        exc = record.exc_info[1] if record.exc_info else None
+        return not (record.getMessage().startswith("Failed to communicate with scheduler during heartbeat")
+                    and exc is not None and "ConnectionPool closing" in str(exc))
+
+
+def _quiet_own_close() -> int:
+    """Run on every worker of a LocalCluster this command started (not on someone else's cluster): the filter
+    on distributed's worker log, once; returns how many it has (1)."""
+    worker_log = logging.getLogger("distributed.worker")
+    if not any(isinstance(f, _OwnCloseHeartbeat) for f in worker_log.filters):
+        worker_log.addFilter(_OwnCloseHeartbeat())
+    return sum(isinstance(f, _OwnCloseHeartbeat) for f in worker_log.filters)
+
+
 def _one_thread() -> None:
     """Run on every worker: numba's thread pool to one thread (a worker per core already fills the machine).
 
@@ -226,6 +249,8 @@ class Engine:
             try:
                 client.run_on_scheduler(_set_allowed_failures, ALLOWED_FAILURES)
                 client.run(_one_thread)
+                if engine.cluster is not None:
+                    client.run(_quiet_own_close)
                 engine.dashboard = _dashboard_link(client) if dashboard else None
                 yield engine
             finally:

@@ -5,7 +5,9 @@ one worker SIGKILLed mid-run (every result there, equal to the serial one); a ta
 reported failed; an unreachable cluster is one line and exit status 2."""
 from __future__ import annotations
 
+import asyncio
 import json
+import logging
 import os
 import re
 import signal
@@ -254,3 +256,60 @@ def test_workers_compile_on_a_cold_cache_when_the_client_imported_numba_first(tm
                          timeout=300)
     assert res.returncode == 0 and res.stdout.strip().splitlines()[-1] == "[2.0, 4.0, 6.0]", res.stderr[-2000:]
     assert "Cannot set NUMBA_NUM_THREADS" not in res.stderr
+
+
+def _heartbeat_failure(exc: BaseException) -> logging.LogRecord:
+    """The record distributed's Worker.heartbeat logs (logger.exception) for `exc`."""
+    return logging.getLogger("distributed.worker").makeRecord(
+        "distributed.worker", logging.ERROR, "worker.py", 1206, "Failed to communicate with scheduler during "
+        "heartbeat.", (), (type(exc), exc, exc.__traceback__))
+
+
+def test_a_worker_closing_its_own_pool_mid_heartbeat_logs_nothing_but_a_lost_scheduler_still_does():
+    """The race a clean-clone CI run met: a worker's close shuts its connection pool while its heartbeat is still
+    connecting, and distributed logs that as a heartbeat failure with a traceback. Both exceptions are made by the
+    real library: a connect in flight to a listener that never answers the handshake, cancelled by closing the
+    pool; and a connect refused by a port nobody listens on (a scheduler really gone)."""
+    from distributed.core import ConnectionPool
+
+    from scenarios.engine import _OwnCloseHeartbeat
+
+    async def own_close() -> BaseException:
+        with socket.socket() as mute:                    # accepts, never speaks: the connect waits
+            mute.bind(("127.0.0.1", 0))
+            mute.listen()
+            pool = await ConnectionPool()
+            connecting = asyncio.ensure_future(pool.connect(f"tcp://127.0.0.1:{mute.getsockname()[1]}"))
+            await asyncio.sleep(0.2)
+            await pool.close()
+            return await asyncio.gather(connecting, return_exceptions=True)
+
+    async def refused() -> BaseException:
+        pool = await ConnectionPool(timeout=1)
+        try:
+            return (await asyncio.gather(pool.connect(f"tcp://127.0.0.1:{_free_tcp_port()}"),
+                                         return_exceptions=True))[0]
+        finally:
+            await pool.close()
+
+    closing, gone = asyncio.run(own_close())[0], asyncio.run(refused())
+    assert isinstance(closing, OSError) and "ConnectionPool closing" in str(closing)
+    assert isinstance(gone, OSError) and "ConnectionPool closing" not in str(gone)
+    quiet = _OwnCloseHeartbeat()
+    assert not quiet.filter(_heartbeat_failure(closing))
+    assert quiet.filter(_heartbeat_failure(gone))
+    other = logging.getLogger("distributed.worker").makeRecord("distributed.worker", logging.ERROR, "worker.py", 1,
+                                                                "Worker stream died", (), None)
+    assert quiet.filter(other)
+
+
+def test_the_local_clusters_workers_have_the_filter_and_an_external_clusters_do_not(dask_cluster):
+    from scenarios.engine import _OwnCloseHeartbeat, _quiet_own_close
+
+    def count() -> int:
+        return sum(isinstance(f, _OwnCloseHeartbeat) for f in logging.getLogger("distributed.worker").filters)
+
+    with Engine.open(2, dashboard=False) as engine:
+        assert list(engine.client.run(_quiet_own_close).values()) == [1, 1]      # installed once, not twice
+    with Engine.open(cluster=dask_cluster["address"]) as engine:
+        assert set(engine.client.run(count).values()) == {0}
