@@ -220,6 +220,53 @@ def test_the_authority_clamp_bounds_tau_omega_at_the_nominal_mixers_reach():
     assert yaw[True] == pytest.approx(reach[2], rel=1e-9)
 
 
+def test_the_yaw_error_the_law_sees_is_bounded_by_yaw_error_max():
+    """A 2 rad yaw error: xi3's yaw is the error itself without the bound (the paper), the bound with it; roll and
+    pitch untouched."""
+    est = _estimate(q=quat_from_euler(0.1, -0.05, 2.0))
+    xi3 = {}
+    for bound in (math.inf, 0.5):
+        c = AdaptiveMrise(NOMINAL, load_gains("mrise").with_overrides(yaw_error_max_rad=bound))
+        c.update(0.0, est, _hover_ref())
+        xi3[bound] = c.signals()["xi3"][0]
+    assert xi3[math.inf][2] == pytest.approx(2.0, abs=1e-9)
+    assert xi3[0.5][2] == pytest.approx(0.5, abs=1e-12)
+    assert xi3[0.5][:2] == pytest.approx(xi3[math.inf][:2], abs=1e-12)
+
+
+def _saturated_pitched_step(consistent_mix: bool):
+    """One step at 0.35 rad of pitch, far below the reference (thrust at the top) and with tau_Omega wound to a large
+    yaw demand: -> (Euler acceleration the mixed motor speeds realise, tau_Omega the law asked for) [rad/s^2]."""
+    from sitl_plant.vehicle.mixer import Mixer
+    from sitl_plant.vehicle.rotations import euler_rate_matrix_inv
+    roll, pitch = 0.05, 0.35
+    c = AdaptiveMrise(NOMINAL, load_gains("mrise").with_overrides(yaw_consistent_mix=consistent_mix,
+                                                                   back_calc_rate_1_s=0.0))
+    est = _estimate(q=quat_from_euler(roll, pitch, 0.0), p=(0.0, 0.0, -4.0))
+    c.update(0.0, est, _hover_ref())
+    from offboard.controllers import amrise as k
+    c.state[0, k.S_FV:k.S_FV + 3] = (0.0, 0.0, 3.0 * G)            # F_V beyond the top: thrust saturates
+    c.state[0, k.S_TAU:k.S_TAU + 3] = (2.0, -3.0, 8.0)             # a yaw demand the mixer cannot give there
+    cmd = c.update(2e-3, est, _hover_ref())
+    _, torque = Mixer([NOMINAL]).wrench(cmd.motor_speed_cmd_rad_s)
+    body_acc = torque[0] / np.asarray(NOMINAL.inertia_kg_m2)
+    euler_acc = np.linalg.solve(euler_rate_matrix_inv(roll, pitch), body_acc)     # W (I^-1 tau), at zero rates
+    return euler_acc, c.signals()["tau_Omega"][0], bool(c.signals()["saturated"][0])
+
+
+def test_a_yaw_the_mixer_cuts_takes_its_roll_and_pitch_part_with_it():
+    """Pitched 0.35 rad at full thrust with a large yaw demand: the mixer drops the body z torque. Without the option
+    the roll/pitch part that W^-1 adds for that yaw is still realised, so roll and pitch get Euler accelerations the
+    law never asked for (the leak is -sin(theta) psi_ddot on body x); with it they get exactly tau_Omega's roll and
+    pitch, and only the yaw falls short."""
+    leak, leak_tau, sat_off = _saturated_pitched_step(False)
+    kept, tau, sat_on = _saturated_pitched_step(True)
+    assert sat_off and sat_on
+    assert np.max(np.abs(leak[:2] - leak_tau[:2])) > 0.5          # rad/s^2 of roll/pitch nobody asked for
+    assert kept[:2] == pytest.approx(tau[:2], abs=1e-6)
+    assert abs(kept[2]) < abs(tau[2])                              # the yaw is what the mixer cut
+
+
 def test_on_a_thrust_limited_vehicle_the_heading_and_clamp_turn_a_flyaway_into_tracking():
     """Draw 300004 at +-30 % hovers at 94 % of its top motor speed (thrust / weight 1.13): yaw authority is nil
     while it climbs the helix at full thrust, its yaw error grows past 90 deg, and with phi_d, theta_d solved at psi_d the thrust
@@ -235,7 +282,8 @@ def test_on_a_thrust_limited_vehicle_the_heading_and_clamp_turn_a_flyaway_into_t
     rms = {}
     for fixed in (False, True):
         gains = load_gains("mrise").with_overrides(tilt_heading="measured" if fixed else "desired",
-                                                    authority_clamp=fixed)
+                                                    authority_clamp=fixed, yaw_consistent_mix=fixed,
+                                                    yaw_error_max_rad=0.5 if fixed else math.inf)
         r = simulate(Mrise(NOMINAL, gains), trajectory, true_params=true, duration_s=offset + 30.0,
                      disturbance=disturbance_from_spec("paper:0.5:15", protocol, offset), sensors=protocol.sensors,
                      start="ground", seed=300004, windows=((offset + 5.0, offset + 30.0),))

@@ -59,7 +59,9 @@ G_LAG_A, G_LAG_B = 46, 49                           # 46:49, 49:52 the vehicle's
 G_DZ1, G_DZ2 = 52, 53                               # adaptation dead-zones on |eta1|, |eta2| (0: off, the paper)
 G_MEASURED_HEADING = 54                             # 1: phi_d, theta_d solved at the measured psi, 0: at psi_d
 G_AUTH = 55                                         # 55:58 |tau_Omega_k| bounds [rad/s^2]; inf: no clamp
-G_DIM = 58
+G_YAW_EMAX = 58                                     # bound on the yaw error the law sees [rad]; inf: none
+G_YAW_MIX = 59                                      # 1: the yaw's W^-1 roll/pitch part cut with the yaw (_mix)
+G_DIM = 60
 
 # --- state columns (per vehicle) --------------------------------------------------------------------------------
 S_FV, S_TAU, S_LAM1, S_LAM2 = 0, 3, 6, 9   # F_V [m/s^2], tau_Omega [rad/s^2], lambda_hat_1, lambda_hat_2
@@ -194,6 +196,27 @@ def _rate_lead(sp, cp, st, ct, phid, thd, x, xd, consistent, g, thrust, out):
 
 
 @njit(cache=True)
+def _remix_yaw_consistent(st, o, g, thrust, sp, cp, stt, ct, s_arr):
+    """The torque I W^-1 tau_Omega realises psi_ddot only with its body z part *and* the roll/pitch part W^-1 adds
+    for it when tilted (-sin(theta) psi_ddot on body x, sin(phi) cos(theta) psi_ddot on body y). When the mixer cuts
+    the z part (roll and pitch saturate at the top, or yaw does not fit), that roll/pitch part alone is a roll and
+    pitch disturbance. Here the yaw Euler acceleration is brought down to what the realised body z torque gives,
+    psi_ddot' = (tau_z / I_z + sin(phi) tau_theta) / (cos(phi) cos(theta)), the body x, y torques recomputed from
+    (tau_phi, tau_theta, psi_ddot') and the command mixed again: twice, the second time with the yaw of the first
+    (removing the roll/pitch part can leave room for more yaw). Commanded torque (o[O_TORQUE]) unchanged, so the
+    back-calculation sees the yaw shortfall in the yaw channel alone; the step stays `saturated` (realised differs
+    from commanded) even when the final mix fits."""
+    bz = o[O_TORQUE + 2]
+    for it in range(2):
+        real_z = 0.25 * (s_arr[0] - s_arr[1] + s_arr[2] - s_arr[3]) * g[G_QSCALE + 2]
+        psi_dd = (real_z / g[G_INERTIA + 2] + sp * st[S_TAU + 1]) / (cp * ct)
+        bx = g[G_INERTIA] * (st[S_TAU] - stt * psi_dd)
+        by = g[G_INERTIA + 1] * (cp * st[S_TAU + 1] + sp * ct * psi_dd)
+        mix_one(bx / g[G_QSCALE], by / g[G_QSCALE + 1], (bz if it == 0 else real_z) / g[G_QSCALE + 2],
+                thrust / g[G_TSCALE], g[G_SMIN], s_arr)
+
+
+@njit(cache=True)
 def _mix(st, o, g, thrust, fvec, fn, limited, sp, cp, stt, ct, consistent, s_arr):
     """Nominal mixer (yaw-first desaturation) and the back-calculation errors for the next step. On the rate path
     (torque not applied) only the thrust is allocated: the vehicle's own rate loop decides the torque, so thrust
@@ -201,6 +224,8 @@ def _mix(st, o, g, thrust, fvec, fn, limited, sp, cp, stt, ct, consistent, s_arr
     w = g[G_TORQUE_APPLIED]      # 1 or 0
     sat = mix_one(w * o[O_TORQUE] / g[G_QSCALE], w * o[O_TORQUE + 1] / g[G_QSCALE + 1],
                   w * o[O_TORQUE + 2] / g[G_QSCALE + 2], thrust / g[G_TSCALE], g[G_SMIN], s_arr)
+    if sat and w != 0.0 and consistent and g[G_YAW_MIX] != 0.0:
+        _remix_yaw_consistent(st, o, g, thrust, sp, cp, stt, ct, s_arr)
     for m in range(4):
         o[O_U + m] = speed_from_s(s_arr[m], g[G_UMAX])
     o[O_SAT] = 1.0 if sat else 0.0
@@ -266,7 +291,7 @@ def _step_one(st, o, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q
     sp, cp, sth, cth = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
     rates = tmp[3:9]
     _euler_rates(sp, cp, sth, cth, w, wdot, consistent, rates)
-    e = (phi - ph, theta - th, wrap_pi(psi - yaw_d))
+    e = (phi - ph, theta - th, min(max(wrap_pi(psi - yaw_d), -g[G_YAW_EMAX]), g[G_YAW_EMAX]))
     ed = (rates[0] - phd, rates[1] - thd, rates[2] - yaw_rate_d)
     edd = (rates[3] - phdd, rates[4] - thdd, rates[5] - yaw_acc_d)
     for k in range(3):
@@ -335,6 +360,7 @@ def pack_gains(gains: AmriseGains, nominal: VehicleParams, mixer: Mixer) -> np.n
     g[G_AUTH:G_AUTH + 3] = (0.5 * mixer.torque_scale_nm[0] / np.asarray(nominal.inertia_kg_m2)
                             if gains.authority_clamp else math.inf)
     g[G_LAG_A:G_LAG_A + 3], g[G_LAG_B:G_LAG_B + 3] = rate_lag_coefficients(nominal)
+    g[G_YAW_EMAX], g[G_YAW_MIX] = gains.yaw_error_max_rad, float(gains.yaw_consistent_mix)
     return g
 
 

@@ -70,6 +70,10 @@ class AmriseGains:
     lambda2_max: float = _g("attitude", strict=True, allow_inf=True, default=math.inf)
     sigma2: float = _g("attitude", default=0.0)   # [1/s]
     deadzone2: float = _g("attitude", default=0.0)   # [rad/s^3]; at the IMU noise level of eta2 (section 12)
+    # |psi - psi_d| the attitude loop sees, clipped to this [rad]; inf = off (the paper). A yaw error the mixer
+    # could not correct (no yaw authority at full thrust) is otherwise integrated at its full size, and the yaw
+    # overshoots once authority returns (docs/control-law-choices.md section 7)
+    yaw_error_max_rad: float = _g("attitude", strict=True, allow_inf=True, default=math.inf)
     # [command_filter] second-order filter on phi_d, theta_d supplying their first two derivatives
     omega_n_rad_s: float = _g("command_filter", strict=True)
     zeta: float = _g("command_filter", strict=True)
@@ -81,6 +85,10 @@ class AmriseGains:
     # tau_Omega clamped per axis to the nominal mixer's angular-acceleration authority (at half thrust); it binds
     # on yaw, whose authority is a tenth of roll's and nil while the thrust saturates. Off: the paper
     authority_clamp: bool = _g("antiwindup", "bool", default=False)
+    # When the nominal mixer cuts the yaw torque, cut the roll and pitch torque that W^-1 adds to realise that yaw
+    # too, so that roll and pitch get the Euler accelerations the law asked for (section 7). Off: the paper's
+    # torque I W^-1 tau_Omega as it is, whatever part of it the mixer realises
+    yaw_consistent_mix: bool = _g("antiwindup", "bool", default=False)
 
     def with_overrides(self, source: str = "<override>", **overrides: object) -> "AmriseGains":
         """A copy with some fields replaced, each validated like a file entry."""
