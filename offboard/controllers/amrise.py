@@ -40,7 +40,7 @@ from offboard.controllers.gain_checks import Finding, check_gains
 from offboard.controllers.gains import AmriseGains
 from offboard.controllers.rate_path import rate_lag_coefficients
 from sitl_plant.vehicle.jit_cache import njit
-from sitl_plant.vehicle.mixer import Mixer, mix_one, speed_from_s
+from sitl_plant.vehicle.mixer import Mixer, mix_one, realised_one, speed_from_s
 from sitl_plant.vehicle.params import VehicleParams
 from sitl_plant.vehicle.px4_control import RateGains
 from sitl_plant.vehicle.rotations import euler_from_quat_rpy, quat_from_euler_wxyz, wrap_pi
@@ -207,13 +207,14 @@ def _remix_yaw_consistent(st, o, g, thrust, sp, cp, stt, ct, s_arr):
     back-calculation sees the yaw shortfall in the yaw channel alone; the step stays `saturated` (realised differs
     from commanded) even when the final mix fits."""
     bz = o[O_TORQUE + 2]
+    controls, body = np.empty(4), np.empty(3)
     for it in range(2):
-        real_z = 0.25 * (s_arr[0] - s_arr[1] + s_arr[2] - s_arr[3]) * g[G_QSCALE + 2]
+        realised_one(s_arr, controls)
+        real_z = controls[2] * g[G_QSCALE + 2]
         psi_dd = (real_z / g[G_INERTIA + 2] + sp * st[S_TAU + 1]) / (cp * ct)
-        bx = g[G_INERTIA] * (st[S_TAU] - stt * psi_dd)
-        by = g[G_INERTIA + 1] * (cp * st[S_TAU + 1] + sp * ct * psi_dd)
-        mix_one(bx / g[G_QSCALE], by / g[G_QSCALE + 1], (bz if it == 0 else real_z) / g[G_QSCALE + 2],
-                thrust / g[G_TSCALE], g[G_SMIN], s_arr)
+        _w_inv(sp, cp, stt, ct, (st[S_TAU], st[S_TAU + 1], psi_dd), True, body)
+        mix_one(g[G_INERTIA] * body[0] / g[G_QSCALE], g[G_INERTIA + 1] * body[1] / g[G_QSCALE + 1],
+                (bz if it == 0 else real_z) / g[G_QSCALE + 2], thrust / g[G_TSCALE], g[G_SMIN], s_arr)
 
 
 @njit(cache=True)
