@@ -37,12 +37,14 @@ from pathlib import Path
 
 import numpy as np
 
+from offboard.controllers.metrics import FAILURE_RMS_M
+
 TUNED_DIR = Path(__file__).resolve().parents[1] / "offboard" / "controllers" / "gains" / "tuned"
 LEVELS = (0.0, 0.1, 0.2, 0.3)
 SETTINGS = ("off", "step", "ramp")
 VEHICLES = 30
 EVAL_SEED0 = 1                       # vehicle i of a level: seed round(1000 level) * 1000 + EVAL_SEED0 + i
-FAILURE_M = 0.10                     # a flight with position RMS above this (or diverged, or grounded) failed [m]
+FAILURE_M = FAILURE_RMS_M            # a flight with position RMS above this (or diverged, or grounded) failed [m]
 TRAJECTORY = "helix:z=2"
 DURATION_S = 30.0                    # trajectory time after the take-off [s]
 WINDOW_S = (5.0, 30.0)               # RMS window, trajectory time [s]

@@ -142,3 +142,23 @@ def test_simulate_gives_a_per_loop_check_the_full_loop_overrules_as_a_note_not_a
                    "--uncertainty", "0.3", "--trajectory", "hover", "--duration", "8", "--set", "k3=10")
     assert "warning: gain check full_loop:" in bad.stderr
     assert "note: gain check" not in bad.stderr
+
+
+def test_simulate_exits_8_when_a_vehicle_flew_but_did_not_track():
+    """PX4's default gains (`px4.toml`, untuned for this vehicle) fly the helix without diverging but half a metre
+    off: that is a failed flight by the comparison's threshold (FAILURE_RMS_M), and the exit status says so."""
+    r = offboard("simulate", "--controller", "px4", "--duration", "8")
+    assert r.returncode == 8, r.stdout + r.stderr
+    worst = max(float(line.split()[-1]) for line in r.stdout.splitlines() if " pos_rms_m " in line)
+    assert worst > 0.10                                           # the table says what the exit status says
+    head = "offboard: 1 of 1 vehicle tracked worse than --max-rms 0.1 m (position RMS, worst window "
+    assert r.stderr.startswith(head) and r.stderr.endswith(" m)\n")
+    assert abs(float(r.stderr[len(head):-4]) - worst) < 2e-3
+    off = offboard("simulate", "--controller", "px4", "--duration", "8", "--max-rms", "inf")
+    assert off.returncode == 0 and off.stderr == ""
+    tight = offboard("simulate", "--duration", "2", "--max-rms", "1e-9")    # the shipped MRISE, ~mm off
+    assert tight.returncode == 8 and "tracked worse than --max-rms 1e-09 m" in tight.stderr
+    assert offboard("simulate", "--duration", "2").returncode == 0
+    bad = offboard("simulate", "--max-rms", "-1")
+    assert bad.returncode == 2 and bad.stderr.splitlines()[-1].endswith(
+        "argument --max-rms: must be > 0 (inf: off), got '-1'")

@@ -9,8 +9,9 @@
     offboard export-ulog FLIGHT.rrd [-o F.ulg]     a flight's recording as a PX4 ULog (what --ulog writes)
 
 Flight exit codes are `offboard.flight.app.EXIT_*` (docs/offboard-app.md); `simulate` exits 0 when every vehicle
-flew, EXIT_DIVERGED (6) when one diverged, else EXIT_GROUND (7) when one started on the ground and never lifted off
-or struck it, after its table and recording.
+flew and tracked, EXIT_DIVERGED (6) when one diverged, else EXIT_GROUND (7) when one started on the ground and never
+lifted off or struck it, else EXIT_TRACKING (8) when one's position RMS in a window is above --max-rms (default
+FAILURE_RMS_M, 10 cm: the failure threshold of `scenarios compare`), after its table and recording.
 
 Every user error (bad file, field or value) ends as one line `offboard: error: ...` on stderr and exit status 2.
 """
@@ -24,12 +25,12 @@ from pathlib import Path
 from typing import NoReturn
 
 from offboard.cli.demo import add_demo_parser
-from offboard.cli.fly import FLIGHT_USER_ERRORS, add_fly_parser
+from offboard.cli.fly import FLIGHT_USER_ERRORS, GUARD_LIMIT, add_fly_parser
 from offboard.controllers.gains import GainsError
-from offboard.controllers.metrics import MetricsError
+from offboard.controllers.metrics import FAILURE_RMS_M, MetricsError
 from mavlink_bridge.files import OutputFileError
 from offboard.controllers.registry import CONTROLLER_HELP, UnknownControllerError, controller_info, make_controller
-from offboard.flight.core.flight_types import EXIT_DIVERGED, EXIT_GROUND, EXIT_INTERRUPTED
+from offboard.flight.core.flight_types import EXIT_DIVERGED, EXIT_GROUND, EXIT_INTERRUPTED, EXIT_TRACKING
 from offboard.logs.ulog.reading import UlogError
 from offboard.trajectories.common import TrajectoryError
 from offboard.trajectories.segments import WithTakeoff
@@ -189,6 +190,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if grounded:                              # the app's outcome rule (offboard.flight.core.outcome)
         print(f"offboard: {grounded} of {vehicles} never lifted off or struck the ground", file=sys.stderr)
         return EXIT_GROUND
+    import numpy as np
+    worst = np.max([rows["pos_rms_m"] for label, rows in result.metrics.items() if label != "run"], axis=0)
+    off = int((~(worst <= args.max_rms)).sum())          # a NaN RMS (a window never reached) did not track either
+    if off:
+        print(f"offboard: {off} of {vehicles} tracked worse than --max-rms {args.max_rms:g} m (position RMS, worst "
+              f"window {np.nanmax(worst):.3g} m)", file=sys.stderr)
+        return EXIT_TRACKING
     return 0
 
 
@@ -269,6 +277,9 @@ def _add_simulate_parser(sub) -> None:
                      help="angular acceleration: dirty derivative of the gyro (default), or the plant's exact value")
     sim.add_argument("--omega-dot-tau", type=float, default=None,
                      help="dirty-derivative time constant [s] (default 0.005)")
+    sim.add_argument("--max-rms", type=GUARD_LIMIT, default=FAILURE_RMS_M, metavar="M",
+                     help=f"[m] exit {EXIT_TRACKING} when a vehicle's position RMS in a window is above this (default "
+                          f"{FAILURE_RMS_M:g}: the failure threshold of `scenarios compare`; inf: no threshold)")
     sim.add_argument("--log", default=None, metavar="FILE.rrd",
                      help="write a rerun recording of vehicle 0 (the entity paths of a MAVLink flight)")
     sim.add_argument("--spawn", action="store_true", help="show the recording in a live rerun viewer")

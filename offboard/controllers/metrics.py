@@ -25,6 +25,9 @@ from offboard.controllers.base import Command, Reference
 from sitl_plant.vehicle.jit_cache import njit
 
 DIVERGENCE_M = 10.0   # position error that counts as divergence [m]
+# A flight that did not diverge but whose position RMS (over a window) is above this did not track: the failure
+# threshold of `scenarios compare` (issue 25) and the default of `offboard simulate --max-rms` [m].
+FAILURE_RMS_M = 0.10
 # Lift-off and ground contact, one rule for the app (its divergence guard and outcome judge) and simulate; here,
 # below both, because controllers import nothing of offboard.flight (docs/architecture.md, Import rules).
 LIFTOFF_M = 0.2       # [m] above the ground (the app's guard: the first checked position): lifted off

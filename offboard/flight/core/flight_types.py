@@ -37,6 +37,7 @@ EXIT_REFUSED = 4          # the vehicle refused or did not answer a step, or did
 EXIT_LOST = 5             # vehicle lost (no HEARTBEAT for 1.5 s, nothing at all for 0.5 s), or no ODOMETRY for 0.5 s
 EXIT_DIVERGED = 6         # the divergence guard or a failed controller stopped the flight: landed and disarmed
 EXIT_GROUND = 7           # not flown as reported: ground contact, a hard landing, or it never took off (offboard.flight.core.outcome)
+EXIT_TRACKING = 8         # `offboard simulate`: every vehicle flew, but one's position RMS is above --max-rms
 EXIT_INTERRUPTED = 130    # Ctrl-C (128 + SIGINT): the vehicle was landed and disarmed
 
 # For the first autopilot HEARTBEAT. Generous: a cold `sitl-plant` compiles its numba kernels before its first
