@@ -38,6 +38,15 @@ TARGET_S = 30 * 60.0
 QUICK_COMPARE = ["--levels", "0", "--settings", "off", "--vehicles", "2", "--duration", "6", "--no-isolation"]
 
 
+def _in_repo(path: Path) -> str:
+    """A path as the tuner's command line gets it: relative to the repository (the CLI runs there) when inside it, so
+    that the provenance a tuned file records is the same on every checkout."""
+    return str(path.relative_to(REPO)) if path.is_relative_to(REPO) else str(path)
+
+
+FAILED: list[str] = []                # the steps that exited non-zero: the total is then not a measurement
+
+
 def _timed(label: str, args: list[str], tail: int = 0) -> float:
     load = os.getloadavg()[0]
     t0 = time.perf_counter()
@@ -49,6 +58,7 @@ def _timed(label: str, args: list[str], tail: int = 0) -> float:
     for line in res.stdout.strip().splitlines()[-tail:] if tail else []:
         print(f"    {line}", flush=True)
     if res.returncode != 0:
+        FAILED.append(label.split(" (")[0])
         print(res.stderr.strip().splitlines()[-1] if res.stderr.strip() else "(no stderr)", flush=True)
     return wall
 
@@ -82,18 +92,22 @@ def main() -> int:
             shown = tuned_dir / f"{c}.toml"     # the shipped tuned file: flown after the start (--also-try)
             total += _timed(f"tune {c} (budget {budget or 'default'}, batch 8, jobs {args.jobs})",
                             ["tune", c, *(["--budget", str(budget)] if budget else []), "--batch", "8", "--seed", "0",
-                             "--jobs", str(args.jobs), "--no-dashboard", "--out", str(out),
-                             *(["--also-try", str(shown)] if shown.exists() and not args.quick else [])], tail=2)
+                             "--jobs", str(args.jobs), "--no-dashboard", "--out", _in_repo(out),
+                             *(["--also-try", _in_repo(shown)] if shown.exists() and not args.quick else [])], tail=2)
         if not args.no_compare:
             total += _timed(f"compare (jobs {args.jobs}{', quick grid' if args.quick else ''}"
                             f"{', --docs' if args.install else ''})",
                             ["compare", "--jobs", str(args.jobs), "--no-dashboard",
-                             "--out", str(REPO / "runs" / "bench_compare" if args.install else Path(tmp) / "cmp"),
+                             "--out", _in_repo(REPO / "runs" / "bench_compare" if args.install else Path(tmp) / "cmp"),
                              *(["--docs"] if args.install else []), *(QUICK_COMPARE if args.quick else [])], tail=1)
-    verdict = "" if args.quick or args.no_compare else (
-        f"; target {TARGET_S:.0f} s: {'met' if total < TARGET_S else 'NOT met'} ({total / TARGET_S:.2f} of it)")
+    if FAILED:                            # a step that failed did not do its work: no verdict on the time
+        verdict = f"; FAILED: {', '.join(FAILED)} exited non-zero, so the total measures nothing"
+    elif args.quick or args.no_compare:
+        verdict = ""
+    else:
+        verdict = f"; target {TARGET_S:.0f} s: {'met' if total < TARGET_S else 'NOT met'} ({total / TARGET_S:.2f} of it)"
     print(f"{'total':<48} {total:8.1f} s{verdict}", flush=True)
-    return 0
+    return 1 if FAILED else 0
 
 
 if __name__ == "__main__":
