@@ -11,8 +11,10 @@ with caps above zero. The old per-loop intervals (the lag-limited loops of offbo
 loop alone) refused k1 >= 8, which the full loop calls stable, and ignored the delay and the lag range; they are
 gone.
 
-The gate is cheap (a linearisation is one batch of one control period: about 20 ms for the check, 0.3 s with the
-caps), so the tuner asks again instead of flying a point that fails it (scenarios.tune).
+The gate is cheap (a linearisation is one batch of one control period at the 5 lags: about 10 ms for the check,
+0.17 s with the caps' two bisections; 0.9 s before the linearisation's conversions and the controller's reset were
+batched, when it held the tuner's workers idle half the time), so the tuner asks again instead of flying a point
+that fails it (scenarios.tune).
 """
 from __future__ import annotations
 

@@ -300,7 +300,11 @@ class Plant:
         self.dt = float(dt)
         self.disturbances: list[Disturbance] = _as_list(Disturbance() if disturbance is None else disturbance,
                                                          self.n)
-        self._params = np.ascontiguousarray([params_array(p) for p in self.params])
+        packed: dict[int, np.ndarray] = {}     # each vehicle once: a linearisation's 505 rows are 5 vehicles
+        for p in self.params:
+            if id(p) not in packed:
+                packed[id(p)] = params_array(p)
+        self._params = np.ascontiguousarray([packed[id(p)] for p in self.params])
         self._terms, self._gusts = pack_terms(self.disturbances)
         self._config = np.zeros((self.n, CONFIG_DIM))
         self._config[:, C_EFF:C_EFF + 4] = _effectiveness(motor_effectiveness, self.n)

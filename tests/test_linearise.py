@@ -135,3 +135,28 @@ def test_a_refusal_at_the_short_lag_end_is_a_buzz_in_flight():
     assert ok.ok and not bad.ok and max(bad.linear) > 5.0
     assert rate_bad > 5.0 * rate_ok and rotor_bad > 5.0 * rotor_ok > 0.0, runs
     assert sat_ok == 0.0 < sat_bad
+
+
+def test_the_batched_attitude_conversions_give_the_row_wise_bits():
+    """The rotation-vector <-> quaternion conversions and the controller's command-filter start work on a whole
+    batch (the gate's speed); each row must come out as the formula gives it for that row alone, bit for bit, or
+    the tuner's gate (and its tuned files) would move with the batch's size."""
+    from offboard.analysis.linearise import _quat_from_rotvec, _rotvec_from_quat
+    from offboard.controllers.amrise import command_filter_start, thrust_attitude
+    rng = np.random.default_rng(3)
+    r = np.vstack([np.zeros(3), [1e-6, 0.0, 0.0], rng.normal(size=(40, 3)) * 0.3])
+    q = _quat_from_rotvec(r)
+    for ri, qi in zip(r, q):
+        angle = float(np.linalg.norm(ri))
+        one = (np.array([1.0, 0.0, 0.0, 0.0]) if angle == 0.0
+               else np.r_[np.cos(0.5 * angle), np.sin(0.5 * angle) * ri / angle])
+        assert np.array_equal(qi, one)
+    assert np.array_equal(_rotvec_from_quat(-q), _rotvec_from_quat(q))              # q and -q: one attitude
+    np.testing.assert_allclose(_rotvec_from_quat(q), r, rtol=0, atol=1e-15)
+    fv = np.array([[0.0, 0.0, 9.81], [0.4, -0.2, 9.0], [30.0, 0.0, 1.0]])          # the last one tilt-limited
+    jerk = np.array([0.3, -0.1, 0.2])
+    start = command_filter_start(fv, jerk, 0.4, 0.7, 1.0, 2.0, 1e-4)
+    for row, f in zip(start, fv):
+        now = thrust_attitude(*f, 0.4, 1.0, 2.0)
+        ahead = thrust_attitude(*(f + 1e-4 * jerk), 0.4 + 1e-4 * 0.7, 1.0, 2.0)
+        assert np.array_equal(row, [now[4], (ahead[4] - now[4]) / 1e-4, now[5], (ahead[5] - now[5]) / 1e-4])

@@ -112,7 +112,7 @@ class HoverLoop:
         true = [self.nominal] * m if true is None else true
         x = hover_state(true, m, HOVER_ENU_M)
         x[:, 0:6] = z[:, 0:6]
-        x[:, 6:10] = [_quat_from_rotvec(r) for r in z[:, 6:9]]
+        x[:, 6:10] = _quat_from_rotvec(z[:, 6:9])
         x[:, 10:17] = z[:, 9:16]
         plant = Plant(true, dt=self.physics_dt, x0=x, ground=False)
         sens = Sensors(self.sensors, m)
@@ -130,7 +130,7 @@ class HoverLoop:
         w_prev, omega_dot = sens.filter_state
         out = np.empty((m, self.d))
         out[:, 0:6] = plant.x[:, 0:6]
-        out[:, 6:9] = [_rotvec_from_quat(q) for q in plant.x[:, 6:10]]
+        out[:, 6:9] = _rotvec_from_quat(plant.x[:, 6:10])
         out[:, 9:16] = plant.x[:, 10:17]
         out[:, 16:26] = ctrl.state[:, _CTRL]
         out[:, 26:29], out[:, 29:32] = w_prev, omega_dot
@@ -141,13 +141,13 @@ class HoverLoop:
 
 def _pack(est: Estimate) -> np.ndarray:
     """(N, 18) p, v, a, attitude (rotation vector), Omega, Omega_dot of an estimate."""
-    rot = np.array([_rotvec_from_quat(q) for q in est.q_enu_flu])
-    return np.concatenate([est.p_enu, est.v_enu, est.a_enu, rot, est.omega_flu, est.omega_dot_flu], axis=1)
+    return np.concatenate([est.p_enu, est.v_enu, est.a_enu, _rotvec_from_quat(est.q_enu_flu), est.omega_flu,
+                           est.omega_dot_flu], axis=1)
 
 
 def _unpack(z: np.ndarray) -> Estimate:
     return Estimate(p_enu=z[:, 0:3].copy(), v_enu=z[:, 3:6].copy(), a_enu=z[:, 6:9].copy(),
-                    q_enu_flu=np.array([_quat_from_rotvec(r) for r in z[:, 9:12]]), omega_flu=z[:, 12:15].copy(),
+                    q_enu_flu=_quat_from_rotvec(z[:, 9:12]), omega_flu=z[:, 12:15].copy(),
                     omega_dot_flu=z[:, 15:18].copy())
 
 
@@ -225,18 +225,26 @@ def linearise(loop: HoverLoop, true: list[VehicleParams] | None = None) -> list[
             for fi, z0 in zip(f, z0s)]
 
 
+# The two conversions work on a whole batch at once: one row at a time they were 45 % of a linearisation, and the
+# tuner's gate, which linearises ~30 times a point, held its workers idle (bench/bench_compare.py). Row by row and
+# batched give the same bits (the Jacobians of tests/test_linearise.py checked against the row-wise form).
 def _quat_from_rotvec(r: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) of the rotation vector r [rad], about the level, yaw-0 hover attitude."""
-    angle = float(np.linalg.norm(r))
-    if angle < 1e-300:
-        return quat_from_euler(0.0, 0.0, 0.0)
-    half = 0.5 * angle
-    return np.r_[np.cos(half), np.sin(half) * r / angle]
+    """(N, 4) unit quaternions (w, x, y, z) of the (N, 3) rotation vectors r [rad], about the level, yaw-0 hover
+    attitude."""
+    angle = np.linalg.norm(r, axis=1)
+    q = np.tile(quat_from_euler(0.0, 0.0, 0.0), (r.shape[0], 1))
+    turned = angle >= 1e-300
+    half = 0.5 * angle[turned]
+    q[turned, 0] = np.cos(half)
+    q[turned, 1:] = np.sin(half)[:, None] * r[turned] / angle[turned, None]
+    return q
 
 
 def _rotvec_from_quat(q: np.ndarray) -> np.ndarray:
-    q = q if q[0] >= 0 else -q
-    s = float(np.linalg.norm(q[1:]))
-    if s < 1e-300:
-        return np.zeros(3)
-    return 2.0 * np.arctan2(s, q[0]) * q[1:] / s
+    """(N, 3) rotation vectors [rad] of the (N, 4) unit quaternions q (w, x, y, z); q and -q alike."""
+    q = np.where(q[:, :1] >= 0, q, -q)
+    s = np.linalg.norm(q[:, 1:], axis=1)
+    r = np.zeros((q.shape[0], 3))
+    turned = s >= 1e-300
+    r[turned] = (2.0 * np.arctan2(s[turned], q[turned, 0]))[:, None] * q[turned, 1:] / s[turned, None]
+    return r

@@ -369,6 +369,22 @@ def pack_gains(gains: AmriseGains, nominal: VehicleParams, mixer: Mixer) -> np.n
 _RESET_FD_S = 1e-4
 
 
+@njit(cache=True)
+def command_filter_start(fv: np.ndarray, jerk: np.ndarray, yaw: float, yaw_rate: float, tan_tilt: float,
+                         fz_min: float, fd_s: float) -> np.ndarray:
+    """(N, 4) phi_d, phi_d_dot, theta_d, theta_d_dot of `reset` for each row of F_V (N, 3): the desired roll /
+    pitch and their rates by a forward difference of fd_s [s] along the reference jerk and yaw rate. One call for
+    the batch (a Python loop of two numba calls a row was a third of a linearisation, offboard.analysis)."""
+    out = np.empty((fv.shape[0], 4))
+    for i in range(fv.shape[0]):
+        now = thrust_attitude(fv[i, 0], fv[i, 1], fv[i, 2], yaw, tan_tilt, fz_min)
+        ahead = thrust_attitude(fv[i, 0] + fd_s * jerk[0], fv[i, 1] + fd_s * jerk[1], fv[i, 2] + fd_s * jerk[2],
+                                yaw + fd_s * yaw_rate, tan_tilt, fz_min)
+        out[i, 0], out[i, 1] = now[4], (ahead[4] - now[4]) / fd_s
+        out[i, 2], out[i, 3] = now[5], (ahead[5] - now[5]) / fd_s
+    return out
+
+
 class AdaptiveMrise(Controller):
     """Adaptive MRISE for N vehicles, with the nominal parameters and mixer it was built with.
 
@@ -400,12 +416,9 @@ class AdaptiveMrise(Controller):
         self.state[:, S_FV:S_FV + 3] = fv
         self.state[:, S_LAM1:S_LAM1 + 3] = self.gains.lambda1_0
         self.state[:, S_LAM2:S_LAM2 + 3] = self.gains.lambda2_0
-        for i in range(n):
-            now = thrust_attitude(*fv[i], ref.yaw, g[G_TANTILT], g[G_FZMIN])
-            ahead = thrust_attitude(*(fv[i] + _RESET_FD_S * ref.jerk_enu), ref.yaw + _RESET_FD_S * ref.yaw_rate,
-                                    g[G_TANTILT], g[G_FZMIN])
-            self.state[i, S_CF:S_CF + 4] = (now[4], (ahead[4] - now[4]) / _RESET_FD_S,
-                                            now[5], (ahead[5] - now[5]) / _RESET_FD_S)
+        self.state[:, S_CF:S_CF + 4] = command_filter_start(
+            np.ascontiguousarray(fv, dtype=np.float64), np.asarray(ref.jerk_enu, dtype=np.float64),
+            float(ref.yaw), float(ref.yaw_rate), g[G_TANTILT], g[G_FZMIN], _RESET_FD_S)
         self._t_prev = float(t)
 
     def update(self, t: float, est: Estimate, ref: Reference) -> Command:
