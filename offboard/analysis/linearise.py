@@ -226,8 +226,9 @@ def linearise(loop: HoverLoop, true: list[VehicleParams] | None = None) -> list[
 
 
 # The two conversions work on a whole batch at once: one row at a time they were 45 % of a linearisation, and the
-# tuner's gate, which linearises ~30 times a point, held its workers idle (bench/bench_compare.py). Row by row and
-# batched give the same bits (the Jacobians of tests/test_linearise.py checked against the row-wise form).
+# tuner's gate, which linearises ~30 times a point, held its workers idle (bench/bench_compare.py). Each row comes
+# out with the bits of the one-row formula (tests/test_linearise.py::
+# test_the_batched_attitude_conversions_give_the_row_wise_bits), so the Jacobians and the gate did not move.
 def _quat_from_rotvec(r: np.ndarray) -> np.ndarray:
     """(N, 4) unit quaternions (w, x, y, z) of the (N, 3) rotation vectors r [rad], about the level, yaw-0 hover
     attitude."""
