@@ -207,7 +207,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                                          how="MAVLink" if args.mavlink else "in-process")
     for line in written:
         print(f"scenarios: {line}", flush=True)
-    print(f"scenarios: sweep done in {wall:.1f} s", flush=True)
+    bar = grid.bar_window
+    failed = sum(sweep.failed(r, bar) for r in rows)
+    print(f"scenarios: sweep done in {wall:.1f} s; {failed} of {len(rows)} flights failed over {bar[0]:g}-{bar[1]:g} s "
+          f"({sum(r['diverged'] for r in rows)} diverged; failed: diverged, ground, or above "
+          f"{100 * sweep.FAILURE_RMS_M:g} cm RMS; counted in the tables)", flush=True)
     diverged = [r for r in rows if r["diverged"]]
     if base.criteria.diverged is False and diverged:
         cases = ", ".join(f"{r['controller']} {100 * r['level']:g} % {r['disturbance']} seed {r['seed']}"

@@ -63,13 +63,14 @@ def _window_label(w: tuple[float, float]) -> str:
 
 def _vehicle_csv(grid, rows: list[dict]) -> str:
     from scenarios.sweep import QUANTITIES
-    head = ["controller", "uncertainty_pct", "disturbance", "seed", "diverged", "t_diverged_s", "saturated_s"]
+    head = ["controller", "uncertainty_pct", "disturbance", "seed", "diverged", "t_diverged_s", "never_lifted",
+            "t_ground_contact_s", "saturated_s"]
     head += [f"{q}_rms_{unit.replace('/', '_per_')}_{_window_label(w)}" for w in grid.windows_s
              for q, _, unit in QUANTITIES]
     lines = [",".join(head)]
     for r in rows:
         cells = [r["controller"], f"{100 * r['level']:g}", r["disturbance"], str(r["seed"]), str(int(r["diverged"])),
-                 _num(r["t_diverged_s"]), _num(r["saturated_s"])]
+                 _num(r["t_diverged_s"]), str(int(r["never_lifted"])), _num(r["t_ground_s"]), _num(r["saturated_s"])]
         cells += [_num(r[(w, q)]) for w in grid.windows_s for q, _, _ in QUANTITIES]
         lines.append(",".join(cells))
     return "\n".join(lines) + "\n"
@@ -86,13 +87,14 @@ def _num(x) -> str:
 
 def _cells_csv(cells: list[dict]) -> str:
     from scenarios.sweep import QUANTITIES
-    head = ["controller", "uncertainty_pct", "disturbance", "window_s", "vehicles", "diverged", "t_diverged_median_s"]
+    head = ["controller", "uncertainty_pct", "disturbance", "window_s", "vehicles", "diverged", "t_diverged_median_s",
+            "failed"]
     head += [f"{q}_{stat}_{unit.replace('/', '_per_')}" for q, _, unit in QUANTITIES
              for stat in ("mean", "std", "min", "max")]
     lines = [",".join(head)]
     for c in cells:
         row = [c["controller"], f"{100 * c['level']:g}", c["disturbance"], _window_label(c["window_s"]),
-               str(c["n"]), str(c["diverged"]), _num(c["t_diverged_median_s"])]
+               str(c["n"]), str(c["diverged"]), _num(c["t_diverged_median_s"]), str(c["failed"])]
         row += [_num(c[f"{q}_{stat}"]) for q, _, _ in QUANTITIES for stat in ("mean", "std", "min", "max")]
         lines.append(",".join(row))
     return "\n".join(lines) + "\n"
@@ -112,8 +114,12 @@ def _diverged_text(c: dict) -> str:
     return f"{c['diverged']} of {c['n']} (median t = {c['t_diverged_median_s']:.1f} s)"
 
 
+def _failed_text(c: dict) -> str:
+    return f"{c['failed']} of {c['n']}"
+
+
 def sweep_markdown(grid, cells: list[dict], wall_s: float, command: str, meta: dict) -> str:
-    from scenarios.sweep import CONTROLLER_LABELS, QUANTITIES, amplitude_of, seeds_text
+    from scenarios.sweep import CONTROLLER_LABELS, FAILURE_RMS_M, QUANTITIES, amplitude_of, seeds_text
     w = grid.bar_window
     s = grid.scenario
     lines = [f"# Sweep {s.name}", "", f"Command: `{command}`", "",
@@ -126,15 +132,18 @@ def sweep_markdown(grid, cells: list[dict], wall_s: float, command: str, meta: d
              f"## Mean RMS error over {w[0]:g}-{w[1]:g} s (mean ± std across seeds, min–max)", "",
              "P position [m], V velocity [m/s], omega attitude [deg] (angle to the controller's attitude setpoint), "
              "Omega body rates [rad/s] (against its rate setpoint). A vehicle that diverged before the end of the "
-             "window is counted (with the median time of divergence, trajectory time), not averaged.", ""]
+             "window is counted (with the median time of divergence, trajectory time), not averaged. Failed: "
+             f"diverged, never lifted off, struck the ground, or position RMS above {100 * FAILURE_RMS_M:g} cm in the "
+             "window (the comparison's rule); the means keep every vehicle that did not diverge, so read a mean "
+             "with its failure count.", ""]
     for d in grid.disturbance:
         lines += [f"### Disturbance {d}", "", "| controller | uncertainty | P [m] | V [m/s] | omega [deg] | "
-                  "Omega [rad/s] | diverged |", "|---|---|---|---|---|---|---|"]
+                  "Omega [rad/s] | diverged | failed |", "|---|---|---|---|---|---|---|---|"]
         for c in cells:
             if c["disturbance"] == d and c["window_s"] == w:
                 lines.append(f"| {CONTROLLER_LABELS.get(c['controller'], c['controller'])} | {100 * c['level']:g} % | "
                              + " | ".join(_cell_text(c, q) for q, _, _ in QUANTITIES)
-                             + f" | {_diverged_text(c)} |")
+                             + f" | {_diverged_text(c)} | {_failed_text(c)} |")
         lines.append("")
     lines += _ratio_table(grid, cells) + _position_by_window(grid, cells)
     return "\n".join(lines)

@@ -10,7 +10,10 @@ cluster) spreads over its workers. `--mavlink` runs each case as a flight scenar
 
 Metrics per vehicle and window are simulate's RMS errors: position P [m], velocity V [m/s], attitude omega
 (angle between the attitude and the controller's own attitude setpoint [deg]) and body rates Omega (against
-the controller's rate setpoint [rad/s]). A diverged vehicle (simulate's rule) is counted, not averaged.
+the controller's rate setpoint [rad/s]). A diverged vehicle (simulate's rule) is counted, not averaged. Beside it
+each cell counts the failed flights, by the comparison's rule (scenarios.compare): diverged, never lifted off,
+struck the ground, or a position RMS in the window above `FAILURE_RMS_M` (10 cm); those that did not diverge stay
+in the means, as the paper's bars have them, so a mean is read with its failure count.
 """
 from __future__ import annotations
 
@@ -22,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from offboard.controllers.metrics import FAILURE_RMS_M
 from offboard.controllers.registry import LABELS
 from scenarios.schema import Scenario, Uncertainty
 
@@ -145,7 +149,8 @@ def run_chunk(chunk: Chunk) -> list[dict]:
     rows = []
     for i, (level, d, seed) in enumerate(cases):
         row = {"controller": controller, "level": level, "disturbance": d, "seed": seed,
-               "diverged": bool(res.diverged[i]), "t_diverged_s": float(res.t_diverged[i]) - offset}
+               "diverged": bool(res.diverged[i]), "t_diverged_s": float(res.t_diverged[i]) - offset,
+               "never_lifted": bool(res.never_lifted[i]), "t_ground_s": float(res.t_ground_contact[i]) - offset}
         for w, label in zip(grid.windows_s, labels):
             for q, prefix, unit in QUANTITIES:
                 row[(w, q)] = float(res.metrics[label][f"{prefix}_rms_{unit}"][i])
@@ -208,7 +213,8 @@ def rows_from_flights(grid: Grid, results: list[dict]) -> list[dict]:
         level, seed = s.uncertainty.level, s.seed
         row = {"controller": s.controller, "level": level, "disturbance": "on" if s.disturbance else "off",
                "seed": seed, "diverged": bool(flight.get("diverged")),
-               "t_diverged_s": flight.get("diverged_at_s") if flight.get("diverged") else math.nan}
+               "t_diverged_s": flight.get("diverged_at_s") if flight.get("diverged") else math.nan,
+               "never_lifted": False, "t_ground_s": math.nan}      # over MAVLink the app's outcome judges the ground
         windows = {tuple(w["window_s"]): w["metrics"] for w in flight.get("windows", [])}
         for w in grid.windows_s:
             for q, prefix, unit in QUANTITIES:
@@ -222,7 +228,7 @@ def rows_from_flights(grid: Grid, results: list[dict]) -> list[dict]:
 # --- aggregation -------------------------------------------------------------------------------------------------
 def aggregate(grid: Grid, rows: list[dict]) -> list[dict]:
     """One record per (controller, level, disturbance, window): vehicles, how many diverged before the window's
-    end (and their median divergence time), and per quantity the mean, std, min and max of the RMS error across
+    end (and their median divergence time), how many failed (`failed`), and per quantity the mean, std, min and max of the RMS error across
     the seeds still flying at the window's end (NaN if none)."""
     out = []
     for c in grid.controllers:
@@ -233,7 +239,7 @@ def aggregate(grid: Grid, rows: list[dict]) -> list[dict]:
                     ok = [r for r in cell if not (r["diverged"] and r["t_diverged_s"] <= w[1])]
                     t_div = [r["t_diverged_s"] for r in cell if r not in ok]
                     rec = {"controller": c, "level": level, "disturbance": d, "window_s": w, "n": len(cell),
-                           "diverged": len(cell) - len(ok),
+                           "diverged": len(cell) - len(ok), "failed": sum(failed(r, w) for r in cell),
                            "t_diverged_median_s": float(np.median(t_div)) if t_div else math.nan}
                     for q, _, _ in QUANTITIES:
                         v = np.array([r[(w, q)] for r in ok], dtype=float)
@@ -242,6 +248,14 @@ def aggregate(grid: Grid, rows: list[dict]) -> list[dict]:
                         rec.update(dict(zip((f"{q}_mean", f"{q}_std", f"{q}_min", f"{q}_max"), stats)))
                     out.append(rec)
     return out
+
+
+def failed(row: dict, w: tuple[float, float]) -> bool:
+    """The flight of `row` failed by the end of window `w` (trajectory time): it diverged, never lifted off, struck
+    the ground, or its position RMS in the window is above FAILURE_RMS_M (or not a number)."""
+    p = row[(w, "P")]
+    return bool((row["diverged"] and row["t_diverged_s"] <= w[1]) or row["never_lifted"]
+                or row["t_ground_s"] <= w[1] or not (math.isfinite(p) and p <= FAILURE_RMS_M))
 
 
 def run_sweep(grid: Grid, engine, *, mavlink_runner=None, on_rows=None) -> tuple[list[dict], list[dict], float]:

@@ -51,6 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
+from offboard.controllers.metrics import FAILURE_RMS_M
 from offboard.controllers.registry import TuningParam
 from scenarios import mrise_space
 from scenarios.files import write_atomic
@@ -280,6 +281,11 @@ def feasible_overrides(controller: str, overrides: dict, nominal, gains=None, pr
             why.append(str(exc))
         return None
     return out
+
+
+def _above(scored: dict) -> int:
+    """Flights of an evaluate() result that failed by the comparison's rule (a diverged one is scored DIVERGED_M)."""
+    return sum(r > FAILURE_RMS_M for r in scored["pos_rms_m"])
 
 
 def evaluate_many(fn: Callable[[Task], dict], tasks: Sequence[Task]) -> list[dict]:
@@ -723,7 +729,8 @@ def cmd_tune(args, evaluate_many: Callable = evaluate_many) -> int:
     pv = result.provenance
     print(f"{args.controller}: start {result.start['objective'] * 100:.3f} cm"
           f"{'' if pv['start_passes_gate'] else ' (fails the gate)'} -> tuned {result.best['objective'] * 100:.3f} cm "
-          f"({result.best['diverged']} diverged); on the +-10 % vehicles alone (issue 15's objective) "
+          f"({result.best['diverged']} diverged, {_above(result.best)} of {len(result.best['pos_rms_m'])} training "
+          f"flights above {100 * FAILURE_RMS_M:g} cm); on the +-10 % vehicles alone (issue 15's objective) "
           f"{result.start['objective_10pct'] * 100:.3f} -> {result.best['objective_10pct'] * 100:.3f} cm; "
           f"{pv['trials_flown']} trials flown, {pv['points_refused_by_the_gate']} refused by the gate; wrote {out}")
     if "stability_check" in pv:

@@ -68,10 +68,11 @@ def test_outputs_have_the_right_shape(tiny, tmp_path):
     assert {"P_mean_m", "P_std_m", "P_min_m", "P_max_m", "V_mean_m_per_s", "omega_mean_deg", "Omega_mean_rad_per_s",
             "diverged", "vehicles"} <= set(table[0])
     assert {row["window_s"] for row in table} == {"2-4s", "4-6s", "2-6s"}
-    assert all(row["vehicles"] == "2" and row["diverged"] == "0" for row in table)
+    assert all(row["vehicles"] == "2" and row["diverged"] == "0" and row["failed"] == "0" for row in table)
     with open(tmp_path / "sweep_vehicles.csv") as f:
         assert len(list(csv.DictReader(f))) == len(rows)
     md = (tmp_path / "sweep.md").read_text()
+    assert "| diverged | failed |" in md and "position RMS above 10 cm" in md
     bars = md.split("## Adaptive MRISE / MRISE")[0]                   # the bar-window tables
     assert bars.count("| adaptive MRISE |") == 2 * 2 and bars.count("| MRISE |") == 2 * 2   # disturbance x level
     assert "Adaptive MRISE / MRISE" in md and "`scenarios sweep (test)`" in md
@@ -79,6 +80,27 @@ def test_outputs_have_the_right_shape(tiny, tmp_path):
     if "matplotlib" in sys.modules or _has_matplotlib():
         assert (tmp_path / "sweep.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not list(Path(tmp_path).glob(".*.tmp"))
+
+
+def test_a_flight_fails_by_the_comparisons_rule_in_the_windows_it_reaches(tiny):
+    """Failed by the end of a window: diverged by then, never lifted off, struck the ground by then, or position
+    RMS in the window above 10 cm (or none measured); a divergence or a ground contact after the window's end
+    leaves that window alone. The cell counts them beside its means."""
+    grid, rows, _, _ = tiny
+    first, bar = grid.windows_s[0], grid.bar_window
+    good = next(r for r in rows if r["controller"] == "mrise" and r["level"] == 0.1)
+    assert not sweep.failed(good, first) and not sweep.failed(good, bar)
+    late = {**good, "diverged": True, "t_diverged_s": first[1] + 1.0}
+    assert not sweep.failed(late, first) and sweep.failed(late, bar)
+    assert sweep.failed({**good, "t_ground_s": first[1] - 0.5}, first)
+    assert not sweep.failed({**good, "t_ground_s": first[1] + 0.5}, first)
+    assert sweep.failed({**good, "never_lifted": True}, first)
+    assert sweep.failed({**good, (first, "P"): 0.1001}, first) and not sweep.failed({**good, (first, "P"): 0.1}, first)
+    assert sweep.failed({**good, (first, "P"): math.nan}, first)
+    wide = [{**r, (bar, "P"): 0.5} if r["seed"] == 1 else r for r in rows]
+    cells = {(c["controller"], c["level"], c["disturbance"], c["window_s"]): c for c in sweep.aggregate(grid, wide)}
+    cell = cells[("amrise", 0.1, "on", bar)]
+    assert (cell["failed"], cell["diverged"], cell["n"]) == (1, 0, 2)
 
 
 def test_png_is_skipped_without_matplotlib(tiny, tmp_path, monkeypatch):
