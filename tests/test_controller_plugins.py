@@ -342,6 +342,18 @@ def test_batch_quaternions_of_rotation_matrices_match_the_kernel_form():
     assert np.allclose(np.abs(quats_from_rotmats(r)), np.abs(q), atol=1e-12, rtol=0)
 
 
+def test_batch_rotation_matrices_and_euler_angles_are_the_kernel_forms_to_the_bit():
+    from sitl_plant.vehicle.rotations import euler_from_quat, euler_zyx, quat_to_rotmat, rotmats
+    q = np.random.default_rng(1).normal(size=(6, 50, 4))
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    r, e = rotmats(q), euler_zyx(q)
+    assert r.shape == (6, 50, 3, 3) and e.shape == (6, 50, 3)
+    flat = q.reshape(-1, 4)
+    assert np.array_equal(r.reshape(-1, 3, 3), np.array([quat_to_rotmat(x) for x in flat]))
+    assert np.array_equal(e.reshape(-1, 3), np.array([euler_from_quat(x) for x in flat]))
+    assert np.array_equal(rotmats(q[0, 0]), quat_to_rotmat(q[0, 0]))       # one quaternion, no batch axis
+
+
 def test_indi_on_the_rates_path_does_not_wind_its_torque_up():
     """A vehicle turning at a constant 0.5 rad/s that never answers the torque (the rates path: its own rate loop
     makes the torque): with the torque applied the increments accumulate against the model, without they do not."""

@@ -157,20 +157,34 @@ def quat_from_rotmat(r: np.ndarray) -> np.ndarray:
 
 # --- batch forms (numpy, over any leading shape): logs, recordings and result tables ----------------------------
 def euler_zyx(q: np.ndarray) -> np.ndarray:
-    """(..., 4) unit quaternions (w, x, y, z) -> (..., 3) roll, pitch, yaw [rad] (ZYX); `euler_from_quat` batched."""
+    """(..., 4) unit quaternions (w, x, y, z) -> (..., 3) roll, pitch, yaw [rad] (ZYX); `euler_from_quat` batched.
+    Written into one preallocated array, not stacked: np.stack's fixed cost dominated at N = 1."""
+    q = np.asarray(q, dtype=np.float64)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return np.stack([roll, pitch, yaw], axis=-1)
+    out = np.empty(q.shape[:-1] + (3,))
+    out[..., 0] = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    out[..., 1] = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
+    out[..., 2] = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return out
 
 
 def rotmats(q: np.ndarray) -> np.ndarray:
-    """(..., 4) unit quaternions (w, x, y, z) -> (..., 3, 3) R(q), body -> world; `quat_to_rotmat` batched."""
+    """(..., 4) unit quaternions (w, x, y, z) -> (..., 3, 3) R(q), body -> world; `quat_to_rotmat` batched (the same
+    expressions, so the same bits). Written into one preallocated array, not stacked: half the time of the nine
+    np.stack calls it replaced at N = 1 (49.6 -> 25.3 us on numpy 2.4, docs/performance.md)."""
+    q = np.asarray(q, dtype=np.float64)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
+    r = np.empty(q.shape[:-1] + (3, 3))
+    r[..., 0, 0] = 1.0 - 2.0 * (y * y + z * z)
+    r[..., 0, 1] = 2.0 * (x * y - w * z)
+    r[..., 0, 2] = 2.0 * (x * z + w * y)
+    r[..., 1, 0] = 2.0 * (x * y + w * z)
+    r[..., 1, 1] = 1.0 - 2.0 * (x * x + z * z)
+    r[..., 1, 2] = 2.0 * (y * z - w * x)
+    r[..., 2, 0] = 2.0 * (x * z - w * y)
+    r[..., 2, 1] = 2.0 * (y * z + w * x)
+    r[..., 2, 2] = 1.0 - 2.0 * (x * x + y * y)
+    return r
 
 
 def quats_from_rotmats(r: np.ndarray) -> np.ndarray:
