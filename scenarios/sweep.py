@@ -27,6 +27,7 @@ import numpy as np
 
 from offboard.controllers.metrics import FAILURE_RMS_M
 from offboard.controllers.registry import LABELS
+from scenarios import compare
 from scenarios.schema import Scenario, Uncertainty
 
 # the paper's four bar-graph quantities: label, simulate metric prefix, unit
@@ -228,8 +229,8 @@ def rows_from_flights(grid: Grid, results: list[dict]) -> list[dict]:
 # --- aggregation -------------------------------------------------------------------------------------------------
 def aggregate(grid: Grid, rows: list[dict]) -> list[dict]:
     """One record per (controller, level, disturbance, window): vehicles, how many diverged before the window's
-    end (and their median divergence time), how many failed (`failed`), and per quantity the mean, std, min and max of the RMS error across
-    the seeds still flying at the window's end (NaN if none)."""
+    end (and their median divergence time), how many failed (`failed`), and per quantity the mean, std, min and
+    max of the RMS error across the seeds still flying at the window's end (NaN if none)."""
     out = []
     for c in grid.controllers:
         for level in grid.levels:
@@ -251,11 +252,11 @@ def aggregate(grid: Grid, rows: list[dict]) -> list[dict]:
 
 
 def failed(row: dict, w: tuple[float, float]) -> bool:
-    """The flight of `row` failed by the end of window `w` (trajectory time): it diverged, never lifted off, struck
-    the ground, or its position RMS in the window is above FAILURE_RMS_M (or not a number)."""
-    p = row[(w, "P")]
-    return bool((row["diverged"] and row["t_diverged_s"] <= w[1]) or row["never_lifted"]
-                or row["t_ground_s"] <= w[1] or not (math.isfinite(p) and p <= FAILURE_RMS_M))
+    """The flight of `row` failed by the end of window `w` (trajectory time): the comparison's rule
+    (`scenarios.compare.failed`: diverged, never lifted off or struck the ground, or position RMS above
+    FAILURE_RMS_M or not a number) on what had happened by then."""
+    return compare.failed({"diverged": row["diverged"] and row["t_diverged_s"] <= w[1],
+                           "grounded": row["never_lifted"] or row["t_ground_s"] <= w[1], "pos_rms_m": row[(w, "P")]})
 
 
 def run_sweep(grid: Grid, engine, *, mavlink_runner=None, on_rows=None) -> tuple[list[dict], list[dict], float]:

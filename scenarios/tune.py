@@ -284,7 +284,8 @@ def feasible_overrides(controller: str, overrides: dict, nominal, gains=None, pr
 
 
 def _above(scored: dict) -> int:
-    """Flights of an evaluate() result that failed by the comparison's rule (a diverged one is scored DIVERGED_M)."""
+    """Flights of an evaluate() result whose scored position RMS is above FAILURE_RMS_M: a diverged one is scored
+    DIVERGED_M, so it counts; evaluate() keeps no ground outcome, so a grounded one counts only through its RMS."""
     return sum(r > FAILURE_RMS_M for r in scored["pos_rms_m"])
 
 

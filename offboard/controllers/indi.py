@@ -38,8 +38,8 @@ late (the realistic protocol's one period).
 No `loop_kernel`, so the in-process loop calls `update()` from Python every step, as it calls any plugin's. The
 arithmetic of a step is the plugin's own numba kernel over the batch (`_indi_law`, about 4x the numpy form it
 replaced in a tuning trial; tests/test_indi.py holds it to that numpy form, kept there as the reference); the
-actuator model's delay queue and the mixer stay in Python. Gains: offboard/controllers/gains/indi.toml, table [indi]. Units and frames as in
-`offboard.controllers.base`: world ENU, body FLU, SI units.
+actuator model's delay queue and the mixer stay in Python. Gains: offboard/controllers/gains/indi.toml, table
+[indi]. Units and frames as in `offboard.controllers.base`: world ENU, body FLU, SI units.
 """
 from __future__ import annotations
 
