@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from offboard.controllers.metrics import FAILURE_RMS_M
+from offboard.controllers.metrics import FAILURE_RMS_M, flight_failed
 
 TUNED_DIR = Path(__file__).resolve().parents[1] / "offboard" / "controllers" / "gains" / "tuned"
 LEVELS = (0.0, 0.1, 0.2, 0.3)
@@ -275,9 +275,9 @@ def run_flights(grid: Grid, engine, progress=None) -> list[dict]:
 
 # --- statistics -----------------------------------------------------------------------------------------------
 def failed(f: dict) -> bool:
-    """Diverged, grounded (never lifted off or struck the ground), not finite, or position RMS above FAILURE_M."""
-    return (bool(f["diverged"]) or bool(f["grounded"]) or not math.isfinite(f["pos_rms_m"])
-            or f["pos_rms_m"] > FAILURE_M)
+    """Diverged, grounded (never lifted off or struck the ground), not finite, or position RMS above FAILURE_M
+    (`offboard.controllers.metrics.flight_failed`)."""
+    return flight_failed(f["diverged"], f["grounded"], f["pos_rms_m"])
 
 
 def _rms_or_inf(f: dict) -> float:

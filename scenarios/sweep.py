@@ -25,9 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from offboard.controllers.metrics import FAILURE_RMS_M
+from offboard.controllers.metrics import FAILURE_RMS_M, flight_failed
 from offboard.controllers.registry import LABELS
-from scenarios import compare
 from scenarios.schema import Scenario, Uncertainty
 
 # the paper's four bar-graph quantities: label, simulate metric prefix, unit
@@ -253,10 +252,10 @@ def aggregate(grid: Grid, rows: list[dict]) -> list[dict]:
 
 def failed(row: dict, w: tuple[float, float]) -> bool:
     """The flight of `row` failed by the end of window `w` (trajectory time): the comparison's rule
-    (`scenarios.compare.failed`: diverged, never lifted off or struck the ground, or position RMS above
-    FAILURE_RMS_M or not a number) on what had happened by then."""
-    return compare.failed({"diverged": row["diverged"] and row["t_diverged_s"] <= w[1],
-                           "grounded": row["never_lifted"] or row["t_ground_s"] <= w[1], "pos_rms_m": row[(w, "P")]})
+    (`offboard.controllers.metrics.flight_failed`: diverged, never lifted off or struck the ground, or
+    position RMS above FAILURE_RMS_M or not a number) on what had happened by then."""
+    return flight_failed(row["diverged"] and row["t_diverged_s"] <= w[1],
+                         row["never_lifted"] or row["t_ground_s"] <= w[1], row[(w, "P")])
 
 
 def run_sweep(grid: Grid, engine, *, mavlink_runner=None, on_rows=None) -> tuple[list[dict], list[dict], float]:

@@ -36,6 +36,12 @@ LIFTOFF_M = 0.2       # [m] above the ground (the app's guard: the first checked
 GROUND_CONTACT_M = 0.05
 
 
+def flight_failed(diverged: bool, grounded: bool, pos_rms_m: float) -> bool:
+    """The failure rule of `scenarios compare` and `scenarios sweep`: the flight diverged, never lifted off or struck
+    the ground (`grounded`), or its position RMS [m] is not a number or above FAILURE_RMS_M."""
+    return bool(diverged or grounded or not math.isfinite(pos_rms_m) or pos_rms_m > FAILURE_RMS_M)
+
+
 class MetricsError(ValueError):
     """A metrics (or simulation) argument is wrong (one line)."""
 
