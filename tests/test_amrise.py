@@ -241,7 +241,8 @@ def _saturated_pitched_step(consistent_mix: bool):
     from sitl_plant.vehicle.rotations import euler_rate_matrix_inv
     roll, pitch = 0.05, 0.35
     c = AdaptiveMrise(NOMINAL, load_gains("mrise").with_overrides(yaw_consistent_mix=consistent_mix,
-                                                                   back_calc_rate_1_s=0.0))
+                                                                   back_calc_rate_1_s=0.0,
+                                                                   torque_scale_filter_s=0.0))
     est = _estimate(q=quat_from_euler(roll, pitch, 0.0), p=(0.0, 0.0, -4.0))
     c.update(0.0, est, _hover_ref())
     from offboard.controllers import amrise as k

@@ -61,13 +61,15 @@ G_MEASURED_HEADING = 54                             # 1: phi_d, theta_d solved a
 G_AUTH = 55                                         # 55:58 |tau_Omega_k| bounds [rad/s^2]; inf: no clamp
 G_YAW_EMAX = 58                                     # bound on the yaw error the law sees [rad]; inf: none
 G_YAW_MIX = 59                                      # 1: the yaw's W^-1 roll/pitch part cut with the yaw (_mix)
-G_DIM = 60
+G_EFF_TAU, G_EFF_MAX = 60, 61                       # torque-scale filter time constant [s] (0: off), its cap
+G_DIM = 62
 
 # --- state columns (per vehicle) --------------------------------------------------------------------------------
 S_FV, S_TAU, S_LAM1, S_LAM2 = 0, 3, 6, 9   # F_V [m/s^2], tau_Omega [rad/s^2], lambda_hat_1, lambda_hat_2
 S_CF = 12                                  # command filter: phi_d, phi_d_dot, theta_d, theta_d_dot
 S_AWF, S_AWT = 16, 19                      # back-calculation errors of the previous step (realised - commanded)
-S_DIM = 22
+S_RHO = 22                                 # torque scale: filtered ||F_V|| over the nominal vehicle's need, >= 1
+S_DIM = 23
 
 # --- output columns (per vehicle): command fields and logged signals --------------------------------------------
 O_XI1, O_XI2, O_ETA1, O_XI3, O_XI4, O_ETA2 = 0, 3, 6, 9, 12, 15
@@ -87,7 +89,7 @@ SIGNALS: tuple[tuple[str, str, int, int, bool], ...] = (
     ("thrust", "out", O_THRUST, 1, False), ("phi_d_raw", "out", O_PHI_RAW, 1, False),
     ("theta_d_raw", "out", O_THETA_RAW, 1, False), ("phi_d", "out", O_OMD, 1, False),
     ("theta_d", "out", O_OMD + 1, 1, False), ("tilt_limited", "out", O_TILT, 1, True),
-    ("saturated", "out", O_SAT, 1, True),
+    ("saturated", "out", O_SAT, 1, True), ("torque_scale", "state", S_RHO, 1, False),
 )
 
 
@@ -196,7 +198,7 @@ def _rate_lead(sp, cp, st, ct, phid, thd, x, xd, consistent, g, thrust, out):
 
 
 @njit(cache=True)
-def _remix_yaw_consistent(st, o, g, thrust, sp, cp, stt, ct, s_arr):
+def _remix_yaw_consistent(st, o, g, thrust, sp, cp, stt, ct, s_arr, rho):
     """The torque I W^-1 tau_Omega realises psi_ddot only with its body z part *and* the roll/pitch part W^-1 adds
     for it when tilted (-sin(theta) psi_ddot on body x, sin(phi) cos(theta) psi_ddot on body y). When the mixer cuts
     the z part (roll and pitch saturate at the top, or yaw does not fit), that roll/pitch part alone is a roll and
@@ -211,14 +213,14 @@ def _remix_yaw_consistent(st, o, g, thrust, sp, cp, stt, ct, s_arr):
     for it in range(2):
         realised_one(s_arr, controls)
         real_z = controls[2] * g[G_QSCALE + 2]
-        psi_dd = (real_z / g[G_INERTIA + 2] + sp * st[S_TAU + 1]) / (cp * ct)
+        psi_dd = (real_z / (rho * g[G_INERTIA + 2]) + sp * st[S_TAU + 1]) / (cp * ct)
         _w_inv(sp, cp, stt, ct, (st[S_TAU], st[S_TAU + 1], psi_dd), True, body)
-        mix_one(g[G_INERTIA] * body[0] / g[G_QSCALE], g[G_INERTIA + 1] * body[1] / g[G_QSCALE + 1],
+        mix_one(rho * g[G_INERTIA] * body[0] / g[G_QSCALE], rho * g[G_INERTIA + 1] * body[1] / g[G_QSCALE + 1],
                 (bz if it == 0 else real_z) / g[G_QSCALE + 2], thrust / g[G_TSCALE], g[G_SMIN], s_arr)
 
 
 @njit(cache=True)
-def _mix(st, o, g, thrust, fvec, fn, limited, sp, cp, stt, ct, consistent, s_arr):
+def _mix(st, o, g, thrust, fvec, fn, limited, sp, cp, stt, ct, consistent, s_arr, rho):
     """Nominal mixer (yaw-first desaturation) and the back-calculation errors for the next step. On the rate path
     (torque not applied) only the thrust is allocated: the vehicle's own rate loop decides the torque, so thrust
     lowered here to make room for our torque would pull F_V down for a shortfall that never happens."""
@@ -226,7 +228,7 @@ def _mix(st, o, g, thrust, fvec, fn, limited, sp, cp, stt, ct, consistent, s_arr
     sat = mix_one(w * o[O_TORQUE] / g[G_QSCALE], w * o[O_TORQUE + 1] / g[G_QSCALE + 1],
                   w * o[O_TORQUE + 2] / g[G_QSCALE + 2], thrust / g[G_TSCALE], g[G_SMIN], s_arr)
     if sat and w != 0.0 and consistent and g[G_YAW_MIX] != 0.0:
-        _remix_yaw_consistent(st, o, g, thrust, sp, cp, stt, ct, s_arr)
+        _remix_yaw_consistent(st, o, g, thrust, sp, cp, stt, ct, s_arr, rho)
     for m in range(4):
         o[O_U + m] = speed_from_s(s_arr[m], g[G_UMAX])
     o[O_SAT] = 1.0 if sat else 0.0
@@ -239,7 +241,7 @@ def _mix(st, o, g, thrust, fvec, fn, limited, sp, cp, stt, ct, consistent, s_arr
                 0.25 * (s_arr[0] - s_arr[1] + s_arr[2] - s_arr[3]))
         da = np.empty(3)   # body angular-acceleration shortfall [rad/s^2]
         for k in range(3):
-            da[k] = (real[k] * g[G_QSCALE + k] - o[O_TORQUE + k]) / g[G_INERTIA + k]
+            da[k] = (real[k] * g[G_QSCALE + k] - o[O_TORQUE + k]) / (rho * g[G_INERTIA + k])
         if consistent:     # W da: the same shortfall in tau_Omega (Euler-acceleration) units
             st[S_AWT] = da[0] + sp * stt / ct * da[1] + cp * stt / ct * da[2]
             st[S_AWT + 1] = cp * da[1] - sp * da[2]
@@ -262,6 +264,21 @@ def _ground_hold(st, g, ad, v):
 
 
 @njit(cache=True)
+def _torque_scale_update(st, g, ad, v, dt):
+    """The torque scale rho (docs/control-law-choices.md section 13): ||F_V|| over the acceleration the nominal
+    vehicle needs for the reference, ||g e3 + a_d + K_d V / m||, low-passed with time constant g[G_EFF_TAU] and
+    kept in [1, g[G_EFF_MAX]]. In flight F_V settles where the true thrust gives that acceleration, so rho
+    estimates nominal over true thrust effectiveness; the rotors' thrust coefficient, whose shortfall that mostly
+    is, scales their roll and pitch torque the same way. One-sided: a light vehicle (rho < 1) has no stronger
+    torque for it."""
+    need = math.sqrt((ad[0] + g[G_DRAG] * v[0]) ** 2 + (ad[1] + g[G_DRAG + 1] * v[1]) ** 2
+                     + (g[G_GRAVITY] + ad[2] + g[G_DRAG + 2] * v[2]) ** 2)
+    ratio = math.sqrt(st[S_FV] ** 2 + st[S_FV + 1] ** 2 + st[S_FV + 2] ** 2) / max(need, 1e-6)
+    rho = st[S_RHO] + min(dt / g[G_EFF_TAU], 1.0) * (ratio - st[S_RHO])
+    st[S_RHO] = min(max(rho, 1.0), g[G_EFF_MAX])
+
+
+@njit(cache=True)
 def _step_one(st, o, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q, w, wdot, s_arr, tmp, held):
     adapt, consistent = g[G_ADAPT] != 0.0 and not held, g[G_CONSISTENT] != 0.0
     dt_att = 0.0 if held else dt               # on the ground the attitude loop does not integrate
@@ -277,6 +294,9 @@ def _step_one(st, o, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q
     _rise_update(st, S_FV, S_LAM1, eta, fv_norm, g, G_A1, g[G_L1MIN], g[G_DZ1], dt, adapt, S_AWF, aw_gain, o, O_ETA1)
     if held:
         _ground_hold(st, g, ad, v)
+    elif g[G_EFF_TAU] > 0.0:
+        _torque_scale_update(st, g, ad, v, dt)
+    rho = st[S_RHO] if g[G_EFF_TAU] > 0.0 else 1.0
     # --- thrust and desired attitude, command filter
     phi, theta, psi = euler_from_quat_rpy(q)
     heading = psi if g[G_MEASURED_HEADING] != 0.0 else yaw_d
@@ -302,14 +322,15 @@ def _step_one(st, o, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q
     _rise_update(st, S_TAU, S_LAM2, eta, tau_norm, g, G_A2, g[G_L2MIN], g[G_DZ2], dt_att, adapt, S_AWT,
                  min(g[G_AW] * dt_att, 1.0), o,
                  O_ETA2)
-    for k in range(3):                         # the authority clamp (inf when off)
-        st[S_TAU + k] = min(max(st[S_TAU + k], -g[G_AUTH + k]), g[G_AUTH + k])
+    for k in range(3):                         # the authority clamp (inf when off), at the scaled effectiveness
+        bound = g[G_AUTH + k] / rho
+        st[S_TAU + k] = min(max(st[S_TAU + k], -bound), bound)
     # --- body torque I W^-1 tau_Omega, rate setpoint W^-1 (omega_d_dot - k3 xi3) (+ its lead on the rate path),
     # attitude setpoint
     body = tmp[9:12]
     _w_inv(sp, cp, sth, cth, st[S_TAU:S_TAU + 3], consistent, body)
     for k in range(3):
-        o[O_TORQUE + k] = g[G_INERTIA + k] * body[k]
+        o[O_TORQUE + k] = rho * g[G_INERTIA + k] * body[k]
         tmp[12 + k] = (phd, thd, yaw_rate_d)[k] - k3 * e[k]
         tmp[15 + k] = (phdd, thdd, yaw_acc_d)[k] - k3 * ed[k]
     _w_inv(sp, cp, sth, cth, tmp[12:15], consistent, body)
@@ -324,7 +345,7 @@ def _step_one(st, o, g, dt, pd, vd, ad, yaw_d, yaw_rate_d, yaw_acc_d, p, v, a, q
     o[O_OMD], o[O_OMD + 1], o[O_OMD + 2] = ph, th, yaw_d
     o[O_OMD_DOT], o[O_OMD_DOT + 1], o[O_OMD_DOT + 2] = phd, thd, yaw_rate_d
     o[O_OMD_DDOT], o[O_OMD_DDOT + 1], o[O_OMD_DDOT + 2] = phdd, thdd, yaw_acc_d
-    _mix(st, o, g, thrust, (fx, fy, fz), fn, limited, sp, cp, sth, cth, consistent, s_arr)
+    _mix(st, o, g, thrust, (fx, fy, fz), fn, limited, sp, cp, sth, cth, consistent, s_arr, rho)
 
 
 @njit(cache=True)
@@ -362,6 +383,7 @@ def pack_gains(gains: AmriseGains, nominal: VehicleParams, mixer: Mixer) -> np.n
                             if gains.authority_clamp else math.inf)
     g[G_LAG_A:G_LAG_A + 3], g[G_LAG_B:G_LAG_B + 3] = rate_lag_coefficients(nominal)
     g[G_YAW_EMAX], g[G_YAW_MIX] = gains.yaw_error_max_rad, float(gains.yaw_consistent_mix)
+    g[G_EFF_TAU], g[G_EFF_MAX] = gains.torque_scale_filter_s, gains.torque_scale_max
     return g
 
 
@@ -416,6 +438,7 @@ class AdaptiveMrise(Controller):
         self.state[:, S_FV:S_FV + 3] = fv
         self.state[:, S_LAM1:S_LAM1 + 3] = self.gains.lambda1_0
         self.state[:, S_LAM2:S_LAM2 + 3] = self.gains.lambda2_0
+        self.state[:, S_RHO] = 1.0
         self.state[:, S_CF:S_CF + 4] = command_filter_start(
             np.ascontiguousarray(fv, dtype=np.float64), np.asarray(ref.jerk_enu, dtype=np.float64),
             float(ref.yaw), float(ref.yaw_rate), g[G_TANTILT], g[G_FZMIN], _RESET_FD_S)

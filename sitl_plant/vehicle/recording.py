@@ -149,6 +149,7 @@ CONTROLLER_SIGNALS: dict[str, tuple[tuple[str, ...], str, str]] = {
     "theta_d": (("theta_d",), "rad", "command-filtered"),
     "tilt_limited": (("tilt_limited",), "0/1", "-"),
     "saturated": (("saturated",), "0/1", "nominal mixer"),
+    "torque_scale": (("rho",), "-", "body-torque scale, 1 when off"),
 }
 
 APP_CHANNELS = ESTIMATE_CHANNELS + (ESTIMATE_EULER,) + REFERENCE_CHANNELS + COMMAND_CHANNELS
