@@ -284,10 +284,78 @@ def test_on_a_thrust_limited_vehicle_the_heading_and_clamp_turn_a_flyaway_into_t
     for fixed in (False, True):
         gains = load_gains("mrise").with_overrides(tilt_heading="measured" if fixed else "desired",
                                                     authority_clamp=fixed, yaw_consistent_mix=fixed,
-                                                    yaw_error_max_rad=0.5 if fixed else math.inf)
+                                                    yaw_error_max_rad=0.5 if fixed else math.inf,
+                                                    torque_scale_filter_s=1.0 if fixed else 0.0)
         r = simulate(Mrise(NOMINAL, gains), trajectory, true_params=true, duration_s=offset + 30.0,
                      disturbance=disturbance_from_spec("paper:0.5:15", protocol, offset), sensors=protocol.sensors,
                      start="ground", seed=300004, windows=((offset + 5.0, offset + 30.0),))
         rms[fixed] = (bool(r.diverged[0]), float(next(iter(r.metrics.values()))["pos_rms_m"][0]))
     assert rms[False][0]
     assert not rms[True][0] and rms[True][1] < 0.10
+
+
+def _hover_torque_scale(true, filter_s: float) -> float:
+    """The torque scale after 8 s of noise-free hover from on the reference, on vehicle `true`."""
+    from offboard.trajectories.spec import from_spec
+    gains = load_gains("mrise").with_overrides(torque_scale_filter_s=filter_s)
+    c = Mrise(NOMINAL, gains)
+    r = simulate(c, from_spec("hover"), true_params=true, duration_s=8.0, record_every=0, signals_every=0)
+    assert not r.diverged[0]
+    return float(c.signals()["torque_scale"][0])
+
+
+def test_the_torque_scale_measures_the_rotors_thrust_shortfall():
+    """rho settles at nominal over true thrust effectiveness where that is above 1 (rotors at 0.7 of their thrust
+    coefficient: 1 / 0.7), at 1 on the nominal vehicle and on a light one (one-sided), and is 1 when off."""
+    import dataclasses
+    weak = dataclasses.replace(NOMINAL, thrust_coeff_n_s2_per_rad2=0.7 * NOMINAL.thrust_coeff_n_s2_per_rad2)
+    light = dataclasses.replace(NOMINAL, mass_kg=0.8 * NOMINAL.mass_kg)
+    assert _hover_torque_scale(weak, 1.0) == pytest.approx(1.0 / 0.7, rel=0.01)
+    assert _hover_torque_scale(NOMINAL, 1.0) == pytest.approx(1.0, abs=0.005)
+    assert _hover_torque_scale(light, 1.0) == 1.0
+    assert _hover_torque_scale(weak, 0.0) == 1.0
+
+
+def test_the_torque_scale_multiplies_the_body_torque_only():
+    """With rho forced to 1.5 the commanded torque is 1.5 times the one of rho = 1 (unsaturated hover, tilted),
+    and the thrust and rate setpoint are the same."""
+    from offboard.controllers import amrise as k
+    est = _estimate(q=quat_from_euler(0.1, -0.05, 0.3), omega=(0.2, -0.1, 0.05))
+    cmds = []
+    for rho in (1.0, 1.5):
+        c = Mrise(NOMINAL, load_gains("mrise").with_overrides(torque_scale_filter_s=1e9))   # rho kept where set
+        c.update(0.0, est, _hover_ref())
+        c.state[0, k.S_RHO] = rho
+        cmds.append(c.update(2e-3, est, _hover_ref()))
+    assert not cmds[0].saturated[0] and not cmds[1].saturated[0]
+    assert cmds[1].torque_flu_nm[0] == pytest.approx(1.5 * cmds[0].torque_flu_nm[0], rel=1e-3)
+    assert cmds[1].thrust_n[0] == pytest.approx(cmds[0].thrust_n[0], rel=1e-12)
+    assert np.abs(cmds[0].torque_flu_nm[0]).max() > 1e-3
+
+
+@pytest.mark.parametrize("seed", [300004, 300016])
+def test_on_weak_rotors_the_torque_scale_keeps_the_tuned_rows_flights(seed):
+    """The two 30 % draws the tuned MRISE rows lost in the comparison (issue 25) have rotors at 0.64-0.65 of the
+    nominal thrust effectiveness and 0.60-0.61 of its roll effectiveness: the attitude loop runs at 0.6 of its
+    gain, the mixer stays saturated and drops yaw. The tuned adaptive file flies them with the torque scale within
+    the comparison's 10 cm, and better than with it off."""
+    from offboard.sim.inputs import disturbance_from_spec, true_vehicles
+    from offboard.sim.protocol import get_protocol
+    from offboard.trajectories.segments import WithTakeoff
+    from offboard.trajectories.spec import from_spec
+    from scenarios.compare import TUNED_DIR
+    protocol, trajectory = get_protocol("realistic"), WithTakeoff(from_spec("helix:z=2"))
+    offset = trajectory.takeoff_duration_s
+    true = true_vehicles(NOMINAL, 0.3, 1, seed)
+    base = load_gains(TUNED_DIR / "amrise.toml")
+    assert base.torque_scale_filter_s > 0.0
+    rms = {}
+    for filter_s in (0.0, base.torque_scale_filter_s):
+        r = simulate(AdaptiveMrise(NOMINAL, base.with_overrides(torque_scale_filter_s=filter_s)), trajectory,
+                     true_params=true, duration_s=offset + 30.0, sensors=protocol.sensors, start="ground",
+                     disturbance=disturbance_from_spec("paper:0.5:15", protocol, offset), seed=seed,
+                     windows=((offset + 5.0, offset + 30.0),), record_every=0, signals_every=0)
+        assert not r.grounded[0]
+        rms[filter_s] = float(next(iter(r.metrics.values()))["pos_rms_m"][0])
+    on = rms[base.torque_scale_filter_s]
+    assert on < 0.10 and on < rms[0.0]

@@ -43,6 +43,8 @@ def _write(tmp_path, text: str) -> Path:
     (('kinematics = "consistent"', 'kinematics = "euler"'), "kinematics: expected one of"),
     (('tilt_heading = "measured"', 'tilt_heading = "north"'), "tilt_heading: expected one of 'measured', 'desired'"),
     (("authority_clamp = true", "authority_clamp = 1"), "antiwindup.authority_clamp: expected true or false"),
+    (("torque_scale_max = 2.0", "torque_scale_max = 0.5"), "attitude.torque_scale_max: must be >= 1, got 0.5"),
+    (("torque_scale_filter_s = 1.0", "torque_scale_filter_s = -1.0"), "attitude.torque_scale_filter_s: must be >= 0"),
     (("lambda1_0 = 1.0", "lambda1_0 = [1.0, 2.0]"), "position.lambda1_0: expected a number or a list of 3"),
     (("lambda2_max = 2.03", "lambda2_max = 1.0"), "attitude.lambda2_max: must be >= lambda2_0"),
     (("lambda1_min = 0.0", "lambda1_min = 1.5"), "position.lambda1_min: must be <= lambda1_0"),
