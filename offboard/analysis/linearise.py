@@ -73,7 +73,8 @@ def hover_reference() -> Reference:
 class HoverLoop:
     """The closed-loop map F of one control period (module docstring) for a batch of states z, each row flown on
     its own true vehicle (a list of `VehicleParams`; the nominal one when None). Only parameters that leave the
-    hover point where it is may differ from the nominal ones (the motor lag: `with_motor_lag`); `linearise`
+    hover point where it is may differ from the nominal ones (the motor lag: `with_motor_lag`; the inertia:
+    `loop_stability.with_attitude_effectiveness`); `linearise`
     reports how far z0 is from a fixed point. The sensor model's noise is left out (`noise_free`); its delay
     (`delay_steps` samples) is in z."""
 

@@ -23,6 +23,7 @@ cannot carry lambda-hat into an unstable loop.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -58,6 +59,27 @@ def worst_real(gains: AmriseGains, nominal: VehicleParams, lags_s, sensors: Sens
     loop = HoverLoop(gains.with_overrides(lambda1_max=math.inf, lambda2_max=math.inf), nominal,
                      control_dt=control_dt, sensors=sensors)
     return np.array([lin.slowest.real for lin in linearise(loop, [with_motor_lag(nominal, t) for t in lags_s])])
+
+
+def with_attitude_effectiveness(params: VehicleParams, ratio: float) -> VehicleParams:
+    """`params` whose roll, pitch and yaw torque per unit of command give `ratio` times the angular acceleration
+    (inertia divided by it): a vehicle whose rotors, arm or inertia differ from the nominal ones, as the attitude loop
+    sees it. The hover point is unchanged, so the linearisation about it holds (`HoverLoop`)."""
+    if not ratio > 0.0:
+        raise ValueError(f"attitude effectiveness ratio must be > 0, got {ratio!r}")
+    return dataclasses.replace(params, inertia_kg_m2=tuple(float(i) / ratio for i in params.inertia_kg_m2))
+
+
+def worst_real_grid(gains: AmriseGains, nominal: VehicleParams, lags_s, ratios, sensors: SensorConfig,
+                    control_dt: float = 2e-3) -> np.ndarray:
+    """(len(ratios), len(lags_s)) largest pole real part [1/s] of the full loop at each attitude effectiveness ratio
+    (`with_attitude_effectiveness`) and motor lag; row ratio = 1 is `worst_real`. Not part of the gate: the
+    comparison's draws span 0.5-1.7 in that ratio at +-30 % (docs/control-law-choices.md section 14)."""
+    loop = HoverLoop(gains.with_overrides(lambda1_max=math.inf, lambda2_max=math.inf), nominal,
+                     control_dt=control_dt, sensors=sensors)
+    true = [with_attitude_effectiveness(with_motor_lag(nominal, t), r) for r in ratios for t in lags_s]
+    worst = np.array([lin.slowest.real for lin in linearise(loop, true)])
+    return worst.reshape(len(ratios), len(lags_s))
 
 
 @dataclass(frozen=True)
