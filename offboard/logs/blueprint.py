@@ -97,6 +97,7 @@ def controller_internals() -> rrb.Container:
         _plot("omega_d, command filter [rad]", "controller/omega_d"),
         _plot("omega_d_dot [rad/s]", "controller/omega_d_dot"),
         _plot("phi_d, theta_d before the filter [rad]", "controller/phi_d_raw", "controller/theta_d_raw"),
+        _plot("torque scale rho [-]: F_V over the nominal need, >= 1", "controller/torque_scale"),
         grid_columns=3, name="Controller")
 
 
