@@ -330,6 +330,7 @@ def test_the_torque_scale_multiplies_the_body_torque_only():
     assert not cmds[0].saturated[0] and not cmds[1].saturated[0]
     assert cmds[1].torque_flu_nm[0] == pytest.approx(1.5 * cmds[0].torque_flu_nm[0], rel=1e-3)
     assert cmds[1].thrust_n[0] == pytest.approx(cmds[0].thrust_n[0], rel=1e-12)
+    assert cmds[1].rates_sp_flu[0] == pytest.approx(cmds[0].rates_sp_flu[0], rel=1e-12)
     assert np.abs(cmds[0].torque_flu_nm[0]).max() > 1e-3
 
 

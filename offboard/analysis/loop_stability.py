@@ -56,9 +56,7 @@ def lag_grid_s(nominal: VehicleParams, level: float, points: int = LAG_POINTS) -
 def worst_real(gains: AmriseGains, nominal: VehicleParams, lags_s, sensors: SensorConfig,
                control_dt: float = 2e-3) -> np.ndarray:
     """The largest real part of the continuous closed-loop poles [1/s] at each lag (> 0: unstable)."""
-    loop = HoverLoop(gains.with_overrides(lambda1_max=math.inf, lambda2_max=math.inf), nominal,
-                     control_dt=control_dt, sensors=sensors)
-    return np.array([lin.slowest.real for lin in linearise(loop, [with_motor_lag(nominal, t) for t in lags_s])])
+    return worst_real_grid(gains, nominal, lags_s, (1.0,), sensors, control_dt)[0]
 
 
 def with_attitude_effectiveness(params: VehicleParams, ratio: float) -> VehicleParams:

@@ -265,7 +265,7 @@ def _ground_hold(st, g, ad, v):
 
 @njit(cache=True)
 def _torque_scale_update(st, g, ad, v, dt):
-    """The torque scale rho (docs/control-law-choices.md section 13): ||F_V|| over the acceleration the nominal
+    """The torque scale rho (docs/control-law-choices.md section 14): ||F_V|| over the acceleration the nominal
     vehicle needs for the reference, ||g e3 + a_d + K_d V / m||, low-passed with time constant g[G_EFF_TAU] and
     kept in [1, g[G_EFF_MAX]]. In flight F_V settles where the true thrust gives that acceleration, so rho
     estimates nominal over true thrust effectiveness; the rotors' thrust coefficient, whose shortfall that mostly

@@ -77,7 +77,7 @@ class AmriseGains:
     # The body torque scaled by rho = ||F_V|| / ||g e3 + a_d + K_d V / m|| (the nominal vehicle's need), low-passed
     # with this time constant [s] and kept in [1, torque_scale_max]: F_V's hover value measures the thrust
     # coefficient's shortfall, which weakens the roll and pitch torque as much (docs/control-law-choices.md
-    # section 13). 0 = off (the paper)
+    # section 14). 0 = off (the paper)
     torque_scale_filter_s: float = _g("attitude", default=0.0)
     torque_scale_max: float = _g("attitude", lo=1.0, default=2.0)
     # [command_filter] second-order filter on phi_d, theta_d supplying their first two derivatives
